@@ -1,0 +1,29 @@
+"""The ``flexbee`` command line: one sub-command a module, each registering its own parser."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from . import demo, params_cmd
+
+#: Modules with ``register(subparsers)``; each sets ``func`` on its parser, returning an exit code.
+COMMANDS = (demo, params_cmd)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="flexbee", description="Optimal control and allocation for Flexbee.")
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for module in COMMANDS:
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

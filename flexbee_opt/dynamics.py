@@ -1,0 +1,170 @@
+"""Flexbee's 6-DOF rigid-body dynamics with optional actuator states, as one CasADi function.
+
+x' = f(x, u, p) (MODEL.md section 5; the paper's Euler-angle form is wrong, see section 8):
+
+    m p'' = R(q) F_b - m g e_z + F_wind      (world ENU)
+    J w'  = M_b - w x J w                    (body FLU)
+    q'    = 1/2 q (x) (0, w)
+
+State: position (3), velocity (3, world), quaternion (4, body to world), angular velocity (3, body),
+then, when enabled, the four fan thrusts (thrust lag) and the twelve rope lengths (servo dynamics).
+Input ``commands``: alpha (4), beta (4), thrust (4) per nozzle, as the soft mixer writes them;
+input ``forces``: the twelve nozzle forces (ideal actuators, as an NMPC uses them).
+Parameters p: mass (1), principal inertia (3), constant wind force in world axes (3): they are
+symbolic so the same function serves a plant and a deliberately mismatched model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from . import svpn
+from .effectiveness import N_NOZZLES, body_wrench, duct_centres
+from .params import FlexbeeParams
+from .rotations import quat_from_euler, quat_multiply, rotation_from_quat
+
+INPUT_KINDS = ("commands", "forces")
+ARM_MODELS = ("exact", "paper")
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Where each part of the state vector lives; ``thrust`` and ``ropes`` are None when disabled."""
+
+    position: slice = field(default_factory=lambda: slice(0, 3))
+    velocity: slice = field(default_factory=lambda: slice(3, 6))
+    quaternion: slice = field(default_factory=lambda: slice(6, 10))
+    angular_velocity: slice = field(default_factory=lambda: slice(10, 13))
+    thrust: slice | None = None
+    ropes: slice | None = None
+    size: int = 13
+
+
+@dataclass(frozen=True)
+class ParameterLayout:
+    mass: int = 0
+    inertia: slice = field(default_factory=lambda: slice(1, 4))
+    wind: slice = field(default_factory=lambda: slice(4, 7))
+    size: int = 7
+
+
+class FlexbeeModel:
+    """Symbolic model: ``model.f(x, u, p) -> x'`` plus the layouts and equilibrium helpers.
+
+    Options: ``inputs`` in ``commands`` or ``forces``; ``arm`` in ``exact`` (alpha-dependent moment
+    arm) or ``paper`` (fixed 0.5135 s); ``thrust_lag`` and ``servo_dynamics`` add actuator states
+    (commands input only). The servo model is a first-order rope loop with the slew limit applied
+    smoothly (tanh), so the integrator sees a differentiable right-hand side.
+    """
+
+    def __init__(self, params: FlexbeeParams | None = None, *, inputs: str = "commands", arm: str = "exact",
+                 thrust_lag: bool = False, servo_dynamics: bool = False):
+        if inputs not in INPUT_KINDS:
+            raise ValueError(f"inputs must be one of {INPUT_KINDS}, got {inputs!r}")
+        if arm not in ARM_MODELS:
+            raise ValueError(f"arm must be one of {ARM_MODELS}, got {arm!r}")
+        if inputs == "forces" and (thrust_lag or servo_dynamics):
+            raise ValueError("thrust_lag and servo_dynamics need inputs='commands'")
+        self.params = params if params is not None else FlexbeeParams()
+        self.inputs, self.arm = inputs, arm
+        self.thrust_lag, self.servo_dynamics = thrust_lag, servo_dynamics
+        size = 13
+        thrust_slice = ropes_slice = None
+        if thrust_lag:
+            thrust_slice, size = slice(size, size + 4), size + 4
+        if servo_dynamics:
+            ropes_slice, size = slice(size, size + 12), size + 12
+        self.state = StateLayout(thrust=thrust_slice, ropes=ropes_slice, size=size)
+        self.parameters = ParameterLayout()
+        self.nx, self.nu, self.np = size, 12, self.parameters.size
+        x, u, p = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu), ca.SX.sym("p", self.np)
+        wrench, actuator_rates = self._wrench_and_actuators(x, u)
+        xdot = ca.vertcat(rigid_body_rates(x, wrench, p, self.params.gravity), actuator_rates)
+        self.f = ca.Function("flexbee_dynamics", [x, u, p], [xdot], ["x", "u", "p"], ["xdot"])
+        self.wrench = ca.Function("flexbee_wrench", [x, u], [wrench], ["x", "u"], ["w"])
+
+    # ------------------------------------------------------------------------------------------
+    def _wrench_and_actuators(self, x, u):
+        prm = self.params
+        if self.inputs == "forces":
+            arms = [prm.arm_paper if self.arm == "paper" else svpn.arm_exact_from_force(u[3 * i:3 * i + 3], prm.nozzle_length)
+                    for i in range(N_NOZZLES)]
+            return body_wrench(u, arms, prm), ca.SX(0, 1)
+        alpha_cmd, beta_cmd, thrust_cmd = u[0:4], u[4:8], u[8:12]
+        rates = []
+        thrust = thrust_cmd
+        if self.thrust_lag:
+            thrust = x[self.state.thrust]
+            rates.append((thrust_cmd - thrust) / prm.motor_time_constant)
+        tilts, lengths = [], []
+        if self.servo_dynamics:
+            ropes = x[self.state.ropes]
+            v_max = prm.servo_rope_rate_max
+            for i in range(N_NOZZLES):
+                gamma = prm.mount_offsets[i]
+                target = svpn.ropes_from_shape(alpha_cmd[i], beta_cmd[i] + math.pi, prm.nozzle_length, gamma,
+                                               prm.rope_radius)
+                current = ropes[3 * i:3 * i + 3]
+                rates.append(v_max * ca.tanh((target - current) / (prm.servo_time_constant * v_max)))
+                tilt, s = svpn.tilt_from_ropes(current, gamma, prm.rope_radius)
+                tilts.append(tilt)
+                lengths.append(s)
+        else:
+            for i in range(N_NOZZLES):
+                tilts.append(svpn.tilt_vector(alpha_cmd[i], beta_cmd[i] + math.pi))
+                lengths.append(prm.nozzle_length)
+        forces = ca.vertcat(*[thrust[i] * svpn.thrust_direction_from_tilt(tilts[i]) for i in range(N_NOZZLES)])
+        if self.arm == "paper":
+            arms = [prm.arm_paper] * N_NOZZLES
+        else:
+            arms = [svpn.arm_exact_from_tilt(tilts[i], lengths[i]) for i in range(N_NOZZLES)]
+        wrench = body_wrench(forces, arms, prm, thrusts=thrust)
+        return wrench, (ca.vertcat(*rates) if rates else ca.SX(0, 1))
+
+    # ------------------------------------------------------------------------------------------
+    def default_parameters(self, mass: float | None = None, inertia=None, wind=(0.0, 0.0, 0.0)) -> np.ndarray:
+        """The parameter vector p: the vehicle's mass and inertia unless overridden, and a wind force [N]."""
+        prm = self.params
+        p = np.zeros(self.np)
+        p[self.parameters.mass] = prm.mass if mass is None else mass
+        p[self.parameters.inertia] = prm.inertia if inertia is None else inertia
+        p[self.parameters.wind] = wind
+        return p
+
+    def hover_input(self) -> np.ndarray:
+        """Straight nozzles, each at m g / 4: an equilibrium with zero wind."""
+        if self.inputs == "forces":
+            return np.tile([0.0, 0.0, self.params.hover_thrust], N_NOZZLES)
+        return np.concatenate([np.zeros(8), np.full(4, self.params.hover_thrust)])
+
+    def hover_state(self, position=(0.0, 0.0, 0.0), yaw: float = 0.0) -> np.ndarray:
+        """State at rest at ``position`` with the actuators at their hover values."""
+        x = np.zeros(self.nx)
+        x[self.state.position] = position
+        x[self.state.quaternion] = quat_from_euler(0.0, 0.0, yaw)
+        if self.state.thrust is not None:
+            x[self.state.thrust] = self.params.hover_thrust
+        if self.state.ropes is not None:
+            x[self.state.ropes] = self.params.nozzle_length
+        return x
+
+    def duct_centres(self) -> np.ndarray:
+        return duct_centres(self.params)
+
+
+def rigid_body_rates(x, wrench, p, gravity: float):
+    """Rates of (position, velocity, quaternion, angular velocity) under a body wrench."""
+    layout, prm = StateLayout(), ParameterLayout()
+    v, q, w = x[layout.velocity], x[layout.quaternion], x[layout.angular_velocity]
+    mass, J, wind = p[prm.mass], p[prm.inertia], p[prm.wind]
+    force_world = ca.mtimes(rotation_from_quat(q), wrench[0:3]) + wind
+    acceleration = force_world / mass - ca.vertcat(0, 0, gravity)
+    J_w = J * w
+    angular_acceleration = (wrench[3:6] - ca.cross(w, J_w)) / J
+    q_dot = 0.5 * quat_multiply(q, ca.vertcat(0, w))
+    return ca.vertcat(v, acceleration, q_dot, angular_acceleration)
+

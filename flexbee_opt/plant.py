@@ -1,0 +1,102 @@
+"""The one simulation plant every controller and benchmark runs against.
+
+A CasADi ``integrator`` over one control period, the period itself a parameter so one integrator
+serves any ``dt``: SUNDIALS cvodes (variable step, default) or fixed-step RK4 (CasADi's ``rk``).
+After each step the quaternion is renormalised (the ODE keeps it unit only up to integration error).
+Non-finite inputs raise ``ValueError`` before the state is touched; a step whose result is not
+finite raises ``FloatingPointError`` and leaves the state as it was.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .dynamics import FlexbeeModel
+
+METHODS = ("cvodes", "rk4")
+
+
+@dataclass(frozen=True)
+class PlantHistory:
+    """Times [s] (n), states (n x nx) and the inputs applied from each time on ((n-1) x nu)."""
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+
+
+class Plant:
+    """Integrates ``model.f`` with parameters ``p`` (defaults: the model's own mass, inertia, no wind).
+
+    ``rk4_steps`` is the number of RK4 steps per call of :meth:`step`; ``abstol`` and ``reltol`` are
+    cvodes' tolerances.
+    """
+
+    def __init__(self, model: FlexbeeModel, p=None, *, method: str = "cvodes", rk4_steps: int = 4,
+                 abstol: float = 1e-10, reltol: float = 1e-10):
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        if int(rk4_steps) < 1:
+            raise ValueError(f"rk4_steps must be >= 1, got {rk4_steps!r}")
+        self.model, self.method = model, method
+        self.p = self._checked("p", model.default_parameters() if p is None else p, model.np)
+        x, u, prm, dt = ca.MX.sym("x", model.nx), ca.MX.sym("u", model.nu), ca.MX.sym("p", model.np), ca.MX.sym("dt")
+        # Time is scaled to [0, 1] so that dt is an ordinary parameter of one integrator.
+        dae = {"x": x, "p": ca.vertcat(u, prm, dt), "ode": dt * model.f(x, u, prm)}
+        if method == "cvodes":
+            options = {"abstol": abstol, "reltol": reltol, "max_num_steps": 100000}
+        else:
+            options = {"number_of_finite_elements": int(rk4_steps), "simplify": True}
+        self._integrator = ca.integrator("flexbee_plant", "cvodes" if method == "cvodes" else "rk", dae, 0.0, 1.0,
+                                         options)
+        self.reset(model.hover_state())
+
+    @staticmethod
+    def _checked(name: str, value, size: int) -> np.ndarray:
+        array = np.asarray(value, dtype=float).reshape(-1)
+        if array.size != size:
+            raise ValueError(f"{name} must have {size} entries, got {array.size}")
+        bad = np.flatnonzero(~np.isfinite(array))
+        if bad.size:
+            raise ValueError(f"{name} has non-finite entries at indices {bad.tolist()}")
+        return array
+
+    def reset(self, x0, t0: float = 0.0) -> np.ndarray:
+        x0 = self._checked("x0", x0, self.model.nx).copy()
+        q = x0[self.model.state.quaternion]
+        norm = np.linalg.norm(q)
+        if norm < 1e-9:
+            raise ValueError("x0 quaternion must be non-zero")
+        x0[self.model.state.quaternion] = q / norm
+        self.x, self.t = x0, float(t0)
+        self._t, self._x, self._u = [self.t], [x0.copy()], []
+        return x0.copy()
+
+    def set_parameters(self, p) -> None:
+        """Change mass, inertia or wind mid-run (a disturbance or a payload)."""
+        self.p = self._checked("p", p, self.model.np)
+
+    def step(self, u, dt: float) -> np.ndarray:
+        """Hold input ``u`` for ``dt`` seconds; return the new state."""
+        u = self._checked("u", u, self.model.nu)
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive finite number, got {dt!r}")
+        result = self._integrator(x0=self.x, p=np.concatenate([u, self.p, [dt]]))
+        x_new = np.array(result["xf"]).reshape(-1)
+        if not np.all(np.isfinite(x_new)):
+            raise FloatingPointError(f"plant step from t={self.t:.4f} s gave a non-finite state; state kept")
+        quaternion = self.model.state.quaternion
+        x_new[quaternion] /= np.linalg.norm(x_new[quaternion])
+        self.x, self.t = x_new, self.t + dt
+        self._t.append(self.t)
+        self._x.append(x_new.copy())
+        self._u.append(u.copy())
+        return x_new.copy()
+
+    @property
+    def history(self) -> PlantHistory:
+        u = np.array(self._u) if self._u else np.zeros((0, self.model.nu))
+        return PlantHistory(t=np.array(self._t), x=np.array(self._x), u=u)

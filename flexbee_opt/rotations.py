@@ -1,0 +1,60 @@
+"""Unit quaternions [qw, qx, qy, qz] (Hamilton, body-to-world) and roll-pitch-yaw (ZYX) at the edges.
+
+The CasADi versions build expressions for the models; the NumPy versions serve references,
+logs and reports. Euler angles are only ever for reports and references (MODEL.md section 2).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+
+def quat_multiply(q, r):
+    """Hamilton product q (x) r of CasADi 4-vectors."""
+    qw, qv = q[0], q[1:4]
+    rw, rv = r[0], r[1:4]
+    return ca.vertcat(qw * rw - ca.dot(qv, rv), qw * rv + rw * qv + ca.cross(qv, rv))
+
+
+def rotation_from_quat(q):
+    """Rotation matrix R(q) (body to world) of a CasADi unit quaternion."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return ca.vertcat(
+        ca.horzcat(1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        ca.horzcat(2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        ca.horzcat(2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+    )
+
+
+def rotation_from_quat_np(q) -> np.ndarray:
+    return np.array(ca.DM(rotation_from_quat(ca.DM(np.asarray(q, dtype=float)))))
+
+
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Quaternion of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
+    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
+    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
+    return np.array([
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ])
+
+
+def euler_from_quat(q) -> np.ndarray:
+    """(roll, pitch, yaw) [rad] of quaternions, shape (..., 4) -> (..., 3)."""
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def quat_error_angle(q, q_ref) -> np.ndarray:
+    """Angle [rad] of the rotation between two quaternions, shape (..., 4) -> (...)."""
+    dot = np.abs(np.sum(np.asarray(q) * np.asarray(q_ref), axis=-1))
+    return 2 * np.arccos(np.clip(dot, 0.0, 1.0))

@@ -1,0 +1,96 @@
+"""Effectiveness matrices derived from geometry, checked against the paper, the vectors and each other."""
+
+import math
+
+import numpy as np
+import pytest
+
+from flexbee_opt import Effectiveness, duct_centres
+from flexbee_opt.effectiveness import effectiveness_matrix_paper
+
+
+def papers_printed_A(params):
+    """Equation (A) of the paper, typed in as printed (moment rows from M_i = F_i x d_i)."""
+    a, c = params.arm_paper, math.sqrt(2) / 2 * params.arm_length
+    return np.array([
+        [1, 0, 0] * 4,
+        [0, 1, 0] * 4,
+        [0, 0, 1] * 4,
+        [0, -a, -c, 0, -a, -c, 0, -a, c, 0, -a, c],
+        [a, 0, c, a, 0, -c, a, 0, -c, a, 0, c],
+        [c, -c, 0, c, c, 0, -c, c, 0, -c, -c, 0],
+    ], dtype=float)
+
+
+def test_printed_A_is_code_A_with_moment_rows_negated(params, effectiveness):
+    A = effectiveness.matrix_paper
+    printed = papers_printed_A(params)
+    np.testing.assert_allclose(printed[:3], A[:3], atol=1e-15)
+    np.testing.assert_allclose(printed[3:], -A[3:], atol=1e-15)
+    assert np.linalg.matrix_rank(A) == 6
+
+
+def test_A_matches_vectors_and_pinv_forces(effectiveness, vectors):
+    A = effectiveness.matrix_paper
+    np.testing.assert_allclose(A, vectors["A_paper_model"], atol=1e-15)
+    A_pinv = A.T @ np.linalg.inv(A @ A.T)
+    for case in vectors["pinv"]:
+        np.testing.assert_allclose(A_pinv @ np.array(case["wrench"]), case["forces"], atol=1e-12)
+
+
+def test_exact_matrix_at_the_papers_arm_equals_paper_matrix(params, effectiveness, kinematics):
+    # a(alpha) = 0.5135 s has one root in (0, 45 deg); there the exact model equals the paper's.
+    lo, hi = 1e-6, params.alpha_max
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if float(kinematics.arm_exact(mid, params.nozzle_length)) < params.arm_paper else (lo, mid)
+    A_exact = np.array(effectiveness.matrix_exact([lo] * 4, effectiveness.default_lengths()))
+    np.testing.assert_allclose(A_exact, effectiveness.matrix_paper, atol=1e-12)
+
+
+def test_command_wrench_equals_exact_matrix_times_forces(effectiveness):
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        alpha = rng.uniform(0, math.radians(45), 4)
+        beta = rng.uniform(-math.pi, math.pi, 4)
+        thrust = rng.uniform(0.2, 8.0, 4)
+        s = rng.uniform(0.10, 0.15, 4)
+        forces = np.concatenate([t * np.array([math.sin(a) * math.cos(b), math.sin(a) * math.sin(b), math.cos(a)])
+                                 for a, b, t in zip(alpha, beta, thrust)])
+        w_commands = np.array(effectiveness.wrench_from_commands(alpha, beta, thrust, s)).ravel()
+        w_matrix = np.array(effectiveness.matrix_exact(alpha, s)) @ forces
+        w_forces = np.array(effectiveness.wrench_from_forces_exact(forces, s)).ravel()
+        np.testing.assert_allclose(w_commands, w_matrix, atol=1e-12)
+        np.testing.assert_allclose(w_forces, w_matrix, atol=1e-12)
+
+
+def test_moment_rows_are_the_cross_product_of_arm_and_force(params, effectiveness):
+    centres = duct_centres(params)
+    A = effectiveness.matrix_paper
+    rng = np.random.default_rng(0)
+    f = rng.normal(size=12)
+    expected = sum(np.cross(centres[i] - [0, 0, params.arm_paper], f[3 * i:3 * i + 3]) for i in range(4))
+    np.testing.assert_allclose(A[3:] @ f, expected, atol=1e-14)
+
+
+def test_symmetry_quarter_turn_permutes_nozzles(effectiveness):
+    # Turning the body by 90 deg about z maps nozzle i onto nozzle i+1: the wrench turns with it.
+    rz = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]], dtype=float)
+    rng = np.random.default_rng(1)
+    f = rng.normal(size=12).reshape(4, 3)
+    turned = np.roll(f @ rz.T, 1, axis=0)  # nozzle i's turned force acts at nozzle i+1
+    w, w_turned = effectiveness.matrix_paper @ f.ravel(), effectiveness.matrix_paper @ turned.ravel()
+    np.testing.assert_allclose(w_turned[:3], rz @ w[:3], atol=1e-14)
+    np.testing.assert_allclose(w_turned[3:], rz @ w[3:], atol=1e-14)
+
+
+def test_reaction_torque_adds_yaw_with_spin_pattern(params):
+    effectiveness = Effectiveness.from_params(params.with_(reaction_torque_coefficient=0.01))
+    thrust = np.array([3.0, 2.0, 3.0, 2.0])
+    w = np.array(effectiveness.wrench_from_commands(np.zeros(4), np.zeros(4), thrust, np.full(4, 0.12))).ravel()
+    assert w[5] == pytest.approx(0.01 * (3 - 2 + 3 - 2))
+    np.testing.assert_allclose(w[:5], [0, 0, 10, 0, 0], atol=1e-14)
+
+
+def test_matrix_helper_matches_dataclass(params, effectiveness):
+    np.testing.assert_array_equal(effectiveness_matrix_paper(params), effectiveness.matrix_paper)

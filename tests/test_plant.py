@@ -1,0 +1,122 @@
+"""The shared plant: conservation laws, closed forms, convergence order, input checks."""
+
+import numpy as np
+import pytest
+
+from flexbee_opt import FlexbeeModel, Plant
+from flexbee_opt.rotations import rotation_from_quat_np
+
+
+def _tumbling_state(model):
+    x = model.hover_state(position=(0.0, 0.0, 10.0))
+    x[10:13] = [1.0, -2.0, 3.0]  # near the intermediate axis: a demanding motion
+    return x
+
+
+def test_torque_free_tumbling_conserves_momentum_and_energy(params):
+    model = FlexbeeModel(params, inputs="forces")
+    plant = Plant(model, abstol=1e-12, reltol=1e-12)
+    x0 = plant.reset(_tumbling_state(model))
+    J = np.array(params.inertia)
+
+    def momentum(x):
+        return rotation_from_quat_np(x[6:10]) @ (J * x[10:13])
+
+    def energy(x):
+        return 0.5 * np.sum(J * x[10:13] ** 2)
+
+    for _ in range(500):
+        x = plant.step(np.zeros(12), 0.02)
+    assert plant.t == pytest.approx(10.0)
+    assert np.linalg.norm(momentum(x) - momentum(x0)) / np.linalg.norm(momentum(x0)) < 1e-9
+    assert abs(energy(x) - energy(x0)) / energy(x0) < 1e-9
+    assert not np.allclose(x[10:13], x0[10:13], atol=0.1)  # it did tumble
+
+
+def test_free_fall_matches_closed_form(params):
+    model = FlexbeeModel(params)
+    plant = Plant(model)
+    x0 = model.hover_state(position=(1.0, 2.0, 100.0))
+    x0[3:6] = [0.5, -1.0, 2.0]
+    plant.reset(x0)
+    u = np.zeros(12)  # no thrust
+    for _ in range(40):
+        x = plant.step(u, 0.05)
+    t = 2.0
+    expected = x0[0:3] + x0[3:6] * t - 0.5 * np.array([0, 0, params.gravity]) * t**2
+    np.testing.assert_allclose(x[0:3], expected, atol=1e-8)
+    np.testing.assert_allclose(x[3:6], x0[3:6] - np.array([0, 0, params.gravity]) * t, atol=1e-8)
+
+
+def test_rk4_converges_at_fourth_order(params):
+    model = FlexbeeModel(params, inputs="forces")
+    u = np.tile([0.3, -0.2, 3.2], 4)
+    u[2] += 0.5  # an unbalanced thrust: translation and rotation together
+    reference = Plant(model, abstol=1e-13, reltol=1e-13)
+    reference.reset(_tumbling_state(model))
+    x_ref = reference.step(u, 0.5)
+    errors = []
+    for steps in (8, 16, 32):
+        plant = Plant(model, method="rk4", rk4_steps=steps)
+        plant.reset(_tumbling_state(model))
+        errors.append(np.linalg.norm(plant.step(u, 0.5) - x_ref))
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all(orders > 3.7) and np.all(orders < 4.4), orders
+
+
+def test_hover_stays_put_and_history_is_recorded(params):
+    model = FlexbeeModel(params, thrust_lag=True, servo_dynamics=True)
+    plant = Plant(model)
+    x0 = plant.reset(model.hover_state(position=(0, 0, 1)))
+    for _ in range(10):
+        plant.step(model.hover_input(), 0.01)
+    history = plant.history
+    assert history.t.shape == (11,) and history.x.shape == (11, model.nx) and history.u.shape == (10, 12)
+    np.testing.assert_allclose(history.x[-1], x0, atol=1e-10)
+
+
+def test_quaternion_stays_unit(params):
+    model = FlexbeeModel(params, inputs="forces")
+    plant = Plant(model, method="rk4", rk4_steps=1)
+    plant.reset(_tumbling_state(model))
+    for _ in range(200):
+        x = plant.step(np.zeros(12), 0.05)
+        assert np.linalg.norm(x[6:10]) == pytest.approx(1.0, abs=1e-14)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_input_raises_before_touching_state(params, bad):
+    model = FlexbeeModel(params)
+    plant = Plant(model)
+    x0 = plant.reset(model.hover_state())
+    u = model.hover_input()
+    u[9] = bad
+    with pytest.raises(ValueError, match=r"u has non-finite entries at indices \[9\]"):
+        plant.step(u, 0.01)
+    np.testing.assert_array_equal(plant.x, x0)
+    assert plant.t == 0.0 and len(plant.history.t) == 1
+
+
+def test_bad_plant_arguments_are_named(params):
+    model = FlexbeeModel(params)
+    plant = Plant(model)
+    with pytest.raises(ValueError, match="dt"):
+        plant.step(model.hover_input(), 0.0)
+    with pytest.raises(ValueError, match="u must have 12"):
+        plant.step(np.zeros(3), 0.01)
+    with pytest.raises(ValueError, match="x0"):
+        plant.reset(np.full(model.nx, np.nan))
+    with pytest.raises(ValueError, match="method"):
+        Plant(model, method="euler")
+    with pytest.raises(ValueError, match="p has non-finite"):
+        Plant(model, p=[1.2, 0.01, 0.01, 0.01, np.nan, 0, 0])
+
+
+def test_mass_mismatch_through_parameters(params):
+    model = FlexbeeModel(params)
+    heavy = model.default_parameters(mass=1.1 * params.mass)
+    plant = Plant(model, p=heavy)
+    plant.reset(model.hover_state(position=(0, 0, 5)))
+    x = plant.step(model.hover_input(), 1.0)
+    expected_acc = params.mass * params.gravity / (1.1 * params.mass) - params.gravity
+    assert x[5] == pytest.approx(expected_acc, rel=1e-8)
