@@ -68,6 +68,7 @@ class Effectiveness:
     - ``wrench_from_forces_exact(f[12], s[4]) -> w[6]``: the arm follows each force's own tilt.
     - ``wrench_from_commands(alpha[4], beta[4], thrust[4], s[4]) -> w[6]``: exact arm, and the
       reaction torque when k_q > 0.
+    - ``wrench_from_commands_paper(alpha[4], beta[4], thrust[4]) -> w[6]``: the paper's fixed arm.
     """
 
     params: FlexbeeParams
@@ -76,6 +77,7 @@ class Effectiveness:
     wrench_from_forces_paper: ca.Function
     wrench_from_forces_exact: ca.Function
     wrench_from_commands: ca.Function
+    wrench_from_commands_paper: ca.Function
 
     @classmethod
     def from_params(cls, params: FlexbeeParams) -> Effectiveness:
@@ -97,6 +99,10 @@ class Effectiveness:
             wrench_from_commands=ca.Function(
                 "wrench_from_commands", [alpha, beta, thrust, s],
                 [body_wrench(commanded, arms_exact, params, thrusts=thrust)], ["alpha", "beta", "thrust", "s"], ["w"]),
+            wrench_from_commands_paper=ca.Function(
+                "wrench_from_commands_paper", [alpha, beta, thrust],
+                [body_wrench(commanded, [params.arm_paper] * N_NOZZLES, params, thrusts=thrust)],
+                ["alpha", "beta", "thrust"], ["w"]),
         )
 
     def default_lengths(self) -> np.ndarray:

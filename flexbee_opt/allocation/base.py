@@ -1,0 +1,159 @@
+"""What every allocator shares: input checks, the mixer, the result, the registry by name.
+
+An allocator is built once from the parameters and its options, then called per demand::
+
+    allocator = make_allocator("qp", params, backend="osqp")
+    result = allocator.allocate(wrench, previous=last_result)
+
+Subclasses implement :meth:`Allocator._solve` (wrench -> 12 forces) and say which effectiveness
+model their achieved wrench is measured in (``model = "paper"`` or ``"exact"``).
+
+Safe fallback (status ``fallback``): when a solver fails, the command is the previous forces if
+they were given and within limits, otherwise all nozzles straight with the demanded F_z shared
+equally and clipped into the thrust band: level, bounded and never NaN.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from ..effectiveness import Effectiveness
+from ..params import FlexbeeParams
+from .limits import NozzleLimits, limit_violation
+from .mixer import SoftMixer
+from .result import AllocationResult, Status
+
+#: Demands met to this relative wrench error count as attained (``ok``).
+ATTAINED_TOLERANCE = 1e-3
+
+
+class AllocatorNotFound(ValueError):
+    """An allocator name that is not registered; the message lists the available ones."""
+
+
+@dataclass(frozen=True)
+class Solution:
+    """What :meth:`Allocator._solve` returns."""
+
+    forces: np.ndarray  # (12,) nozzle-major
+    iterations: int = 0
+    solved: bool = True  # False: the solver failed, use the fallback
+    message: str = ""
+    extras: dict | None = None
+
+
+@dataclass(frozen=True)
+class Previous:
+    """The previous command an allocation may start from or be rate-limited against."""
+
+    forces: np.ndarray  # (12,)
+    beta: np.ndarray | None  # (4,), the previous azimuths (held where a nozzle is straight)
+
+    @classmethod
+    def coerce(cls, previous) -> Previous | None:
+        if previous is None:
+            return None
+        if isinstance(previous, AllocationResult):
+            return cls(forces=previous.forces_flat.copy(), beta=previous.beta.copy())
+        forces = check_vector("previous", previous, 12)
+        f = forces.reshape(4, 3)
+        return cls(forces=forces, beta=np.arctan2(f[:, 1], f[:, 0]))
+
+
+def check_vector(name: str, value, size: int) -> np.ndarray:
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be {size} numbers, got {value!r}") from error
+    if array.shape not in ((size,), (size, 1), (1, size)):
+        raise ValueError(f"{name} must have shape ({size},), got {array.shape}")
+    array = array.reshape(size)
+    bad = np.flatnonzero(~np.isfinite(array))
+    if bad.size:
+        raise ValueError(f"{name} has non-finite entries at indices {bad.tolist()}")
+    return array
+
+
+class Allocator(ABC):
+    """Base of all allocators; see the module docstring."""
+
+    name: ClassVar[str]
+    model: ClassVar[str] = "paper"
+
+    def __init__(self, params: FlexbeeParams | None = None):
+        self.params = params if params is not None else FlexbeeParams()
+        self.limits = NozzleLimits.from_params(self.params)
+        self.effectiveness = Effectiveness.from_params(self.params)
+        self.mixer = SoftMixer(self.params)
+        self._A = self.effectiveness.matrix_paper
+
+    @abstractmethod
+    def _solve(self, wrench: np.ndarray, previous: Previous | None) -> Solution:
+        """Forces (12) for the demand; raise nothing for solver trouble, return ``solved=False``."""
+
+    def achieved_wrench(self, forces: np.ndarray) -> np.ndarray:
+        """The wrench of ``forces`` in this allocator's effectiveness model."""
+        if self.model == "paper":
+            return self._A @ forces
+        return np.asarray(self.effectiveness.wrench_from_forces_exact(forces, self.effectiveness.default_lengths())
+                          ).reshape(6)
+
+    def allocate(self, wrench, previous=None) -> AllocationResult:
+        demand = check_vector("wrench", wrench, 6)
+        prev = Previous.coerce(previous)
+        start = time.perf_counter()
+        solution = self._solve(demand, prev)
+        solve_time = time.perf_counter() - start
+        forces = np.asarray(solution.forces, dtype=float).reshape(12)
+        status, message = None, solution.message
+        if not solution.solved or not np.all(np.isfinite(forces)):
+            forces = self.safe_forces(demand, prev)
+            status = Status.FALLBACK
+            message = message or "solver returned non-finite forces"
+        achieved = self.achieved_wrench(forces)
+        if status is None:
+            error = np.linalg.norm(demand - achieved) / max(np.linalg.norm(demand), 1.0)
+            status = Status.OK if error <= ATTAINED_TOLERANCE else Status.DEGRADED
+        mixed = self.mixer.mix(forces, previous_beta=None if prev is None else prev.beta)
+        return AllocationResult(
+            method=self.name, status=status, forces=forces.reshape(4, 3), alpha=mixed.alpha, beta=mixed.beta,
+            thrust=mixed.thrust, omega=mixed.omega, ropes=mixed.ropes, servo_angles=mixed.servo_angles,
+            wrench_demand=demand, wrench_achieved=achieved, limit_violation=limit_violation(forces, self.limits),
+            solve_time=solve_time, iterations=int(solution.iterations), message=message,
+            extras=dict(solution.extras or {}),
+        )
+
+    def safe_forces(self, wrench: np.ndarray, previous: Previous | None) -> np.ndarray:
+        """The documented fallback command (module docstring)."""
+        if previous is not None and limit_violation(previous.forces, self.limits) <= 1e-9:
+            return previous.forces.copy()
+        thrust = float(np.clip(wrench[2] / 4.0, self.limits.thrust_min, self.limits.thrust_max))
+        return np.tile([0.0, 0.0, thrust], 4)
+
+
+_REGISTRY: dict[str, type[Allocator]] = {}
+
+
+def register_allocator(cls: type[Allocator]) -> type[Allocator]:
+    """Class decorator: make ``cls`` available to :func:`make_allocator` under ``cls.name``."""
+    _REGISTRY[cls.name] = cls
+    return cls
+
+
+def available_allocators() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def make_allocator(name: str, params: FlexbeeParams | None = None, **options) -> Allocator:
+    """Build the allocator registered as ``name`` with its options (see each class)."""
+    try:
+        cls = _REGISTRY[name]
+    except KeyError:
+        raise AllocatorNotFound(
+            f"unknown allocator {name!r}; available: {', '.join(available_allocators())}") from None
+    return cls(params, **options)

@@ -1,0 +1,68 @@
+"""Per-nozzle limits the allocators respect, and how far a set of forces breaks them.
+
+Per nozzle (MODEL.md section 4): the tilt cone |f_xy| <= tan(alpha_max) f_z, and the thrust band
+T_min <= |f| <= T_max. With a control period, rate limits relative to the previous command: the
+fan lag bounds the thrust change, the servo slew bounds the change of the tilt vector.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..params import FlexbeeParams
+
+
+@dataclass(frozen=True)
+class NozzleLimits:
+    """Limits of one nozzle, the same for all four: ``alpha_max`` [rad], ``thrust_min``/``thrust_max`` [N]."""
+
+    alpha_max: float
+    thrust_min: float
+    thrust_max: float
+
+    @classmethod
+    def from_params(cls, params: FlexbeeParams) -> NozzleLimits:
+        return cls(params.alpha_max, params.thrust_min, params.thrust_max)
+
+    @property
+    def tan_alpha_max(self) -> float:
+        return math.tan(self.alpha_max)
+
+
+@dataclass(frozen=True)
+class RateLimits:
+    """Largest change per control period ``dt`` [s]: thrust [N] and tilt-vector [rad] steps.
+
+    Thrust: the fan's first-order lag closes the fraction 1 - exp(-dt / tau) of a step per period,
+    so a full-range step moves at most (T_max - T_min)(1 - exp(-dt / tau)). Tilt: the servo slew
+    moves each rope by at most reel_radius * servo_rate * dt, and a tilt-vector step da changes a
+    rope by h |da| at most, so |da| <= reel_radius * servo_rate * dt / h keeps every rope within.
+    """
+
+    dt: float
+    thrust_step: float
+    tilt_step: float
+
+    @classmethod
+    def from_params(cls, params: FlexbeeParams, dt: float) -> RateLimits:
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt (control period) must be positive and finite, got {dt!r}")
+        thrust_step = (params.thrust_max - params.thrust_min) * (1.0 - math.exp(-dt / params.motor_time_constant))
+        tilt_step = params.servo_rope_rate_max * dt / params.rope_radius
+        return cls(dt=dt, thrust_step=thrust_step, tilt_step=tilt_step)
+
+
+def limit_violation(forces, limits: NozzleLimits) -> float:
+    """Largest breach [N] of the tilt cone or the thrust band over the nozzles (0 when all hold).
+
+    The cone breach is measured as |f_xy| - tan(alpha_max) f_z, i.e. in newtons of horizontal force.
+    """
+    f = np.asarray(forces, dtype=float).reshape(4, 3)
+    horizontal_sq = f[:, 0] ** 2 + f[:, 1] ** 2
+    norm = np.sqrt(horizontal_sq + f[:, 2] ** 2)
+    cone = np.sqrt(horizontal_sq) - limits.tan_alpha_max * f[:, 2]
+    breach = np.concatenate([cone, limits.thrust_min - norm, norm - limits.thrust_max]).max()
+    return float(max(0.0, breach))

@@ -1,0 +1,83 @@
+"""What every controller shares: the reference it tracks, the command it returns, the interface.
+
+A controller runs at a fixed period ``dt`` against the shared plant with ``inputs="commands"``:
+``compute(t, x, reference)`` returns a :class:`ControlOutput` whose ``commands`` are the plant input
+u = [alpha(4), beta(4), thrust(4)] (rad, rad, N). Every controller reports what it did (status,
+solve time, the allocation it used) rather than hiding a failure.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from ..allocation.result import AllocationResult
+
+
+class Mode(str, Enum):
+    """Flight modes (MODEL.md section 6). ``str`` values are what logs carry in the ``mode`` column."""
+
+    FULLY_ACTUATED = "fully_actuated"
+    TRANSITION = "transition"  #: nozzles moving between free and locked shapes
+    LOCKED = "locked"  #: nozzle shapes fixed, only the fan thrusts move (grasping, under-actuated flight)
+    PERCHED = "perched"  #: on an object, fans at idle
+
+    def __str__(self) -> str:
+        return self.value
+
+
+@dataclass(frozen=True)
+class NozzleShape:
+    """Thrust tilt ``alpha`` (4) and thrust azimuth ``beta`` (4) of the four nozzles [rad]."""
+
+    alpha: np.ndarray
+    beta: np.ndarray
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Desired state at one time: world ENU position/velocity/acceleration, body-to-world attitude."""
+
+    position: np.ndarray
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    acceleration: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    attitude: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    angular_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    mode: Mode = Mode.FULLY_ACTUATED
+    nozzle_shape: NozzleShape | None = None  #: the locked or scheduled shape, where the mode has one
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """One control step's result.
+
+    ``commands``: plant input (12). ``wrench``: the body wrench the controller demanded (6), or the
+    wrench of its commands where it optimises forces directly (NMPC). ``status``: ``ok``, or what
+    went wrong and which documented fallback was used (``fallback``); ``message`` says why.
+    """
+
+    commands: np.ndarray
+    wrench: np.ndarray
+    mode: Mode = Mode.FULLY_ACTUATED
+    allocation: AllocationResult | None = None
+    status: str = "ok"
+    message: str = ""
+    solve_time: float = 0.0
+    iterations: int = 0
+
+
+class Controller(ABC):
+    """A discrete-time controller at period ``dt`` [s]."""
+
+    dt: float
+
+    @abstractmethod
+    def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
+        """Clear integrators, warm starts and held commands before a run from state ``x0``."""
+
+    @abstractmethod
+    def compute(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
+        """The command to hold over [t, t + dt)."""
