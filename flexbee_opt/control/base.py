@@ -11,6 +11,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import Protocol
 
 import numpy as np
 
@@ -48,6 +49,14 @@ class Reference:
     angular_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
     mode: Mode = Mode.FULLY_ACTUATED
     nozzle_shape: NozzleShape | None = None  #: the locked or scheduled shape, where the mode has one
+
+
+class Trajectory(Protocol):
+    """A reference over time: what scenarios provide and what predictive controllers look ahead in."""
+
+    def reference(self, t: float) -> Reference:
+        """The reference at time ``t`` [s] (mode and scheduled nozzle shape included)."""
+        ...
 
 
 @dataclass(frozen=True)
