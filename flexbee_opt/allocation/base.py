@@ -10,7 +10,9 @@ model their achieved wrench is measured in (``model = "paper"`` or ``"exact"``).
 
 Safe fallback (status ``fallback``): when a solver fails, the command is the previous forces if
 they were given and within limits, otherwise all nozzles straight with the demanded F_z shared
-equally and clipped into the thrust band: level, bounded and never NaN.
+equally and clipped into the thrust band: level, bounded and never NaN. An allocator may offer a
+better command that it knows is within the limits (``Solution.fallback_forces``; ``exact`` offers
+its warm-start QP answer); it is used only if it is finite and within the limits.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from ..effectiveness import Effectiveness
 from ..params import FlexbeeParams
 from .limits import NozzleLimits, limit_violation
 from .mixer import SoftMixer
-from .result import AllocationResult, Status
+from .result import AllocationResult, Status, relative_error
 
 #: Demands met to this relative wrench error count as attained (``ok``).
 ATTAINED_TOLERANCE = 1e-3
@@ -45,6 +47,8 @@ class Solution:
     solved: bool = True  # False: the solver failed, use the fallback
     message: str = ""
     extras: dict | None = None
+    fallback_forces: np.ndarray | None = None  # with solved=False: a better safe command than safe_forces()
+    limit_violation: float | None = None  # of ``forces``, when the allocator computed it already
 
 
 @dataclass(frozen=True)
@@ -111,19 +115,24 @@ class Allocator(ABC):
         solve_time = time.perf_counter() - start
         forces = np.asarray(solution.forces, dtype=float).reshape(12)
         status, message = None, solution.message
+        violation = solution.limit_violation
         if not solution.solved or not np.all(np.isfinite(forces)):
-            forces = self.safe_forces(demand, prev)
+            violation = None
+            usable = (solution.fallback_forces is not None and np.all(np.isfinite(solution.fallback_forces))
+                      and limit_violation(solution.fallback_forces, self.limits) <= 1e-9)
+            forces = (np.asarray(solution.fallback_forces, dtype=float).reshape(12) if usable
+                      else self.safe_forces(demand, prev))
             status = Status.FALLBACK
             message = message or "solver returned non-finite forces"
         achieved = self.achieved_wrench(forces)
         if status is None:
-            error = np.linalg.norm(demand - achieved) / max(np.linalg.norm(demand), 1.0)
-            status = Status.OK if error <= ATTAINED_TOLERANCE else Status.DEGRADED
+            status = Status.OK if relative_error(demand, achieved) <= ATTAINED_TOLERANCE else Status.DEGRADED
         mixed = self.mixer.mix(forces, previous_beta=None if prev is None else prev.beta)
         return AllocationResult(
             method=self.name, status=status, forces=forces.reshape(4, 3), alpha=mixed.alpha, beta=mixed.beta,
             thrust=mixed.thrust, omega=mixed.omega, ropes=mixed.ropes, servo_angles=mixed.servo_angles,
-            wrench_demand=demand, wrench_achieved=achieved, limit_violation=limit_violation(forces, self.limits),
+            wrench_demand=demand, wrench_achieved=achieved,
+            limit_violation=limit_violation(forces, self.limits) if violation is None else violation,
             solve_time=solve_time, iterations=int(solution.iterations), message=message,
             extras=dict(solution.extras or {}),
         )

@@ -66,4 +66,10 @@ class AllocationResult:
 
     def relative_wrench_error(self) -> float:
         """|demand - achieved| / max(|demand|, 1)."""
-        return float(np.linalg.norm(self.wrench_unallocated) / max(np.linalg.norm(self.wrench_demand), 1.0))
+        return relative_error(self.wrench_demand, self.wrench_achieved)
+
+
+def relative_error(demand: np.ndarray, achieved: np.ndarray) -> float:
+    """|demand - achieved| / max(|demand|, 1), scaled first so that a 1e300 demand does not overflow."""
+    scale = max(float(np.max(np.abs(demand))), 1.0)
+    return float(np.linalg.norm((demand - achieved) / scale) / max(np.linalg.norm(demand / scale), 1.0 / scale))

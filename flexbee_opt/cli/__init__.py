@@ -6,10 +6,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from . import demo, params_cmd
+from . import allocate, codegen, demo, params_cmd
 
 #: Modules with ``register(subparsers)``; each sets ``func`` on its parser, returning an exit code.
-COMMANDS = (demo, params_cmd)
+COMMANDS = (demo, params_cmd, allocate, codegen)
 
 
 def build_parser() -> argparse.ArgumentParser:

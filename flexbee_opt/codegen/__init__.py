@@ -1,0 +1,15 @@
+"""Embedded C code generation for the allocation chain (wrench -> forces -> commands -> ropes -> servos).
+
+- :mod:`.tables`: the numbers of the generated C, derived from the Python ``qp`` allocator's problem
+  description (:class:`~flexbee_opt.allocation.qp_problem.AllocationQP`) and the same ``FlexbeeParams``.
+- :mod:`.generator`: writes the self-contained C99 project (header contract ``flexbee_alloc.h``,
+  sources, the vendored DAQP solver core, Makefile, README).
+- :mod:`.toolchain`: builds it (host, sanitizers, Cortex-M4F) and runs its harnesses.
+
+See docs/codegen.md for the route choice, the contract and the numbers.
+"""
+
+from .generator import GeneratedProject, generate_allocator
+from .tables import AllocatorTables
+
+__all__ = ["AllocatorTables", "GeneratedProject", "generate_allocator"]

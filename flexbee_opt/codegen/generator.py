@@ -1,0 +1,209 @@
+"""Write the self-contained C99 allocator project: ``generate_allocator(out_dir, params, ...)``.
+
+The project (see its README.md) is the fixed C of ``templates/`` (logic, harnesses, Makefile,
+Cortex-M4F start-up), the vendored DAQP core of ``vendor/daqp`` (with its MIT license), and two
+generated files: ``flexbee_alloc.h`` (the contract; ``flexbee_real`` is ``double`` or ``float``)
+and ``flexbee_alloc_data.{h,c}`` (the numbers of :class:`~flexbee_opt.codegen.tables.AllocatorTables`).
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..params import FlexbeeParams
+from .tables import DEFAULT_ITERATION_LIMIT, AllocatorTables
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+TEMPLATES = PACKAGE_DIR / "templates"
+VENDOR_DAQP = PACKAGE_DIR / "vendor" / "daqp"
+METHODS = ("qp",)
+#: Files copied from templates/ as they are, or with @NAME@ placeholders filled in.
+TEMPLATE_FILES = ("flexbee_alloc.h", "flexbee_alloc.c", "Makefile", "README.md", "harness/main_host.c",
+                  "harness/bench_host.c", "m4/startup.c", "m4/mps2_an386.ld", "m4/main_m4.c", "m4/size_probe.c")
+#: Demands of the M4F harness unless the caller writes others (write_demo_demands).
+DEFAULT_DEMO_WRENCHES = (
+    (0.0, 0.0, 11.76, 0.0, 0.0, 0.0),  # hover
+    (2.0, -1.0, 12.0, 0.05, -0.03, 0.02),  # inside the attainable set
+    (0.0, 0.0, 12.0, 0.0, 0.0, 0.5),  # large yaw moment: limits active
+    (12.0, 0.0, 12.0, 0.3, 0.0, 0.0),  # unattainable: degraded along the priorities
+    (0.0, 0.0, 40.0, 0.0, 0.0, 0.0),  # more thrust than four fans give
+    (math.nan, 0.0, 12.0, 0.0, 0.0, 0.0),  # invalid input
+)
+
+
+@dataclass(frozen=True)
+class GeneratedProject:
+    """A generated project: where it is, what it was generated from, its files."""
+
+    path: Path
+    tables: AllocatorTables
+    method: str
+    warm_start: bool
+    files: tuple[str, ...]
+
+    @property
+    def float32(self) -> bool:
+        return self.tables.float32
+
+
+def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: str = "qp", float32: bool = False,
+                       iter_limit: int = DEFAULT_ITERATION_LIMIT, warm_start: bool = True,
+                       **qp_options) -> GeneratedProject:
+    """Write the project into ``out_dir`` (created; existing generated files are overwritten).
+
+    ``qp_options`` are the problem options of the Python ``qp`` allocator (``weights``,
+    ``regularisation``, ``facets``, ``cap_rings``): pass the same ones to compare with it.
+    ``warm_start``: start each solve from the last one's working set (a controller's consecutive
+    demands are close); False gives a history-free cold start.
+    """
+    if not isinstance(warm_start, bool):
+        raise ValueError(f"warm_start must be True or False, got {warm_start!r}")
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    params = params if params is not None else FlexbeeParams()
+    tables = AllocatorTables.from_params(params, float32=float32, iter_limit=iter_limit, **qp_options)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    replacements = {
+        "@REAL@": "float" if float32 else "double",
+        "@FLOAT32_DEFINE@": "#define FLEXBEE_ALLOC_FLOAT32 1" if float32 else "/* double precision build */",
+        "@PRINT_DIGITS@": "9" if float32 else "17",
+        "@PRECISION@": "float32" if float32 else "double",
+        "@PRECISION_FLAGS@": "",  # the solver core is double in both builds (docs/codegen.md, float32)
+        "@METHOD@": method,
+        "@ITER_LIMIT@": str(tables.settings.iter_limit),
+        "@PARAMS_SUMMARY@": params_summary(params),
+        "@N_CONSTRAINTS@": str(tables.n_constraints),
+    }
+    files = []
+    for name in TEMPLATE_FILES:
+        text = (TEMPLATES / name).read_text()
+        for key, value in replacements.items():
+            text = text.replace(key, value)
+        target = out / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text(text)
+        files.append(name)
+    daqp_dir = out / "daqp"
+    daqp_dir.mkdir(exist_ok=True)
+    for source in sorted(VENDOR_DAQP.iterdir()):
+        if source.is_file():
+            shutil.copyfile(source, daqp_dir / source.name)
+            files.append(f"daqp/{source.name}")
+    (out / "flexbee_alloc_data.h").write_text(data_header(tables, warm_start))
+    (out / "flexbee_alloc_data.c").write_text(data_source(tables))
+    files += ["flexbee_alloc_data.h", "flexbee_alloc_data.c"]
+    write_demo_demands(out, DEFAULT_DEMO_WRENCHES)
+    files += ["m4/demands.h", "m4/demands.c"]
+    return GeneratedProject(path=out, tables=tables, method=method, warm_start=warm_start, files=tuple(files))
+
+
+def params_summary(params: FlexbeeParams) -> str:
+    keys = ("mass", "arm_length", "alpha_max", "thrust_min", "thrust_max", "thrust_coefficient", "nozzle_length")
+    return ", ".join(f"{key}={getattr(params, key):.6g}" for key in keys)
+
+
+def c_number(value: float) -> str:
+    """A C literal that converts back to exactly ``value`` (NAN and INFINITY from math.h)."""
+    if math.isnan(value):
+        return "NAN"
+    if math.isinf(value):
+        return "INFINITY" if value > 0 else "-INFINITY"
+    text = repr(float(value))
+    return text if ("e" in text or "." in text) else text + ".0"
+
+
+def c_array(name: str, values, c_type: str = "flexbee_real", per_line: int = 6) -> str:
+    flat = np.asarray(values, dtype=float).reshape(-1)
+    lines = []
+    for start in range(0, len(flat), per_line):
+        lines.append("    " + ", ".join(c_number(v) for v in flat[start:start + per_line]) + ",")
+    return f"const {c_type} {name}[{len(flat)}] = {{\n" + "\n".join(lines) + "\n};\n"
+
+
+#: (C name, AllocatorTables attribute, C type) of the arrays in flexbee_alloc_data.c. The solver's
+#: tables are DAQP's c_float (double), the rest flexbee_real (double, or float with --float32).
+ARRAYS = (
+    ("fb_M", "M", "c_float"), ("fb_scaling", "scaling", "c_float"), ("fb_b_upper", "b_upper_scaled", "c_float"),
+    ("fb_b_lower", "b_lower_scaled", "c_float"), ("fb_Rinv", "Rinv_packed", "c_float"), ("fb_V", "V", "c_float"),
+    ("fb_Dmap", "D", "c_float"), ("fb_pinv", "pseudo_inverse", "flexbee_real"), ("fb_A", "A", "flexbee_real"),
+    ("fb_nozzle_rows", "nozzle_rows", "flexbee_real"), ("fb_nozzle_rhs", "nozzle_rhs", "flexbee_real"),
+    ("fb_lower", "lower", "flexbee_real"), ("fb_upper", "upper", "flexbee_real"),
+    ("fb_rope_blocks", "rope_blocks", "flexbee_real"),
+)
+
+
+def data_header(tables: AllocatorTables, warm_start: bool) -> str:
+    s = tables.settings
+    scalars = {
+        "FB_WARM_START": str(int(warm_start)),
+        "FB_BATCH_PRODUCTS": "0" if tables.float32 else "1",
+        "FB_N": str(tables.M.shape[1]), "FB_NC": str(tables.n_constraints),
+        "FB_ROWS_PER_NOZZLE": str(tables.nozzle_rows.shape[0]),
+        "FB_PRIMAL_TOL": c_number(s.primal_tol), "FB_DUAL_TOL": c_number(s.dual_tol),
+        "FB_ZERO_TOL": c_number(s.zero_tol), "FB_PIVOT_TOL": c_number(s.pivot_tol),
+        "FB_PROGRESS_TOL": c_number(s.progress_tol), "FB_CYCLE_TOL": str(s.cycle_tol),
+        "FB_SING_TOL": c_number(s.sing_tol), "FB_REFACTOR_TOL": c_number(s.refactor_tol),
+    }
+    reals = {
+        "FB_NOZZLE_LENGTH": tables.nozzle_length, "FB_REEL_RADIUS": tables.reel_radius,
+        "FB_SQRT_THRUST_COEFFICIENT": tables.sqrt_thrust_coefficient, "FB_ALPHA_MAX": tables.alpha_max,
+        "FB_TAN_ALPHA_MAX": tables.tan_alpha_max, "FB_THRUST_MIN": tables.thrust_min,
+        "FB_THRUST_MAX": tables.thrust_max, "FB_HOVER_THRUST": tables.hover_thrust_per_nozzle,
+        "FB_STRAIGHT_TOLERANCE": tables.straight_tolerance, "FB_ATTAINED_TOLERANCE": tables.attained_tolerance,
+        "FB_PREVIOUS_TOLERANCE": tables.previous_tolerance,
+    }
+    lines = ["/* flexbee_alloc_data.h: generated numbers (do not edit; regenerate with flexbee codegen). */",
+             "#ifndef FLEXBEE_ALLOC_DATA_H", "#define FLEXBEE_ALLOC_DATA_H", "", '#include "flexbee_alloc.h"',
+             '#include "types.h"', ""]
+    lines += [f"#define {key} {value}" for key, value in scalars.items()]
+    lines += [f"#define {key} ((flexbee_real){c_number(value)})" for key, value in reals.items()]
+    lines.append("")
+    for name, attribute, c_type in ARRAYS:
+        lines.append(f"extern const {c_type} {name}[{np.asarray(getattr(tables, attribute)).size}];")
+    lines += ["", "#endif /* FLEXBEE_ALLOC_DATA_H */", ""]
+    return "\n".join(lines)
+
+
+def data_source(tables: AllocatorTables) -> str:
+    parts = ["/* flexbee_alloc_data.c: generated numbers (see flexbee_opt/codegen/tables.py for their meaning). */",
+             '#include "flexbee_alloc_data.h"', ""]
+    for name, attribute, c_type in ARRAYS:
+        parts.append(c_array(name, getattr(tables, attribute), c_type))
+    return "\n".join(parts)
+
+
+def write_demo_demands(project_dir, wrenches, previous=None) -> None:
+    """Write the demands (n x 6) and optional previous forces (n x 12, NaN rows for none) of the M4F harness."""
+    w = np.atleast_2d(np.asarray(wrenches, dtype=float))
+    if w.ndim != 2 or w.shape[1] != 6 or len(w) == 0:
+        raise ValueError(f"wrenches must have shape (n, 6) with n >= 1, got {w.shape}")
+    has_previous = np.zeros(len(w), dtype=bool)
+    prev = np.zeros((len(w), 12))
+    if previous is not None:
+        for i, row in enumerate(previous):
+            if row is not None:
+                prev[i] = np.asarray(row, dtype=float).reshape(12)
+                has_previous[i] = True
+    out = Path(project_dir) / "m4"
+    out.mkdir(parents=True, exist_ok=True)
+    header = ("/* demands.h: demands of the M4F harness (generated). */\n#ifndef FLEXBEE_DEMANDS_H\n"
+              "#define FLEXBEE_DEMANDS_H\n#include \"flexbee_alloc.h\"\n"
+              f"#define FLEXBEE_DEMO_COUNT {len(w)}\n"
+              "extern const flexbee_real flexbee_demo_wrenches[FLEXBEE_DEMO_COUNT][6];\n"
+              "extern const flexbee_real flexbee_demo_previous[FLEXBEE_DEMO_COUNT][12];\n"
+              "extern const int flexbee_demo_has_previous[FLEXBEE_DEMO_COUNT];\n#endif\n")
+    rows_w = ",\n".join("    {" + ", ".join(c_number(v) for v in row) + "}" for row in w)
+    rows_p = ",\n".join("    {" + ", ".join(c_number(v) for v in row) + "}" for row in prev)
+    flags = ", ".join(str(int(flag)) for flag in has_previous)
+    source = ("/* demands.c: demands of the M4F harness (generated). */\n#include <math.h>\n#include \"demands.h\"\n"
+              f"const flexbee_real flexbee_demo_wrenches[FLEXBEE_DEMO_COUNT][6] = {{\n{rows_w}\n}};\n"
+              f"const flexbee_real flexbee_demo_previous[FLEXBEE_DEMO_COUNT][12] = {{\n{rows_p}\n}};\n"
+              f"const int flexbee_demo_has_previous[FLEXBEE_DEMO_COUNT] = {{{flags}}};\n")
+    (out / "demands.h").write_text(header)
+    (out / "demands.c").write_text(source)

@@ -1,0 +1,169 @@
+"""The numbers of the generated C allocator, derived once in double precision from the Python problem.
+
+The QP is exactly the Python ``qp`` allocator's :class:`~flexbee_opt.allocation.qp_problem.AllocationQP`::
+
+    minimize 1/2 f' P f + q(w)' f   s.t.   G f <= h,   lower <= f <= upper,   q(w) = Q w
+
+solved by DAQP's dual active-set core as the least-distance problem (LDP) DAQP itself forms in its
+``setup`` (here done in NumPy, so the C needs no heap and no factorisation):
+
+- P = R' R (R upper triangular), Rinv = R^-1;
+- the constraints stacked as C = [I; G] with bounds b_lower = [lower; -inf], b_upper = [upper; h]
+  (all rows general, ``ms = 0``: DAQP's simple-bound path is not needed), M = diag(scaling) C Rinv
+  with unit rows;
+- per call v = Rinv' q(w) = V w and d = scaling * b + M v = scaling * b + D w, with V = Rinv' Q and
+  D = M V precomputed in double: the float32 build then multiplies well-scaled tables instead of
+  forming Rinv' q in single precision from P's widely spread eigenvalues (weights 1e4 vs 1e-4);
+- the LDP solution u gives f = Rinv (u - v).
+
+Also here: the paper's pseudo-inverse (the presolve of the Python allocator and the C baseline),
+the per-nozzle polytope rows (the presolve's feasibility test), the rope map of the soft mixer and
+the scalars of the limits and of the safe command.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .. import svpn
+from ..allocation.base import ATTAINED_TOLERANCE
+from ..allocation.mixer import STRAIGHT_TOLERANCE
+from ..allocation.qp_problem import (
+    DEFAULT_CAP_RINGS,
+    DEFAULT_FACETS,
+    DEFAULT_REGULARISATION,
+    DEFAULT_WEIGHTS,
+    N_FORCES,
+    N_NOZZLES,
+    AllocationQP,
+)
+from ..params import FlexbeeParams
+
+#: DAQP's infinite bound (DAQP_INF in its constants.h).
+DAQP_INF = 1e30
+#: Default worst-case number of DAQP iterations (each adds or drops one constraint); see docs/codegen.md.
+DEFAULT_ITERATION_LIMIT = 400
+#: The previous command is reused by the safe command when it breaks no limit by more than this [N]
+#: (double: as the Python allocators' fallback; float32: the round-off of |f| in single precision).
+PREVIOUS_TOLERANCE = {False: 1e-9, True: 1e-5}
+#: A nozzle is straight for the mixer when |f_xy| <= this * |f| (float32: single-precision round-off).
+STRAIGHT_TOLERANCE_BY_PRECISION = {False: STRAIGHT_TOLERANCE, True: 1e-6}
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """DAQP settings written into the generated workspace.
+
+    The solver core is double in both builds (see flexbee_alloc.c), so ``float32`` changes nothing
+    here: DAQP's defaults except primal_tol 1e-9 (default 1e-6), so the result is the optimum to well
+    below the 1e-6 the C is checked to (compare with ``qp`` on the ``daqp`` back-end at the same primal_tol).
+    """
+
+    primal_tol: float
+    dual_tol: float
+    zero_tol: float
+    pivot_tol: float
+    progress_tol: float
+    cycle_tol: int
+    iter_limit: int
+    sing_tol: float
+    refactor_tol: float
+
+    @classmethod
+    def for_precision(cls, float32: bool, iter_limit: int = DEFAULT_ITERATION_LIMIT) -> SolverSettings:
+        if isinstance(iter_limit, bool) or not isinstance(iter_limit, int) or iter_limit < 2:
+            raise ValueError(f"iter_limit must be an integer >= 2, got {iter_limit!r}")
+        return cls(primal_tol=1e-9, dual_tol=1e-12, zero_tol=1e-11, pivot_tol=1e-8, progress_tol=1e-14,
+                   cycle_tol=10, iter_limit=iter_limit, sing_tol=3.7e-11, refactor_tol=1e-9)
+
+
+@dataclass(frozen=True)
+class AllocatorTables:
+    """Everything numeric the generated C needs; arrays row-major, forces nozzle-major."""
+
+    float32: bool
+    problem: AllocationQP
+    settings: SolverSettings
+    # LDP of DAQP (m = 12 + rows of G)
+    M: np.ndarray  # (m, 12) unit rows
+    scaling: np.ndarray  # (m,)
+    b_upper_scaled: np.ndarray  # (m,) scaling * b_upper
+    b_lower_scaled: np.ndarray  # (m,) scaling * b_lower, -DAQP_INF where unbounded
+    Rinv_packed: np.ndarray  # (78,) rows of the upper-triangular Rinv, DAQP's packing
+    Rinv: np.ndarray  # (12, 12)
+    V: np.ndarray  # (12, 6)
+    D: np.ndarray  # (m, 6)
+    # presolve and limits
+    pseudo_inverse: np.ndarray  # (12, 6)
+    A: np.ndarray  # (6, 12)
+    nozzle_rows: np.ndarray  # (k, 3) one nozzle's polytope rows (the same for all nozzles)
+    nozzle_rhs: np.ndarray  # (k,)
+    lower: np.ndarray  # (12,)
+    upper: np.ndarray  # (12,)
+    # mixer
+    rope_blocks: np.ndarray  # (4, 3, 2) d ropes / d tilt per nozzle
+    nozzle_length: float
+    reel_radius: float
+    sqrt_thrust_coefficient: float
+    # limits and safe command
+    alpha_max: float
+    tan_alpha_max: float
+    thrust_min: float
+    thrust_max: float
+    hover_thrust_per_nozzle: float
+    straight_tolerance: float
+    attained_tolerance: float
+    previous_tolerance: float
+
+    @property
+    def n_constraints(self) -> int:
+        return self.M.shape[0]
+
+    @classmethod
+    def from_params(cls, params: FlexbeeParams | None = None, *, float32: bool = False, weights=DEFAULT_WEIGHTS,
+                    regularisation: float = DEFAULT_REGULARISATION, facets: int = DEFAULT_FACETS,
+                    cap_rings: int = DEFAULT_CAP_RINGS, iter_limit: int = DEFAULT_ITERATION_LIMIT) -> AllocatorTables:
+        params = params if params is not None else FlexbeeParams()
+        if not isinstance(float32, bool):
+            raise ValueError(f"float32 must be True or False, got {float32!r}")
+        problem = AllocationQP.from_params(params, weights=weights, regularisation=regularisation, facets=facets,
+                                           cap_rings=cap_rings)
+        settings = SolverSettings.for_precision(float32, iter_limit)
+        R = np.linalg.cholesky(problem.P).T  # P = R' R
+        Rinv = np.linalg.solve(R, np.eye(N_FORCES))
+        Rinv = np.triu(Rinv)
+        C = np.vstack([np.eye(N_FORCES), problem.G])
+        M_raw = C @ Rinv
+        scaling = 1.0 / np.linalg.norm(M_raw, axis=1)
+        M = scaling[:, None] * M_raw
+        b_upper = np.concatenate([problem.upper, problem.h])
+        b_lower_scaled = np.concatenate([scaling[:N_FORCES] * problem.lower, np.full(problem.G.shape[0], -DAQP_INF)])
+        V = Rinv.T @ problem.linear_cost_map
+        rows_per_nozzle = problem.rows_per_nozzle
+        nozzle_rows = problem.G[:rows_per_nozzle, 0:3]
+        tilt = ca.SX.sym("tilt", 2)
+        rope_blocks = np.array([np.array(ca.DM(ca.evalf(ca.jacobian(
+            svpn.ropes_from_tilt(tilt, 0.0, gamma, params.rope_radius), tilt)))) for gamma in params.mount_offsets])
+        A = problem.A
+        return cls(
+            float32=float32, problem=problem, settings=settings, M=M, scaling=scaling,
+            b_upper_scaled=scaling * b_upper, b_lower_scaled=b_lower_scaled,
+            Rinv_packed=np.concatenate([Rinv[i, i:] for i in range(N_FORCES)]), Rinv=Rinv, V=V, D=M @ V,
+            pseudo_inverse=A.T @ np.linalg.inv(A @ A.T), A=A, nozzle_rows=nozzle_rows,
+            nozzle_rhs=problem.h[:rows_per_nozzle], lower=problem.lower, upper=problem.upper,
+            rope_blocks=rope_blocks, nozzle_length=params.nozzle_length, reel_radius=params.reel_radius,
+            sqrt_thrust_coefficient=math.sqrt(params.thrust_coefficient), alpha_max=params.alpha_max,
+            tan_alpha_max=math.tan(params.alpha_max), thrust_min=params.thrust_min, thrust_max=params.thrust_max,
+            hover_thrust_per_nozzle=params.mass * params.gravity / N_NOZZLES,
+            straight_tolerance=STRAIGHT_TOLERANCE_BY_PRECISION[float32], attained_tolerance=ATTAINED_TOLERANCE,
+            previous_tolerance=PREVIOUS_TOLERANCE[float32],
+        )
+
+    def solve_reference(self, wrench) -> np.ndarray:
+        """f = Rinv (u - v) at the unconstrained LDP point u = 0 is A+ w: a self-check of the tables."""
+        v = self.V @ np.asarray(wrench, dtype=float)
+        return self.Rinv @ (-v)

@@ -1,0 +1,299 @@
+/* flexbee_alloc.c: the allocation chain (this file is the same for every parameter set; the numbers
+ * are in flexbee_alloc_data.c). It mirrors flexbee_opt.allocation (qp.py, base.py, mixer.py, pinv.py):
+ *
+ *   1. presolve: f = A+ w; if it satisfies every QP constraint it is the QP's optimum;
+ *   2. otherwise the QP (qp_problem.py) by DAQP's dual active-set core on its static LDP workspace,
+ *      at most FLEXBEE_ALLOC_MAX_ITERATIONS iterations;
+ *   3. the answer clipped into the true nozzle limits if round-off left it outside (pinv.clip_to_limits);
+ *   4. status from the relative wrench error; the soft mixer down to ropes.
+ */
+#include "flexbee_alloc.h"
+#include "flexbee_alloc_data.h"
+#include "daqp.h"
+
+#include <math.h>
+#include <stddef.h>
+
+#ifdef FLEXBEE_ALLOC_FLOAT32
+#define FB_SQRT sqrtf
+#define FB_ATAN2 atan2f
+#define FB_SIN sinf
+#define FB_COS cosf
+#else
+#define FB_SQRT sqrt
+#define FB_ATAN2 atan2
+#define FB_SIN sin
+#define FB_COS cos
+#endif
+
+/* The solver core runs in double (c_float) in both builds: the QP's Hessian has condition number
+ * ~4e6 (wrench weights 1e4 against the 1e-4 null-space regulariser), beyond what a single-precision
+ * active-set factorisation resolves (docs/codegen.md). flexbee_real is the interface and mixer type. */
+typedef char fb_solver_is_double[(sizeof(c_float) == sizeof(double)) ? 1 : -1];
+
+/* ---- DAQP workspace: static arrays, the constant ones are the generated tables ---- */
+static c_float ws_dupper[FB_NC], ws_dlower[FB_NC];
+#if FB_BATCH_PRODUCTS
+static c_float ws_Mu[FB_NC];
+#define FB_MU ws_Mu
+#else
+#define FB_MU NULL /* row-by-row products: the same arithmetic, less RAM */
+#endif
+static int ws_sense[FB_NC];
+static c_float ws_v[FB_N], ws_u[FB_N], ws_xold[FB_N];
+static c_float ws_lam[FB_N + 1], ws_lam_star[FB_N + 1], ws_D[FB_N + 1], ws_xldl[FB_N + 1], ws_zldl[FB_N + 1];
+static c_float ws_L[(FB_N + 1) * (FB_N + 2) / 2];
+static int ws_WS[FB_N + 1];
+static int ws_prox_mask[FB_N];
+
+static DAQPSettings fb_settings = {
+    .primal_tol = FB_PRIMAL_TOL, .dual_tol = FB_DUAL_TOL, .zero_tol = FB_ZERO_TOL, .pivot_tol = FB_PIVOT_TOL,
+    .progress_tol = FB_PROGRESS_TOL, .cycle_tol = FB_CYCLE_TOL, .iter_limit = FLEXBEE_ALLOC_MAX_ITERATIONS,
+    .fval_bound = DAQP_INF, .eps_prox = 0, .eta_prox = DAQP_DEFAULT_ETA, .rho_soft = DAQP_DEFAULT_RHO_SOFT,
+    .rel_subopt = 0, .abs_subopt = 0, .sing_tol = FB_SING_TOL, .refactor_tol = FB_REFACTOR_TOL,
+    .time_limit = 0, .w_soft = 0, .eq_reduction = DAQP_EQ_REDUCTION_OFF, .presolve = 0,
+};
+
+/* DAQP only reads M, Rinv and scaling after set-up; the casts drop const for its struct's sake. */
+static DAQPWorkspace fb_work = {
+    .qp = NULL, .n = FB_N, .m = FB_NC, .ms = 0,
+    .M = (c_float *)fb_M, .dupper = ws_dupper, .dlower = ws_dlower, .Rinv = (c_float *)fb_Rinv, .v = ws_v,
+    .sense = ws_sense, .scaling = (c_float *)fb_scaling, .RinvD = NULL,
+    .x = ws_u, .xold = ws_xold, .lam = ws_lam, .lam_star = ws_lam_star, .u = ws_u, .fval = 0,
+    .L = ws_L, .D = ws_D, .xldl = ws_xldl, .zldl = ws_zldl, .reuse_ind = 0,
+    .WS = ws_WS, .n_active = 0, .iterations = 0, .sing_ind = DAQP_EMPTY_IND,
+    .prox_mask = ws_prox_mask, .n_prox = 0, .soft_slack = 0, .settings = &fb_settings,
+    .bnb = NULL, .outer_iter = 1, .hierarchy = NULL, .avi = NULL, .eq = NULL, .timer = NULL, .Mu = FB_MU,
+    .rho_ls = NULL, .rho_us = NULL, .w_ls = NULL, .w_us = NULL, .state = 0,
+};
+
+static int fb_last_iterations = 0;
+
+int flexbee_alloc_iterations(void) { return fb_last_iterations; }
+
+/* ---- small helpers ---- */
+static int fb_all_finite(const flexbee_real *x, int n) {
+    int i;
+    for (i = 0; i < n; i++)
+        if (!isfinite(x[i])) return 0;
+    return 1;
+}
+
+static flexbee_real fb_clip(flexbee_real x, flexbee_real lo, flexbee_real hi) {
+    return x < lo ? lo : (x > hi ? hi : x);
+}
+
+void flexbee_alloc_achieved(const flexbee_real forces[12], flexbee_real wrench[6]) {
+    int i, j;
+    for (i = 0; i < 6; i++) {
+        flexbee_real sum = 0;
+        for (j = 0; j < FB_N; j++) sum += fb_A[i * FB_N + j] * forces[j];
+        wrench[i] = sum;
+    }
+}
+
+void flexbee_alloc_servo(const flexbee_real ropes[12], flexbee_real servo[12]) {
+    int k;
+    for (k = 0; k < 12; k++) servo[k] = (FB_NOZZLE_LENGTH - ropes[k]) / FB_REEL_RADIUS;
+}
+
+/* Largest breach [N] of the tilt cone and the thrust band (limits.limit_violation), 0 if none. */
+static flexbee_real fb_limit_violation(const flexbee_real f[12]) {
+    flexbee_real breach = 0;
+    int i;
+    for (i = 0; i < 4; i++) {
+        const flexbee_real *fi = f + 3 * i;
+        const flexbee_real horizontal_sq = fi[0] * fi[0] + fi[1] * fi[1];
+        const flexbee_real norm = FB_SQRT(horizontal_sq + fi[2] * fi[2]);
+        const flexbee_real cone = FB_SQRT(horizontal_sq) - FB_TAN_ALPHA_MAX * fi[2];
+        if (cone > breach) breach = cone;
+        if (FB_THRUST_MIN - norm > breach) breach = FB_THRUST_MIN - norm;
+        if (norm - FB_THRUST_MAX > breach) breach = norm - FB_THRUST_MAX;
+    }
+    return breach;
+}
+
+/* Each nozzle's tilt clipped to alpha_max and its thrust into the band (pinv.clip_to_limits). */
+static void fb_clip_to_limits(flexbee_real f[12]) {
+    int i;
+    for (i = 0; i < 4; i++) {
+        flexbee_real *fi = f + 3 * i;
+        const flexbee_real horizontal = FB_SQRT(fi[0] * fi[0] + fi[1] * fi[1]);
+        const flexbee_real norm = FB_SQRT(fi[0] * fi[0] + fi[1] * fi[1] + fi[2] * fi[2]);
+        flexbee_real alpha = FB_ATAN2(horizontal, fi[2]);
+        const flexbee_real beta = FB_ATAN2(fi[1], fi[0]);
+        const flexbee_real thrust = fb_clip(norm, FB_THRUST_MIN, FB_THRUST_MAX);
+        if (alpha > FB_ALPHA_MAX) alpha = FB_ALPHA_MAX;
+        fi[0] = thrust * FB_SIN(alpha) * FB_COS(beta);
+        fi[1] = thrust * FB_SIN(alpha) * FB_SIN(beta);
+        fi[2] = thrust * FB_COS(alpha);
+    }
+}
+
+/* The documented safe command: previous if given and within the limits, else every nozzle straight
+ * with the demanded Fz shared equally (hover thrust if Fz itself is not finite), clipped into the band. */
+static void fb_safe_forces(flexbee_real fz, const flexbee_real *previous, flexbee_real f[12]) {
+    int i;
+    flexbee_real thrust;
+    if (previous != NULL && fb_limit_violation(previous) <= FB_PREVIOUS_TOLERANCE) {
+        for (i = 0; i < 12; i++) f[i] = previous[i];
+        return;
+    }
+    thrust = fb_clip(isfinite(fz) ? fz / 4 : FB_HOVER_THRUST, FB_THRUST_MIN, FB_THRUST_MAX);
+    for (i = 0; i < 4; i++) {
+        f[3 * i] = 0;
+        f[3 * i + 1] = 0;
+        f[3 * i + 2] = thrust;
+    }
+}
+
+/* Soft mixer (mixer.SoftMixer.mix at the nominal length): a straight nozzle keeps the previous azimuth. */
+static void fb_mix(const flexbee_real f[12], const flexbee_real *previous, flexbee_real alpha[4], flexbee_real beta[4],
+                   flexbee_real omega[4], flexbee_real ropes[12]) {
+    int i, k;
+    for (i = 0; i < 4; i++) {
+        const flexbee_real *fi = f + 3 * i;
+        const flexbee_real horizontal = FB_SQRT(fi[0] * fi[0] + fi[1] * fi[1]);
+        const flexbee_real thrust = FB_SQRT(horizontal * horizontal + fi[2] * fi[2]);
+        flexbee_real a = FB_ATAN2(horizontal, fi[2]);
+        flexbee_real b = FB_ATAN2(fi[1], fi[0]);
+        flexbee_real tilt_x, tilt_y;
+        if (horizontal <= FB_STRAIGHT_TOLERANCE * thrust) {
+            a = 0;
+            b = previous != NULL ? FB_ATAN2(previous[3 * i + 1], previous[3 * i]) : 0;
+        }
+        alpha[i] = a;
+        beta[i] = b;
+        omega[i] = FB_SQRT(thrust) / FB_SQRT_THRUST_COEFFICIENT;
+        /* bend tilt vector alpha (cos(beta + pi), sin(beta + pi)) */
+        tilt_x = -a * FB_COS(b);
+        tilt_y = -a * FB_SIN(b);
+        for (k = 0; k < 3; k++)
+            ropes[3 * i + k] = FB_NOZZLE_LENGTH + fb_rope_blocks[6 * i + 2 * k] * tilt_x
+                               + fb_rope_blocks[6 * i + 2 * k + 1] * tilt_y;
+    }
+}
+
+static void fb_pseudo_inverse(const flexbee_real w[6], flexbee_real f[12]) {
+    int i, j;
+    for (i = 0; i < FB_N; i++) {
+        flexbee_real sum = 0;
+        for (j = 0; j < 6; j++) sum += fb_pinv[6 * i + j] * w[j];
+        f[i] = sum;
+    }
+}
+
+/* 1 when f satisfies the QP's polytope rows and box (qp_problem.AllocationQP.violation == 0). */
+static int fb_inside_qp(const flexbee_real f[12]) {
+    int i, k;
+    for (i = 0; i < FB_N; i++)
+        if (f[i] < fb_lower[i] || f[i] > fb_upper[i]) return 0;
+    for (i = 0; i < 4; i++)
+        for (k = 0; k < FB_ROWS_PER_NOZZLE; k++) {
+            const flexbee_real *row = fb_nozzle_rows + 3 * k;
+            if (row[0] * f[3 * i] + row[1] * f[3 * i + 1] + row[2] * f[3 * i + 2] - fb_nozzle_rhs[k] > 0) return 0;
+        }
+    return 1;
+}
+
+/* The QP by DAQP. Cold start (FB_WARM_START 0): the same answer for the same demand whatever came
+ * before. Warm start (1): from the last solve's working set, fewer iterations for nearby demands; the
+ * optimum is unique (P is positive definite), so only round-off depends on the history. */
+static int fb_solve_qp(const flexbee_real wrench[6], flexbee_real f[12]) {
+    int i, j, exitflag;
+    c_float w[6];
+    for (j = 0; j < 6; j++) w[j] = (c_float)wrench[j];
+    for (i = 0; i < FB_N; i++) {
+        c_float sum = 0;
+        for (j = 0; j < 6; j++) sum += fb_V[6 * i + j] * w[j];
+        ws_v[i] = sum;
+    }
+    for (i = 0; i < FB_NC; i++) {
+        c_float shift = 0;
+        for (j = 0; j < 6; j++) shift += fb_Dmap[6 * i + j] * w[j];
+        ws_dupper[i] = fb_b_upper[i] + shift;
+        ws_dlower[i] = fb_b_lower[i] > -DAQP_INF ? fb_b_lower[i] + shift : fb_b_lower[i];
+        if (!FB_WARM_START) ws_sense[i] = 0;
+    }
+    for (i = 0; i < FB_N; i++) {
+        ws_u[i] = 0;
+        ws_prox_mask[i] = 0;
+    }
+    reset_daqp_workspace(&fb_work);
+    fb_work.state = 0;
+    fb_work.n_prox = 0;
+    fb_work.soft_slack = 0;
+    /* warm start: the working set of the last solve (its constraints are still marked active in sense) */
+    if (FB_WARM_START && daqp_activate_constraints(&fb_work) != 1) {
+        for (i = 0; i < FB_NC; i++) ws_sense[i] = 0;
+        reset_daqp_workspace(&fb_work);
+    }
+    exitflag = daqp_ldp(&fb_work);
+    fb_last_iterations = fb_work.iterations;
+    if (exitflag != DAQP_EXIT_OPTIMAL) {
+        for (i = 0; i < FB_NC; i++) ws_sense[i] = 0; /* start the next solve cold */
+        return 0;
+    }
+    ldp2qp_solution(&fb_work);
+    for (i = 0; i < FB_N; i++) f[i] = (flexbee_real)fb_work.x[i];
+    return fb_all_finite(f, FB_N);
+}
+
+static int fb_status_of(const flexbee_real w[6], const flexbee_real f[12]) {
+    flexbee_real achieved[6], error_sq = 0, demand_sq = 0, scale;
+    int i;
+    flexbee_alloc_achieved(f, achieved);
+    for (i = 0; i < 6; i++) {
+        error_sq += (w[i] - achieved[i]) * (w[i] - achieved[i]);
+        demand_sq += w[i] * w[i];
+    }
+    scale = demand_sq > 1 ? FB_SQRT(demand_sq) : 1;
+    return FB_SQRT(error_sq) / scale <= FB_ATTAINED_TOLERANCE ? FLEXBEE_ALLOC_OK : FLEXBEE_ALLOC_DEGRADED;
+}
+
+/* Input checks shared by both allocators: a negative code, or 0 with *usable_previous set. */
+static int fb_check_inputs(const flexbee_real wrench[6], const flexbee_real *previous, const flexbee_real **usable) {
+    *usable = NULL;
+    if (previous != NULL && !fb_all_finite(previous, FB_N)) return FLEXBEE_ALLOC_INVALID_PREVIOUS;
+    *usable = previous;
+    if (!fb_all_finite(wrench, 6)) return FLEXBEE_ALLOC_INVALID_WRENCH;
+    return 0;
+}
+
+int flexbee_alloc(const flexbee_real wrench[6], const flexbee_real previous[12], flexbee_real forces[12],
+                  flexbee_real alpha[4], flexbee_real beta[4], flexbee_real omega[4], flexbee_real ropes[12]) {
+    const flexbee_real *prev;
+    int status = fb_check_inputs(wrench, previous, &prev);
+    fb_last_iterations = 0;
+    if (status < 0) {
+        /* wrench non-finite: previous may still serve; previous non-finite: the straight command */
+        fb_safe_forces(wrench[2], prev, forces);
+    } else {
+        fb_pseudo_inverse(wrench, forces);
+        if (!fb_inside_qp(forces)) {
+            if (!fb_solve_qp(wrench, forces)) {
+                fb_safe_forces(wrench[2], prev, forces);
+                status = FLEXBEE_ALLOC_FALLBACK;
+            } else if (fb_limit_violation(forces) > 0) {
+                fb_clip_to_limits(forces);
+            }
+        }
+        if (status != FLEXBEE_ALLOC_FALLBACK) status = fb_status_of(wrench, forces);
+    }
+    fb_mix(forces, prev, alpha, beta, omega, ropes);
+    return status;
+}
+
+int flexbee_alloc_pinv(const flexbee_real wrench[6], const flexbee_real previous[12], flexbee_real forces[12],
+                       flexbee_real alpha[4], flexbee_real beta[4], flexbee_real omega[4], flexbee_real ropes[12]) {
+    const flexbee_real *prev;
+    int status = fb_check_inputs(wrench, previous, &prev);
+    if (status < 0) {
+        fb_safe_forces(wrench[2], prev, forces);
+    } else {
+        fb_pseudo_inverse(wrench, forces);
+        status = fb_status_of(wrench, forces);
+    }
+    fb_mix(forces, prev, alpha, beta, omega, ropes);
+    return status;
+}

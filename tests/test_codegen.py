@@ -1,0 +1,184 @@
+"""The generated C allocator equals the Python ``qp`` allocator, has no heap, survives bad input and
+sanitizers, and gives the same commands on a Cortex-M4F (QEMU mps2-an386) as on the host."""
+
+from __future__ import annotations
+
+import math
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from flexbee_opt.allocation import make_allocator
+from flexbee_opt.codegen import generate_allocator
+from flexbee_opt.codegen import toolchain as tc
+from flexbee_opt.codegen.generator import DEFAULT_DEMO_WRENCHES
+
+STATUS_CODE = {"ok": 0, "degraded": 1, "fallback": 2}
+HOVER = np.array([0.0, 0.0, 11.76, 0.0, 0.0, 0.0])
+HALF_WIDTH = np.array([12.0, 12.0, 16.0, 0.6, 0.6, 0.6])
+#: The reference: the Python qp allocator on the exact active-set back-end at the C's primal tolerance.
+REFERENCE_OPTIONS = dict(backend="daqp", backend_settings={"primal_tol": 1e-9})
+
+needs_cc = pytest.mark.skipif(shutil.which("cc") is None or shutil.which("make") is None,
+                              reason="needs a host C compiler and make")
+
+
+def seeded_demands(allocator, n_rays: int = 60, n_box: int = 120, seed: int = 5) -> np.ndarray:
+    """Box demands, and along random rays from hover: deep inside, at the edge of and beyond the set."""
+    rng = np.random.default_rng(seed)
+    box = HOVER + rng.uniform(-1, 1, (n_box, 6)) * HALF_WIDTH
+    directions = rng.normal(size=(n_rays, 6)) * HALF_WIDTH
+    rays = []
+    for d in directions:
+        lo, hi = 0.0, 20.0  # bisect the largest attained multiple of d (status ok)
+        for _ in range(18):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if allocator.allocate(HOVER + mid * d).status.value == "ok" else (lo, mid)
+        rays += [HOVER + k * lo * d for k in (0.3, 0.97, 1.6)]
+    return np.vstack([box, np.array(rays)])
+
+
+@pytest.fixture(scope="module")
+def reference():
+    allocator = make_allocator("qp", **REFERENCE_OPTIONS)
+    wrenches = seeded_demands(allocator)
+    results = [allocator.allocate(w) for w in wrenches]
+    return wrenches, results
+
+
+@pytest.fixture(scope="module")
+def double_project(tmp_path_factory):
+    project = generate_allocator(tmp_path_factory.mktemp("alloc_double"))
+    tc.make(project.path)
+    return project
+
+
+@pytest.fixture(scope="module")
+def float_project(tmp_path_factory):
+    project = generate_allocator(tmp_path_factory.mktemp("alloc_float"), float32=True)
+    tc.make(project.path)
+    return project
+
+
+def stack(results, name):
+    return np.array([np.asarray(getattr(r, name)).reshape(-1) for r in results])
+
+
+def relative_error(c_values, py_values):
+    scale = np.maximum(1.0, np.abs(py_values).max(axis=1, keepdims=True))
+    return np.abs(c_values - py_values) / scale
+
+
+def test_demands_cover_inside_edge_and_outside(reference):
+    _, results = reference
+    statuses = [r.status.value for r in results]
+    presolved = sum(r.extras.get("backend") == "presolve" for r in results)
+    solved_ok = sum(r.status.value == "ok" and r.extras.get("backend") == "daqp" for r in results)
+    assert presolved >= 30 and solved_ok >= 30 and statuses.count("degraded") >= 30
+
+
+@needs_cc
+def test_compiles_with_werror_and_has_no_heap(double_project):
+    # the build itself used -std=c99 -Wall -Wextra -Werror -O2; now: no heap anywhere, libm only
+    sources = sorted(double_project.path.glob("*.c")) + sorted((double_project.path / "daqp").glob("*.c"))
+    for source in sources:
+        assert not re.search(r"\b(malloc|calloc|realloc|free)\s*\(", source.read_text()), source.name
+    objects = sorted((double_project.path / "build" / "host").rglob("*.o"))
+    undefined = set()
+    for obj in objects:
+        listing = subprocess.run(["nm", "-u", str(obj)], capture_output=True, text=True, check=True).stdout
+        undefined |= {line.split()[-1] for line in listing.splitlines() if line.strip()}
+    external = {s for s in undefined if not s.startswith(("daqp_", "fb_", "reset_daqp", "ldp2qp", "flexbee_"))}
+    assert external <= {"sqrt", "atan2", "sin", "cos", "sincos", "memset"}, external  # libm, libc memset
+
+
+@needs_cc
+def test_double_matches_python_qp(double_project, reference):
+    wrenches, results = reference
+    c = tc.run_harness(double_project.path, wrenches)
+    np.testing.assert_array_equal(c.status, [STATUS_CODE[r.status.value] for r in results])
+    assert np.abs(c.forces - stack(results, "forces")).max() <= 1e-6
+    assert np.abs(c.ropes - stack(results, "ropes")).max() <= 1e-6
+    assert relative_error(c.omega, stack(results, "omega")).max() <= 1e-6
+    assert np.abs(c.servo - stack(results, "servo_angles")).max() <= 1e-4  # rope / 8 mm reel
+    straight = stack(results, "alpha") < 1e-6  # beta of a straight nozzle is held, compared below
+    assert np.abs(c.alpha - stack(results, "alpha")).max() <= 1e-6
+    beta_gap = np.angle(np.exp(1j * (c.beta - stack(results, "beta"))))
+    assert np.abs(beta_gap[~straight]).max() <= 1e-5
+
+
+@needs_cc
+def test_float32_matches_python_qp(float_project, reference):
+    wrenches, results = reference
+    c = tc.run_harness(float_project.path, wrenches)
+    np.testing.assert_array_equal(c.status, [STATUS_CODE[r.status.value] for r in results])
+    assert relative_error(c.forces, stack(results, "forces")).max() <= 1e-3
+    assert relative_error(c.ropes, stack(results, "ropes")).max() <= 1e-3
+    assert relative_error(c.omega, stack(results, "omega")).max() <= 1e-3
+
+
+@needs_cc
+def test_pinv_baseline_matches_python_pinv(double_project, reference):
+    wrenches, _ = reference
+    pinv = make_allocator("pinv")
+    c = tc.run_harness(double_project.path, wrenches, pinv=True)
+    assert np.abs(c.forces - np.array([pinv.allocate(w).forces_flat for w in wrenches])).max() <= 1e-9
+
+
+@needs_cc
+def test_non_finite_inputs_give_negative_status_and_the_safe_command(double_project):
+    allocator = make_allocator("qp", **REFERENCE_OPTIONS)
+    previous = allocator.allocate([1.0, 0.5, 12.0, 0.02, 0.0, 0.01]).forces_flat
+    bad = np.array([[math.nan, 0, 12.0, 0, 0, 0], [0, 0, math.inf, 0, 0, 0], [0, 0, 12.0, 0, -math.inf, 0],
+                    [math.nan, 0, 12.0, 0, 0, 0], [1.0, 0, 12.0, 0, 0, 0]])
+    prev_rows = [None, None, None, previous, np.where(np.arange(12) == 4, math.nan, previous)]
+    c = tc.run_harness(double_project.path, bad, prev_rows)
+    np.testing.assert_array_equal(c.status, [-1, -1, -1, -1, -2])
+    for array in (c.forces, c.alpha, c.beta, c.omega, c.ropes, c.servo):
+        assert np.all(np.isfinite(array))
+    hover_each = allocator.params.mass * allocator.params.gravity / 4
+    np.testing.assert_allclose(c.forces[0], np.tile([0, 0, 3.0], 4))  # Fz / 4, straight
+    np.testing.assert_allclose(c.forces[1], np.tile([0, 0, hover_each], 4))  # Fz not finite: hover
+    np.testing.assert_allclose(c.forces[3], previous, atol=1e-12)  # previous within limits: kept
+    np.testing.assert_allclose(c.forces[4], np.tile([0, 0, 3.0], 4))  # bad previous: not used
+
+
+@needs_cc
+def test_previous_holds_the_azimuth_of_a_straight_nozzle(double_project):
+    allocator = make_allocator("qp", **REFERENCE_OPTIONS)
+    previous = allocator.allocate([1.0, -2.0, 12.0, 0.0, 0.0, 0.05]).forces_flat
+    py = allocator.allocate(HOVER, previous=previous)
+    c = tc.run_harness(double_project.path, [HOVER], [previous])
+    assert np.all(py.alpha == 0)
+    np.testing.assert_allclose(c.beta[0], py.beta, atol=1e-12)
+    np.testing.assert_allclose(c.beta[0], np.arctan2(previous[1::3], previous[0::3]), atol=1e-12)
+
+
+@needs_cc
+def test_clean_under_address_and_undefined_behaviour_sanitizers(double_project, reference):
+    wrenches, _ = reference
+    tc.make(double_project.path, "sanitize")
+    bad = np.array([[math.nan, 0, 12.0, 0, 0, 0], [0, 0, math.inf, 0, 0, 0]])
+    demands = np.vstack([wrenches, bad])
+    sanitized = tc.run_harness(double_project.path, demands, harness=tc.ASAN_HARNESS)  # raises on a report
+    plain = tc.run_harness(double_project.path, demands)
+    np.testing.assert_array_equal(sanitized.status, plain.status)
+    assert np.abs(sanitized.forces - plain.forces).max() <= 1e-9
+
+
+@pytest.mark.skipif(not tc.have_m4_tools(),
+                    reason=f"needs arm-none-eabi-gcc and qemu-system-arm (Debian: {' '.join(tc.M4_PACKAGES)})")
+def test_cortex_m4f_under_qemu_prints_the_host_float32_commands(float_project):
+    tc.make(float_project.path, "m4")
+    m4 = tc.run_m4(float_project.path)
+    host = tc.run_harness(float_project.path, np.array(DEFAULT_DEMO_WRENCHES))
+    assert len(m4) == len(DEFAULT_DEMO_WRENCHES)
+    np.testing.assert_array_equal(m4.status, host.status)
+    assert set(m4.status) >= {0, 1, -1}
+    for name in ("forces", "alpha", "omega", "ropes", "servo"):
+        assert relative_error(getattr(m4, name), getattr(host, name)).max() <= 1e-5, name
+    size = tc.m4_size(float_project.path)
+    assert size.flash > 0 and size.stack_worst_path > 0
