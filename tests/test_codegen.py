@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 
 from flexbee_opt.allocation import make_allocator
-from flexbee_opt.codegen import generate_allocator
+from flexbee_opt.allocation.qp_problem import polytope_vertices
+from flexbee_opt.cli import main as cli_main
+from flexbee_opt.codegen import EMBEDDED_PROFILE, AllocatorTables, generate_allocator
 from flexbee_opt.codegen import toolchain as tc
 from flexbee_opt.codegen.generator import DEFAULT_DEMO_WRENCHES
 
@@ -182,3 +184,76 @@ def test_cortex_m4f_under_qemu_prints_the_host_float32_commands(float_project):
         assert relative_error(getattr(m4, name), getattr(host, name)).max() <= 1e-5, name
     size = tc.m4_size(float_project.path)
     assert size.flash > 0 and size.stack_worst_path > 0
+
+
+#: Far beyond anything attainable (qp.demand_cap clips these before solving; the status still sees them).
+HUGE_DEMANDS = np.array([[1e5, 0, 1e5, 0, 0, 1e4], [-3e4, 2e4, -1e5, 5e3, 0, 0]])
+
+
+@pytest.fixture(scope="module")
+def embedded_reference():
+    allocator = make_allocator("qp", **REFERENCE_OPTIONS, **EMBEDDED_PROFILE)
+    wrenches = np.vstack([seeded_demands(allocator, n_rays=40, n_box=80, seed=11), HUGE_DEMANDS])
+    return wrenches, [allocator.allocate(w) for w in wrenches]
+
+
+def test_dropped_bounds_are_implied_by_the_polytope():
+    # the C's LDP keeps G f <= h and f_z >= T_min only: the Python problem's other bounds must hold at
+    # every vertex of the nozzle polytope (then everywhere in it), so the feasible set is the same
+    for facets, cap_rings in [(8, 1), (16, 4), (16, 5)]:
+        tables = AllocatorTables.from_params(facets=facets, cap_rings=cap_rings)
+        p = tables.problem
+        vertices = np.vstack([np.zeros(3), polytope_vertices(p.alpha_max, p.thrust_max, facets, cap_rings)])
+        assert np.all(vertices @ tables.nozzle_rows.T <= tables.nozzle_rhs + 1e-12)  # they are its vertices
+        assert np.all(np.abs(vertices[:, :2]) <= p.upper[:2] + 1e-12) and np.all(vertices[:, 2] <= p.upper[2] + 1e-12)
+        assert tables.n_constraints == 4 * len(tables.nozzle_rhs) + 4
+        # the LDP rows are C Rinv scaled to unit length, C = [G; -E_z], b = [h; -T_min]
+        C = tables.M / tables.scaling[:, None] @ np.linalg.inv(tables.Rinv)
+        np.testing.assert_allclose(C[:-4], p.G, atol=1e-9)
+        np.testing.assert_allclose(tables.ldp_upper[:-4], p.h, atol=0)
+
+
+@needs_cc
+def test_embedded_profile_matches_python_qp_with_the_same_options(tmp_path, embedded_reference):
+    wrenches, results = embedded_reference
+    project = generate_allocator(tmp_path / "embedded", **EMBEDDED_PROFILE)
+    tc.make(project.path)
+    c = tc.run_harness(project.path, wrenches)
+    np.testing.assert_array_equal(c.status, [STATUS_CODE[r.status.value] for r in results])
+    assert set(c.status) >= {0, 1}
+    assert np.abs(c.forces - stack(results, "forces")).max() <= 1e-6
+    assert np.abs(c.ropes - stack(results, "ropes")).max() <= 1e-6
+    assert relative_error(c.omega, stack(results, "omega")).max() <= 1e-6
+
+
+@needs_cc
+def test_huge_demands_are_capped_as_in_python(double_project):
+    allocator = make_allocator("qp", **REFERENCE_OPTIONS)
+    results = [allocator.allocate(w) for w in HUGE_DEMANDS]
+    c = tc.run_harness(double_project.path, HUGE_DEMANDS)
+    np.testing.assert_array_equal(c.status, [STATUS_CODE[r.status.value] for r in results])
+    assert np.all(c.status == 1)
+    assert np.abs(c.forces - stack(results, "forces")).max() <= 1e-6
+
+
+def test_cli_facets_and_cap_rings_override_the_profile(tmp_path, capsys):
+    assert cli_main(["codegen", "allocator", "--profile", "embedded", "--facets", "8", "--out", str(tmp_path / "p")]) == 0
+    data = (tmp_path / "p" / "flexbee_alloc_data.h").read_text()
+    rows = 8 * (1 + EMBEDDED_PROFILE["cap_rings"])
+    assert f"#define FB_NC {4 * rows + 4}" in data and f"#define FB_ROWS_PER_NOZZLE {rows}" in data
+    assert cli_main(["codegen", "allocator", "--facets", "6", "--out", str(tmp_path / "q")]) == 2
+    assert "facets" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not tc.have_m4_tools(),
+                    reason=f"needs arm-none-eabi-gcc and qemu-system-arm (Debian: {' '.join(tc.M4_PACKAGES)})")
+def test_embedded_profile_fits_the_m4f_budget_and_runs_there(tmp_path):
+    project = generate_allocator(tmp_path / "embedded_f32", float32=True, **EMBEDDED_PROFILE)
+    tc.make(project.path, "host", "m4")
+    size = tc.m4_size(project.path)
+    assert size.allocator_flash <= 64 * 1024 and size.allocator_ram <= 8 * 1024, size
+    assert size.allocator_flash < size.flash < size.harness_flash  # start-up, then printf and semihosting on top
+    m4 = tc.run_m4(project.path)
+    host = tc.run_harness(project.path, np.array(DEFAULT_DEMO_WRENCHES))
+    np.testing.assert_array_equal(m4.status, host.status)
+    assert relative_error(m4.forces, host.forces).max() <= 1e-5

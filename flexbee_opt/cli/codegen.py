@@ -1,12 +1,16 @@
-"""``flexbee codegen allocator [--method qp] [--params file.toml] [--float32] --out DIR``: the embedded C allocator."""
+"""``flexbee codegen allocator [--method qp] [--params file.toml] [--float32] [--profile NAME | --facets N
+--cap-rings N] --out DIR``: the embedded C allocator (docs/codegen.md)."""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 
 def register(subparsers) -> None:
+    from ..codegen import PROFILES
+
     parser = subparsers.add_parser("codegen", help="generate embedded C code")
     targets = parser.add_subparsers(dest="codegen_target", required=True, metavar="TARGET")
     alloc = targets.add_parser("allocator", help="self-contained C99 project of the allocation chain (see docs/codegen.md)")
@@ -14,17 +18,33 @@ def register(subparsers) -> None:
     alloc.add_argument("--params", type=Path, default=None, help="FlexbeeParams TOML file (default: built-in values)")
     alloc.add_argument("--float32", action="store_true", help="float interface and mixer (solver core stays double)")
     alloc.add_argument("--cold-start", action="store_true", help="no warm start from the previous solve's working set")
+    alloc.add_argument("--profile", choices=sorted(PROFILES), default="default",
+                       help="; ".join(f"{p.name}: {p.facets} facets, {p.cap_rings} cap rings, {p.why}"
+                                      for p in PROFILES.values()))
+    alloc.add_argument("--facets", type=int, default=None,
+                       help="tilt-cone polygon facets (multiple of 4; overrides the profile; the Python qp "
+                            "needs the same facets= to give the same answers)")
+    alloc.add_argument("--cap-rings", type=int, default=None, help="thrust-cap rings (>= 1; overrides the profile)")
     alloc.add_argument("--out", type=Path, required=True, help="output folder (created)")
     alloc.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..codegen import generate_allocator
+    from ..codegen import PROFILES, generate_allocator
     from ..params import FlexbeeParams
 
-    params = FlexbeeParams.from_toml(args.params) if args.params is not None else FlexbeeParams()
-    project = generate_allocator(args.out, params, method=args.method, float32=args.float32,
-                                 warm_start=not args.cold_start)
+    profile = PROFILES[args.profile]
+    facets = profile.facets if args.facets is None else args.facets
+    cap_rings = profile.cap_rings if args.cap_rings is None else args.cap_rings
+    try:
+        params = FlexbeeParams.from_toml(args.params) if args.params is not None else FlexbeeParams()
+        project = generate_allocator(args.out, params, method=args.method, float32=args.float32,
+                                     warm_start=not args.cold_start, facets=facets, cap_rings=cap_rings)
+    except ValueError as error:  # bad parameters or options: the message names the field
+        print(f"flexbee codegen allocator: {error}", file=sys.stderr)
+        return 2
     print(f"wrote {len(project.files)} files to {project.path} ({'float32' if project.float32 else 'double'}, "
-          f"{project.tables.n_constraints} constraints); build with: make -C {project.path}")
+          f"{facets} facets, {cap_rings} cap rings, {project.tables.n_constraints} constraints); "
+          f"build with: make -C {project.path}; the matching Python allocator is "
+          f"make_allocator('qp', facets={facets}, cap_rings={cap_rings})")
     return 0

@@ -9,7 +9,7 @@
 See docs/codegen.md for the route choice, the contract and the numbers.
 """
 
-from .generator import GeneratedProject, generate_allocator
+from .generator import EMBEDDED_PROFILE, PROFILES, GeneratedProject, PolytopeProfile, generate_allocator
 from .tables import AllocatorTables
 
-__all__ = ["AllocatorTables", "GeneratedProject", "generate_allocator"]
+__all__ = ["EMBEDDED_PROFILE", "PROFILES", "AllocatorTables", "GeneratedProject", "PolytopeProfile", "generate_allocator"]

@@ -22,9 +22,33 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 TEMPLATES = PACKAGE_DIR / "templates"
 VENDOR_DAQP = PACKAGE_DIR / "vendor" / "daqp"
 METHODS = ("qp",)
+
+
+@dataclass(frozen=True)
+class PolytopeProfile:
+    """A named (facets, cap_rings) of the QP's inner polytope; the Python qp takes the same options."""
+
+    name: str
+    facets: int
+    cap_rings: int
+    why: str
+
+    def options(self) -> dict:
+        """Keyword options for ``make_allocator("qp", ...)`` and :func:`generate_allocator`."""
+        return {"facets": self.facets, "cap_rings": self.cap_rings}
+
+
+#: ``default``: the Python qp's defaults. ``embedded``: the largest sweep configuration whose float32
+#: Cortex-M4F build fits 64 KB flash and 8 KB RAM (benchmarks/results/codegen.md, docs/codegen.md).
+PROFILES = {
+    "default": PolytopeProfile("default", 16, 5, "the Python qp's defaults (99.2 percent of the attainable demands met)"),
+    "embedded": PolytopeProfile("embedded", 16, 4, "fits a 64 KB flash / 8 KB RAM Cortex-M4F budget"),
+}
+EMBEDDED_PROFILE = PROFILES["embedded"].options()
 #: Files copied from templates/ as they are, or with @NAME@ placeholders filled in.
 TEMPLATE_FILES = ("flexbee_alloc.h", "flexbee_alloc.c", "Makefile", "README.md", "harness/main_host.c",
-                  "harness/bench_host.c", "m4/startup.c", "m4/mps2_an386.ld", "m4/main_m4.c", "m4/size_probe.c")
+                  "harness/bench_host.c", "m4/startup.c", "m4/mps2_an386.ld", "m4/main_m4.c", "m4/size_probe.c",
+                  "m4/empty_probe.c")
 #: Demands of the M4F harness unless the caller writes others (write_demo_demands).
 DEFAULT_DEMO_WRENCHES = (
     (0.0, 0.0, 11.76, 0.0, 0.0, 0.0),  # hover
@@ -79,6 +103,9 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
         "@ITER_LIMIT@": str(tables.settings.iter_limit),
         "@PARAMS_SUMMARY@": params_summary(params),
         "@N_CONSTRAINTS@": str(tables.n_constraints),
+        "@POLYTOPE@": (f"facets={tables.problem.facets}, cap_rings={tables.problem.cap_rings}, "
+                       f"weights={tuple(float(w) for w in tables.problem.weights)}, "
+                       f"regularisation={tables.problem.regularisation:g}"),
     }
     files = []
     for name in TEMPLATE_FILES:
@@ -129,12 +156,12 @@ def c_array(name: str, values, c_type: str = "flexbee_real", per_line: int = 6) 
 #: (C name, AllocatorTables attribute, C type) of the arrays in flexbee_alloc_data.c. The solver's
 #: tables are DAQP's c_float (double), the rest flexbee_real (double, or float with --float32).
 ARRAYS = (
-    ("fb_M", "M", "c_float"), ("fb_scaling", "scaling", "c_float"), ("fb_b_upper", "b_upper_scaled", "c_float"),
-    ("fb_b_lower", "b_lower_scaled", "c_float"), ("fb_Rinv", "Rinv_packed", "c_float"), ("fb_V", "V", "c_float"),
-    ("fb_Dmap", "D", "c_float"), ("fb_pinv", "pseudo_inverse", "flexbee_real"), ("fb_A", "A", "flexbee_real"),
+    ("fb_M", "M", "c_float"), ("fb_scaling", "scaling", "c_float"), ("fb_ldp_rhs", "ldp_rhs", "c_float"),
+    ("fb_Rinv", "Rinv_packed", "c_float"), ("fb_V", "V", "c_float"),
+    ("fb_pinv", "pseudo_inverse", "flexbee_real"), ("fb_A", "A", "flexbee_real"),
     ("fb_nozzle_rows", "nozzle_rows", "flexbee_real"), ("fb_nozzle_rhs", "nozzle_rhs", "flexbee_real"),
     ("fb_lower", "lower", "flexbee_real"), ("fb_upper", "upper", "flexbee_real"),
-    ("fb_rope_blocks", "rope_blocks", "flexbee_real"),
+    ("fb_rope_blocks", "rope_blocks", "flexbee_real"), ("fb_demand_cap", "demand_cap", "flexbee_real"),
 )
 
 
@@ -160,12 +187,13 @@ def data_header(tables: AllocatorTables, warm_start: bool) -> str:
     }
     lines = ["/* flexbee_alloc_data.h: generated numbers (do not edit; regenerate with flexbee codegen). */",
              "#ifndef FLEXBEE_ALLOC_DATA_H", "#define FLEXBEE_ALLOC_DATA_H", "", '#include "flexbee_alloc.h"',
-             '#include "types.h"', ""]
+             '#include "types.h"', '#include "constants.h"', ""]
     lines += [f"#define {key} {value}" for key, value in scalars.items()]
     lines += [f"#define {key} ((flexbee_real){c_number(value)})" for key, value in reals.items()]
     lines.append("")
     for name, attribute, c_type in ARRAYS:
         lines.append(f"extern const {c_type} {name}[{np.asarray(getattr(tables, attribute)).size}];")
+    lines.append("extern const c_float fb_no_lower[FB_NC]; /* DAQP's lower bounds: none (-DAQP_INF) */")
     lines += ["", "#endif /* FLEXBEE_ALLOC_DATA_H */", ""]
     return "\n".join(lines)
 
@@ -175,6 +203,9 @@ def data_source(tables: AllocatorTables) -> str:
              '#include "flexbee_alloc_data.h"', ""]
     for name, attribute, c_type in ARRAYS:
         parts.append(c_array(name, getattr(tables, attribute), c_type))
+    parts.append(f"const c_float fb_no_lower[FB_NC] = {{\n" + "\n".join(
+        "    " + "-DAQP_INF, " * min(8, tables.n_constraints - start) for start in range(0, tables.n_constraints, 8))
+        + "\n};\n")
     return "\n".join(parts)
 
 

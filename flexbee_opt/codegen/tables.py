@@ -8,13 +8,21 @@ solved by DAQP's dual active-set core as the least-distance problem (LDP) DAQP i
 ``setup`` (here done in NumPy, so the C needs no heap and no factorisation):
 
 - P = R' R (R upper triangular), Rinv = R^-1;
-- the constraints stacked as C = [I; G] with bounds b_lower = [lower; -inf], b_upper = [upper; h]
-  (all rows general, ``ms = 0``: DAQP's simple-bound path is not needed), M = diag(scaling) C Rinv
-  with unit rows;
-- per call v = Rinv' q(w) = V w and d = scaling * b + M v = scaling * b + D w, with V = Rinv' Q and
-  D = M V precomputed in double: the float32 build then multiplies well-scaled tables instead of
-  forming Rinv' q in single precision from P's widely spread eigenvalues (weights 1e4 vs 1e-4);
+- the constraints, all one-sided: C = [G; -E_z] f <= b = [h; -T_min], the polytope rows of the four
+  nozzles and the four thrust floors f_z >= T_min. The Python problem's other bounds (|f_x|, |f_y| <=
+  T_max sin(alpha_max), f_z <= T_max) are implied by G f <= h (the polytope lies inside the true
+  limits), so leaving them out changes neither the feasible set nor the optimum, and saves their rows
+  (``ms = 0``: all rows general, DAQP's simple-bound path is not needed);
+- M = diag(scaling) C Rinv with unit rows (the only large table: m x 12 doubles);
+- per call v = Rinv' q(w) = V w (V = Rinv' Q, 12 x 6) and the upper bounds
+  d = scaling * b + M v, formed in the C from the k + 1 distinct numbers of b (h repeats per nozzle)
+  instead of a stored m-vector or a precomputed m x 6 map M V; there are no lower bounds (DAQP reads
+  a constant -DAQP_INF vector);
 - the LDP solution u gives f = Rinv (u - v).
+
+G is block diagonal with four identical k x 3 blocks, but M = diag(s) C Rinv is dense (Rinv couples the
+nozzles) and DAQP's core reads M row by row, so M is stored whole; the presolve and the limits use the
+one k x 3 block.
 
 Also here: the paper's pseudo-inverse (the presolve of the Python allocator and the C baseline),
 the per-nozzle polytope rows (the presolve's feasibility test), the rope map of the soft mixer and
@@ -32,6 +40,7 @@ import numpy as np
 from .. import svpn
 from ..allocation.base import ATTAINED_TOLERANCE
 from ..allocation.mixer import STRAIGHT_TOLERANCE
+from ..allocation.qp import demand_cap
 from ..allocation.qp_problem import (
     DEFAULT_CAP_RINGS,
     DEFAULT_FACETS,
@@ -88,15 +97,13 @@ class AllocatorTables:
     float32: bool
     problem: AllocationQP
     settings: SolverSettings
-    # LDP of DAQP (m = 12 + rows of G)
+    # LDP of DAQP (m = rows of G + 4 thrust floors, all upper bounds)
     M: np.ndarray  # (m, 12) unit rows
     scaling: np.ndarray  # (m,)
-    b_upper_scaled: np.ndarray  # (m,) scaling * b_upper
-    b_lower_scaled: np.ndarray  # (m,) scaling * b_lower, -DAQP_INF where unbounded
+    ldp_rhs: np.ndarray  # (k + 1,) one nozzle's h, then -T_min: b = [tile(h, 4); -T_min x 4]
     Rinv_packed: np.ndarray  # (78,) rows of the upper-triangular Rinv, DAQP's packing
     Rinv: np.ndarray  # (12, 12)
     V: np.ndarray  # (12, 6)
-    D: np.ndarray  # (m, 6)
     # presolve and limits
     pseudo_inverse: np.ndarray  # (12, 6)
     A: np.ndarray  # (6, 12)
@@ -118,6 +125,7 @@ class AllocatorTables:
     straight_tolerance: float
     attained_tolerance: float
     previous_tolerance: float
+    demand_cap: np.ndarray  # (6,) the demand is clipped to +- this before solving (qp.demand_cap)
 
     @property
     def n_constraints(self) -> int:
@@ -136,12 +144,12 @@ class AllocatorTables:
         R = np.linalg.cholesky(problem.P).T  # P = R' R
         Rinv = np.linalg.solve(R, np.eye(N_FORCES))
         Rinv = np.triu(Rinv)
-        C = np.vstack([np.eye(N_FORCES), problem.G])
+        floors = np.zeros((N_NOZZLES, N_FORCES))
+        floors[np.arange(N_NOZZLES), 3 * np.arange(N_NOZZLES) + 2] = -1.0  # -f_z <= -T_min
+        C = np.vstack([problem.G, floors])
         M_raw = C @ Rinv
         scaling = 1.0 / np.linalg.norm(M_raw, axis=1)
         M = scaling[:, None] * M_raw
-        b_upper = np.concatenate([problem.upper, problem.h])
-        b_lower_scaled = np.concatenate([scaling[:N_FORCES] * problem.lower, np.full(problem.G.shape[0], -DAQP_INF)])
         V = Rinv.T @ problem.linear_cost_map
         rows_per_nozzle = problem.rows_per_nozzle
         nozzle_rows = problem.G[:rows_per_nozzle, 0:3]
@@ -151,8 +159,8 @@ class AllocatorTables:
         A = problem.A
         return cls(
             float32=float32, problem=problem, settings=settings, M=M, scaling=scaling,
-            b_upper_scaled=scaling * b_upper, b_lower_scaled=b_lower_scaled,
-            Rinv_packed=np.concatenate([Rinv[i, i:] for i in range(N_FORCES)]), Rinv=Rinv, V=V, D=M @ V,
+            ldp_rhs=np.append(problem.h[:rows_per_nozzle], -params.thrust_min),
+            Rinv_packed=np.concatenate([Rinv[i, i:] for i in range(N_FORCES)]), Rinv=Rinv, V=V,
             pseudo_inverse=A.T @ np.linalg.inv(A @ A.T), A=A, nozzle_rows=nozzle_rows,
             nozzle_rhs=problem.h[:rows_per_nozzle], lower=problem.lower, upper=problem.upper,
             rope_blocks=rope_blocks, nozzle_length=params.nozzle_length, reel_radius=params.reel_radius,
@@ -160,8 +168,14 @@ class AllocatorTables:
             tan_alpha_max=math.tan(params.alpha_max), thrust_min=params.thrust_min, thrust_max=params.thrust_max,
             hover_thrust_per_nozzle=params.mass * params.gravity / N_NOZZLES,
             straight_tolerance=STRAIGHT_TOLERANCE_BY_PRECISION[float32], attained_tolerance=ATTAINED_TOLERANCE,
-            previous_tolerance=PREVIOUS_TOLERANCE[float32],
+            previous_tolerance=PREVIOUS_TOLERANCE[float32], demand_cap=demand_cap(params),
         )
+
+    @property
+    def ldp_upper(self) -> np.ndarray:
+        """b of C f <= b (m,): what the C forms from ``ldp_rhs`` (unscaled)."""
+        k = self.nozzle_rows.shape[0]
+        return np.concatenate([np.tile(self.ldp_rhs[:k], N_NOZZLES), np.full(N_NOZZLES, self.ldp_rhs[k])])
 
     def solve_reference(self, wrench) -> np.ndarray:
         """f = Rinv (u - v) at the unconstrained LDP point u = 0 is A+ w: a self-check of the tables."""

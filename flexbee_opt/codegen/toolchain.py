@@ -23,6 +23,7 @@ BENCH_HARNESS = "build/host/flexbee_alloc_bench"
 SHARED_LIBRARY = "build/host/libflexbee_alloc.so"
 M4_HARNESS = "build/m4/flexbee_alloc_m4.elf"
 M4_SIZE_PROBE = "build/m4/size_probe.elf"
+M4_EMPTY_PROBE = "build/m4/empty_probe.elf"
 QEMU_TIMEOUT = 60.0
 VALUES_PER_LINE = 2 + 12 + 4 + 4 + 4 + 12 + 12
 
@@ -50,15 +51,32 @@ class HarnessResults:
 
 @dataclass(frozen=True)
 class M4Size:
-    """Sizes [bytes] of the Cortex-M4F size probe (allocator + libm + start-up) and its worst stack."""
+    """Sizes [bytes] of the Cortex-M4F builds (arm-none-eabi-size; flash = text + data, RAM = data + bss).
+
+    ``text``..``ram``: the size probe (one flexbee_alloc call, start-up, no stdio); ``allocator_*``:
+    the probe minus the empty probe (same start-up, nothing called), i.e. what the allocator adds to a
+    firmware, its libm / soft-float routines included; ``harness_*``: the semihosting test harness
+    (printf of floats, newlib-nano, librdimon) as run under QEMU.
+    """
 
     text: int
     data: int
     bss: int
-    flash: int  # text + data (initial values of .data live in flash)
-    ram: int  # data + bss
+    flash: int
+    ram: int
+    allocator_flash: int
+    allocator_ram: int
+    harness_flash: int
+    harness_ram: int
     stack_frames: dict  # function -> static stack bytes (-fstack-usage), allocator objects only
-    stack_worst_path: int  # bytes on the deepest call chain from flexbee_alloc (sum of frames, upper bound)
+    stack_worst_path: int  # bytes on the deepest call chain from flexbee_alloc (sum of frames)
+
+
+def elf_size(path) -> tuple[int, int, int]:
+    """(text, data, bss) of an ELF file by arm-none-eabi-size."""
+    output = subprocess.run(["arm-none-eabi-size", str(path)], capture_output=True, text=True, check=True).stdout
+    text, data, bss = (int(v) for v in output.splitlines()[1].split()[:3])
+    return text, data, bss
 
 
 def have_m4_tools() -> bool:
@@ -129,11 +147,17 @@ def run_m4(project_dir, timeout: float = QEMU_TIMEOUT) -> HarnessResults:
     return parse_harness_output(result.stdout)
 
 
-def time_host(project_dir, wrenches, timeout: float = 300.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-call times [s] of flexbee_alloc and flexbee_alloc_pinv (built with ``make bench``) and the statuses."""
+def time_host(project_dir, wrenches, repeats: int = 1, timeout: float = 300.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-call times [s] of flexbee_alloc and flexbee_alloc_pinv (built with ``make bench``) and the statuses.
+
+    ``repeats`` > 1: each call's shortest of that many timings, every one from the same solver state
+    (see harness/bench_host.c): the compute time without the operating system's preemptions.
+    """
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise ValueError(f"repeats must be a positive integer, got {repeats!r}")
     w = np.atleast_2d(np.asarray(wrenches, dtype=float))
-    result = subprocess.run([str(Path(project_dir) / BENCH_HARNESS)], input=demand_lines(w), capture_output=True,
-                            text=True, timeout=timeout)
+    result = subprocess.run([str(Path(project_dir) / BENCH_HARNESS), str(repeats)], input=demand_lines(w),
+                            capture_output=True, text=True, timeout=timeout)
     if result.returncode != 0:
         raise BuildError(f"{BENCH_HARNESS} exited with {result.returncode}:\n{result.stderr[-2000:]}")
     table = np.array([[int(v) for v in line.split()] for line in result.stdout.splitlines() if line.strip()])
@@ -143,18 +167,21 @@ def time_host(project_dir, wrenches, timeout: float = 300.0) -> tuple[np.ndarray
 def m4_size(project_dir) -> M4Size:
     """Sizes of ``make m4``'s size probe (arm-none-eabi-size) and stack use of the allocator's objects."""
     project = Path(project_dir)
-    output = subprocess.run(["arm-none-eabi-size", str(project / M4_SIZE_PROBE)], capture_output=True, text=True,
-                            check=True).stdout
-    text, data, bss = (int(v) for v in output.splitlines()[1].split()[:3])
+    text, data, bss = elf_size(project / M4_SIZE_PROBE)
+    empty_text, empty_data, empty_bss = elf_size(project / M4_EMPTY_PROBE)
+    harness_text, harness_data, harness_bss = elf_size(project / M4_HARNESS)
     frames = {}
     for su in sorted((project / "build" / "m4").rglob("*.su")):
-        if su.name in ("size_probe.su", "startup_bare.su", "startup.su", "main_m4.su", "demands.su"):
+        if su.name in ("size_probe.su", "empty_probe.su", "startup_bare.su", "startup.su", "main_m4.su", "demands.su"):
             continue
         for line in su.read_text().splitlines():
             location, size, _kind = line.split("\t")
             frames[location.rsplit(":", 1)[-1]] = max(int(size), frames.get(location.rsplit(":", 1)[-1], 0))
-    return M4Size(text=text, data=data, bss=bss, flash=text + data, ram=data + bss, stack_frames=frames,
-                  stack_worst_path=worst_stack_path(project, frames))
+    return M4Size(text=text, data=data, bss=bss, flash=text + data, ram=data + bss,
+                  allocator_flash=(text + data) - (empty_text + empty_data),
+                  allocator_ram=(data + bss) - (empty_data + empty_bss),
+                  harness_flash=harness_text + harness_data, harness_ram=harness_data + harness_bss,
+                  stack_frames=frames, stack_worst_path=worst_stack_path(project, frames))
 
 
 def worst_stack_path(project: Path, frames: dict) -> int:

@@ -5,7 +5,7 @@
 #   make sanitize   harness with AddressSanitizer + UndefinedBehaviorSanitizer (build/asan/)
 #   make m4         Cortex-M4F images (build/m4/): the semihosting harness and the size probe
 #   make run-m4     run the M4F harness under qemu-system-arm -M mps2-an386
-#   make size-m4    text/data/bss of the size probe and the worst stack frames (-fstack-usage)
+#   make size-m4    text/data/bss of the size probe, of the empty probe (start-up only) and the worst stack frames
 CC ?= cc
 CFLAGS ?= -std=c99 -Wall -Wextra -Werror -O2
 PRECISION_FLAGS = @PRECISION_FLAGS@
@@ -17,7 +17,8 @@ ARM_CC ?= arm-none-eabi-gcc
 ARM_SIZE ?= arm-none-eabi-size
 QEMU ?= qemu-system-arm
 M4_FLAGS = -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
-M4_CFLAGS = -std=c99 -Wall -Wextra -Werror -O2 $(M4_FLAGS) -ffunction-sections -fdata-sections -ffp-contract=off -fstack-usage
+M4_OPT ?= -Os
+M4_CFLAGS = -std=c99 -Wall -Wextra -Werror $(M4_OPT) $(M4_FLAGS) -ffunction-sections -fdata-sections -ffp-contract=off -fstack-usage
 M4_LDFLAGS = $(M4_FLAGS) -T m4/mps2_an386.ld -nostartfiles -Wl,--gc-sections
 M4_LIB_OBJ = $(patsubst %.c,build/m4/%.o,$(LIB_SRC))
 
@@ -53,14 +54,14 @@ build/asan/flexbee_alloc_host: harness/main_host.c $(LIB_SRC) $(LIB_HDR)
 	$(CC) -std=c99 -Wall -Wextra -Werror -O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined \
 	  -fno-sanitize-recover=all $(CPPFLAGS_ALL) harness/main_host.c $(LIB_SRC) -lm -o $@
 
-m4: build/m4/flexbee_alloc_m4.elf build/m4/size_probe.elf
+m4: build/m4/flexbee_alloc_m4.elf build/m4/size_probe.elf build/m4/empty_probe.elf
 
 build/m4/%.o: %.c $(LIB_HDR) m4/demands.h
 	@mkdir -p $(dir $@)
 	$(ARM_CC) $(M4_CFLAGS) $(CPPFLAGS_ALL) -c $< -o $@
 
 build/m4/flexbee_alloc_m4.elf: $(M4_LIB_OBJ) build/m4/m4/main_m4.o build/m4/m4/demands.o build/m4/m4/startup.o m4/mps2_an386.ld
-	$(ARM_CC) $(M4_LDFLAGS) --specs=rdimon.specs $(filter %.o,$^) -lm -lc -lrdimon -o $@
+	$(ARM_CC) $(M4_LDFLAGS) --specs=nano.specs --specs=rdimon.specs -u _printf_float $(filter %.o,$^) -lm -lc -lrdimon -o $@
 
 build/m4/m4/startup_bare.o: m4/startup.c
 	@mkdir -p $(dir $@)
@@ -69,12 +70,16 @@ build/m4/m4/startup_bare.o: m4/startup.c
 build/m4/size_probe.elf: $(M4_LIB_OBJ) build/m4/m4/size_probe.o build/m4/m4/startup_bare.o m4/mps2_an386.ld
 	$(ARM_CC) $(M4_LDFLAGS) --specs=nosys.specs $(filter %.o,$^) -lm -o $@
 
+# the same start-up and a main that calls nothing: size_probe - empty_probe = the allocator's footprint
+build/m4/empty_probe.elf: build/m4/m4/empty_probe.o build/m4/m4/startup_bare.o m4/mps2_an386.ld
+	$(ARM_CC) $(M4_LDFLAGS) --specs=nosys.specs $(filter %.o,$^) -lm -o $@
+
 run-m4: build/m4/flexbee_alloc_m4.elf
 	$(QEMU) -M mps2-an386 -nographic -monitor none -serial none \
 	  -semihosting-config enable=on,target=native -kernel $<
 
 size-m4: build/m4/size_probe.elf
-	$(ARM_SIZE) $(M4_LIB_OBJ) build/m4/size_probe.elf
+	$(ARM_SIZE) $(M4_LIB_OBJ) build/m4/size_probe.elf build/m4/empty_probe.elf build/m4/flexbee_alloc_m4.elf
 	@cat $(M4_LIB_OBJ:.o=.su) | sort -t'	' -k2 -n -r | head -5
 
 clean:

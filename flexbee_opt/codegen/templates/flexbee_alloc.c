@@ -1,6 +1,7 @@
 /* flexbee_alloc.c: the allocation chain (this file is the same for every parameter set; the numbers
  * are in flexbee_alloc_data.c). It mirrors flexbee_opt.allocation (qp.py, base.py, mixer.py, pinv.py):
  *
+ *   0. the demand clipped to qp.demand_cap (100 x anything attainable) for solving, as qp.py does;
  *   1. presolve: f = A+ w; if it satisfies every QP constraint it is the QP's optimum;
  *   2. otherwise the QP (qp_problem.py) by DAQP's dual active-set core on its static LDP workspace,
  *      at most FLEXBEE_ALLOC_MAX_ITERATIONS iterations;
@@ -27,12 +28,12 @@
 #endif
 
 /* The solver core runs in double (c_float) in both builds: the QP's Hessian has condition number
- * ~4e6 (wrench weights 1e4 against the 1e-4 null-space regulariser), beyond what a single-precision
- * active-set factorisation resolves (docs/codegen.md). flexbee_real is the interface and mixer type. */
+ * ~4e8 (wrench weights 1e6 against the 1e-4 null-space regulariser), beyond what a single-precision
+ * active-set factorisation resolves (docs/codegen.md, float32). flexbee_real is the interface and mixer type. */
 typedef char fb_solver_is_double[(sizeof(c_float) == sizeof(double)) ? 1 : -1];
 
 /* ---- DAQP workspace: static arrays, the constant ones are the generated tables ---- */
-static c_float ws_dupper[FB_NC], ws_dlower[FB_NC];
+static c_float ws_dupper[FB_NC]; /* all constraints are upper bounds: dlower is the constant fb_no_lower */
 #if FB_BATCH_PRODUCTS
 static c_float ws_Mu[FB_NC];
 #define FB_MU ws_Mu
@@ -54,10 +55,10 @@ static DAQPSettings fb_settings = {
     .time_limit = 0, .w_soft = 0, .eq_reduction = DAQP_EQ_REDUCTION_OFF, .presolve = 0,
 };
 
-/* DAQP only reads M, Rinv and scaling after set-up; the casts drop const for its struct's sake. */
+/* DAQP only reads M, dlower, Rinv and scaling after set-up; the casts drop const for its struct's sake. */
 static DAQPWorkspace fb_work = {
     .qp = NULL, .n = FB_N, .m = FB_NC, .ms = 0,
-    .M = (c_float *)fb_M, .dupper = ws_dupper, .dlower = ws_dlower, .Rinv = (c_float *)fb_Rinv, .v = ws_v,
+    .M = (c_float *)fb_M, .dupper = ws_dupper, .dlower = (c_float *)fb_no_lower, .Rinv = (c_float *)fb_Rinv, .v = ws_v,
     .sense = ws_sense, .scaling = (c_float *)fb_scaling, .RinvD = NULL,
     .x = ws_u, .xold = ws_xold, .lam = ws_lam, .lam_star = ws_lam_star, .u = ws_u, .fval = 0,
     .L = ws_L, .D = ws_D, .xldl = ws_xldl, .zldl = ws_zldl, .reuse_ind = 0,
@@ -200,7 +201,7 @@ static int fb_inside_qp(const flexbee_real f[12]) {
  * before. Warm start (1): from the last solve's working set, fewer iterations for nearby demands; the
  * optimum is unique (P is positive definite), so only round-off depends on the history. */
 static int fb_solve_qp(const flexbee_real wrench[6], flexbee_real f[12]) {
-    int i, j, exitflag;
+    int i, j, k, row, exitflag;
     c_float w[6];
     for (j = 0; j < 6; j++) w[j] = (c_float)wrench[j];
     for (i = 0; i < FB_N; i++) {
@@ -208,12 +209,14 @@ static int fb_solve_qp(const flexbee_real wrench[6], flexbee_real f[12]) {
         for (j = 0; j < 6; j++) sum += fb_V[6 * i + j] * w[j];
         ws_v[i] = sum;
     }
-    for (i = 0; i < FB_NC; i++) {
+    /* d = scaling * b + M v; b repeats per nozzle (h), then the four thrust floors -T_min */
+    for (row = 0; row < FB_NC; row++) {
+        const c_float *m = fb_M + FB_N * row;
+        const c_float b = row < 4 * FB_ROWS_PER_NOZZLE ? fb_ldp_rhs[row % FB_ROWS_PER_NOZZLE] : fb_ldp_rhs[FB_ROWS_PER_NOZZLE];
         c_float shift = 0;
-        for (j = 0; j < 6; j++) shift += fb_Dmap[6 * i + j] * w[j];
-        ws_dupper[i] = fb_b_upper[i] + shift;
-        ws_dlower[i] = fb_b_lower[i] > -DAQP_INF ? fb_b_lower[i] + shift : fb_b_lower[i];
-        if (!FB_WARM_START) ws_sense[i] = 0;
+        for (k = 0; k < FB_N; k++) shift += m[k] * ws_v[k];
+        ws_dupper[row] = fb_scaling[row] * b + shift;
+        if (!FB_WARM_START) ws_sense[row] = 0;
     }
     for (i = 0; i < FB_N; i++) {
         ws_u[i] = 0;
@@ -269,9 +272,14 @@ int flexbee_alloc(const flexbee_real wrench[6], const flexbee_real previous[12],
         /* wrench non-finite: previous may still serve; previous non-finite: the straight command */
         fb_safe_forces(wrench[2], prev, forces);
     } else {
-        fb_pseudo_inverse(wrench, forces);
+        flexbee_real capped[6];
+        int j;
+        /* as qp.py: far beyond anything attainable the demand is clipped before solving (q would
+         * overflow the solver's accuracy); the status below still judges the demand as given */
+        for (j = 0; j < 6; j++) capped[j] = fb_clip(wrench[j], -fb_demand_cap[j], fb_demand_cap[j]);
+        fb_pseudo_inverse(capped, forces);
         if (!fb_inside_qp(forces)) {
-            if (!fb_solve_qp(wrench, forces)) {
+            if (!fb_solve_qp(capped, forces)) {
                 fb_safe_forces(wrench[2], prev, forces);
                 status = FLEXBEE_ALLOC_FALLBACK;
             } else if (fb_limit_violation(forces) > 0) {
