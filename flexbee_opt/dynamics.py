@@ -58,17 +58,22 @@ class FlexbeeModel:
     Options: ``inputs`` in ``commands`` or ``forces``; ``arm`` in ``exact`` (alpha-dependent moment
     arm) or ``paper`` (fixed 0.5135 s); ``thrust_lag`` and ``servo_dynamics`` add actuator states
     (commands input only). The servo model is a first-order rope loop with the slew limit applied
-    smoothly (tanh), so the integrator sees a differentiable right-hand side.
+    smoothly (tanh), so the integrator sees a differentiable right-hand side. ``contact``: an
+    optional contact model (e.g. :class:`flexbee_opt.contact.PipeContact`, commands input only)
+    whose ``body_wrench(model, x, u)`` is added to the nozzles' wrench; None leaves the model as is.
     """
 
     def __init__(self, params: FlexbeeParams | None = None, *, inputs: str = "commands", arm: str = "exact",
-                 thrust_lag: bool = False, servo_dynamics: bool = False):
+                 thrust_lag: bool = False, servo_dynamics: bool = False, contact=None):
         if inputs not in INPUT_KINDS:
             raise ValueError(f"inputs must be one of {INPUT_KINDS}, got {inputs!r}")
         if arm not in ARM_MODELS:
             raise ValueError(f"arm must be one of {ARM_MODELS}, got {arm!r}")
         if inputs == "forces" and (thrust_lag or servo_dynamics):
             raise ValueError("thrust_lag and servo_dynamics need inputs='commands'")
+        if inputs == "forces" and contact is not None:
+            raise ValueError("contact needs inputs='commands' (the nozzle shapes place the contact points)")
+        self.contact = contact
         self.params = params if params is not None else FlexbeeParams()
         self.inputs, self.arm = inputs, arm
         self.thrust_lag, self.servo_dynamics = thrust_lag, servo_dynamics
@@ -83,6 +88,8 @@ class FlexbeeModel:
         self.nx, self.nu, self.np = size, 12, self.parameters.size
         x, u, p = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu), ca.SX.sym("p", self.np)
         wrench, actuator_rates = self._wrench_and_actuators(x, u)
+        if contact is not None:
+            wrench = wrench + contact.body_wrench(self, x, u)
         xdot = ca.vertcat(rigid_body_rates(x, wrench, p, self.params.gravity), actuator_rates)
         self.f = ca.Function("flexbee_dynamics", [x, u, p], [xdot], ["x", "u", "p"], ["xdot"])
         self.wrench = ca.Function("flexbee_wrench", [x, u], [wrench], ["x", "u"], ["w"])

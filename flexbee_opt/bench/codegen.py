@@ -1,0 +1,215 @@
+"""The embedded allocator benchmark: generated C (qp and the paper's pinv) against the Python ``qp``,
+and the trade-off of the QP's polytope size (facets, cap rings) against speed, size and coverage.
+
+- host time per call of ``flexbee_alloc`` and ``flexbee_alloc_pinv`` (double build, -O2), timed
+  inside C with clock_gettime around each call, over seeded demands in two orders: independent
+  draws from the box around hover (every call starts far from the last) and a random walk from
+  hover (a controller's consecutive demands; the warm start then pays). Two timings of each call:
+  ``single`` (one shot: what this shared machine gives, OS preemptions included) and ``compute``
+  (shortest of REPEATS shots from the same solver state: the allocator's own time);
+- the Python ``qp`` allocator (``allocate()`` wall time, default daqp back-end) on a subset;
+- the sweep over (facets, cap_rings): constraints, the fraction of attainable demands met (the
+  issue's box, attainability by the exact SOCP of polytope_cost.py, met = relative wrench error
+  <= 1e-3 by the Python qp with those options), the C's agreement with that Python qp, its host
+  compute time, and the Cortex-M4F float32 build's flash/RAM: the allocator alone (size probe minus
+  the empty probe) and the whole semihosting test image (printf, newlib-nano); worst stack.
+
+Run: ``python benchmarks/bench_codegen.py`` or ``flexbee bench codegen [--quick] [--out DIR]``.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..allocation import ATTAINED_TOLERANCE, make_allocator
+from ..allocation.polytope_cost import AttainabilitySOCP, demand_box
+from ..codegen import EMBEDDED_PROFILE, generate_allocator
+from ..codegen import toolchain as tc
+from ..params import FlexbeeParams
+
+HOVER = np.array([0.0, 0.0, 11.76, 0.0, 0.0, 0.0])
+HALF_WIDTH = np.array([12.0, 12.0, 16.0, 0.6, 0.6, 0.6])
+TARGETS = {"host_median_us": 5.0, "host_max_us": 20.0, "m4_flash_bytes": 64 * 1024, "m4_ram_bytes": 8 * 1024}
+#: (facets, cap_rings) of the sweep; (16, 5) is the Python qp's default.
+SWEEP = ((8, 1), (8, 2), (12, 3), (16, 3), (16, 4), (16, 5))
+DEFAULT_CONFIG = (16, 5)
+#: Timings per call for the compute time (each from the same solver state).
+REPEATS = 3
+#: The C is compared with the Python qp (same options, daqp at the C's primal tolerance) on this many box demands.
+N_AGREEMENT = 300
+
+
+@dataclass(frozen=True)
+class TimeStats:
+    label: str
+    calls: int
+    median_us: float
+    p99_us: float
+    p999_us: float
+    max_us: float
+
+    @classmethod
+    def of(cls, label: str, seconds) -> TimeStats:
+        us = np.asarray(seconds) * 1e6
+        return cls(label, len(us), float(np.median(us)), float(np.percentile(us, 99)), float(np.percentile(us, 99.9)),
+                   float(us.max()))
+
+
+@dataclass(frozen=True)
+class SweepRow:
+    """One (facets, cap_rings) configuration."""
+
+    facets: int
+    cap_rings: int
+    constraints: int
+    coverage: float  # fraction of the attainable demands the Python qp meets with these options
+    agreement_n: float  # max |f_C - f_Python| [N] on N_AGREEMENT box demands (same options)
+    statuses_agree: bool
+    box_warm: TimeStats  # compute time, independent box demands, warm start
+    box_cold: TimeStats
+    walk_warm: TimeStats
+    max_iterations: int
+    m4: dict | None  # M4Size fields without the stack frames (float32 build)
+
+    def meets(self) -> dict:
+        m4 = self.m4 or {}
+        return {"host_median": self.box_warm.median_us <= TARGETS["host_median_us"],
+                "host_max": self.box_warm.max_us <= TARGETS["host_max_us"],
+                "m4_flash": bool(m4) and m4["allocator_flash"] <= TARGETS["m4_flash_bytes"],
+                "m4_ram": bool(m4) and m4["allocator_ram"] <= TARGETS["m4_ram_bytes"]}
+
+
+def demand_orders(n: int, seed: int) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    box = HOVER + rng.uniform(-1, 1, (n, 6)) * HALF_WIDTH
+    walk = HOVER + np.cumsum(rng.normal(0, 0.01, (n, 6)) * HALF_WIDTH, axis=0)
+    return {"box": box, "walk": walk}
+
+
+def coverage(attainable: np.ndarray, facets: int, cap_rings: int) -> float:
+    allocator = make_allocator("qp", facets=facets, cap_rings=cap_rings)
+    errors = np.array([allocator.allocate(w).relative_wrench_error() for w in attainable])
+    return float(np.mean(errors <= ATTAINED_TOLERANCE))
+
+
+def agreement(project_dir, wrenches, facets: int, cap_rings: int) -> tuple[float, bool]:
+    python = make_allocator("qp", backend="daqp", backend_settings={"primal_tol": 1e-9}, facets=facets,
+                            cap_rings=cap_rings)
+    results = [python.allocate(w) for w in wrenches]
+    c = tc.run_harness(project_dir, wrenches)
+    codes = {"ok": 0, "degraded": 1, "fallback": 2}
+    gap = float(np.abs(c.forces - np.array([r.forces_flat for r in results])).max())
+    return gap, bool(np.array_equal(c.status, [codes[r.status.value] for r in results]))
+
+
+def sweep_row(tmp: Path, facets: int, cap_rings: int, orders, attainable, m4_tools: bool) -> SweepRow:
+    stats, iterations = {}, 0
+    for warm in (True, False):
+        project = generate_allocator(tmp / f"d_{facets}_{cap_rings}_{int(warm)}", warm_start=warm, facets=facets,
+                                     cap_rings=cap_rings)
+        tc.make(project.path, "bench", "host")
+        for order in (("box", "walk") if warm else ("box",)):
+            qp_s, _, _ = tc.time_host(project.path, orders[order], repeats=REPEATS)
+            stats[(warm, order)] = TimeStats.of(f"C qp {facets}/{cap_rings} {'warm' if warm else 'cold'} {order}", qp_s)
+            iterations = max(iterations, int(tc.run_harness(project.path, orders[order]).iterations.max()))
+        if warm:
+            gap, same = agreement(project.path, orders["box"][:N_AGREEMENT], facets, cap_rings)
+            constraints = project.tables.n_constraints
+    m4 = None
+    if m4_tools:
+        project = generate_allocator(tmp / f"f_{facets}_{cap_rings}", float32=True, facets=facets, cap_rings=cap_rings)
+        tc.make(project.path, "m4")
+        m4 = {k: v for k, v in asdict(tc.m4_size(project.path)).items() if k != "stack_frames"}
+    return SweepRow(facets=facets, cap_rings=cap_rings, constraints=constraints,
+                    coverage=coverage(attainable, facets, cap_rings), agreement_n=gap, statuses_agree=same,
+                    box_warm=stats[(True, "box")], box_cold=stats[(False, "box")], walk_warm=stats[(True, "walk")],
+                    max_iterations=iterations, m4=m4)
+
+
+def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int = 0) -> int:
+    n = 1000 if quick else 10000
+    n_python = 50 if quick else 200
+    n_coverage = 500 if quick else 3000
+    orders = demand_orders(n, seed)
+    rows: list[TimeStats] = []
+    socp = AttainabilitySOCP(FlexbeeParams())
+    box_cov = demand_box(n_coverage)  # the set of docs/allocation.md's polytope table (seed 0)
+    attainable = box_cov[[socp.attainable(w) for w in box_cov]]
+    m4_tools = tc.have_m4_tools()
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        project = generate_allocator(tmp / "default_warm")
+        tc.make(project.path, "bench", "host")
+        for order, wrenches in orders.items():
+            qp_single, pinv_single, _ = tc.time_host(project.path, wrenches)
+            qp_compute, pinv_compute, _ = tc.time_host(project.path, wrenches, repeats=REPEATS)
+            rows += [TimeStats.of(f"C qp 16/5 (warm), {order}, single", qp_single),
+                     TimeStats.of(f"C qp 16/5 (warm), {order}, compute", qp_compute),
+                     TimeStats.of(f"C pinv, {order}, single", pinv_single),
+                     TimeStats.of(f"C pinv, {order}, compute", pinv_compute)]
+        allocator = make_allocator("qp")
+        for order, wrenches in orders.items():
+            seconds = []
+            previous = None
+            for w in wrenches[:n_python]:
+                start = time.perf_counter()
+                previous = allocator.allocate(w, previous=previous)
+                seconds.append(time.perf_counter() - start)
+            rows.append(TimeStats.of(f"Python qp 16/5 [daqp], {order} (first {n_python}), single", seconds))
+        sweep = [sweep_row(tmp, f, c, orders, attainable, m4_tools) for f, c in SWEEP]
+    default_row = next(r for r in sweep if (r.facets, r.cap_rings) == DEFAULT_CONFIG)
+    report = {
+        "demands": n, "seed": seed, "repeats": REPEATS, "targets": TARGETS,
+        "coverage_demands": n_coverage, "attainable": int(len(attainable)),
+        "embedded_profile": dict(EMBEDDED_PROFILE),
+        "host_times": [asdict(r) for r in rows],
+        "sweep": [{**asdict(r), "meets": r.meets()} for r in sweep],
+        "worst_stack_bytes": None if default_row.m4 is None else max(r.m4["stack_worst_path"] for r in sweep),
+    }
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "codegen.json").write_text(json.dumps(report, indent=2))
+    (out / "codegen.md").write_text(markdown(report))
+    print(json.dumps(report, indent=2))
+    print(markdown(report))
+    return 0
+
+
+def markdown(report: dict) -> str:
+    lines = [f"Host time per call, default problem 16 facets / 5 cap rings ({report['demands']} seeded demands; box: "
+             "independent draws, walk: a controller-like random walk from hover; single: one shot each, OS "
+             f"preemptions of this shared 2-core machine included; compute: shortest of {report['repeats']} shots "
+             "from the same solver state)", "",
+             "| allocator | calls | median us | p99 us | p99.9 us | max us |", "|---|---|---|---|---|---|"]
+    for r in report["host_times"]:
+        lines.append(f"| {r['label']} | {r['calls']} | {r['median_us']:.2f} | {r['p99_us']:.2f} | {r['p999_us']:.2f} | "
+                     f"{r['max_us']:.1f} |")
+    lines += ["", f"Configuration sweep (coverage: share of the {report['attainable']} attainable demands among "
+              f"{report['coverage_demands']} of the issue's box that the Python qp with these options meets; C "
+              "compute time, double, box demands unless walk; M4F: float32 build, -Os, flash/RAM in bytes; "
+              "alloc = size probe minus empty probe, image = semihosting test harness with printf)", "",
+              "| facets | rings | constraints | coverage | C = Py [N] | warm median us | warm p99 us | warm max us "
+              "| cold median us | cold max us | walk median us | max iter | M4 alloc flash | M4 alloc RAM "
+              "| M4 image flash | M4 image RAM | stack B |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in report["sweep"]:
+        m4 = r["m4"]
+        sizes = ("| " + " | ".join(str(m4[k]) for k in ("allocator_flash", "allocator_ram", "harness_flash", "harness_ram",
+                                                        "stack_worst_path")) if m4 else "| - | - | - | - | -")
+        lines.append(f"| {r['facets']} | {r['cap_rings']} | {r['constraints']} | {r['coverage']:.3f} | "
+                     f"{r['agreement_n']:.1e}{'' if r['statuses_agree'] else ' (statuses differ)'} | "
+                     f"{r['box_warm']['median_us']:.2f} | {r['box_warm']['p99_us']:.2f} | {r['box_warm']['max_us']:.1f} | "
+                     f"{r['box_cold']['median_us']:.2f} | {r['box_cold']['max_us']:.1f} | {r['walk_warm']['median_us']:.2f} | "
+                     f"{r['max_iterations']} {sizes} |")
+    t = report["targets"]
+    lines += ["", f"Targets: host median <= {t['host_median_us']} us, max <= {t['host_max_us']} us; M4F flash <= "
+              f"{t['m4_flash_bytes']} B, RAM <= {t['m4_ram_bytes']} B (the allocator). Embedded profile: "
+              f"{report['embedded_profile']}. Worst stack (deepest static chain from flexbee_alloc): "
+              f"{report['worst_stack_bytes']} B."]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,97 @@
+"""``flexbee simulate SCENARIO --controller {pid,nmpc} [--allocator NAME] [--duration S] --out DIR``.
+
+Writes DIR/log.csv (one row per control step; columns in ``simulation.CSV_COLUMNS``, SI units,
+radians), DIR/metrics.json (``metrics.compute_metrics`` of that log) and DIR/*.png (3D path,
+position errors, attitude, nozzle commands). A progress bar shows on runs longer than
+:data:`PROGRESS_AFTER_S` simulated seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+PROGRESS_AFTER_S = 3.0
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "simulate", help="fly a scenario of problems/ in closed loop; write log.csv, metrics.json and figures",
+        description="Fly a scenario (a name from problems/ or a path to a TOML file) with a controller against "
+                    "the shared plant, and write DIR/log.csv, DIR/metrics.json and DIR/*.png.")
+    parser.add_argument("scenario", help="scenario name (e.g. circle, circle_fast, transition) or TOML path")
+    parser.add_argument("--controller", choices=("pid", "nmpc"), default="pid",
+                        help="pid: the paper's cascaded PID (+ locked-nozzle controller); nmpc: nonlinear MPC")
+    parser.add_argument("--allocator", default=None,
+                        help="allocator of the PID (and of the NMPC's PID fallback); default pinv (the paper's)")
+    parser.add_argument("--solver", default=None, help="NMPC solver back-end (default: the NMPC's own default)")
+    parser.add_argument("--compiled", action="store_true",
+                        help="NMPC: run its functions as C compiled with gcc (built once, then cached)")
+    parser.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..allocation import available_allocators
+    from ..metrics import compute_metrics
+    from ..params import FlexbeeParams
+    from ..scenarios import load_scenario
+    from ..simulation import DEFAULT_ALLOCATOR, ControllerUnavailable, build_controller, simulate, write_csv
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except ValueError as error:
+        print(f"flexbee simulate: {error}", file=sys.stderr)
+        return 2
+    allocator = args.allocator or DEFAULT_ALLOCATOR
+    if allocator not in available_allocators():
+        print(f"flexbee simulate: unknown allocator {allocator!r}; available: {', '.join(available_allocators())}",
+              file=sys.stderr)
+        return 2
+    if args.duration is not None and not args.duration > 0:
+        print(f"flexbee simulate: --duration must be > 0 seconds, got {args.duration}", file=sys.stderr)
+        return 2
+    params = FlexbeeParams()
+    nmpc_options = {}
+    if args.solver:
+        nmpc_options["solver"] = args.solver
+    if args.compiled:
+        nmpc_options["compiled"] = True
+    try:
+        controller = build_controller(args.controller, scenario, params, allocator, nmpc_options=nmpc_options)
+    except ControllerUnavailable as error:
+        print(f"flexbee simulate: {error}", file=sys.stderr)
+        return 3
+    except ValueError as error:  # e.g. an unknown --solver
+        print(f"flexbee simulate: {error}", file=sys.stderr)
+        return 2
+    duration = scenario.duration if args.duration is None else args.duration
+    log = simulate(scenario, controller, allocator=allocator, duration=duration, params=params,
+                   progress=duration > PROGRESS_AFTER_S and not args.no_progress)
+    log.controller = args.controller
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_csv(log, args.out / "log.csv")
+    metrics = compute_metrics(log)
+    (args.out / "metrics.json").write_text(json.dumps(metrics.to_dict(), indent=2) + "\n")
+    figures = []
+    if not args.no_figures:
+        from ..plotting.flight import plot_flight
+
+        figures = plot_flight(log, args.out, thrust_limits=(params.thrust_min, params.thrust_max),
+                              alpha_max=params.alpha_max)
+    print(f"{scenario.name} with {args.controller}" + (f" ({allocator})" if args.controller == "pid" else "")
+          + f": {duration:g} s simulated in {log.wall_time:.1f} s")
+    print(f"  position RMSE {metrics.rmse_position_m * 100:.2f} cm, max attitude error "
+          f"{metrics.max_attitude_error_deg:.3f} deg, max altitude error {metrics.max_altitude_error_m * 100:.2f} cm")
+    if metrics.steps_not_ok:
+        print(f"  {metrics.steps_not_ok} steps not ok ({metrics.steps_fallback} fallback); see the status column")
+    for switch in metrics.mode_switches:
+        print(f"  t = {switch['t']:.2f} s: {switch['from']} -> {switch['to']} ({switch['controller']})")
+    print(f"  wrote {args.out / 'log.csv'}, {args.out / 'metrics.json'}"
+          + "".join(f", {f.name}" for f in figures))
+    return 0

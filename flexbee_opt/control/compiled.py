@@ -1,0 +1,82 @@
+"""Compile CasADi functions to C once (code generation + gcc -O2) and cache the shared library.
+
+CasADi's ``jit`` option recompiles at every construction (minutes at -O3 for an NMPC); here the
+generated C source itself is hashed (with the compiler command and the CasADi version), so an
+unchanged problem loads its library from the cache in milliseconds and any change to the problem
+gives a new file. Cache directory: ``$FLEXBEE_OPT_CACHE`` or ``~/.cache/flexbee-opt``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import casadi as ca
+
+log = logging.getLogger(__name__)
+
+COMPILER = "gcc"
+COMPILER_FLAGS = ("-O2", "-shared", "-fPIC")
+
+
+def default_cache_dir() -> Path:
+    return Path(os.environ.get("FLEXBEE_OPT_CACHE", Path.home() / ".cache" / "flexbee-opt"))
+
+
+def _compile_source(source: str, stem: str, cache_dir: Path | None) -> Path:
+    """The shared library of C ``source``, from the cache when this exact source was built before."""
+    if shutil.which(COMPILER) is None:
+        raise RuntimeError(f"compiling the NMPC needs the C compiler {COMPILER!r} on PATH")
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    cache.mkdir(parents=True, exist_ok=True)
+    digest = hashlib.sha256("\n".join([source, COMPILER, *COMPILER_FLAGS, ca.__version__]).encode()).hexdigest()[:20]
+    library = cache / f"{stem}_{digest}.so"
+    if library.exists():
+        return library
+    started = time.perf_counter()
+    with tempfile.TemporaryDirectory(dir=cache) as build:
+        c_file = Path(build) / f"{stem}.c"
+        c_file.write_text(source)
+        partial = Path(build) / library.name
+        subprocess.run([COMPILER, *COMPILER_FLAGS, str(c_file), "-o", str(partial), "-lm"], check=True,
+                       capture_output=True, text=True)
+        os.replace(partial, library)  # atomic: a concurrent run never loads a half-written library
+    log.info("compiled %s in %.1f s -> %s", stem, time.perf_counter() - started, library)
+    return library
+
+
+def compile_functions(functions: list[ca.Function], stem: str, cache_dir: Path | None = None) -> list[ca.Function]:
+    """The same functions, loaded from one compiled (and cached) shared library."""
+    generator = ca.CodeGenerator(f"{stem}.c", {"with_header": False})
+    for function in functions:
+        generator.add(function)
+    library = _compile_source(generator.dump(), stem, cache_dir)
+    return [ca.external(function.name(), str(library)) for function in functions]
+
+
+def compiled_nlpsol(name: str, plugin: str, nlp: dict, options: dict, compiled_options: dict,
+                    cache_dir: Path | None = None) -> ca.Function:
+    """An ``nlpsol`` whose NLP functions (objective, constraints and derivatives) run compiled C.
+
+    The solver is first built symbolically so CasADi derives every function it needs, those are
+    generated and compiled, then the solver is rebuilt on the shared library with
+    ``compiled_options`` (plugins that detect structure from expressions need it stated there).
+    """
+    symbolic = ca.nlpsol(name, plugin, nlp, options)
+    with tempfile.TemporaryDirectory() as scratch:
+        source_file = Path(scratch) / f"{name}.c"
+        cwd = os.getcwd()
+        os.chdir(scratch)  # generate_dependencies writes into the working directory
+        try:
+            symbolic.generate_dependencies(source_file.name)
+        finally:
+            os.chdir(cwd)
+        source = source_file.read_text()
+    library = _compile_source(source, name, cache_dir)
+    return ca.nlpsol(name, plugin, str(library), {**options, **compiled_options})

@@ -1,0 +1,276 @@
+"""Locked-nozzle (grasping/perching) control: the shapes are fixed, only the four thrusts move.
+
+With the shapes locked the vehicle is a quadrotor (MODEL.md section 6): the four thrusts reach
+(Fz, Mx, My, Mz) through a 4x4 map B (columns = thrusts), built from the effectiveness model at
+the locked shape, and the horizontal force comes from tilting the body. :func:`check_locked_shape`
+reports the rank of B and which axes it cannot move: all-radial bends lose yaw unless k_q > 0;
+skewing the bends alternately by +d, -d restores it; a uniform skew does not.
+
+The controller: the same translation loop as the PID gives a world force; its direction sets the
+roll and pitch references (clipped to roll_max, pitch_max) around the reference yaw; its projection
+on the body z axis is the collective. The rotation loop gives the moments. Thrusts solve B T = demand
+within [T_min, T_max] by priority: collective first, then roll/pitch, then yaw (each scaled down
+only as far as the thrust band needs), the classic quadrotor mixer desaturation. Axes B cannot move
+are dropped from the solve (truncated pseudo-inverse) rather than fought for.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..effectiveness import Effectiveness
+from ..params import FlexbeeParams
+from ..rotations import rotation_from_quat_np, quat_from_euler, euler_from_quat
+from .base import ControlOutput, Controller, Mode, NozzleShape, Reference
+from .pid import IntegratorState, RotationGains, RotationLoop, TranslationGains, TranslationLoop
+
+#: Names of the rows of the locked map, in order.
+LOCKED_AXES = ("Fz", "Mx", "My", "Mz")
+
+#: Singular values below this fraction of the largest (of the map with moments divided by l) count as zero.
+RANK_TOLERANCE = 1e-6
+
+
+def shape_arrays(shape: NozzleShape) -> tuple[np.ndarray, np.ndarray]:
+    alpha = np.asarray(shape.alpha, dtype=float).reshape(-1)
+    beta = np.asarray(shape.beta, dtype=float).reshape(-1)
+    if alpha.size != 4 or beta.size != 4 or not (np.all(np.isfinite(alpha)) and np.all(np.isfinite(beta))):
+        raise ValueError(f"a nozzle shape needs 4 finite alpha and 4 finite beta, got {shape!r}")
+    return alpha, beta
+
+
+class ThrustMap:
+    """The wrench per newton of each nozzle's thrust at a shape: 6x4, from the exact effectiveness model."""
+
+    def __init__(self, params: FlexbeeParams):
+        self.params = params
+        effectiveness = Effectiveness.from_params(params)
+        alpha, beta, thrust = (ca.SX.sym(n, 4) for n in ("alpha", "beta", "thrust"))
+        wrench = effectiveness.wrench_from_commands(alpha, beta, thrust, effectiveness.default_lengths())
+        self._jacobian = ca.Function("locked_thrust_map", [alpha, beta], [ca.jacobian(wrench, thrust)])
+
+    def __call__(self, shape: NozzleShape) -> np.ndarray:
+        alpha, beta = shape_arrays(shape)
+        return np.array(self._jacobian(alpha, beta))
+
+
+@dataclass(frozen=True)
+class LockedMapReport:
+    """Controllability of a locked shape.
+
+    ``matrix``: B (4x4), rows (Fz, Mx, My, Mz) [N/N, N m/N], columns = thrusts 1..4.
+    ``singular_values``: of B with the moment rows divided by the arm length l (so rows compare).
+    ``uncontrollable_axes``: axes whose unit vector lies mostly (> 50 % of its norm squared) in the
+    left null space of B: no thrust change moves them independently of the others.
+    """
+
+    shape: NozzleShape
+    matrix: np.ndarray
+    rank: int
+    singular_values: np.ndarray
+    uncontrollable_axes: tuple[str, ...]
+
+    @property
+    def full_rank(self) -> bool:
+        return self.rank == len(LOCKED_AXES)
+
+    def describe(self) -> str:
+        if self.full_rank:
+            return "locked shape: rank 4, Fz, Mx, My, Mz all controllable"
+        return (f"locked shape: rank {self.rank} of 4; uncontrollable: {', '.join(self.uncontrollable_axes) or 'none'}"
+                f" (singular values {np.array2string(self.singular_values, precision=3)})")
+
+
+def check_locked_shape(params: FlexbeeParams, shape: NozzleShape, thrust_map: ThrustMap | None = None
+                       ) -> LockedMapReport:
+    """Rank and uncontrollable axes of the (Fz, Mx, My, Mz) map at ``shape``."""
+    full = (thrust_map or ThrustMap(params))(shape)
+    matrix = full[2:6, :]
+    scaled = matrix / np.array([1.0, params.arm_length, params.arm_length, params.arm_length])[:, None]
+    left, singular, _ = np.linalg.svd(scaled)
+    rank = int(np.sum(singular > RANK_TOLERANCE * singular[0]))
+    null_space = left[:, rank:]
+    weight = np.sum(null_space ** 2, axis=1)  # |projection of each axis' unit vector on the null space|^2
+    uncontrollable = tuple(axis for axis, w in zip(LOCKED_AXES, weight) if w > 0.5)
+    return LockedMapReport(shape=shape, matrix=matrix, rank=rank, singular_values=singular,
+                           uncontrollable_axes=uncontrollable)
+
+
+def grasp_shape(params: FlexbeeParams, alpha: float, *, inward: bool = True, skew: float = 0.0,
+                pattern: str = "alternate") -> NozzleShape:
+    """All four nozzles bent by ``alpha``, exits toward (``inward``) or away from the centre, skewed by ``skew``.
+
+    ``pattern``: ``alternate`` (+skew on nozzles 1, 3; -skew on 2, 4) or ``uniform`` (+skew on all).
+    Exits inward means bend azimuth psi_i + pi, so the thrust azimuth beta = psi_i (pointing outward).
+    """
+    if pattern not in ("alternate", "uniform"):
+        raise ValueError(f"skew pattern must be 'alternate' or 'uniform', got {pattern!r}")
+    psi = np.asarray(params.nozzle_azimuths)
+    signs = np.array([1.0, -1.0, 1.0, -1.0]) if pattern == "alternate" else np.ones(4)
+    beta = psi + (0.0 if inward else np.pi) + signs * skew
+    return NozzleShape(alpha=np.full(4, float(alpha)), beta=np.arctan2(np.sin(beta), np.cos(beta)))
+
+
+def solve_thrusts(matrix: np.ndarray, demand: np.ndarray, rank: int, thrust_min: float, thrust_max: float
+                  ) -> np.ndarray:
+    """Thrusts (4) for demand (Fz, Mx, My, Mz) inside [thrust_min, thrust_max], by priority.
+
+    The demand is split into collective, roll/pitch and yaw parts, each solved through the truncated
+    pseudo-inverse of ``matrix``; the roll/pitch and yaw parts are scaled by the largest factors in
+    [0, 1] (roll/pitch first) that keep every thrust in the band; what still breaks it is clipped.
+    """
+    u, s, vt = np.linalg.svd(matrix)
+    s_inv = np.where(np.arange(4) < rank, 1.0 / np.where(s > 0, s, 1.0), 0.0)
+    pinv = vt.T @ np.diag(s_inv) @ u.T
+    parts = [pinv @ (demand * mask) for mask in (np.array([1, 0, 0, 0.0]), np.array([0, 1, 1, 0.0]),
+                                                  np.array([0, 0, 0, 1.0]))]
+    thrust = parts[0]
+    for part in parts[1:]:
+        thrust = thrust + _largest_fraction(thrust, part, thrust_min, thrust_max) * part
+    return np.clip(thrust, thrust_min, thrust_max)
+
+
+def _largest_fraction(base: np.ndarray, step: np.ndarray, low: float, high: float) -> float:
+    """Largest k in [0, 1] with low <= base + k step <= high wherever base itself is inside."""
+    k = 1.0
+    for b, d in zip(base, step):
+        if d > 1e-15 and b + d > high:
+            k = min(k, max(0.0, (high - b) / d))
+        elif d < -1e-15 and b + d < low:
+            k = min(k, max(0.0, (low - b) / d))
+    return k
+
+
+#: Softer horizontal gains than the fully-actuated PID: the attitude loop sits inside the position loop
+#: here (position through tilt), and the PID's gains overshoot 22 % on a 0.2 m step with 21 deg of tilt;
+#: these give 5 % and 6 deg (tests/test_locked.py).
+LOCKED_TRANSLATION_GAINS = TranslationGains(position_p=(1.5, 1.5, 4.0), velocity_p=(3.0, 3.0, 8.0),
+                                            velocity_i=(0.8, 0.8, 6.0))
+
+#: Largest rate of the tilt reference [rad/s]: at a handover from full actuation in wind the needed
+#: tilt appears at once; slewing to it avoids a thrust kick to T_min/T_max (30 deg/s).
+TILT_RATE_MAX = math.radians(30.0)
+
+
+def slerp_toward(q_from: np.ndarray, q_to: np.ndarray, max_angle: float) -> np.ndarray:
+    """``q_to`` if within ``max_angle`` of ``q_from``, else the attitude ``max_angle`` along the way."""
+    dot = float(np.dot(q_from, q_to))
+    if dot < 0:
+        q_to, dot = -q_to, -dot
+    angle = 2.0 * math.acos(min(1.0, dot))
+    if angle <= max_angle or angle < 1e-12:
+        return q_to
+    half, fraction = angle / 2.0, max_angle / angle
+    q = (math.sin((1 - fraction) * half) * q_from + math.sin(fraction * half) * q_to) / math.sin(half)
+    return q / np.linalg.norm(q)
+
+
+class LockedNozzleController(Controller):
+    """Quadrotor-like control at a locked nozzle shape (or the reference's scheduled shape, if it has one).
+
+    On construction the locked shape is checked (:attr:`report`); a rank-deficient shape is accepted
+    (the axes it cannot move are named in the report and left to drift) but never hidden.
+    """
+
+    name = "locked"
+
+    def __init__(self, params: FlexbeeParams | None, shape: NozzleShape, *,
+                 translation: TranslationGains | None = None, rotation: RotationGains | None = None,
+                 dt: float = 0.02, anti_windup: bool = True, acceleration_feedforward: bool = True,
+                 tilt_rate_max: float = TILT_RATE_MAX):
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive finite period, got {dt!r}")
+        self.params = params if params is not None else FlexbeeParams()
+        self.thrust_map = ThrustMap(self.params)
+        self.shape = shape
+        self.report = check_locked_shape(self.params, shape, self.thrust_map)
+        self.dt, self.anti_windup = dt, anti_windup
+        self.translation = TranslationLoop(translation or LOCKED_TRANSLATION_GAINS, dt, acceleration_feedforward)
+        self.rotation = RotationLoop(rotation or RotationGains(), self.params.inertia, dt)
+        self._cache: tuple[bytes, np.ndarray, int] | None = None
+        if not (np.isfinite(tilt_rate_max) and tilt_rate_max > 0):
+            raise ValueError(f"tilt_rate_max must be a positive rate [rad/s], got {tilt_rate_max!r}")
+        self.tilt_rate_max = float(tilt_rate_max)
+        self.attitude_reference = np.array([1.0, 0.0, 0.0, 0.0])
+        self._last_t: float | None = None
+
+    def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
+        self.translation.reset()
+        self.rotation.reset()
+        q = np.asarray(x0, dtype=float)[6:10]
+        self.attitude_reference = q / np.linalg.norm(q)
+        self._last_t: float | None = None
+
+    def integrators(self) -> IntegratorState:
+        return IntegratorState(self.translation.integral.copy(), self.rotation.integral.copy())
+
+    def load_integrators(self, state: IntegratorState) -> None:
+        self.translation.integral = np.clip(state.translation, -np.asarray(self.translation.gains.integral_limit),
+                                            np.asarray(self.translation.gains.integral_limit))
+        self.rotation.integral = np.clip(state.rotation, -np.asarray(self.rotation.gains.integral_limit),
+                                         np.asarray(self.rotation.gains.integral_limit))
+
+    def _map(self, shape: NozzleShape) -> tuple[np.ndarray, int]:
+        alpha, beta = shape_arrays(shape)
+        key = np.concatenate([alpha, beta]).tobytes()
+        if self._cache is None or self._cache[0] != key:
+            full = self.thrust_map(shape)
+            rank = check_locked_shape(self.params, shape, self.thrust_map).rank
+            self._cache = (key, full, rank)
+        return self._cache[1], self._cache[2]
+
+    def tilt_reference(self, force_world: np.ndarray, yaw: float) -> np.ndarray:
+        """Attitude whose body z lies along ``force_world`` at ``yaw``, roll and pitch clipped."""
+        prm = self.params
+        c, s = np.cos(yaw), np.sin(yaw)
+        f1 = c * force_world[0] + s * force_world[1]
+        f2 = -s * force_world[0] + c * force_world[1]
+        pitch = np.arctan2(f1, max(force_world[2], 1e-6))
+        roll = np.arctan2(-f2, np.hypot(f1, max(force_world[2], 1e-6)))
+        return quat_from_euler(float(np.clip(roll, -prm.roll_max, prm.roll_max)),
+                               float(np.clip(pitch, -prm.pitch_max, prm.pitch_max)), yaw)
+
+    def compute(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
+        prm = self.params
+        x = np.asarray(x, dtype=float)
+        shape = reference.nozzle_shape if reference.nozzle_shape is not None else self.shape
+        full, rank = self._map(shape)
+        matrix = full[2:6, :]
+        position, velocity, q, omega = x[0:3], x[3:6], x[6:10], x[10:13]
+        R = rotation_from_quat_np(q)
+        acceleration = self.translation.acceleration(position, velocity, reference)
+        force_world = prm.mass * (acceleration + np.array([0.0, 0.0, prm.gravity]))
+        yaw = float(euler_from_quat(reference.attitude)[2])
+        if self._last_t is None or t - self._last_t > 1.5 * self.dt:
+            # first call, or called again after a pause (e.g. as an NMPC's fallback): slew from the body's attitude
+            self.attitude_reference = q / np.linalg.norm(q)
+        self._last_t = t
+        q_ref = slerp_toward(self.attitude_reference, self.tilt_reference(force_world, yaw),
+                             self.tilt_rate_max * self.dt)
+        self.attitude_reference = q_ref
+        collective = float(force_world @ R[:, 2])
+        moment = self.rotation.moment(q, omega, q_ref, reference.angular_velocity)
+        demand = np.concatenate([[collective], moment])
+        started = time.perf_counter()
+        thrust = solve_thrusts(matrix, demand, rank, prm.thrust_min, prm.thrust_max)
+        solve_time = time.perf_counter() - started
+        achieved = full @ thrust
+        unallocated_moment = moment - achieved[3:6]
+        # Translation: what the reference tilt and the delivered thrust give, against what was asked.
+        force_delivered = rotation_from_quat_np(q_ref) @ achieved[0:3]
+        self.translation.integrate((force_world - force_delivered) / prm.mass, self.anti_windup)
+        self.rotation.integrate(unallocated_moment, self.anti_windup)
+        alpha, beta = shape_arrays(shape)
+        wrench = np.concatenate([[0.0, 0.0, collective], moment])
+        mode = reference.mode if reference.mode in (Mode.TRANSITION, Mode.LOCKED) else Mode.LOCKED
+        missed = demand - achieved[2:6]
+        scale = np.array([1.0, prm.arm_length, prm.arm_length, prm.arm_length])
+        status = "ok" if np.all(np.abs(missed) <= 1e-3 * scale * max(1.0, abs(collective))) else "degraded"
+        message = "" if status == "ok" else "demand outside the locked shape's thrust band or rank"
+        return ControlOutput(commands=np.concatenate([alpha, beta, thrust]), wrench=wrench, mode=mode,
+                             status=status, message=message, solve_time=solve_time)

@@ -1,0 +1,247 @@
+"""Flight modes as an explicit state machine, and the nozzle-shape schedule that drives it.
+
+    fully_actuated --> transition --> locked --> transition --> fully_actuated
+
+:class:`ModeSchedule` is data: phases with start/end times, each transition with the shape it
+leaves and the shape it reaches (a minimum-jerk blend of the tilt vectors). It is built from
+:class:`ModeRequest` events (what a scenario file lists) and validated against the allowed switches
+on construction. A trajectory puts the scheduled mode and shape into every :class:`Reference`, so a
+predictive controller sees the switch coming.
+
+:class:`ModeManager` is the controller the simulation runs: it holds one controller per mode, follows
+the reference's mode, and at a switch resets the incoming controller, hands over the integrators
+(bumpless transfer) and logs a :class:`ModeEvent`. The controllers carry their own allocator and
+limits (the PID: an allocator by name, the tilt cone, the reference attitude; the locked controller:
+the thrust-only solve and the roll/pitch limits), so swapping the controller swaps those too.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .base import ControlOutput, Controller, Mode, NozzleShape, Reference
+
+#: The switches the state machine allows.
+ALLOWED_SWITCHES: Mapping[Mode, tuple[Mode, ...]] = {
+    Mode.FULLY_ACTUATED: (Mode.TRANSITION,),
+    Mode.TRANSITION: (Mode.LOCKED, Mode.FULLY_ACTUATED),
+    Mode.LOCKED: (Mode.TRANSITION,),
+}
+
+
+class ModeSwitchError(ValueError):
+    """A switch the state machine does not allow (the message names both modes and the allowed ones)."""
+
+
+def check_switch(previous: Mode, mode: Mode) -> None:
+    if mode not in ALLOWED_SWITCHES.get(previous, ()):
+        allowed = ", ".join(m.value for m in ALLOWED_SWITCHES.get(previous, ())) or "none"
+        raise ModeSwitchError(f"mode switch {previous.value} -> {mode.value} is not allowed; "
+                              f"from {previous.value}: {allowed}")
+
+
+def minimum_jerk(fraction: float) -> float:
+    """10 s^3 - 15 s^4 + 6 s^5: 0 -> 1 with zero rate and acceleration at both ends."""
+    s = min(max(fraction, 0.0), 1.0)
+    return s ** 3 * (10.0 - 15.0 * s + 6.0 * s * s)
+
+
+def blend_shapes(start: NozzleShape, end: NozzleShape, fraction: float) -> NozzleShape:
+    """Shape a fraction of the way from ``start`` to ``end``, blending the tilt vectors alpha (cos beta, sin beta).
+
+    Where a nozzle passes through the straight shape its azimuth is undefined; it keeps the azimuth of
+    whichever end is bent, so the servos do not swing a straight nozzle.
+    """
+    s = minimum_jerk(fraction)
+    a0, b0 = np.asarray(start.alpha, float), np.asarray(start.beta, float)
+    a1, b1 = np.asarray(end.alpha, float), np.asarray(end.beta, float)
+    tilt = (1 - s) * a0[:, None] * np.column_stack([np.cos(b0), np.sin(b0)]) \
+        + s * a1[:, None] * np.column_stack([np.cos(b1), np.sin(b1)])
+    alpha = np.hypot(tilt[:, 0], tilt[:, 1])
+    held = np.where(a1 > 0, b1, b0)
+    beta = np.where(alpha > 1e-12, np.arctan2(tilt[:, 1], tilt[:, 0]), held)
+    return NozzleShape(alpha=alpha, beta=beta)
+
+
+def switch_path(start: Mode, goal: Mode) -> list[Mode]:
+    """The modes after ``start`` on the shortest allowed way to ``goal`` (breadth-first); [] if equal."""
+    paths = {start: []}
+    frontier = [start]
+    while frontier and goal not in paths:
+        following = []
+        for mode in frontier:
+            for nxt in ALLOWED_SWITCHES.get(mode, ()):
+                if nxt not in paths:
+                    paths[nxt] = paths[mode] + [nxt]
+                    following.append(nxt)
+        frontier = following
+    if goal not in paths:
+        raise ModeSwitchError(f"mode {goal.value} cannot be reached from {start.value}")
+    return paths[goal]
+
+
+@dataclass(frozen=True)
+class ModeRequest:
+    """An event of a scenario: at ``t`` start going to ``mode`` (locked or fully actuated) over ``transition_time``.
+
+    ``shape``: the locked shape (needed for ``locked``; a return to ``fully_actuated`` straightens the nozzles).
+    """
+
+    t: float
+    mode: Mode
+    transition_time: float
+    shape: NozzleShape | None = None
+
+
+@dataclass(frozen=True)
+class ModePhase:
+    """One phase: ``mode`` over [start, end); a transition blends ``shape_from`` into ``shape_to``."""
+
+    start: float
+    end: float
+    mode: Mode
+    shape_from: NozzleShape | None = None
+    shape_to: NozzleShape | None = None
+
+    def shape_at(self, t: float) -> NozzleShape | None:
+        if self.mode is Mode.TRANSITION:
+            return blend_shapes(self.shape_from, self.shape_to, (t - self.start) / (self.end - self.start))
+        if self.mode is Mode.LOCKED:
+            return self.shape_to
+        return None
+
+
+@dataclass(frozen=True)
+class ModeSchedule:
+    """Phases covering [0, inf), validated against :data:`ALLOWED_SWITCHES`."""
+
+    phases: tuple[ModePhase, ...]
+
+    def __post_init__(self):
+        if not self.phases or self.phases[0].start != 0.0 or self.phases[0].mode is not Mode.FULLY_ACTUATED:
+            raise ValueError("a mode schedule starts fully actuated at t = 0")
+        for before, after in zip(self.phases, self.phases[1:]):
+            if after.start != before.end:
+                raise ValueError(f"mode phases must be contiguous: {before.mode.value} ends at {before.end}, "
+                                 f"{after.mode.value} starts at {after.start}")
+            check_switch(before.mode, after.mode)
+        if not math.isinf(self.phases[-1].end):
+            raise ValueError("the last mode phase must run to infinity")
+
+    @classmethod
+    def fully_actuated(cls) -> ModeSchedule:
+        return cls((ModePhase(0.0, math.inf, Mode.FULLY_ACTUATED),))
+
+    @classmethod
+    def from_requests(cls, requests: Sequence[ModeRequest]) -> ModeSchedule:
+        phases: list[ModePhase] = []
+        mode, start, shape = Mode.FULLY_ACTUATED, 0.0, None
+        for number, request in enumerate(sorted(requests, key=lambda r: r.t), start=1):
+            where = f"mode event {number} (t = {request.t} s)"
+            if request.mode not in (Mode.LOCKED, Mode.FULLY_ACTUATED):
+                raise ValueError(f"{where}: mode must be 'locked' or 'fully_actuated', got {request.mode.value!r}")
+            if request.mode is mode:
+                raise ValueError(f"{where}: already {mode.value}")
+            if not (math.isfinite(request.transition_time) and request.transition_time > 0):
+                raise ValueError(f"{where}: transition_time must be > 0, got {request.transition_time!r}")
+            if request.t < start:
+                raise ValueError(f"{where}: starts before the previous transition ends (at {start} s)")
+            if request.mode is Mode.LOCKED and request.shape is None:
+                raise ValueError(f"{where}: going to locked needs a shape")
+            target = request.shape if request.mode is Mode.LOCKED else NozzleShape(np.zeros(4), np.asarray(shape.beta))
+            phases.append(ModePhase(start, request.t, mode, shape, shape if mode is Mode.LOCKED else None))
+            end = request.t + request.transition_time
+            phases.append(ModePhase(request.t, end, Mode.TRANSITION, shape or NozzleShape(np.zeros(4), target.beta),
+                                    target))
+            mode, start, shape = request.mode, end, (target if request.mode is Mode.LOCKED else None)
+        phases.append(ModePhase(start, math.inf, mode, shape, shape if mode is Mode.LOCKED else None))
+        return cls(tuple(p for p in phases if p.end > p.start))
+
+    def phase_at(self, t: float) -> ModePhase:
+        for phase in self.phases:
+            if t < phase.end:
+                return phase
+        return self.phases[-1]
+
+    def mode_at(self, t: float) -> Mode:
+        return self.phase_at(t).mode
+
+    def shape_at(self, t: float) -> NozzleShape | None:
+        return self.phase_at(t).shape_at(t)
+
+    def switch_times(self) -> tuple[float, ...]:
+        return tuple(p.start for p in self.phases[1:])
+
+
+@dataclass(frozen=True)
+class ModeEvent:
+    """A switch the manager made: at ``t`` from ``previous`` (None at the start) to ``mode``."""
+
+    t: float
+    previous: Mode | None
+    mode: Mode
+    controller: str
+
+
+class ModeManager(Controller):
+    """Runs the controller of the reference's mode; switches by :data:`ALLOWED_SWITCHES` and logs them.
+
+    ``controllers`` maps each mode the run will meet to a controller (the same object may serve
+    several modes). ``handover``: copy the integrators into the incoming controller at a switch.
+    """
+
+    name = "mode_manager"
+
+    def __init__(self, controllers: Mapping[Mode, Controller], *, dt: float, handover: bool = True):
+        if Mode.FULLY_ACTUATED not in controllers:
+            raise ValueError("a mode manager needs a fully_actuated controller")
+        self.controllers = dict(controllers)
+        self.dt, self.handover = dt, handover
+        self.mode = Mode.FULLY_ACTUATED
+        self.events: list[ModeEvent] = []
+
+    @property
+    def active(self) -> Controller:
+        return self.controllers[self.mode]
+
+    def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
+        for controller in {id(c): c for c in self.controllers.values()}.values():
+            controller.reset(x0, t0)
+        self.mode = Mode.FULLY_ACTUATED
+        self.events = [ModeEvent(t0, None, self.mode, _name(self.active))]
+
+    def switch(self, t: float, x: np.ndarray, mode: Mode) -> None:
+        """Go to ``mode``: directly if allowed, else through the shortest allowed path (each step logged).
+
+        The path matters for a manager that is only asked now and then (an NMPC's fallback): asked
+        in ``locked`` while still ``fully_actuated``, it passes through ``transition``.
+        """
+        for step in switch_path(self.mode, mode):
+            self._switch_once(t, x, step)
+
+    def _switch_once(self, t: float, x: np.ndarray, mode: Mode) -> None:
+        check_switch(self.mode, mode)
+        if mode not in self.controllers:
+            have = ", ".join(m.value for m in self.controllers)
+            raise ModeSwitchError(f"no controller for mode {mode.value}; have {have}")
+        outgoing, incoming = self.active, self.controllers[mode]
+        if incoming is not outgoing:
+            incoming.reset(x, t)
+            if self.handover and hasattr(outgoing, "integrators") and hasattr(incoming, "load_integrators"):
+                incoming.load_integrators(outgoing.integrators())
+        self.events.append(ModeEvent(t, self.mode, mode, _name(incoming)))
+        self.mode = mode
+
+    def compute(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
+        if reference.mode is not self.mode:
+            self.switch(t, x, reference.mode)
+        output = self.active.compute(t, x, reference)
+        return replace(output, mode=self.mode)
+
+
+def _name(controller: Controller) -> str:
+    return getattr(controller, "name", type(controller).__name__)

@@ -1,0 +1,302 @@
+"""Nonlinear MPC for Flexbee: the OCP of :mod:`.ocp`, solved by a back-end of :mod:`.nmpc_solvers`.
+
+Usage::
+
+    from flexbee_opt.control.nmpc import NmpcController
+    from flexbee_opt.control.pid import CascadedPid
+
+    nmpc = NmpcController(params, trajectory=scenario_trajectory, fallback=CascadedPid(params),
+                          solver="rti", compiled=True)       # solver: rti | gn-sqp | ipopt | fatrop
+    nmpc.reset(x0, t0=0.0)
+    out = nmpc.compute(t, x, trajectory.reference(t))      # out.commands = [alpha(4), beta(4), thrust(4)]
+
+Each period the controller evaluates the trajectory over its horizon (t, t + dt, ..., t + N dt);
+without a trajectory it holds the ``reference`` passed to :meth:`compute` over the whole horizon.
+Stages whose reference is TRANSITION or LOCKED with a ``nozzle_shape`` constrain each nozzle force
+to the scheduled thrust direction (only the thrusts stay free there), so the prediction sees the
+loss of actuation before it happens.
+
+Warm start: the previous solution shifted by one stage (states, forces and multipliers; the
+Gauss-Newton back-ends use the multipliers for the constraint curvature). The first-stage forces go
+through the soft mixer (beta held where a nozzle is straight); tilt and thrust are then saturated
+to the limits (a real-time iteration meets nonlinear limits to first order only; the message says
+when). A constant force disturbance is estimated from the one-step prediction error and fed to the
+model's wind parameter (``disturbance_gain``; 0 turns it off).
+
+A failed solve (solver status, or a non-finite result) returns the ``fallback`` controller's
+command (or, without one, the last good command), with status ``fallback``; it is logged and
+counted in ``failure_count``, and the warm start is dropped. See docs/nmpc.md.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..allocation import SoftMixer, forces_from_commands
+from ..params import FlexbeeParams
+from .base import ControlOutput, Controller, Mode, Reference, Trajectory
+from .nmpc_solvers import Guess, OcpInstance, SolveResult, make_solver
+from .ocp import NU, NX, NmpcOcp, NmpcSettings
+
+log = logging.getLogger(__name__)
+
+#: Modes in which a reference's nozzle shape is a hard schedule for the prediction.
+SCHEDULED_MODES = (Mode.TRANSITION, Mode.LOCKED, Mode.PERCHED)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """The last solve's plan: times (N+1), states (N+1 x 13), nozzle forces (N x 12), locked stages (N)."""
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    locked: np.ndarray
+
+
+def rotation_matrix(q: np.ndarray) -> np.ndarray:
+    """R(q), body to world, in NumPy (the CasADi version is too slow to call 21 times a period)."""
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def direction_basis(alpha: np.ndarray, beta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit thrust directions u(alpha, beta) and two unit normals, du/dbeta / sin(alpha) and du/dalpha.
+
+    ``alpha``, ``beta`` of shape (..., 4) give arrays (..., 4, 3); the normals exist at alpha = 0 too.
+    """
+    cos_a, sin_a, cos_b, sin_b = np.cos(alpha), np.sin(alpha), np.cos(beta), np.sin(beta)
+    u = np.stack([sin_a * cos_b, sin_a * sin_b, cos_a], axis=-1)
+    e1 = np.stack([-sin_b, cos_b, np.zeros_like(sin_b)], axis=-1)
+    e2 = np.stack([cos_a * cos_b, cos_a * sin_b, -sin_a], axis=-1)
+    return u, e1, e2
+
+
+class NmpcController(Controller):
+    """Multiple-shooting NMPC on the nozzle forces; see the module docstring for the interface.
+
+    ``model_parameters``: the prediction model's p = [mass, Ixx, Iyy, Izz, wind(3)] (default: the
+    nominal vehicle, no wind). ``solver_options``: the back-end's options (e.g. ``max_iterations``).
+    ``compiled``: run the OCP's functions as C compiled with gcc -O2, cached in ``cache_dir``.
+    ``disturbance_gain`` in [0, 1]: per step, that fraction of the one-step velocity prediction error
+    (times mass / dt) is added to an estimated world force, which the prediction model carries in its
+    wind parameter: integral action against a constant disturbance or a mass mismatch (0 = off).
+    """
+
+    def __init__(self, params: FlexbeeParams | None = None, *, trajectory: Trajectory | None = None,
+                 fallback: Controller | None = None, solver: str = "rti", solver_options: dict | None = None,
+                 settings: NmpcSettings | None = None, model_parameters=None, compiled: bool = False,
+                 cache_dir: str | Path | None = None, disturbance_gain: float = 0.1):
+        self.params = params if params is not None else FlexbeeParams()
+        self.ocp = NmpcOcp(self.params, settings)
+        self.settings = self.ocp.settings
+        self.dt = self.ocp.dt
+        self.solver_name = solver
+        self.solver = make_solver(solver, self.ocp, solver_options, compiled=compiled,
+                                  cache_dir=None if cache_dir is None else Path(cache_dir))
+        model = self.ocp.model
+        p = model.default_parameters() if model_parameters is None else np.asarray(model_parameters, dtype=float)
+        if p.shape != (model.np,) or not np.all(np.isfinite(p)) or p[0] <= 0 or np.any(p[1:4] <= 0):
+            raise ValueError(f"model_parameters must be {model.np} finite values [mass>0, inertia>0 (3), wind (3)], "
+                             f"got {model_parameters!r}")
+        self.model_parameters = p
+        if not 0.0 <= disturbance_gain <= 1.0:
+            raise ValueError(f"disturbance_gain must be in [0, 1], got {disturbance_gain!r}")
+        self.disturbance_gain = float(disturbance_gain)
+        if fallback is not None and not isinstance(fallback, Controller):
+            raise ValueError(f"fallback must be a Controller, got {type(fallback).__name__}")
+        self.fallback = fallback
+        self.trajectory = trajectory
+        self.mixer = SoftMixer(self.params)
+        self.failure_count = 0
+        self.prediction: Prediction | None = None
+        self._hover_forces = model.hover_input()
+        self._variable_bounds = self.ocp.variable_bounds(model.hover_state())
+        self._constraint_bounds: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self.reset(model.hover_state())
+
+    def set_trajectory(self, trajectory: Trajectory | None) -> None:
+        self.trajectory = trajectory
+
+    def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
+        self.disturbance_estimate = np.zeros(3)  #: estimated constant world force [N]
+        self._previous_step: tuple[float, np.ndarray] | None = None  # (t, x) of the last compute
+        self._last: SolveResult | None = None
+        self._applied_forces = self._hover_forces.copy()
+        self._beta = np.zeros(4)
+        self._last_good_commands = np.concatenate([np.zeros(8), np.full(4, self.params.hover_thrust)])
+        self.prediction = None
+        if self.fallback is not None:
+            self.fallback.reset(x0, t0)
+
+    # ------------------------------------------------------------------------------------------
+    def _references(self, t: float, reference: Reference) -> list[Reference]:
+        if self.trajectory is None:
+            return [reference] * (self.ocp.N + 1)
+        return [self.trajectory.reference(t + k * self.dt) for k in range(self.ocp.N + 1)]
+
+    def _stage_blocks(self, refs: list[Reference], q_now: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The N + 1 stage parameter blocks (rows) and which stages have a scheduled nozzle shape."""
+        st, prm = self.ocp.layout.stage, self.params
+        blocks = np.zeros((len(refs), st.size))
+        q_ref = np.array([r.attitude for r in refs], dtype=float)
+        q_ref /= np.linalg.norm(q_ref, axis=1, keepdims=True)
+        q_ref[q_ref @ q_now < 0] *= -1  # same rotation, in the hemisphere of the measured attitude
+        blocks[:, st.position] = [r.position for r in refs]
+        blocks[:, st.velocity] = [r.velocity for r in refs]
+        blocks[:, st.attitude] = q_ref
+        blocks[:, st.angular_velocity] = [r.angular_velocity for r in refs]
+        mass, wind = self.model_parameters[0], self.model_parameters[4:7] + self.disturbance_estimate
+        force_world = mass * (np.array([r.acceleration for r in refs], dtype=float) + [0.0, 0.0, prm.gravity]) - wind
+        force_body = np.einsum("kji,kj->ki", np.array([rotation_matrix(q) for q in q_ref]), force_world)
+        blocks[:, st.force] = np.tile(force_body / 4.0, (1, 4))
+        blocks[:, st.lock_e1] = np.tile([1.0, 0.0, 0.0], 4)
+        blocks[:, st.lock_e2] = np.tile([0.0, 1.0, 0.0], 4)
+        locked = np.array([r.mode in SCHEDULED_MODES and r.nozzle_shape is not None for r in refs])
+        stages = np.flatnonzero(locked)
+        if stages.size:
+            alpha = np.array([refs[k].nozzle_shape.alpha for k in stages], dtype=float)
+            beta = np.array([refs[k].nozzle_shape.beta for k in stages], dtype=float)
+            u, e1, e2 = direction_basis(alpha, beta)  # (stages, 4, 3)
+            # reference thrusts: least squares fit of the hover force along the scheduled directions
+            thrusts = np.einsum("kij,kj->ki", np.linalg.pinv(np.swapaxes(u, 1, 2)), force_body[stages])
+            thrusts = np.clip(thrusts, prm.thrust_min, prm.thrust_max)
+            blocks[stages, st.force] = (thrusts[:, :, None] * u).reshape(stages.size, -1)
+            blocks[stages, st.lock_e1] = e1.reshape(stages.size, -1)
+            blocks[stages, st.lock_e2] = e2.reshape(stages.size, -1)
+        return blocks, locked
+
+    def _prediction_parameters(self) -> np.ndarray:
+        p = self.model_parameters.copy()
+        p[4:7] += self.disturbance_estimate
+        return p
+
+    def _update_disturbance(self, t: float, x: np.ndarray) -> None:
+        """Integrate the one-step velocity prediction error into the disturbance force estimate."""
+        previous, self._previous_step = self._previous_step, (t, x)
+        if self.disturbance_gain == 0.0 or previous is None or abs(t - previous[0] - self.dt) > 1e-9:
+            return
+        predicted = np.asarray(self.ocp.step(previous[1], self._applied_forces, self._prediction_parameters())).ravel()
+        innovation = self.model_parameters[0] * (x[3:6] - predicted[3:6]) / self.dt
+        # bounded: a disturbance beyond half the weight is a fault, not something to integrate
+        bound = 0.5 * self.model_parameters[0] * self.params.gravity
+        self.disturbance_estimate = np.clip(self.disturbance_estimate + self.disturbance_gain * innovation,
+                                            -bound, bound)
+
+    def _instance(self, t: float, x: np.ndarray, reference: Reference) -> tuple[OcpInstance, np.ndarray]:
+        ocp, lay = self.ocp, self.ocp.layout
+        p = np.zeros(lay.size)
+        p[lay.model], p[lay.previous_force] = self._prediction_parameters(), self._applied_forces
+        blocks, locked = self._stage_blocks(self._references(t, reference), x[6:10])
+        p[lay.stage_block(0).start:] = blocks.reshape(-1)
+        lbx, ubx = self._variable_bounds
+        lbx, ubx = lbx.copy(), ubx.copy()
+        lbx[ocp.state_index(0)] = ubx[ocp.state_index(0)] = x
+        key = tuple(locked[:ocp.N])
+        if key not in self._constraint_bounds:  # few distinct lock patterns per run: cache them
+            if len(self._constraint_bounds) >= 4 * ocp.N:
+                self._constraint_bounds.clear()
+            self._constraint_bounds[key] = ocp.constraint_bounds(locked[:ocp.N])
+        lbg, ubg = self._constraint_bounds[key]
+        return OcpInstance(p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg), locked[:ocp.N]
+
+    def _guess(self, x: np.ndarray, instance: OcpInstance) -> Guess:
+        ocp, N = self.ocp, self.ocp.N
+        if self._last is None:
+            stage_forces = [instance.p[ocp.layout.stage_block(k)][ocp.layout.stage.force] for k in range(N)]
+            w = np.concatenate([np.concatenate([x, f]) for f in stage_forces] + [x])
+            return Guess(w=w)
+        return Guess(w=shift(self._last.w, x, ocp), lam_g=shift_constraints(self._last.lam_g, ocp),
+                     lam_x=None if self._last.lam_x is None else shift(self._last.lam_x, None, ocp))
+
+    # ------------------------------------------------------------------------------------------
+    def compute(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
+        x_full = np.asarray(x, dtype=float).reshape(-1)
+        if x_full.size < NX or not np.all(np.isfinite(x_full[:NX])):
+            raise ValueError(f"x must hold at least {NX} finite state entries, got {x!r}")
+        x = x_full[:NX].copy()
+        x[6:10] /= np.linalg.norm(x[6:10])
+        self._update_disturbance(t, x)
+        started = time.perf_counter()
+        instance, locked = self._instance(t, x, reference)
+        guess = self._guess(x, instance)
+        try:
+            result = self.solver.solve(instance, guess)
+            problem = None if result.success else result.status
+        except RuntimeError as error:  # CasADi raises for solver crashes (e.g. a plugin exception)
+            result, problem = None, f"exception: {error}"
+        ocp = self.ocp
+        if result is not None and problem is None and not np.all(np.isfinite(result.w)):
+            problem = "non-finite solution"
+        if problem is not None:
+            return self._fall_back(t, x_full, reference, problem, result, time.perf_counter() - started)
+        mixed = self.mixer.mix(result.w[ocp.input_index(0)], previous_beta=self._beta)
+        # RTI meets the nonlinear limits to first order only: saturate what goes to the actuators
+        alpha = np.minimum(mixed.alpha, self.params.alpha_max)
+        thrust = np.clip(mixed.thrust, self.params.thrust_min, self.params.thrust_max)
+        excess = max(float(np.max(mixed.alpha - alpha)), float(np.max(np.abs(mixed.thrust - thrust))))
+        commands = np.concatenate([alpha, mixed.beta, thrust])
+        forces = forces_from_commands(alpha, mixed.beta, thrust).reshape(-1)
+        self._beta, self._applied_forces, self._last = mixed.beta, forces, result
+        self._last_good_commands = commands
+        self.prediction = Prediction(
+            t=t + self.dt * np.arange(ocp.N + 1),
+            x=np.array([result.w[ocp.state_index(k)] for k in range(ocp.N + 1)]),
+            u=np.array([result.w[ocp.input_index(k)] for k in range(ocp.N)]), locked=locked)
+        wrench = np.asarray(ocp.model.wrench(x, forces)).ravel()
+        message = f"{self.solver_name}: {result.status}"
+        if excess > 0.0:
+            message += f"; first-stage limits exceeded by {excess:.2e} (rad or N), saturated"
+        return ControlOutput(commands=commands, wrench=wrench, mode=reference.mode, status="ok", message=message,
+                             solve_time=result.solve_time, iterations=result.iterations)
+
+    def _fall_back(self, t, x_full, reference, problem, result, elapsed) -> ControlOutput:
+        self.failure_count += 1
+        self._last = None  # the failed iterate is no warm start
+        self.prediction = None
+        used = type(self.fallback).__name__ if self.fallback is not None else "last good command"
+        message = f"NMPC solver {self.solver_name!r} failed at t={t:.3f} s ({problem}); used {used}"
+        log.warning(message)
+        iterations = 0 if result is None else result.iterations
+        if self.fallback is not None:
+            out = self.fallback.compute(t, x_full, reference)
+            commands, wrench, allocation = np.asarray(out.commands, dtype=float), out.wrench, out.allocation
+        else:
+            commands, allocation = self._last_good_commands.copy(), None
+            wrench = None
+        if not np.all(np.isfinite(commands)):
+            commands = self._last_good_commands.copy()
+            message += "; the fallback's command was not finite, held the last good command"
+        forces = forces_from_commands(commands[0:4], commands[4:8], commands[8:12]).reshape(-1)
+        if wrench is None or not np.all(np.isfinite(wrench)):
+            wrench = np.asarray(self.ocp.model.wrench(x_full[:NX], forces)).ravel()
+        self._applied_forces, self._beta = forces, commands[4:8].copy()
+        return ControlOutput(commands=commands, wrench=np.asarray(wrench, dtype=float), mode=reference.mode,
+                             allocation=allocation, status="fallback", message=message,
+                             solve_time=elapsed if result is None else result.solve_time, iterations=iterations)
+
+
+def shift(w: np.ndarray, x0: np.ndarray | None, ocp: NmpcOcp) -> np.ndarray:
+    """Stage-ordered vector moved one stage ahead (last stage repeated); x_0 replaced by ``x0``."""
+    stage, end = NX + NU, ocp.N * (NX + NU)
+    last_input = w[end - NU:end]
+    shifted = np.concatenate([w[stage:end], w[end:], last_input, w[end:]])
+    if x0 is not None:
+        shifted[0:NX] = x0
+    return shifted
+
+
+def shift_constraints(lam_g: np.ndarray | None, ocp: NmpcOcp) -> np.ndarray | None:
+    """Constraint multipliers (stage blocks of gap + path rows, then the terminal rows) shifted one stage."""
+    if lam_g is None:
+        return None
+    block = NX + ocp.structure.ng[0]
+    body = lam_g[:ocp.N * block]
+    return np.concatenate([body[block:], body[-block:], lam_g[ocp.N * block:]])

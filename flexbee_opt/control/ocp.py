@@ -1,0 +1,286 @@
+"""The NMPC's optimal control problem, described apart from any solver (as acados' AcadosOcp).
+
+Multiple shooting over N stages of length dt on the shared model ``FlexbeeModel(inputs="forces")``
+(state 13, input the twelve nozzle forces in body axes), RK4 over each interval:
+
+    min  1/2 sum_k |r_k(x_k, u_k)|^2 + 1/2 |r_N(x_N)|^2
+    s.t. x_{k+1} = RK4(x_k, u_k),                      k = 0 .. N-1
+         x_0 = measured state
+         per nozzle i: tan^2(alpha_max) f_z^2 - f_x^2 - f_y^2 >= 0    (tilt cone, smooth at f = 0)
+                       T_min <= f_z,  |f|^2 <= T_max^2                 (thrust band)
+                       e1_ik . f_i = 0, e2_ik . f_i = 0 where stage k has a scheduled (locked) shape
+         R33(q_k) = 1 - 2 (q_x^2 + q_y^2) >= cos(attitude_max)         k = 1 .. N (body z tilt)
+
+The residuals are weighted tracking errors of position, velocity, attitude (twice the vector part of
+q_ref^* (x) q), angular rate and the forces around a reference force (hover or the scheduled
+shape's), plus, in stage 0, the change from the previously applied forces. All of it is a
+Gauss-Newton least squares cost, so a structure-exploiting solver can use J^T J as Hessian.
+
+The locked-direction rows are always present: free stages get the bounds [-T_max, T_max] (never
+active, since |f| <= T_max), locked stages [0, 0]. So the problem's structure is the same in every
+mode and only numbers change when the schedule does (the solver is built once).
+
+Variables are in stage order [x0, u0, x1, u1, ..., xN] and the constraints stage by stage
+(dynamics gap F(x_k, u_k) - x_{k+1}, then that stage's path constraints), the layout that fatrop's
+and HPIPM's structure detection needs (SOLVER-NOTES.md).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ..dynamics import FlexbeeModel
+from ..effectiveness import N_NOZZLES
+from ..params import FlexbeeParams
+from ..rotations import quat_multiply
+
+NX, NU = 13, 12
+#: per nozzle: cone, |f|^2, two locked-direction rows
+PATH_ROWS_PER_NOZZLE = 4
+
+
+@dataclass(frozen=True)
+class NmpcWeights:
+    """Diagonal weights of the least squares cost (squared residual units in brackets)."""
+
+    position: float = 400.0  #: [1/m^2]
+    velocity: float = 20.0  #: [s^2/m^2]
+    attitude: float = 200.0  #: on 2 vec(q_ref^* q), about the rotation angle [1/rad^2]
+    angular_velocity: float = 2.0  #: [s^2/rad^2]
+    force: float = 0.2  #: force minus the reference (hover) force [1/N^2]
+    force_change: float = 0.5  #: stage-0 forces minus the last applied ones [1/N^2]
+    terminal_scale: float = 10.0  #: terminal weights = stage weights (states) times this
+
+    def __post_init__(self):
+        for name, value in asdict(self).items():
+            if not (np.isfinite(value) and value >= 0.0):
+                raise ValueError(f"NmpcWeights.{name} must be a finite number >= 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class NmpcSettings:
+    """What the OCP is: horizon, interval, integrator, moment arm model, limits and weights."""
+
+    horizon: int = 20
+    dt: float = 0.02
+    rk4_steps: int = 1  #: RK4 steps per shooting interval
+    arm: str = "exact"  #: moment arm of the prediction model ("exact" or "paper")
+    attitude_max: float | None = None  #: body z tilt limit [rad]; default min(roll_max, pitch_max)
+    weights: NmpcWeights = field(default_factory=NmpcWeights)
+
+    def __post_init__(self):
+        if int(self.horizon) != self.horizon or self.horizon < 1:
+            raise ValueError(f"NmpcSettings.horizon must be an integer >= 1, got {self.horizon!r}")
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"NmpcSettings.dt must be a positive number, got {self.dt!r}")
+        if int(self.rk4_steps) != self.rk4_steps or self.rk4_steps < 1:
+            raise ValueError(f"NmpcSettings.rk4_steps must be an integer >= 1, got {self.rk4_steps!r}")
+        if self.arm not in ("exact", "paper"):
+            raise ValueError(f"NmpcSettings.arm must be 'exact' or 'paper', got {self.arm!r}")
+        if self.attitude_max is not None and not 0.0 < self.attitude_max < math.pi / 2:
+            raise ValueError(f"NmpcSettings.attitude_max must be in (0, pi/2) rad, got {self.attitude_max!r}")
+        if not isinstance(self.weights, NmpcWeights):
+            raise ValueError(f"NmpcSettings.weights must be NmpcWeights, got {type(self.weights).__name__}")
+
+
+class StageReference:
+    """Where stage parameters live inside one stage's block of the parameter vector."""
+
+    position = slice(0, 3)
+    velocity = slice(3, 6)
+    attitude = slice(6, 10)
+    angular_velocity = slice(10, 13)
+    force = slice(13, 25)  #: reference nozzle forces (12)
+    lock_e1 = slice(25, 37)  #: per nozzle a unit vector normal to the scheduled thrust direction
+    lock_e2 = slice(37, 49)  #: and a second one, normal to both
+    size = 49
+
+
+class ParameterLayout:
+    """The OCP's parameter vector: model parameters, last applied forces, then N + 1 stage blocks."""
+
+    model = slice(0, 7)
+    previous_force = slice(7, 19)
+    stage = StageReference()
+
+    def __init__(self, horizon: int):
+        self.horizon = int(horizon)
+
+    @property
+    def size(self) -> int:
+        return 19 + (self.horizon + 1) * self.stage.size
+
+    def stage_block(self, k: int) -> slice:
+        start = 19 + k * self.stage.size
+        return slice(start, start + self.stage.size)
+
+
+@dataclass(frozen=True)
+class OcpStructure:
+    """Stage dimensions, as HPIPM's and fatrop's manual structure options want them."""
+
+    nx: list[int]
+    nu: list[int]  #: length N + 1 (last 0)
+    ng: list[int]
+
+
+class NmpcOcp:
+    """The symbolic OCP: variables, parameters, cost, constraints and their constant bounds.
+
+    ``nlp`` is a dict {x, p, f, g} of MX expressions for ``nlpsol``; ``r`` the stacked least
+    squares residual (f = 1/2 |r|^2); ``constraint_curvature`` = sum_j |lam_j| c_j(w) in the
+    symbol ``abs_multipliers``, whose Hessian is the convex part of the path rows' curvature that a
+    Gauss-Newton QP adds; the bound helpers give the numbers for one solve.
+    """
+
+    def __init__(self, params: FlexbeeParams | None = None, settings: NmpcSettings | None = None):
+        self.params = params if params is not None else FlexbeeParams()
+        self.settings = settings if settings is not None else NmpcSettings()
+        s = self.settings
+        self.N, self.dt = int(s.horizon), float(s.dt)
+        self.model = FlexbeeModel(self.params, inputs="forces", arm=s.arm)
+        self.layout = ParameterLayout(horizon=self.N)
+        attitude_max = s.attitude_max if s.attitude_max is not None else min(self.params.roll_max,
+                                                                           self.params.pitch_max)
+        self.attitude_max = float(attitude_max)
+        self.step = self._rk4_step()
+        self._build()
+
+    # ------------------------------------------------------------------------------------------
+    def _rk4_step(self) -> ca.Function:
+        x, u, p = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", 7)
+        h = self.dt / self.settings.rk4_steps
+        xk = x
+        for _ in range(self.settings.rk4_steps):
+            k1 = self.model.f(xk, u, p)
+            k2 = self.model.f(xk + h / 2 * k1, u, p)
+            k3 = self.model.f(xk + h / 2 * k2, u, p)
+            k4 = self.model.f(xk + h * k3, u, p)
+            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return ca.Function("nmpc_rk4_step", [x, u, p], [xk], ["x", "u", "p"], ["x_next"])
+
+    def _stage_functions(self):
+        w, st = self.settings.weights, self.layout.stage
+        x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+        ref, u_prev = ca.SX.sym("ref", st.size), ca.SX.sym("u_prev", NU)
+        q, q_ref = x[6:10], ref[st.attitude]
+        q_ref_conj = ca.vertcat(q_ref[0], -q_ref[1:4])
+        attitude_error = 2 * quat_multiply(q_ref_conj, q)[1:4]
+        state_residual = ca.vertcat(
+            math.sqrt(w.position) * (x[0:3] - ref[st.position]),
+            math.sqrt(w.velocity) * (x[3:6] - ref[st.velocity]),
+            math.sqrt(w.attitude) * attitude_error,
+            math.sqrt(w.angular_velocity) * (x[10:13] - ref[st.angular_velocity]),
+        )
+        force_residual = math.sqrt(w.force) * (u - ref[st.force])
+        stage = ca.Function("nmpc_stage_residual", [x, u, ref], [ca.vertcat(state_residual, force_residual)])
+        first = ca.Function("nmpc_first_residual", [x, u, ref, u_prev],
+                            [ca.vertcat(state_residual, force_residual, math.sqrt(w.force_change) * (u - u_prev))])
+        terminal = ca.Function("nmpc_terminal_residual", [x, ref], [math.sqrt(w.terminal_scale) * state_residual])
+
+        rows = []
+        for i in range(N_NOZZLES):
+            f = u[3 * i:3 * i + 3]
+            tan_sq = math.tan(self.params.alpha_max) ** 2
+            rows += [tan_sq * f[2] ** 2 - f[0] ** 2 - f[1] ** 2, ca.sumsqr(f),
+                     ca.dot(ref[st.lock_e1][3 * i:3 * i + 3], f), ca.dot(ref[st.lock_e2][3 * i:3 * i + 3], f)]
+        body_z_up = 1 - 2 * (x[7] ** 2 + x[8] ** 2)
+        path = ca.Function("nmpc_path", [x, u, ref], [ca.vertcat(*rows, body_z_up)])
+        terminal_path = ca.Function("nmpc_terminal_path", [x], [body_z_up])
+        # The convex part of each path row's curvature, weighted by |multiplier|: for an active cone
+        # (lower bound) -lam d2(cone) = |lam| diag(2, 2, -2 tan^2): keep the horizontal 2 |lam|;
+        # thrust cap: 2 |lam| I; attitude: 4 |lam| on q_x, q_y. The lock rows are linear.
+        weights = ca.SX.sym("abs_lam", PATH_ROWS_PER_NOZZLE * N_NOZZLES + 1)
+        curvature = weights[-1] * 2 * (x[7] ** 2 + x[8] ** 2)
+        for i in range(N_NOZZLES):
+            f, row = u[3 * i:3 * i + 3], PATH_ROWS_PER_NOZZLE * i
+            curvature += weights[row] * (f[0] ** 2 + f[1] ** 2) + weights[row + 1] * ca.sumsqr(f)
+        path_curvature = ca.Function("nmpc_path_curvature", [x, u, weights], [curvature])
+        terminal_curvature = ca.Function("nmpc_terminal_curvature", [x, weights[-1]],
+                                         [weights[-1] * 2 * (x[7] ** 2 + x[8] ** 2)])
+        return stage, first, terminal, path, terminal_path, path_curvature, terminal_curvature
+
+    def _build(self):
+        N, lay = self.N, self.layout
+        stage_res, first_res, terminal_res, path, terminal_path, path_curv, terminal_curv = self._stage_functions()
+        p = ca.MX.sym("p", lay.size)
+        xs = [ca.MX.sym(f"x{k}", NX) for k in range(N + 1)]
+        us = [ca.MX.sym(f"u{k}", NU) for k in range(N)]
+        p_model, u_prev = p[lay.model], p[lay.previous_force]
+        variables, gaps_and_paths, residuals = [], [], []
+        for k in range(N):
+            ref = p[lay.stage_block(k)]
+            variables += [xs[k], us[k]]
+            gaps_and_paths += [xs[k + 1] - self.step(xs[k], us[k], p_model), path(xs[k], us[k], ref)]
+            residuals.append(first_res(xs[k], us[k], ref, u_prev) if k == 0 else stage_res(xs[k], us[k], ref))
+        variables.append(xs[N])
+        gaps_and_paths.append(terminal_path(xs[N]))
+        # sum_j |lam_j| c_j(w): the convex constraint curvature a Gauss-Newton Hessian may add
+        ng_path = N_NOZZLES * PATH_ROWS_PER_NOZZLE + 1
+        self.abs_multipliers = ca.MX.sym("abs_lam_g", N * (NX + ng_path) + 1)
+        curvature = 0
+        for k in range(N):
+            start = k * (NX + ng_path) + NX
+            curvature += path_curv(xs[k], us[k], self.abs_multipliers[start:start + ng_path])
+        self.constraint_curvature = curvature + terminal_curv(xs[N], self.abs_multipliers[-1])
+        residuals.append(terminal_res(xs[N], p[lay.stage_block(N)]))
+        self.w = ca.vertcat(*variables)
+        self.p = p
+        self.r = ca.vertcat(*residuals)
+        self.g = ca.vertcat(*gaps_and_paths)
+        self.nlp = {"x": self.w, "p": p, "f": 0.5 * ca.sumsqr(self.r), "g": self.g}
+        self.structure = OcpStructure(nx=[NX] * (N + 1), nu=[NU] * N + [0], ng=[ng_path] * N + [1])
+        self.n_w, self.n_g = self.w.numel(), self.g.numel()
+        self._ng_path = ng_path
+
+    # ------------------------------------------------------------------------------------------
+    def state_index(self, k: int) -> slice:
+        start = k * (NX + NU)
+        return slice(start, start + NX)
+
+    def input_index(self, k: int) -> slice:
+        start = k * (NX + NU) + NX
+        return slice(start, start + NU)
+
+    def variable_bounds(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """lbx, ubx: x_0 fixed to the measurement, forces in the thrust box, other states free."""
+        prm = self.params
+        lbx, ubx = np.full(self.n_w, -np.inf), np.full(self.n_w, np.inf)
+        lbx[self.state_index(0)] = ubx[self.state_index(0)] = x0
+        force_lb = np.tile([-prm.thrust_max, -prm.thrust_max, prm.thrust_min], N_NOZZLES)
+        force_ub = np.full(NU, prm.thrust_max)
+        for k in range(self.N):
+            lbx[self.input_index(k)], ubx[self.input_index(k)] = force_lb, force_ub
+        return lbx, ubx
+
+    def constraint_bounds(self, locked: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """lbg, ubg given which stages (N bools) have their nozzle directions scheduled."""
+        prm, N = self.params, self.N
+        t_max_sq = prm.thrust_max ** 2
+        cone_ub = math.tan(prm.alpha_max) ** 2 * t_max_sq
+        lbg, ubg = [], []
+        for k in range(N):
+            lbg.append(np.zeros(NX))
+            ubg.append(np.zeros(NX))
+            lock_bound = 0.0 if locked[k] else prm.thrust_max
+            stage_lb = np.tile([0.0, 0.0, -lock_bound, -lock_bound], N_NOZZLES)
+            stage_ub = np.tile([cone_ub, t_max_sq, lock_bound, lock_bound], N_NOZZLES)
+            # x_0 is the measurement: the attitude limit starts at stage 1 (R33 >= -1 always holds).
+            attitude_lb = -1.0 if k == 0 else math.cos(self.attitude_max)
+            lbg.append(np.append(stage_lb, attitude_lb))
+            ubg.append(np.append(stage_ub, 1.0))
+        lbg.append(np.array([math.cos(self.attitude_max)]))
+        ubg.append(np.array([1.0]))
+        return np.concatenate(lbg), np.concatenate(ubg)
+
+    def fingerprint(self) -> str:
+        """A hash of everything that defines the problem's functions (for the compile cache)."""
+        text = json.dumps({"params": self.params.as_dict(), "settings": repr(self.settings),
+                           "casadi": ca.__version__, "layout": self.layout.size}, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]

@@ -1,0 +1,280 @@
+"""The paper's fully-actuated controller: cascaded PID loops feeding an allocator by name.
+
+Translation (world ENU): position P -> velocity PI -> acceleration; force F_w = m (a + g e_z)
+(gravity feed-forward), rotated into body axes, its horizontal part kept inside the nozzles' tilt
+cone. Rotation (body FLU): quaternion attitude error P -> rate PI -> moment M = J (...) + w x J w.
+The wrench goes to the allocator (``make_allocator(name)``); the mixer's (alpha, beta, thrust) are
+the plant input. Euler angles appear only at the edge: the reference's roll and pitch are clipped
+to ``roll_max``/``pitch_max``.
+
+Anti-windup: integrators are advanced after the allocation, and an axis stops integrating while
+its demand was not delivered in the direction the integrator pushes (conditional integration),
+using the allocator's ``wrench_unallocated`` plus whatever the controller's own limits cut off.
+Integrators are also clamped to ``integral_limit``.
+
+The two loops are classes of their own because the locked-nozzle controller uses the same ones.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..allocation import Allocator, AllocationResult, make_allocator
+from ..params import FlexbeeParams
+from ..rotations import euler_from_quat, quat_from_euler, rotation_from_quat_np
+from .base import ControlOutput, Controller, Mode, Reference
+
+#: An axis counts as saturated when more than this much of its demand was not delivered [N, N m].
+SATURATION_TOLERANCE = 1e-6
+
+
+def _vec3(name: str, value) -> np.ndarray:
+    array = np.asarray(value, dtype=float).reshape(-1)
+    if array.size == 1:
+        array = np.repeat(array, 3)
+    if array.size != 3 or not np.all(np.isfinite(array)) or np.any(array < 0):
+        raise ValueError(f"{name} must be 3 finite non-negative gains, got {value!r}")
+    return array
+
+
+@dataclass(frozen=True)
+class TranslationGains:
+    """Position -> velocity -> acceleration gains, per world axis (x, y, z).
+
+    ``position_p`` [1/s]; ``velocity_p`` [1/s]; ``velocity_i`` [1/s^2]; ``integral_limit`` [m/s^2].
+    """
+
+    position_p: tuple = (4.0, 4.0, 4.0)
+    velocity_p: tuple = (8.0, 8.0, 8.0)
+    velocity_i: tuple = (6.0, 6.0, 6.0)
+    integral_limit: tuple = (3.0, 3.0, 3.0)
+
+    def __post_init__(self):
+        for name in ("position_p", "velocity_p", "velocity_i", "integral_limit"):
+            object.__setattr__(self, name, tuple(_vec3(name, getattr(self, name))))
+
+
+@dataclass(frozen=True)
+class RotationGains:
+    """Attitude -> rate -> angular acceleration gains, per body axis (roll, pitch, yaw).
+
+    ``attitude_p`` [1/s]; ``rate_p`` [1/s]; ``rate_i`` [1/s^2]; ``integral_limit`` [rad/s^2].
+    """
+
+    attitude_p: tuple = (8.0, 8.0, 5.0)
+    rate_p: tuple = (18.0, 18.0, 12.0)
+    rate_i: tuple = (10.0, 10.0, 5.0)
+    integral_limit: tuple = (20.0, 20.0, 10.0)
+
+    def __post_init__(self):
+        for name in ("attitude_p", "rate_p", "rate_i", "integral_limit"):
+            object.__setattr__(self, name, tuple(_vec3(name, getattr(self, name))))
+
+
+@dataclass(frozen=True)
+class IntegratorState:
+    """What a mode switch hands from one controller to the next for a bumpless transfer."""
+
+    translation: np.ndarray  # world acceleration [m/s^2]
+    rotation: np.ndarray  # body angular acceleration [rad/s^2]
+
+
+def quat_multiply_np(q, r) -> np.ndarray:
+    qw, qv = q[0], np.asarray(q[1:4])
+    rw, rv = r[0], np.asarray(r[1:4])
+    return np.concatenate([[qw * rw - qv @ rv], qw * rv + rw * qv + np.cross(qv, rv)])
+
+
+def quat_conjugate_np(q) -> np.ndarray:
+    return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
+def attitude_error(q, q_ref) -> np.ndarray:
+    """Rotation vector [rad] (body axes) that turns attitude ``q`` into ``q_ref``, shortest way."""
+    error = quat_multiply_np(quat_conjugate_np(q), q_ref)
+    if error[0] < 0:  # q and -q are the same attitude: take the short way round
+        error = -error
+    vector = error[1:4]
+    sin_half = np.linalg.norm(vector)
+    if sin_half < 1e-12:
+        return 2.0 * vector
+    return 2.0 * np.arctan2(sin_half, error[0]) * vector / sin_half
+
+
+def limit_tilt(q_ref, params: FlexbeeParams) -> np.ndarray:
+    """The reference attitude with roll and pitch clipped to ``roll_max`` and ``pitch_max``."""
+    roll, pitch, yaw = euler_from_quat(q_ref)
+    roll = float(np.clip(roll, -params.roll_max, params.roll_max))
+    pitch = float(np.clip(pitch, -params.pitch_max, params.pitch_max))
+    return quat_from_euler(roll, pitch, yaw)
+
+
+def integrate_with_anti_windup(integral, error, gain, dt, unallocated, limit, enabled: bool) -> np.ndarray:
+    """One step of I += K_i e dt, frozen on axes whose demand was cut in the direction I pushes."""
+    increment = gain * error * dt
+    if enabled:
+        frozen = (np.abs(unallocated) > SATURATION_TOLERANCE) & (np.sign(unallocated) == np.sign(increment))
+        increment = np.where(frozen, 0.0, increment)
+    return np.clip(integral + increment, -limit, limit)
+
+
+class TranslationLoop:
+    """Position P -> velocity PI -> world acceleration command (without gravity)."""
+
+    def __init__(self, gains: TranslationGains, dt: float, acceleration_feedforward: bool = False):
+        self.gains, self.dt = gains, dt
+        self.acceleration_feedforward = acceleration_feedforward
+        self.integral = np.zeros(3)
+        self.velocity_error = np.zeros(3)
+
+    def reset(self) -> None:
+        self.integral = np.zeros(3)
+        self.velocity_error = np.zeros(3)
+
+    def acceleration(self, position, velocity, reference: Reference) -> np.ndarray:
+        g = self.gains
+        velocity_command = reference.velocity + np.asarray(g.position_p) * (reference.position - position)
+        self.velocity_error = velocity_command - velocity
+        command = np.asarray(g.velocity_p) * self.velocity_error + self.integral
+        if self.acceleration_feedforward:
+            command = command + reference.acceleration
+        return command
+
+    def integrate(self, unallocated_acceleration, anti_windup: bool = True) -> None:
+        g = self.gains
+        self.integral = integrate_with_anti_windup(self.integral, self.velocity_error, np.asarray(g.velocity_i),
+                                                   self.dt, unallocated_acceleration, np.asarray(g.integral_limit),
+                                                   anti_windup)
+
+
+class RotationLoop:
+    """Quaternion attitude error P -> body rate PI -> body moment (with the gyroscopic term)."""
+
+    def __init__(self, gains: RotationGains, inertia, dt: float):
+        self.gains, self.dt = gains, dt
+        self.inertia = np.asarray(inertia, dtype=float)
+        self.integral = np.zeros(3)
+        self.rate_error = np.zeros(3)
+
+    def reset(self) -> None:
+        self.integral = np.zeros(3)
+        self.rate_error = np.zeros(3)
+
+    def moment(self, q, omega, q_ref, omega_ref) -> np.ndarray:
+        g = self.gains
+        rate_command = np.asarray(g.attitude_p) * attitude_error(q, q_ref) + omega_ref
+        self.rate_error = rate_command - omega
+        angular_acceleration = np.asarray(g.rate_p) * self.rate_error + self.integral
+        return self.inertia * angular_acceleration + np.cross(omega, self.inertia * omega)
+
+    def integrate(self, unallocated_moment, anti_windup: bool = True) -> None:
+        g = self.gains
+        self.integral = integrate_with_anti_windup(self.integral, self.rate_error, np.asarray(g.rate_i), self.dt,
+                                                   unallocated_moment / self.inertia, np.asarray(g.integral_limit),
+                                                   anti_windup)
+
+
+def feasible_horizontal_ratio(allocator: Allocator, params: FlexbeeParams, directions: int = 8,
+                              margin: float = 0.05) -> float:
+    """Largest |F_xy| / F_z at hover (zero moment) whose allocation stays within the nozzle limits."""
+    hover = params.mass * params.gravity
+    upper = np.tan(params.alpha_max)
+    worst = upper
+    for angle in np.linspace(0.0, np.pi / 2, directions // 4 + 1):  # the layout repeats every 90 deg
+        low, high = 0.0, upper
+        for _ in range(20):
+            mid = 0.5 * (low + high)
+            wrench = [mid * hover * np.cos(angle), mid * hover * np.sin(angle), hover, 0.0, 0.0, 0.0]
+            if allocator.allocate(wrench).limit_violation <= 1e-9:
+                low = mid
+            else:
+                high = mid
+        worst = min(worst, low)
+    return (1.0 - margin) * worst
+
+
+class CascadedPid(Controller):
+    """The paper's fully-actuated cascaded PID with an allocator chosen by name (default: the paper's ``pinv``).
+
+    ``allocator`` is a registered name or an :class:`Allocator`; ``allocator_options`` go to
+    :func:`make_allocator`. ``acceleration_feedforward`` (default on) adds the reference acceleration:
+    the reference part of the paper's velocity-loop derivative term K_d (a_d - a) with K_d = 1 (the
+    exact inverse of m p'' = F); the measured-acceleration part is left out. Off: pure feedback.
+
+    ``horizontal_ratio`` bounds the body-horizontal force demand to that fraction of F_z. ``"auto"``
+    (default) measures it from the allocator: the largest ratio whose allocation at hover keeps every
+    nozzle inside its limits, in 8 directions, less 5 %. (The paper's pinv shares horizontal force
+    unevenly, so its nozzles leave the 45 deg cone at about 0.45 m g, well before tan(45 deg) m g.)
+    """
+
+    name = "pid"
+
+    def __init__(self, params: FlexbeeParams | None = None, allocator: str | Allocator = "pinv", *,
+                 translation: TranslationGains | None = None, rotation: RotationGains | None = None,
+                 dt: float = 0.02, anti_windup: bool = True, acceleration_feedforward: bool = True,
+                 allocator_options: dict | None = None, horizontal_ratio: float | str = "auto"):
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive finite period, got {dt!r}")
+        self.params = params if params is not None else FlexbeeParams()
+        if isinstance(allocator, Allocator):
+            self.allocator = allocator
+        else:
+            self.allocator = make_allocator(allocator, self.params, **(allocator_options or {}))
+        self.dt, self.anti_windup = dt, anti_windup
+        self.translation = TranslationLoop(translation or TranslationGains(), dt, acceleration_feedforward)
+        self.rotation = RotationLoop(rotation or RotationGains(), self.params.inertia, dt)
+        self._previous: AllocationResult | None = None
+        if horizontal_ratio == "auto":
+            horizontal_ratio = feasible_horizontal_ratio(self.allocator, self.params)
+        elif isinstance(horizontal_ratio, str) or not (np.isfinite(horizontal_ratio) and horizontal_ratio > 0):
+            raise ValueError(f"horizontal_ratio must be 'auto' or a positive number, got {horizontal_ratio!r}")
+        self.horizontal_ratio = float(horizontal_ratio)
+
+    def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
+        self.translation.reset()
+        self.rotation.reset()
+        self._previous = None
+
+    def integrators(self) -> IntegratorState:
+        return IntegratorState(self.translation.integral.copy(), self.rotation.integral.copy())
+
+    def load_integrators(self, state: IntegratorState) -> None:
+        self.translation.integral = np.clip(state.translation, -np.asarray(self.translation.gains.integral_limit),
+                                            np.asarray(self.translation.gains.integral_limit))
+        self.rotation.integral = np.clip(state.rotation, -np.asarray(self.rotation.gains.integral_limit),
+                                         np.asarray(self.rotation.gains.integral_limit))
+
+    def body_wrench(self, x: np.ndarray, reference: Reference) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(wrench sent to the allocator, the part the controller's own limits cut off, R)."""
+        prm = self.params
+        position, velocity, q, omega = x[0:3], x[3:6], x[6:10], x[10:13]
+        R = rotation_from_quat_np(q)
+        acceleration = self.translation.acceleration(position, velocity, reference)
+        force_world = prm.mass * (acceleration + np.array([0.0, 0.0, prm.gravity]))
+        wanted = R.T @ force_world
+        limited = wanted.copy()
+        limited[2] = np.clip(limited[2], 4 * prm.thrust_min, 4 * prm.thrust_max)
+        horizontal = np.hypot(limited[0], limited[1])
+        horizontal_max = self.horizontal_ratio * limited[2]
+        if horizontal > horizontal_max:  # keep the demand inside the nozzles' tilt cone
+            limited[0:2] *= horizontal_max / horizontal
+        q_ref = limit_tilt(reference.attitude, prm)
+        moment = self.rotation.moment(q, omega, q_ref, reference.angular_velocity)
+        wrench = np.concatenate([limited, moment])
+        cut = np.concatenate([wanted - limited, np.zeros(3)])
+        return wrench, cut, R
+
+    def compute(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
+        wrench, cut, R = self.body_wrench(np.asarray(x, dtype=float), reference)
+        result = self.allocator.allocate(wrench, previous=self._previous)
+        unallocated = result.wrench_unallocated + cut
+        self.translation.integrate(R @ unallocated[0:3] / self.params.mass, self.anti_windup)
+        self.rotation.integrate(unallocated[3:6], self.anti_windup)
+        self._previous = result
+        commands = np.concatenate([result.alpha, result.beta, result.thrust])
+        status = "ok" if result.status == "ok" else str(result.status)
+        return ControlOutput(commands=commands, wrench=wrench, mode=Mode.FULLY_ACTUATED, allocation=result,
+                             status=status, message=result.message, solve_time=result.solve_time,
+                             iterations=result.iterations)

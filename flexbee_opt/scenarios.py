@@ -1,0 +1,382 @@
+"""Scenarios: the flights of ``problems/*.toml``, loaded by name or path into a typed :class:`Scenario`.
+
+A scenario file says what to fly (a path and an attitude), which mode switches happen when (with
+the named nozzle shapes they lock), how the plant is built and how it differs from the model the
+controller knows (wind, mass and inertia mismatch). ``extends = "other"`` starts from another
+scenario and overrides tables key by key. Unknown keys and bad values raise ``ValueError`` naming
+the table, the key and what is allowed; an unknown name lists the available scenarios.
+
+Angles are degrees in the files (``*_deg`` keys) and radians in the dataclasses.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .control.base import Mode, NozzleShape, Reference
+from .control.locked import grasp_shape
+from .control.modes import ModeRequest, ModeSchedule
+from .dynamics import FlexbeeModel
+from .params import FlexbeeParams
+from .rotations import quat_from_euler
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+#: Where the scenario files live (the repository's ``problems/``).
+PROBLEMS_DIR = Path(__file__).resolve().parents[1] / "problems"
+
+_DEG = math.pi / 180.0
+
+# Allowed keys per table: (required, optional).
+_SCHEMA = {
+    "": ({"name", "duration"}, {"description", "control_period", "extends", "path", "attitude", "plant",
+                                "disturbance", "shapes", "modes"}),
+    "path.circle": ({"kind", "centre", "radius", "speed"}, {"ramp_time", "start_angle_deg"}),
+    "path.hover": ({"kind", "position"}, set()),
+    "attitude": (set(), {"roll_deg", "pitch_deg", "yaw_deg"}),
+    "plant": (set(), {"method", "thrust_lag", "servo_dynamics"}),
+    "disturbance": (set(), {"wind_force", "mass_scale", "inertia_scale"}),
+    "shape": ({"alpha_deg"}, {"exits", "skew_deg", "skew_pattern"}),
+    "modes": ({"t", "mode", "transition_time"}, {"shape"}),
+}
+
+
+def available_scenarios() -> list[str]:
+    """Names of the flight scenarios in ``problems/`` (the folder also holds other problems, e.g. perching)."""
+    return sorted(p.stem for p in PROBLEMS_DIR.glob("*.toml") if is_flight_scenario(p))
+
+
+def is_flight_scenario(path: Path) -> bool:
+    """A flight scenario has a top-level ``duration`` or ``extends`` key; other problem files do not."""
+    try:
+        table = tomllib.loads(Path(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError):
+        return False
+    return "duration" in table or "extends" in table
+
+
+# ---------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PathPoint:
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+
+
+@dataclass(frozen=True)
+class HoverPath:
+    position: np.ndarray
+
+    def point(self, t: float) -> PathPoint:
+        return PathPoint(self.position.copy(), np.zeros(3), np.zeros(3))
+
+    @property
+    def start(self) -> np.ndarray:
+        return self.position.copy()
+
+
+@dataclass(frozen=True)
+class CirclePath:
+    """Horizontal circle; the speed ramps up from rest over ``ramp_time`` (minimum-jerk speed profile)."""
+
+    centre: np.ndarray
+    radius: float
+    speed: float
+    ramp_time: float = 2.0
+    start_angle: float = 0.0
+
+    def _angle(self, t: float) -> tuple[float, float, float]:
+        rate = self.speed / self.radius
+        if self.ramp_time > 0 and t < self.ramp_time:
+            s = max(t, 0.0) / self.ramp_time
+            # speed = v (10 s^3 - 15 s^4 + 6 s^5); its integral over [0, s] is 2.5 s^4 - 3 s^5 + s^6
+            angle = rate * self.ramp_time * (2.5 * s ** 4 - 3 * s ** 5 + s ** 6)
+            angle_rate = rate * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
+            angle_acceleration = rate * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / self.ramp_time
+        else:
+            angle = rate * (0.5 * self.ramp_time + t - self.ramp_time)
+            angle_rate, angle_acceleration = rate, 0.0
+        return angle + self.start_angle, angle_rate, angle_acceleration
+
+    def point(self, t: float) -> PathPoint:
+        theta, rate, acc = self._angle(t)
+        radial = np.array([np.cos(theta), np.sin(theta), 0.0])
+        tangent = np.array([-np.sin(theta), np.cos(theta), 0.0])
+        r = self.radius
+        return PathPoint(self.centre + r * radial, r * rate * tangent, r * acc * tangent - r * rate ** 2 * radial)
+
+    @property
+    def start(self) -> np.ndarray:
+        return self.point(0.0).position
+
+
+@dataclass(frozen=True)
+class ScenarioTrajectory:
+    """The :class:`~flexbee_opt.control.base.Trajectory` of a scenario: path, attitude and mode schedule."""
+
+    path: HoverPath | CirclePath
+    attitude: np.ndarray  # quaternion
+    schedule: ModeSchedule
+
+    def reference(self, t: float) -> Reference:
+        point = self.path.point(t)
+        return Reference(position=point.position, velocity=point.velocity, acceleration=point.acceleration,
+                         attitude=self.attitude.copy(), mode=self.schedule.mode_at(t),
+                         nozzle_shape=self.schedule.shape_at(t))
+
+
+@dataclass(frozen=True)
+class PlantOptions:
+    method: str = "cvodes"
+    thrust_lag: bool = True
+    servo_dynamics: bool = True
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """What the plant has that the controller's model does not: a constant world wind force [N] and scales."""
+
+    wind_force: np.ndarray
+    mass_scale: float = 1.0
+    inertia_scale: float = 1.0
+
+    @property
+    def any(self) -> bool:
+        return bool(np.any(self.wind_force != 0) or self.mass_scale != 1.0 or self.inertia_scale != 1.0)
+
+
+@dataclass(frozen=True)
+class ShapeSpec:
+    """A named grasp shape: all nozzles bent by ``alpha``, exits inward or outward, optionally skewed."""
+
+    name: str
+    alpha: float
+    inward: bool = True
+    skew: float = 0.0
+    skew_pattern: str = "alternate"
+
+    def shape(self, params: FlexbeeParams) -> NozzleShape:
+        return grasp_shape(params, self.alpha, inward=self.inward, skew=self.skew, pattern=self.skew_pattern)
+
+
+@dataclass(frozen=True)
+class ModeEventSpec:
+    t: float
+    mode: Mode
+    transition_time: float
+    shape: str | None = None
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    source: Path
+    duration: float
+    control_period: float
+    path: HoverPath | CirclePath
+    attitude: tuple[float, float, float]  # roll, pitch, yaw [rad]
+    plant: PlantOptions
+    disturbance: Disturbance
+    shapes: tuple[ShapeSpec, ...] = ()
+    modes: tuple[ModeEventSpec, ...] = ()
+
+    def shape(self, name: str, params: FlexbeeParams) -> NozzleShape:
+        for spec in self.shapes:
+            if spec.name == name:
+                return spec.shape(params)
+        raise ValueError(f"scenario {self.name!r}: no shape {name!r}; shapes: {', '.join(s.name for s in self.shapes)}")
+
+    def locked_shape(self, params: FlexbeeParams) -> NozzleShape | None:
+        """The shape of the first locked phase, if the scenario locks the nozzles."""
+        for event in self.modes:
+            if event.mode is Mode.LOCKED:
+                return self.shape(event.shape, params)
+        return None
+
+    def schedule(self, params: FlexbeeParams) -> ModeSchedule:
+        if not self.modes:
+            return ModeSchedule.fully_actuated()
+        requests = [ModeRequest(e.t, e.mode, e.transition_time, self.shape(e.shape, params) if e.shape else None)
+                    for e in self.modes]
+        return ModeSchedule.from_requests(requests)
+
+    def trajectory(self, params: FlexbeeParams) -> ScenarioTrajectory:
+        return ScenarioTrajectory(self.path, quat_from_euler(*self.attitude), self.schedule(params))
+
+    def plant_model(self, params: FlexbeeParams) -> FlexbeeModel:
+        return FlexbeeModel(params, inputs="commands", thrust_lag=self.plant.thrust_lag,
+                            servo_dynamics=self.plant.servo_dynamics)
+
+    def plant_parameters(self, model: FlexbeeModel) -> np.ndarray:
+        """The plant's p: the vehicle's mass and inertia times the mismatch scales, and the wind."""
+        prm, d = model.params, self.disturbance
+        return model.default_parameters(mass=prm.mass * d.mass_scale,
+                                        inertia=np.asarray(prm.inertia) * d.inertia_scale, wind=d.wind_force)
+
+    def initial_state(self, model: FlexbeeModel) -> np.ndarray:
+        """At rest at the path's start, level at the reference yaw, actuators at hover."""
+        return model.hover_state(position=tuple(self.path.start), yaw=self.attitude[2])
+
+
+# ---------------------------------------------------------------------------------------------------
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A scenario by name (``problems/NAME.toml``) or by path to a TOML file."""
+    return _build(_resolve_table(name_or_path, seen=()), _locate(name_or_path))
+
+
+def _locate(name_or_path: str | Path) -> Path:
+    candidate = Path(name_or_path)
+    if candidate.suffix == ".toml" or candidate.parent != Path("."):
+        if not candidate.is_file():
+            raise ValueError(f"scenario file {str(candidate)!r} does not exist")
+        return candidate
+    path = PROBLEMS_DIR / f"{name_or_path}.toml"
+    if not path.is_file():
+        raise ValueError(f"unknown scenario {str(name_or_path)!r}; available: {', '.join(available_scenarios())}")
+    if not is_flight_scenario(path):
+        raise ValueError(f"problems/{path.name} is not a flight scenario (no 'duration' or 'extends' key); "
+                         f"flight scenarios: {', '.join(available_scenarios())}")
+    return path
+
+
+def _resolve_table(name_or_path, seen: tuple) -> dict:
+    path = _locate(name_or_path)
+    if path.resolve() in seen:
+        raise ValueError(f"scenario {path}: 'extends' loops back to itself")
+    try:
+        table = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as error:
+        raise ValueError(f"scenario {path}: not valid TOML: {error}") from None
+    base = table.pop("extends", None)
+    if base is None:
+        return table
+    if not isinstance(base, str):
+        raise ValueError(f"scenario {path}: 'extends' must be a scenario name, got {base!r}")
+    return _merge(_resolve_table(base, seen + (path.resolve(),)), table)
+
+
+def _merge(base: dict, override: dict) -> dict:
+    merged = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def _check_keys(where: str, table, schema: str) -> dict:
+    if not isinstance(table, dict):
+        raise ValueError(f"{where} must be a table, got {table!r}")
+    required, optional = _SCHEMA[schema]
+    unknown = sorted(set(table) - required - optional)
+    if unknown:
+        allowed = ", ".join(sorted(required | optional))
+        raise ValueError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: {allowed}")
+    missing = sorted(required - set(table))
+    if missing:
+        raise ValueError(f"{where}: missing key(s) {', '.join(missing)}")
+    return table
+
+
+def _number(where: str, value, *, positive=False, non_negative=False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{where} must be a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise ValueError(f"{where} must be > 0, got {value!r}")
+    if non_negative and value < 0:
+        raise ValueError(f"{where} must be >= 0, got {value!r}")
+    return float(value)
+
+
+def _vector3(where: str, value) -> np.ndarray:
+    if not isinstance(value, list) or len(value) != 3:
+        raise ValueError(f"{where} must be a list of 3 numbers, got {value!r}")
+    return np.array([_number(f"{where}[{i}]", v) for i, v in enumerate(value)])
+
+
+def _choice(where: str, value, choices) -> str:
+    if value not in choices:
+        raise ValueError(f"{where} must be one of {', '.join(map(repr, choices))}, got {value!r}")
+    return value
+
+
+def _build(table: dict, source: Path) -> Scenario:
+    where = f"scenario {source.stem}"
+    _check_keys(where, table, "")
+    path_table = table.get("path", {"kind": "hover", "position": [0.0, 0.0, 1.0]})
+    kind = _choice(f"{where} [path] kind", path_table.get("kind") if isinstance(path_table, dict) else None,
+                   ("circle", "hover"))
+    _check_keys(f"{where} [path]", path_table, f"path.{kind}")
+    if kind == "circle":
+        path = CirclePath(centre=_vector3(f"{where} [path] centre", path_table["centre"]),
+                          radius=_number(f"{where} [path] radius", path_table["radius"], positive=True),
+                          speed=_number(f"{where} [path] speed", path_table["speed"], non_negative=True),
+                          ramp_time=_number(f"{where} [path] ramp_time", path_table.get("ramp_time", 2.0),
+                                            non_negative=True),
+                          start_angle=_number(f"{where} [path] start_angle_deg",
+                                              path_table.get("start_angle_deg", 0.0)) * _DEG)
+    else:
+        path = HoverPath(position=_vector3(f"{where} [path] position", path_table["position"]))
+    attitude_table = _check_keys(f"{where} [attitude]", table.get("attitude", {}), "attitude")
+    attitude = tuple(_number(f"{where} [attitude] {k}", attitude_table.get(k, 0.0)) * _DEG
+                     for k in ("roll_deg", "pitch_deg", "yaw_deg"))
+    plant_table = _check_keys(f"{where} [plant]", table.get("plant", {}), "plant")
+    method = _choice(f"{where} [plant] method", plant_table.get("method", "cvodes"), ("cvodes", "rk4"))
+    plant = PlantOptions(method=method,
+                         thrust_lag=bool(plant_table.get("thrust_lag", True)),
+                         servo_dynamics=bool(plant_table.get("servo_dynamics", True)))
+    dist_table = _check_keys(f"{where} [disturbance]", table.get("disturbance", {}), "disturbance")
+    disturbance = Disturbance(
+        wind_force=_vector3(f"{where} [disturbance] wind_force", dist_table.get("wind_force", [0.0, 0.0, 0.0])),
+        mass_scale=_number(f"{where} [disturbance] mass_scale", dist_table.get("mass_scale", 1.0), positive=True),
+        inertia_scale=_number(f"{where} [disturbance] inertia_scale", dist_table.get("inertia_scale", 1.0),
+                              positive=True))
+    shapes_table = table.get("shapes", {})
+    if not isinstance(shapes_table, dict):
+        raise ValueError(f"{where} [shapes] must be a table of named shapes")
+    shapes = []
+    for shape_name, spec in shapes_table.items():
+        at = f"{where} [shapes.{shape_name}]"
+        _check_keys(at, spec, "shape")
+        alpha = _number(f"{at} alpha_deg", spec["alpha_deg"], non_negative=True) * _DEG
+        shapes.append(ShapeSpec(name=shape_name, alpha=alpha,
+                                inward=_choice(f"{at} exits", spec.get("exits", "inward"),
+                                               ("inward", "outward")) == "inward",
+                                skew=_number(f"{at} skew_deg", spec.get("skew_deg", 0.0)) * _DEG,
+                                skew_pattern=_choice(f"{at} skew_pattern", spec.get("skew_pattern", "alternate"),
+                                                     ("alternate", "uniform"))))
+    modes_list = table.get("modes", [])
+    if not isinstance(modes_list, list):
+        raise ValueError(f"{where} [[modes]] must be an array of tables")
+    modes = []
+    for number, event in enumerate(modes_list, start=1):
+        at = f"{where} [[modes]] entry {number}"
+        _check_keys(at, event, "modes")
+        mode = Mode(_choice(f"{at} mode", event["mode"], ("locked", "fully_actuated")))
+        shape = event.get("shape")
+        if mode is Mode.LOCKED and shape not in {s.name for s in shapes}:
+            raise ValueError(f"{at}: shape must name one of [shapes] ({', '.join(s.name for s in shapes) or 'none'}), "
+                             f"got {shape!r}")
+        modes.append(ModeEventSpec(t=_number(f"{at} t", event["t"], non_negative=True), mode=mode,
+                                   transition_time=_number(f"{at} transition_time", event["transition_time"],
+                                                           positive=True), shape=shape))
+    name = table["name"]
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"{where} name must be a non-empty string, got {name!r}")
+    scenario = Scenario(
+        name=name, description=str(table.get("description", "")), source=source,
+        duration=_number(f"{where} duration", table["duration"], positive=True),
+        control_period=_number(f"{where} control_period", table.get("control_period", 0.02), positive=True),
+        path=path, attitude=attitude, plant=plant, disturbance=disturbance, shapes=tuple(shapes), modes=tuple(modes))
+    scenario.schedule(FlexbeeParams())  # validates the event order against the mode state machine
+    return scenario

@@ -1,0 +1,282 @@
+"""The closed loop every CLI, benchmark and notebook runs: scenario -> controller + shared plant -> log.
+
+Per control period dt: read the state, ask the trajectory for the reference, let the controller
+compute, clip the command to what the actuators can do (thrust in [T_min, T_max], tilt in
+[0, alpha_max]: the hardware saturates whatever the allocator asked; the row says so in
+``saturated``), hold it over dt in the :class:`~flexbee_opt.plant.Plant`. The plant is
+``FlexbeeModel(params, inputs="commands", thrust_lag=True, servo_dynamics=True)`` with the
+scenario's disturbed parameters; the controller knows only the nominal ``params``.
+
+Controllers by name: ``pid`` (the paper's cascaded PID in fully-actuated flight and the
+locked-nozzle controller through transitions, under a :class:`ModeManager`) and ``nmpc`` (when
+``flexbee_opt.control.nmpc`` provides ``NmpcController``; its fallback is the ``pid`` stack).
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .control.base import Controller, Mode
+from .control.locked import LockedNozzleController
+from .control.modes import ModeEvent, ModeManager
+from .control.pid import CascadedPid
+from .params import FlexbeeParams
+from .plant import Plant
+from .rotations import euler_from_quat, quat_from_euler
+from .scenarios import Scenario, load_scenario
+
+CONTROLLER_NAMES = ("pid", "nmpc")
+DEFAULT_ALLOCATOR = "pinv"  # the paper's
+
+
+class ControllerUnavailable(ValueError):
+    """A controller name that is unknown, or known but not installed in this tree (the message says which)."""
+
+
+def nmpc_available() -> tuple[bool, str]:
+    """(True, "") when the NMPC controller can be imported, else (False, why)."""
+    try:
+        module = importlib.import_module("flexbee_opt.control.nmpc")
+    except ImportError as error:
+        return False, f"flexbee_opt.control.nmpc cannot be imported ({error})"
+    if not hasattr(module, "NmpcController"):
+        return False, "flexbee_opt.control.nmpc has no NmpcController"
+    return True, ""
+
+
+def build_pid(scenario: Scenario, params: FlexbeeParams, allocator: str = DEFAULT_ALLOCATOR, *,
+              acceleration_feedforward: bool = True) -> ModeManager:
+    """The paper's stack: cascaded PID when fully actuated, the locked-nozzle controller otherwise."""
+    dt = scenario.control_period
+    feedforward = acceleration_feedforward
+    controllers: dict[Mode, Controller] = {
+        Mode.FULLY_ACTUATED: CascadedPid(params, allocator, dt=dt, acceleration_feedforward=feedforward)}
+    shape = scenario.locked_shape(params)
+    if shape is not None:
+        locked = LockedNozzleController(params, shape, dt=dt, acceleration_feedforward=feedforward)
+        controllers[Mode.TRANSITION] = locked
+        controllers[Mode.LOCKED] = locked
+    manager = ModeManager(controllers, dt=dt)
+    manager.name = "pid"
+    return manager
+
+
+def build_controller(name: str, scenario: Scenario, params: FlexbeeParams, allocator: str = DEFAULT_ALLOCATOR,
+                     nmpc_options: dict | None = None, acceleration_feedforward: bool = True) -> Controller:
+    """``pid`` or ``nmpc`` for ``scenario``; ``nmpc_options`` go to ``NmpcController`` (solver, compiled, ...);
+    ``acceleration_feedforward`` to the PID stack (and the NMPC's PID fallback)."""
+    if name == "pid":
+        return build_pid(scenario, params, allocator, acceleration_feedforward=acceleration_feedforward)
+    if name == "nmpc":
+        ok, why = nmpc_available()
+        if not ok:
+            raise ControllerUnavailable(f"controller 'nmpc' is not available in this installation: {why}")
+        from .control.nmpc import NmpcController
+        from .control.ocp import NmpcSettings
+
+        controller = NmpcController(params, trajectory=scenario.trajectory(params),
+                                    settings=NmpcSettings(dt=scenario.control_period),
+                                    fallback=build_pid(scenario, params, allocator), **(nmpc_options or {}))
+        controller.name = "nmpc"
+        return controller
+    raise ControllerUnavailable(f"unknown controller {name!r}; available: {', '.join(CONTROLLER_NAMES)}")
+
+
+@dataclass
+class FlightLog:
+    """One run, a row per control step (the state at t and the command held over [t, t + dt)).
+
+    SI units, world ENU positions, body-to-world quaternions; ``euler``/``euler_ref`` (roll, pitch,
+    yaw) [rad] are for reports. ``wrench``: what the controller demanded (body, 6).
+    """
+
+    scenario: str
+    controller: str
+    allocator: str
+    dt: float
+    t: np.ndarray
+    state: np.ndarray  # (n, 13): position, velocity, quaternion, angular velocity
+    position_ref: np.ndarray  # (n, 3)
+    attitude_ref: np.ndarray  # (n, 4)
+    mode: list[str]
+    commands: np.ndarray  # (n, 12): alpha(4), beta(4), thrust(4) as applied
+    saturated: np.ndarray  # (n,) bool: the actuators clipped the controller's command
+    status: list[str]
+    solve_time: np.ndarray  # (n,) [s]
+    wrench: np.ndarray  # (n, 6)
+    events: list[ModeEvent] = field(default_factory=list)
+    wall_time: float = 0.0
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.state[:, 0:3]
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        return self.state[:, 6:10]
+
+    @property
+    def euler(self) -> np.ndarray:
+        return euler_from_quat(self.quaternion)
+
+    @property
+    def euler_ref(self) -> np.ndarray:
+        return euler_from_quat(self.attitude_ref)
+
+    @property
+    def simulated_time(self) -> float:
+        return float(len(self.t) * self.dt)
+
+
+#: log.csv columns: the CLI contract first, then extras.
+CSV_COLUMNS = (["t", "x", "y", "z", "qw", "qx", "qy", "qz", "vx", "vy", "vz", "wx", "wy", "wz",
+                "x_ref", "y_ref", "z_ref", "roll_ref", "pitch_ref", "yaw_ref", "mode"]
+               + [f"alpha{i}" for i in range(1, 5)] + [f"beta{i}" for i in range(1, 5)]
+               + [f"thrust{i}" for i in range(1, 5)]
+               + ["roll", "pitch", "yaw", "status", "saturated", "solve_time_ms",
+                  "Fx", "Fy", "Fz", "Mx", "My", "Mz"])
+
+
+def write_csv(log: FlightLog, path: Path) -> None:
+    """log.csv: angles in radians, SI units (see :data:`CSV_COLUMNS`)."""
+    euler, euler_ref = log.euler, log.euler_ref
+    s = log.state
+    with open(path, "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(CSV_COLUMNS)
+        for k in range(len(log.t)):
+            row = ([log.t[k]] + list(s[k, 0:3]) + list(s[k, 6:10]) + list(s[k, 3:6]) + list(s[k, 10:13])
+                   + list(log.position_ref[k]) + list(euler_ref[k]) + [log.mode[k]] + list(log.commands[k])
+                   + list(euler[k]) + [log.status[k], int(log.saturated[k]), log.solve_time[k] * 1e3]
+                   + list(log.wrench[k]))
+            writer.writerow([f"{v:.12g}" if isinstance(v, (float, np.floating)) else v for v in row])
+
+
+def read_csv(path: Path, *, scenario: str = "", controller: str = "", allocator: str = "") -> FlightLog:
+    """A :class:`FlightLog` back from log.csv (events and wall time are not in the CSV)."""
+    with open(path, newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    if not rows:
+        raise ValueError(f"{path}: no rows")
+
+    def cols(names):
+        return np.array([[float(r[n]) for n in names] for r in rows])
+
+    t = cols(["t"])[:, 0]
+    state = np.hstack([cols(["x", "y", "z"]), cols(["vx", "vy", "vz"]), cols(["qw", "qx", "qy", "qz"]),
+                       cols(["wx", "wy", "wz"])])
+    euler_ref = cols(["roll_ref", "pitch_ref", "yaw_ref"])
+    commands = cols([f"{n}{i}" for n in ("alpha", "beta", "thrust") for i in range(1, 5)])
+    return FlightLog(scenario=scenario, controller=controller, allocator=allocator,
+                     dt=float(t[1] - t[0]) if len(t) > 1 else 0.0, t=t, state=state,
+                     position_ref=cols(["x_ref", "y_ref", "z_ref"]),
+                     attitude_ref=np.array([quat_from_euler(*e) for e in euler_ref]),
+                     mode=[r["mode"] for r in rows], commands=commands,
+                     saturated=cols(["saturated"])[:, 0].astype(bool), status=[r["status"] for r in rows],
+                     solve_time=cols(["solve_time_ms"])[:, 0] / 1e3,
+                     wrench=cols(["Fx", "Fy", "Fz", "Mx", "My", "Mz"]))
+
+
+def saturate_commands(commands: np.ndarray, params: FlexbeeParams) -> tuple[np.ndarray, bool]:
+    """The command the actuators can follow: tilt in [0, alpha_max], thrust in [T_min, T_max]."""
+    u = np.array(commands, dtype=float)
+    u[0:4] = np.clip(u[0:4], 0.0, params.alpha_max)
+    u[8:12] = np.clip(u[8:12], params.thrust_min, params.thrust_max)
+    return u, bool(np.any(np.abs(u - commands) > 1e-9))
+
+
+def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, allocator: str = DEFAULT_ALLOCATOR,
+             duration: float | None = None, params: FlexbeeParams | None = None, progress: bool = False,
+             initial_state: np.ndarray | None = None) -> FlightLog:
+    """Fly ``scenario`` with ``controller`` (a name or a ready :class:`Controller`) and return the log.
+
+    ``initial_state``: the plant's x0 instead of the scenario's (a hover at the path's start), e.g. for a step.
+
+    ``progress``: show a tqdm bar (the CLI turns it on for runs of more than a few seconds).
+    """
+    scenario = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    params = params if params is not None else FlexbeeParams()
+    duration = scenario.duration if duration is None else float(duration)
+    if not (np.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
+    dt = scenario.control_period
+    if isinstance(controller, str):
+        controller_name = controller
+        controller = build_controller(controller, scenario, params, allocator)
+    else:
+        controller_name = getattr(controller, "name", type(controller).__name__)
+    controller_dt = getattr(controller, "dt", dt)
+    if abs(controller_dt - dt) > 1e-12:
+        raise ValueError(f"controller period dt = {controller_dt} s differs from the scenario's control_period = {dt} s")
+    trajectory = scenario.trajectory(params)
+    model = scenario.plant_model(params)
+    plant = Plant(model, scenario.plant_parameters(model), method=scenario.plant.method)
+    x = plant.reset(scenario.initial_state(model) if initial_state is None else initial_state)
+    controller.reset(x, 0.0)
+    steps = int(round(duration / dt))
+    rows = _Rows(steps)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        # disable=None: the bar shows on a terminal only, so redirected logs and CI output stay clean
+        bar = tqdm(total=steps, desc=f"{scenario.name} ({controller_name})", unit="step", leave=False, disable=None)
+    start = time.perf_counter()
+    for k in range(steps):
+        t = k * dt
+        reference = trajectory.reference(t)
+        output = controller.compute(t, x, reference)
+        u, saturated = saturate_commands(output.commands, params)
+        rows.add(k, t, x[0:13], reference, output, u, saturated)
+        x = plant.step(u, dt)
+        if bar is not None:
+            bar.update(1)
+    wall = time.perf_counter() - start
+    if bar is not None:
+        bar.close()
+    events = list(getattr(controller, "events", [])) or mode_events_from_log(rows.t, rows.mode, controller_name)
+    return FlightLog(scenario=scenario.name, controller=controller_name, allocator=allocator, dt=dt, t=rows.t,
+                     state=rows.state, position_ref=rows.position_ref, attitude_ref=rows.attitude_ref,
+                     mode=rows.mode, commands=rows.commands, saturated=rows.saturated, status=rows.status,
+                     solve_time=rows.solve_time, wrench=rows.wrench, events=events, wall_time=wall)
+
+
+def mode_events_from_log(t: np.ndarray, modes: list[str], controller: str) -> list[ModeEvent]:
+    """Mode switches read off the log's mode column (for controllers without a mode manager, e.g. NMPC)."""
+    if not modes:
+        return []
+    events = [ModeEvent(float(t[0]), None, Mode(modes[0]), controller)]
+    for k in range(1, len(modes)):
+        if modes[k] != modes[k - 1]:
+            events.append(ModeEvent(float(t[k]), Mode(modes[k - 1]), Mode(modes[k]), controller))
+    return events
+
+
+class _Rows:
+    """Preallocated log arrays filled step by step."""
+
+    def __init__(self, n: int):
+        self.t = np.zeros(n)
+        self.state = np.zeros((n, 13))
+        self.position_ref = np.zeros((n, 3))
+        self.attitude_ref = np.zeros((n, 4))
+        self.commands = np.zeros((n, 12))
+        self.saturated = np.zeros(n, dtype=bool)
+        self.solve_time = np.zeros(n)
+        self.wrench = np.zeros((n, 6))
+        self.mode: list[str] = []
+        self.status: list[str] = []
+
+    def add(self, k, t, state, reference, output, u, saturated) -> None:
+        self.t[k], self.state[k] = t, state
+        self.position_ref[k], self.attitude_ref[k] = reference.position, reference.attitude
+        self.commands[k], self.saturated[k] = u, saturated
+        self.solve_time[k], self.wrench[k] = output.solve_time, output.wrench
+        self.mode.append(str(Mode(output.mode)))
+        self.status.append(output.status)

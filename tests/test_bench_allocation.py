@@ -1,0 +1,104 @@
+"""The allocation benchmark on tiny sets: every allocator scored, documented keys, physical verdicts.
+
+No timing asserts: times are reported, never tested.
+"""
+
+import json
+from dataclasses import fields
+
+import pytest
+
+from flexbee_opt.allocation import available_allocators
+from flexbee_opt.analysis.demand_sets import DemandSetSizes
+from flexbee_opt.bench.allocation import (
+    AXES,
+    VIOLATION_TOLERANCE,
+    BenchConfig,
+    Score,
+    default_specs,
+    run_benchmark,
+)
+from flexbee_opt.cli import main
+
+JSON_KEYS = {"config", "allocators", "sets", "results", "timing", "slices", "claims", "environment", "seconds"}
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory, params):
+    out = tmp_path_factory.mktemp("bench")
+    config = BenchConfig(sizes=DemandSetSizes(box=40, boundary=6, unattainable=8), seed=0, slice_points=5)
+    return run_benchmark(config, params=params, specs=default_specs(all_qp_backends=False), out=out), out
+
+
+def test_qp_and_exact_are_benchmarked():
+    labels = [s.label for s in default_specs()]
+    assert {"pinv", "pinv-clip"} <= set(labels)
+    assert "qp" in available_allocators() and "exact" in available_allocators()
+    assert any(label.startswith("qp[") for label in labels) and "exact" in labels
+
+
+def test_table_has_every_allocator_on_every_set(report):
+    report, out = report
+    markdown = (out / "allocation.md").read_text()
+    for spec in report.specs:
+        for demands in report.sets:
+            assert f"| {spec.label} | {demands.name} |" in markdown
+    assert len(report.scores) == len(report.specs) * len(report.sets)
+
+
+def test_json_has_the_documented_keys(report):
+    report, out = report
+    data = json.loads((out / "allocation.json").read_text())
+    assert set(data) == JSON_KEYS
+    assert {f.name for f in fields(Score)} == set(data["results"][0])
+    assert [s["name"] for s in data["sets"]] == ["box", "boundary", "unattainable"]
+    for entry in data["slices"]:
+        assert (out / entry["figure"]).stat().st_size > 10_000
+    errors = [r["unattainable_error"] for r in data["results"] if r["unattainable_error"] is not None]
+    assert errors and all(set(e) == set(AXES) for e in errors)
+
+
+def test_paper_allocator_meets_every_wrench_but_breaks_limits_on_the_box(report):
+    """A A+ = I: pinv always meets the wrench; MODEL.md: it breaks limits on much of the box."""
+    report, _ = report
+    box = report.score("pinv", "box")
+    assert box.wrench_met == 1.0
+    assert box.max_violation > 0.1 and box.within_limits < 1.0
+    assert report.score("pinv", "boundary").within_limits < 1.0
+    clip = report.score("pinv-clip", "box")
+    assert clip.max_violation <= VIOLATION_TOLERANCE and clip.met <= box.wrench_met
+
+
+def test_constrained_allocators_never_break_a_limit(report):
+    report, _ = report
+    for spec in report.specs:
+        if spec.name in ("qp", "exact"):
+            for demands in report.sets:
+                score = report.score(spec.label, demands.name)
+                assert score.max_violation <= VIOLATION_TOLERANCE, (spec.label, demands.name)
+                assert score.fallbacks == 0, (spec.label, demands.name)
+
+
+def test_qp_meets_attainable_demands_where_pinv_breaks_limits(report):
+    report, _ = report
+    qp = next(s.label for s in report.specs if s.name == "qp")
+    assert report.score(qp, "box").met > report.score("pinv", "box").met
+
+
+def test_qp_keeps_moments_before_forces_on_unattainable_demands(report):
+    """Priorities (moments first): qp gives up less moment than clipping after the pseudo-inverse."""
+    report, _ = report
+    qp = next(s.label for s in report.specs if s.name == "qp")
+    error = report.score(qp, "unattainable").unattainable_error
+    clip = report.score("pinv-clip", "unattainable").unattainable_error
+    assert sum(error[a] for a in ("Mx", "My", "Mz")) < sum(clip[a] for a in ("Mx", "My", "Mz"))
+
+
+def test_cli_runs_the_quick_allocation_target(tmp_path, capsys, monkeypatch):
+    """`flexbee bench allocation --quick --out DIR` writes the results (quick sets, pinv only here)."""
+    monkeypatch.setattr("flexbee_opt.bench.allocation.BenchConfig.quick",
+                        classmethod(lambda cls, seed=0: cls(sizes=DemandSetSizes(8, 2, 2), seed=seed, slice_points=0)))
+    monkeypatch.setattr("flexbee_opt.bench.allocation.default_specs", lambda all_qp_backends=True: default_specs()[:2])
+    assert main(["bench", "allocation", "--quick", "--out", str(tmp_path)]) == 0
+    assert json.loads((tmp_path / "allocation.json").read_text())["config"]["sizes"]["box"] == 8
+    assert "| pinv | box |" in capsys.readouterr().out

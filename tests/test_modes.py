@@ -1,0 +1,104 @@
+"""Mode state machine: the schedule as data, allowed switches, the manager's swaps and handover."""
+
+import math
+
+import numpy as np
+import pytest
+
+from flexbee_opt.control.base import Mode, NozzleShape, Reference
+from flexbee_opt.control.locked import LockedNozzleController, grasp_shape
+from flexbee_opt.control.modes import (
+    ModeManager,
+    ModeRequest,
+    ModeSchedule,
+    ModeSwitchError,
+    blend_shapes,
+    check_switch,
+    minimum_jerk,
+)
+from flexbee_opt.control.pid import CascadedPid
+from flexbee_opt.dynamics import FlexbeeModel
+from flexbee_opt.scenarios import load_scenario
+from flexbee_opt.simulation import build_pid, simulate
+
+ALPHA = math.radians(30)
+
+
+@pytest.fixture(scope="module")
+def grasp(params):
+    return grasp_shape(params, ALPHA, skew=math.radians(10))
+
+
+def test_schedule_of_the_transition_scenario(params, grasp):
+    schedule = load_scenario("transition").schedule(params)
+    assert schedule.switch_times() == (2.0, 3.0, 6.0, 7.0)
+    expected = [(1.9, Mode.FULLY_ACTUATED), (2.5, Mode.TRANSITION), (4.0, Mode.LOCKED), (6.5, Mode.TRANSITION),
+                (8.0, Mode.FULLY_ACTUATED)]
+    for t, mode in expected:
+        assert schedule.mode_at(t) is mode
+    assert schedule.shape_at(1.0) is None
+    # minimum jerk: half way in time is half way in tilt; the azimuths are the grasp's throughout
+    middle = schedule.shape_at(2.5)
+    np.testing.assert_allclose(middle.alpha, ALPHA / 2, rtol=1e-12)
+    np.testing.assert_allclose(middle.beta, grasp.beta, atol=1e-12)
+    np.testing.assert_allclose(schedule.shape_at(4.0).alpha, ALPHA)
+    np.testing.assert_allclose(schedule.shape_at(6.999999).alpha, 0.0, atol=1e-9)
+
+
+def test_minimum_jerk_blend_starts_and_ends_at_rest():
+    assert minimum_jerk(0.0) == 0.0 and minimum_jerk(1.0) == 1.0 and minimum_jerk(0.5) == pytest.approx(0.5)
+    h = 1e-6
+    assert (minimum_jerk(h) - minimum_jerk(0)) / h == pytest.approx(0.0, abs=1e-9)
+    assert (minimum_jerk(1) - minimum_jerk(1 - h)) / h == pytest.approx(0.0, abs=1e-9)
+
+
+def test_blend_through_straight_holds_the_azimuth(grasp):
+    straight = NozzleShape(np.zeros(4), np.zeros(4))
+    np.testing.assert_allclose(blend_shapes(straight, grasp, 0.0).beta, grasp.beta)  # not atan2(0, 0) = 0
+
+
+def test_switches_outside_the_state_machine_are_refused():
+    with pytest.raises(ModeSwitchError, match="fully_actuated -> locked is not allowed"):
+        check_switch(Mode.FULLY_ACTUATED, Mode.LOCKED)
+    check_switch(Mode.TRANSITION, Mode.LOCKED)
+
+
+def test_bad_requests_are_named(grasp):
+    with pytest.raises(ValueError, match="needs a shape"):
+        ModeSchedule.from_requests([ModeRequest(1.0, Mode.LOCKED, 1.0)])
+    with pytest.raises(ValueError, match="already fully_actuated"):
+        ModeSchedule.from_requests([ModeRequest(1.0, Mode.FULLY_ACTUATED, 1.0)])
+    with pytest.raises(ValueError, match="before the previous transition ends"):
+        ModeSchedule.from_requests([ModeRequest(1.0, Mode.LOCKED, 1.0, grasp),
+                                    ModeRequest(1.5, Mode.FULLY_ACTUATED, 1.0)])
+
+
+def test_manager_swaps_controllers_at_the_scheduled_times(params):
+    scenario = load_scenario("transition")
+    manager = build_pid(scenario, params)
+    log = simulate(scenario, manager, duration=7.5, params=params)
+    switches = [(e.t, e.previous, e.mode, e.controller) for e in manager.events[1:]]
+    assert [(t, m) for t, _, m, _ in switches] == [(2.0, Mode.TRANSITION), (3.0, Mode.LOCKED),
+                                                    (6.0, Mode.TRANSITION), (7.0, Mode.FULLY_ACTUATED)]
+    assert [c for *_, c in switches] == ["locked", "locked", "locked", "pid"]
+    modes = np.array(log.mode)
+    assert set(modes[(log.t >= 3.0) & (log.t < 6.0)]) == {"locked"}
+    # locked: the commanded shape is the grasp shape and only the thrusts move
+    locked = (log.t >= 3.0) & (log.t < 6.0)
+    np.testing.assert_allclose(log.commands[locked, 0:4], ALPHA)
+    assert np.ptp(log.commands[locked, 4:8], axis=0).max() == 0.0
+    # and the altitude is held through all of it (the paper's under-actuated flight experiment)
+    assert np.abs(log.position[:, 2] - 1.0).max() < 0.01
+
+
+def test_manager_walks_through_transition_when_asked_late(params, grasp):
+    pid, locked = CascadedPid(params), LockedNozzleController(params, grasp)
+    manager = ModeManager({Mode.FULLY_ACTUATED: pid, Mode.TRANSITION: locked, Mode.LOCKED: locked}, dt=0.02)
+    x = FlexbeeModel(params).hover_state(position=(0, 0, 1))
+    manager.reset(x)
+    pid.translation.integral = np.array([0.1, -0.2, 0.3])
+    manager.compute(0.0, x, Reference(position=np.array([0, 0, 1.0]), mode=Mode.LOCKED, nozzle_shape=grasp))
+    assert [e.mode for e in manager.events] == [Mode.FULLY_ACTUATED, Mode.TRANSITION, Mode.LOCKED]
+    assert manager.active is locked
+    # bumpless transfer: the locked controller starts from the PID's integrator (then integrates one step)
+    assert np.allclose(locked.translation.integral, [0.1, -0.2, 0.3], atol=0.02)
