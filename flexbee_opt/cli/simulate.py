@@ -38,10 +38,9 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..allocation import available_allocators
-    from ..metrics import compute_metrics
     from ..params import FlexbeeParams
     from ..scenarios import load_scenario
-    from ..simulation import DEFAULT_ALLOCATOR, ControllerUnavailable, build_controller, simulate, write_csv
+    from ..simulation import DEFAULT_ALLOCATOR, ControllerUnavailable, build_controller, simulate
 
     try:
         scenario = load_scenario(args.scenario)
@@ -74,16 +73,7 @@ def run(args: argparse.Namespace) -> int:
     log = simulate(scenario, controller, allocator=allocator, duration=duration, params=params,
                    progress=duration > PROGRESS_AFTER_S and not args.no_progress)
     log.controller = args.controller
-    args.out.mkdir(parents=True, exist_ok=True)
-    write_csv(log, args.out / "log.csv")
-    metrics = compute_metrics(log)
-    (args.out / "metrics.json").write_text(json.dumps(metrics.to_dict(), indent=2) + "\n")
-    figures = []
-    if not args.no_figures:
-        from ..plotting.flight import plot_flight
-
-        figures = plot_flight(log, args.out, thrust_limits=(params.thrust_min, params.thrust_max),
-                              alpha_max=params.alpha_max)
+    metrics, figures = write_run(log, args.out, params, figures=not args.no_figures)
     print(f"{scenario.name} with {args.controller}" + (f" ({allocator})" if args.controller == "pid" else "")
           + f": {duration:g} s simulated in {log.wall_time:.1f} s")
     print(f"  position RMSE {metrics.rmse_position_m * 100:.2f} cm, max attitude error "
@@ -95,3 +85,20 @@ def run(args: argparse.Namespace) -> int:
     print(f"  wrote {args.out / 'log.csv'}, {args.out / 'metrics.json'}"
           + "".join(f", {f.name}" for f in figures))
     return 0
+
+
+def write_run(log, out: Path, params, *, figures: bool = True):
+    """Write a flight's log.csv, metrics.json and (optionally) figures to ``out``; return (metrics, figure paths)."""
+    from ..metrics import compute_metrics
+    from ..simulation import write_csv
+
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(log, out / "log.csv")
+    metrics = compute_metrics(log)
+    (out / "metrics.json").write_text(json.dumps(metrics.to_dict(), indent=2) + "\n")
+    written = []
+    if figures:
+        from ..plotting.flight import plot_flight
+
+        written = plot_flight(log, out, thrust_limits=(params.thrust_min, params.thrust_max), alpha_max=params.alpha_max)
+    return metrics, written

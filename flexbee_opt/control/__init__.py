@@ -1,5 +1,22 @@
 """Controllers: the paper's cascaded PID, a locked-nozzle controller, NMPC and the mode manager."""
 
 from .base import ControlOutput, Controller, Mode, NozzleShape, Reference, Trajectory
+from .locked import LockedNozzleController, check_locked_shape, grasp_shape
+from .modes import ModeManager
+from .nmpc import NmpcController
+from .pid import CascadedPid
 
-__all__ = ["ControlOutput", "Controller", "Mode", "NozzleShape", "Reference", "Trajectory"]
+__all__ = [
+    "CascadedPid",
+    "ControlOutput",
+    "Controller",
+    "LockedNozzleController",
+    "Mode",
+    "ModeManager",
+    "NmpcController",
+    "NozzleShape",
+    "Reference",
+    "Trajectory",
+    "check_locked_shape",
+    "grasp_shape",
+]
