@@ -54,8 +54,8 @@ def test_short_pid_run_writes_the_contract(tmp_path, scenario, capsys):
     assert "position RMSE" in capsys.readouterr().out
 
 
-@pytest.mark.skipif(not nmpc_available()[0], reason="flexbee_opt.control.nmpc is not in this tree")
 def test_short_nmpc_run_reports_solve_times(tmp_path):
+    assert nmpc_available() == (True, "")
     out = tmp_path / "nmpc"
     assert main(["simulate", "circle", "--controller", "nmpc", "--duration", "0.4", "--out", str(out),
                  "--no-progress", "--no-figures"]) == 0
