@@ -95,7 +95,39 @@ def test_rate_limits_hold_for_exact():
 
 
 @pytest.mark.parametrize("options, field", [({"solver": "snopt"}, "solver"), ({"qp_options": {"dt": 0.01}}, "dt"),
-                                            ({"dt": 0.0}, "dt")])
+                                            ({"dt": 0.0}, "dt"), ({"refine": "yes"}, "refine")])
 def test_bad_options_name_the_field(options, field):
     with pytest.raises(ValueError, match=field):
         make_allocator("exact", PARAMS, **options)
+
+
+#: Just past the exact model's rim (a box demand of the benchmark, seed 0, depth 0.9997 of the paper
+#: model's attainable set): the weighted optimum leaves 6e-3 relative error, all in Fx and Fy.
+PAST_THE_RIM = [-11.499, -7.838, 17.447, -0.222, 0.213, -0.521]
+
+
+def test_refinement_meets_a_demand_just_past_the_exact_rim(exact, effectiveness):
+    strict = make_allocator("exact", PARAMS, refine=False).allocate(PAST_THE_RIM)
+    assert strict.status is Status.DEGRADED and 1e-3 < strict.relative_wrench_error() < 1e-2
+    assert np.max(np.abs(strict.wrench_unallocated[2:])) < 1e-4  # the shortfall went to Fx, Fy (priorities)
+    r = exact.allocate(PAST_THE_RIM)
+    assert r.status is Status.OK and r.extras["refined"]
+    assert r.relative_wrench_error() <= 1e-3 and r.limit_violation <= 1e-9
+    # the achieved wrench is the exact model's, evaluated independently of the allocator's Function
+    s = effectiveness.default_lengths()
+    assert np.allclose(np.asarray(effectiveness.wrench_from_forces_exact(r.forces_flat, s)).reshape(6),
+                       r.wrench_achieved, atol=1e-12)
+
+
+def test_refinement_leaves_clearly_unattainable_demands_to_the_priorities(exact):
+    r = exact.allocate([30.0, 0.0, 20.0, 0.0, 0.0, 0.0])
+    assert r.status is Status.DEGRADED and not r.extras["refined"]
+
+
+def test_a_stalled_first_solve_is_retried_instead_of_falling_back(exact):
+    # IPOPT's monotone barrier update stops at max_iter on this unattainable demand (benchmark box,
+    # seed 0); the adaptive one solves it, so the result is a degraded allocation, not the fallback.
+    r = exact.allocate([-2.3022, -8.2208, 3.0975, 0.12269, -0.00958, -0.54754])
+    assert r.status is Status.DEGRADED and r.extras["retried"]
+    assert r.limit_violation <= 1e-9
+    assert np.max(np.abs(r.wrench_unallocated[3:5])) < 1e-3  # roll and pitch kept first

@@ -279,3 +279,14 @@ def test_rate_limited_qp_stays_feasible_and_within_limits(qp_rate_limited, wrenc
         assert r.limit_violation <= LIMIT_TOLERANCE
         assert np.all(np.abs(r.thrust - previous.thrust) <= qp_rate_limited.rate_limits.thrust_step + 1e-9)
         previous = r
+
+
+def test_osqp_prints_nothing_to_stdout(capfd):
+    # At hover nothing is active, so OSQP's polish has no active set: OSQP 1.x then prints "Polishing
+    # not needed" whatever verbose says (osqp/osqp#785), which corrupted the benchmark's JSON.
+    allocator = make_allocator("qp", PARAMS, backend="osqp", presolve=False)
+    r = allocator.allocate(HOVER)
+    captured = capfd.readouterr()
+    assert r.status is Status.OK and captured.out == ""
+    print("stdout works again")  # sys.stdout was restored
+    assert capfd.readouterr().out == "stdout works again\n"

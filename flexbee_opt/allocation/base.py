@@ -77,9 +77,9 @@ def check_vector(name: str, value, size: int) -> np.ndarray:
     if array.shape not in ((size,), (size, 1), (1, size)):
         raise ValueError(f"{name} must have shape ({size},), got {array.shape}")
     array = array.reshape(size)
-    bad = np.flatnonzero(~np.isfinite(array))
-    if bad.size:
-        raise ValueError(f"{name} has non-finite entries at indices {bad.tolist()}")
+    finite = np.isfinite(array)
+    if not finite.all():
+        raise ValueError(f"{name} has non-finite entries at indices {np.flatnonzero(~finite).tolist()}")
     return array
 
 
@@ -116,7 +116,7 @@ class Allocator(ABC):
         forces = np.asarray(solution.forces, dtype=float).reshape(12)
         status, message = None, solution.message
         violation = solution.limit_violation
-        if not solution.solved or not np.all(np.isfinite(forces)):
+        if not solution.solved or not np.isfinite(forces).all():
             violation = None
             usable = (solution.fallback_forces is not None and np.all(np.isfinite(solution.fallback_forces))
                       and limit_violation(solution.fallback_forces, self.limits) <= 1e-9)
@@ -127,14 +127,15 @@ class Allocator(ABC):
         achieved = self.achieved_wrench(forces)
         if status is None:
             status = Status.OK if relative_error(demand, achieved) <= ATTAINED_TOLERANCE else Status.DEGRADED
+        if violation is None:  # computed once: the solver's own figure when it has one
+            violation = limit_violation(forces, self.limits)
         mixed = self.mixer.mix(forces, previous_beta=None if prev is None else prev.beta)
         return AllocationResult(
             method=self.name, status=status, forces=forces.reshape(4, 3), alpha=mixed.alpha, beta=mixed.beta,
             thrust=mixed.thrust, omega=mixed.omega, ropes=mixed.ropes, servo_angles=mixed.servo_angles,
-            wrench_demand=demand, wrench_achieved=achieved,
-            limit_violation=limit_violation(forces, self.limits) if violation is None else violation,
+            wrench_demand=demand, wrench_achieved=achieved, limit_violation=violation,
             solve_time=solve_time, iterations=int(solution.iterations), message=message,
-            extras=dict(solution.extras or {}),
+            extras=dict(solution.extras) if solution.extras else {},
         )
 
     def safe_forces(self, wrench: np.ndarray, previous: Previous | None) -> np.ndarray:

@@ -14,8 +14,18 @@ the same model ``wrench_from_commands`` evaluates. The NLP is built once at cons
 parametric in the demand w; rate limits (``dt``) enter as bounds on f (AllocationQP.rate_box).
 
 Options: ``solver`` (``"ipopt"`` default, or ``"sqpmethod"``), ``solver_options`` (CasADi/plugin
-options merged over the defaults), ``dt``, and ``qp_options`` for the warm-starting qp allocator
-(its weights/regularisation are also the NLP's).
+options merged over the defaults), ``dt``, ``qp_options`` for the warm-starting qp allocator
+(its weights/regularisation are also the NLP's), and ``refine`` (default on, below).
+
+Refinement (``refine``): the weighted objective puts the whole shortfall of a barely unattainable
+demand on the cheapest axes (Fx, Fy). Just past the exact model's rim that can leave a relative
+error of a few 1e-3 where an allocation with an error below ATTAINED_TOLERANCE exists, with the
+error spread over all axes instead (the paper-model SOCP calls such demands attainable: the exact
+arm moves the rim slightly). So when the first answer misses the tolerance by less than
+REFINE_LIMIT, a second NLP, warm-started from it, minimises the same objective subject to
+|w_exact(f) - w| <= REFINE_TARGET max(|w|, 1): the priorities still decide where the (now
+tolerable) error goes. Its answer is taken only if it succeeds and meets the tolerance
+(``extras["refined"]``); else the first answer stands. Demands further out skip it.
 
 Failure: when the NLP solver does not report success, the result is status ``fallback`` with the
 solver's return status in ``message``, and the command is the qp allocator's answer when that one
@@ -32,12 +42,22 @@ import numpy as np
 from .. import svpn
 from ..effectiveness import N_NOZZLES, body_wrench
 from ..params import FlexbeeParams
-from .base import Allocator, Previous, Solution, register_allocator
+from .base import ATTAINED_TOLERANCE, Allocator, Previous, Solution, register_allocator
 from .limits import RateLimits, limit_violation
 from .pinv import clip_to_limits
 from .qp import QPAllocator
+from .result import relative_error
 
 SOLVERS = ("ipopt", "sqpmethod")
+#: Merged over the options for the retry after a failed first solve (ipopt only).
+RETRY_OPTIONS = {"ipopt.mu_strategy": "adaptive"}
+#: Refine (module docstring) first answers whose relative wrench error lies in (ATTAINED_TOLERANCE, REFINE_LIMIT].
+REFINE_LIMIT = 1e-2
+#: The refinement's bound on the relative wrench error: below ATTAINED_TOLERANCE, with a margin.
+REFINE_TARGET = 0.9 * ATTAINED_TOLERANCE
+#: Iteration cap of the refinement (ipopt): the benchmark's accepted refinements take <= 28; an
+#: infeasible one (the demand is unattainable to the tolerance) would otherwise run on for 10-40 ms.
+REFINE_MAX_ITER = 40
 DEFAULT_SOLVER_OPTIONS = {
     "ipopt": {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.tol": 1e-10,
               "ipopt.constr_viol_tol": 1e-10, "ipopt.mu_init": 1e-4, "ipopt.max_iter": 200},
@@ -54,10 +74,14 @@ class ExactAllocator(Allocator):
     model = "exact"
 
     def __init__(self, params: FlexbeeParams | None = None, *, solver: str = "ipopt",
-                 solver_options: dict | None = None, dt: float | None = None, qp_options: dict | None = None):
+                 solver_options: dict | None = None, dt: float | None = None, qp_options: dict | None = None,
+                 refine: bool = True):
         super().__init__(params)
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+        if not isinstance(refine, bool):
+            raise ValueError(f"refine must be True or False, got {refine!r}")
+        self.refine = refine
         qp_options = dict(qp_options or {})
         if "dt" in qp_options:
             raise ValueError("qp_options must not set dt: pass dt to the exact allocator itself")
@@ -85,6 +109,22 @@ class ExactAllocator(Allocator):
         self.solver_name = solver
         self._nlp = ca.nlpsol("exact_allocation", solver,
                               {"x": forces, "p": demand, "f": objective, "g": ca.vertcat(*constraints)}, options)
+        # A second attempt when the first fails: IPOPT's adaptive barrier update, which solves the rare
+        # demands where the monotone one stalls at max_iter (1 of the benchmark's 3000).
+        self._retry_nlp = None
+        if solver == "ipopt":
+            self._retry_nlp = ca.nlpsol("exact_allocation_retry", solver,
+                                        {"x": forces, "p": demand, "f": objective, "g": ca.vertcat(*constraints)},
+                                        {**options, **RETRY_OPTIONS})
+        # The refinement: the same NLP plus |w_exact(f) - w|^2 <= radius^2, the radius a parameter.
+        radius_sq = ca.SX.sym("radius_sq")
+        self._refine_nlp = ca.nlpsol(
+            "exact_allocation_refine", solver,
+            {"x": forces, "p": ca.vertcat(demand, radius_sq), "f": objective,
+             "g": ca.vertcat(*constraints, ca.dot(error, error) - radius_sq)},
+            {**options, "ipopt.max_iter": REFINE_MAX_ITER} if solver == "ipopt" else options)
+        self._refine_lbg = np.append(self._lbg, -np.inf)
+        self._refine_ubg = np.append(self._ubg, 0.0)
 
     def _wrench_expression(self, forces):
         s = self.params.nozzle_length
@@ -107,20 +147,61 @@ class ExactAllocator(Allocator):
         start = qp.forces if qp.solved else self.safe_forces(wrench, previous)
         lbx, ubx = self._bounds(previous)
         start = np.clip(start, lbx, ubx)
-        try:
-            out = self._nlp(x0=start, p=wrench, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
-        except RuntimeError as error:  # CasADi raises on evaluation errors when error_on_fail is set
-            return self._failed(qp, f"{self.solver_name}: {error}")
-        stats = self._nlp.stats()
-        iterations = int(stats.get("iter_count", 0))
-        forces = np.asarray(out["x"], dtype=float).reshape(-1)
-        if not stats.get("success", False) or not np.all(np.isfinite(forces)):
-            return self._failed(qp, f"{self.solver_name}: {stats.get('return_status', 'failed')}", iterations)
+        forces, iterations, failure = self._attempt(self._nlp, start, wrench, lbx, ubx)
+        retried = forces is None and self._retry_nlp is not None
+        if retried:
+            forces, more, retry_failure = self._attempt(self._retry_nlp, start, wrench, lbx, ubx)
+            iterations += more
+            failure = f"{failure}; retry: {retry_failure}"
+        if forces is None:
+            return self._failed(qp, failure, iterations)
         breach = limit_violation(forces, self.limits)
         if breach > 0.0:  # the solver's feasibility tolerance (1e-10): clip into the true limits
             forces = clip_to_limits(forces, self.limits)
+        refined = False
+        if self.refine:
+            error = relative_error(wrench, self.achieved_wrench(forces))
+            if ATTAINED_TOLERANCE < error <= REFINE_LIMIT:
+                better = self._refined(forces, wrench, lbx, ubx)
+                if better is not None:
+                    forces, breach, extra_iterations = better
+                    iterations += extra_iterations
+                    refined = True
         return Solution(forces=forces, iterations=iterations, message=qp.message,
-                        extras={"solver": self.solver_name, "clipped": breach, "qp_iterations": qp.iterations})
+                        extras={"solver": self.solver_name, "clipped": breach, "qp_iterations": qp.iterations,
+                                "retried": retried, "refined": refined})
+
+    def _attempt(self, nlp, start, wrench, lbx, ubx) -> tuple[np.ndarray | None, int, str]:
+        """One NLP solve: (forces or None when it failed, iterations, the failure in words)."""
+        try:
+            out = nlp(x0=start, p=wrench, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
+        except RuntimeError as error:  # CasADi raises on evaluation errors when error_on_fail is set
+            return None, 0, f"{self.solver_name}: {error}"
+        stats = nlp.stats()
+        iterations = int(stats.get("iter_count", 0))
+        forces = np.asarray(out["x"], dtype=float).reshape(-1)
+        if not stats.get("success", False) or not np.isfinite(forces).all():
+            return None, iterations, f"{self.solver_name}: {stats.get('return_status', 'failed')}"
+        return forces, iterations, ""
+
+    def _refined(self, forces, wrench, lbx, ubx) -> tuple[np.ndarray, float, int] | None:
+        """The refinement (module docstring): (forces, breach before clipping, iterations), or None."""
+        radius = REFINE_TARGET * max(float(np.sqrt(wrench @ wrench)), 1.0)
+        try:
+            out = self._refine_nlp(x0=forces, p=np.append(wrench, radius * radius), lbx=lbx, ubx=ubx,
+                                   lbg=self._refine_lbg, ubg=self._refine_ubg)
+        except RuntimeError:  # an evaluation error: keep the first answer
+            return None
+        stats = self._refine_nlp.stats()
+        candidate = np.asarray(out["x"], dtype=float).reshape(-1)
+        if not stats.get("success", False) or not np.isfinite(candidate).all():
+            return None
+        breach = limit_violation(candidate, self.limits)
+        if breach > 0.0:
+            candidate = clip_to_limits(candidate, self.limits)
+        if relative_error(wrench, self.achieved_wrench(candidate)) > ATTAINED_TOLERANCE:
+            return None
+        return candidate, breach, int(stats.get("iter_count", 0))
 
     def _failed(self, qp: Solution, message: str, iterations: int = 0) -> Solution:
         usable = qp.solved and limit_violation(qp.forces, self.limits) <= 1e-9

@@ -60,9 +60,11 @@ def limit_violation(forces, limits: NozzleLimits) -> float:
 
     The cone breach is measured as |f_xy| - tan(alpha_max) f_z, i.e. in newtons of horizontal force.
     """
+    # On the hot path of every allocate(): few NumPy calls on the tiny arrays (each costs ~1 us).
+    # max(T_min - norm) = T_min - min(norm) exactly, as rounded subtraction is monotone.
     f = np.asarray(forces, dtype=float).reshape(4, 3)
-    horizontal_sq = f[:, 0] ** 2 + f[:, 1] ** 2
-    norm = np.sqrt(horizontal_sq + f[:, 2] ** 2)
-    cone = np.sqrt(horizontal_sq) - limits.tan_alpha_max * f[:, 2]
-    breach = np.concatenate([cone, limits.thrust_min - norm, norm - limits.thrust_max]).max()
-    return float(max(0.0, breach))
+    squares = f * f
+    horizontal_sq = squares[:, 0] + squares[:, 1]
+    norm = np.sqrt(horizontal_sq + squares[:, 2])
+    cone = float((np.sqrt(horizontal_sq) - limits.tan_alpha_max * f[:, 2]).max())
+    return max(0.0, cone, limits.thrust_min - float(norm.min()), float(norm.max()) - limits.thrust_max)

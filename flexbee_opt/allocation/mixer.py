@@ -46,15 +46,18 @@ class SoftMixer:
         self._rope_map = np.zeros((12, 8))  # block diagonal: ropes (12) = s + map @ tilts (8)
         for i, block in enumerate(blocks):
             self._rope_map[3 * i:3 * i + 3, 2 * i:2 * i + 2] = block
-        self._default_lengths = np.full(4, params.nozzle_length)
+        self._default_ropes = np.full(12, params.nozzle_length)  # s per rope, all nozzles at the default length
         self._sqrt_ct = math.sqrt(params.thrust_coefficient)
 
     def mix(self, forces, previous_beta=None, lengths=None) -> MixerOutput:
+        # Called on every allocate(): the same arithmetic as written out in the module docstring, in
+        # as few NumPy calls as it takes (each costs about a microsecond on these 4-element arrays).
         f = np.asarray(forces, dtype=float).reshape(4, 3)
-        s = self._default_lengths if lengths is None else np.asarray(lengths, dtype=float)
+        base = self._default_ropes if lengths is None else np.repeat(np.asarray(lengths, dtype=float), 3)
         fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
-        horizontal = np.sqrt(fx * fx + fy * fy)
-        thrust = np.sqrt(horizontal * horizontal + fz * fz)
+        squares = f * f
+        horizontal = np.sqrt(squares[:, 0] + squares[:, 1])
+        thrust = np.sqrt(horizontal * horizontal + squares[:, 2])
         alpha = np.arctan2(horizontal, fz)
         beta = np.arctan2(fy, fx)
         straight = horizontal <= STRAIGHT_TOLERANCE * thrust
@@ -65,9 +68,10 @@ class SoftMixer:
         omega = np.sqrt(thrust) / self._sqrt_ct
         # bend tilt vector: alpha (cos(beta + pi), sin(beta + pi)) = -alpha (cos beta, sin beta)
         tilt = np.empty((4, 2))
-        tilt[:, 0] = -alpha * np.cos(beta)
-        tilt[:, 1] = -alpha * np.sin(beta)
-        ropes = (np.repeat(s, 3) + self._rope_map @ tilt.reshape(8)).reshape(4, 3)
+        minus_alpha = -alpha
+        np.multiply(minus_alpha, np.cos(beta), out=tilt[:, 0])
+        np.multiply(minus_alpha, np.sin(beta), out=tilt[:, 1])
+        ropes = (base + self._rope_map @ tilt.reshape(8)).reshape(4, 3)
         servo = svpn.servo_angles_from_ropes(ropes, self.params.nozzle_length, self.params.reel_radius)
         return MixerOutput(alpha=alpha, beta=beta, thrust=thrust, omega=omega, ropes=ropes, servo_angles=servo)
 

@@ -58,7 +58,12 @@ class QPAllocator(Allocator):
         self.presolve = presolve
         self.pseudo_inverse = self.problem.A.T @ np.linalg.inv(self.problem.A @ self.problem.A.T)
         self.demand_cap = demand_cap(self.params)
+        self._minus_demand_cap = -self.demand_cap
         self._cost_map = self.problem.linear_cost_map  # q(w) = cost_map @ w, kept: saves a product a call
+        # For the presolve test: G is block diagonal with the same (rows x 3) block for every nozzle.
+        rows = self.problem.rows_per_nozzle
+        self._nozzle_rows_t = np.ascontiguousarray(self.problem.G[:rows, :3].T)
+        self._nozzle_h = self.problem.h[:rows].copy()
 
     def bounds(self, previous: Previous | None) -> tuple[np.ndarray, np.ndarray, str]:
         """Variable bounds for this call, with the rate-limit box when it applies, and a note."""
@@ -74,12 +79,18 @@ class QPAllocator(Allocator):
         """The QP's forces alone (no mixer, no fallback substitution): what ``exact`` starts from."""
         return self._solve(np.asarray(wrench, dtype=float), previous)
 
+    def inside(self, forces: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> bool:
+        """Whether ``forces`` satisfy G f <= h and the bounds: ``problem.violation(...) == 0.0``, faster."""
+        return bool((forces.reshape(4, 3) @ self._nozzle_rows_t <= self._nozzle_h).all()
+                    and (forces >= lower).all() and (forces <= upper).all())
+
     def _solve(self, wrench: np.ndarray, previous: Previous | None) -> Solution:
-        wrench = np.clip(wrench, -self.demand_cap, self.demand_cap)
+        # np.minimum/np.maximum: what np.clip computes, without its Python-level overhead (hot path)
+        wrench = np.minimum(np.maximum(wrench, self._minus_demand_cap), self.demand_cap)
         lower, upper, note = self.bounds(previous)
         x0 = None if previous is None else previous.forces
         unconstrained = self.pseudo_inverse @ wrench
-        if self.presolve and self.problem.violation(unconstrained, lower, upper) == 0.0:
+        if self.presolve and self.inside(unconstrained, lower, upper):
             return Solution(forces=unconstrained, iterations=0, message=note,
                             extras={"backend": "presolve", "clipped": 0.0})
         qp = self.backend.solve(self._cost_map @ wrench, lower, upper, x0)

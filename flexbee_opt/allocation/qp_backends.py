@@ -17,6 +17,8 @@ raises :class:`BackendNotFound` listing :func:`available_backends`.
 
 from __future__ import annotations
 
+import contextlib
+import io
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
@@ -83,12 +85,35 @@ class OsqpBackend(QPBackend):
         self._solver.update(q=q, l=np.concatenate([self._l_fixed, lower]), u=np.concatenate([self.problem.h, upper]))
         if x0 is not None:
             self._solver.warm_start(x=x0)
-        result = self._solver.solve(raise_error=False)
+        with osqp_quiet():  # OSQP prints "Polishing not needed" even with verbose off
+            result = self._solver.solve(raise_error=False)
         info = result.info
         solved = info.status_val == osqp.SolverStatus.OSQP_SOLVED
         x = np.asarray(result.x, dtype=float)
         return QPSolution(x=x, solved=bool(solved and np.all(np.isfinite(x))), iterations=int(info.iter),
                           message="" if solved else f"osqp: {info.status}")
+
+
+class _Discard(io.TextIOBase):
+    """A text stream that drops what is written to it."""
+
+    def write(self, text: str) -> int:
+        return len(text)
+
+
+def osqp_quiet():
+    """Context manager: OSQP's prints dropped for the duration.
+
+    OSQP 1.x prints "Polishing not needed - no active set detected at optimal point" on every
+    polished solve without an active set, whatever ``verbose`` says (osqp/osqp issue #785); its
+    Python module prints through ``sys.stdout``, and that line corrupted the JSON the benchmark
+    prints. ``sys.stdout`` is swapped for the solve only (another thread's prints in that window
+    are dropped too); it costs about a microsecond against milliseconds for an OSQP solve here.
+    """
+    return contextlib.redirect_stdout(_DISCARD)
+
+
+_DISCARD = _Discard()
 
 
 class DaqpBackend(QPBackend):
@@ -119,7 +144,7 @@ class DaqpBackend(QPBackend):
             self._last_lower, self._last_upper = lower, upper
         x, _, exitflag, info = self._model.solve()
         x = np.asarray(x, dtype=float)
-        solved = exitflag == 1 and np.all(np.isfinite(x))
+        solved = exitflag == 1 and np.isfinite(x).all()
         return QPSolution(x=x, solved=bool(solved), iterations=int(info["iterations"]),
                           message="" if solved else f"daqp: exit flag {exitflag}")
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -71,5 +72,8 @@ class AllocationResult:
 
 def relative_error(demand: np.ndarray, achieved: np.ndarray) -> float:
     """|demand - achieved| / max(|demand|, 1), scaled first so that a 1e300 demand does not overflow."""
-    scale = max(float(np.max(np.abs(demand))), 1.0)
-    return float(np.linalg.norm((demand - achieved) / scale) / max(np.linalg.norm(demand / scale), 1.0 / scale))
+    # sqrt(x . x) is what np.linalg.norm computes for a vector, without its overhead (hot path).
+    scale = max(float(np.abs(demand).max()), 1.0)
+    error = (demand - achieved) / scale
+    scaled = demand / scale
+    return math.sqrt(float(error @ error)) / max(math.sqrt(float(scaled @ scaled)), 1.0 / scale)
