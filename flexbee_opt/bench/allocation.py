@@ -9,8 +9,11 @@ Per allocator and demand set (see docs/benchmarks.md for the definitions):
   (alpha-dependent arm), i.e. what the real vehicle would get.
 - ``max_violation`` [N]: the largest limit breach over all the set's demands.
 - ``unattainable_error``: mean |demand - achieved| per axis over the set's unattainable demands.
-- time per call [us]: wall time of ``allocate()`` from Python, median and p99. The allocators take
-  turns per demand in a rotating order, so machine noise hits all of them alike.
+- time per call [us]: wall time of ``allocate()`` from Python, median and p99, measured twice.
+  Interleaved: the allocators take turns per demand in a rotating order, so machine noise hits all of
+  them alike, but each call starts with caches cooled by the others' (millisecond) solves.
+  Back to back: each allocator runs a block of BLOCK_CALLS consecutive demands, the allocators taking
+  turns per block, as a controller calls one allocator every period (up to BACK_TO_BACK_CALLS each).
 
 Run: ``python benchmarks/bench_allocation.py`` or ``flexbee bench allocation [--quick] [--out DIR]``.
 """
@@ -37,6 +40,9 @@ AXES = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")
 #: Bins of depth (demand_sets: 1 = on the inner set's rim) for counting the attainable demands missed.
 DEPTH_EDGES = (0.9, 0.98, 0.995)
 WARMUP_CALLS = 20
+#: Back-to-back timing: consecutive calls per block, and calls per allocator at most.
+BLOCK_CALLS = 50
+BACK_TO_BACK_CALLS = 1000
 
 
 @dataclass(frozen=True)
@@ -127,6 +133,9 @@ class Timing:
     max_us: float
     solver_median_us: float  # AllocationResult.solve_time: the solver alone, without checks, mixer and result
     solver_p99_us: float
+    back_to_back_median_us: float | None = None  # blocks of consecutive calls (module docstring)
+    back_to_back_p99_us: float | None = None
+    back_to_back_calls: int = 0
 
 
 @dataclass(frozen=True)
@@ -208,12 +217,17 @@ def markdown_tables(report: BenchReport) -> str:
         if s.attainable:
             lines.append(f"| {s.allocator} | {s.demand_set} | {s.attainable} | "
                          + " | ".join(str(c) for c in s.missed_by_depth) + " |")
-    lines += ["", "Time per `allocate()` call from Python over all the sets' demands, allocators taking turns:", "",
-              "| allocator | calls | median [us] | p99 [us] | max [us] | solver alone: median [us] | p99 [us] |",
-              "|---|---|---|---|---|---|---|"]
+    lines += ["", "Time per `allocate()` call from Python over all the sets' demands: interleaved (allocators taking "
+              f"turns per demand) and back to back (blocks of {BLOCK_CALLS} consecutive calls, allocators taking turns "
+              "per block, on a shuffled mix of the sets):", "",
+              "| allocator | calls | median [us] | p99 [us] | max [us] | solver alone: median [us] | p99 [us] "
+              "| back to back: calls | median [us] | p99 [us] |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for t in report.timing:
+        b2b = (f"{t.back_to_back_calls} | {t.back_to_back_median_us:.0f} | {t.back_to_back_p99_us:.0f}"
+               if t.back_to_back_calls else "0 | - | -")
         lines.append(f"| {t.allocator} | {t.calls} | {t.median_us:.0f} | {t.p99_us:.0f} | {t.max_us:.0f} "
-                     f"| {t.solver_median_us:.0f} | {t.solver_p99_us:.0f} |")
+                     f"| {t.solver_median_us:.0f} | {t.solver_p99_us:.0f} | {b2b} |")
     lines += ["", "Mean |demand - achieved| per axis on the unattainable demands (N, N m):", "",
               "| allocator | set | n | " + " | ".join(AXES) + " |", "|---|---|---|" + "---|" * len(AXES)]
     for s in report.scores:
@@ -284,12 +298,34 @@ def default_slices(params: FlexbeeParams, solver: AttainabilitySolver, points: i
             wrench_slice(solver, "Fx-Fz, moments zero", hover, (0, 2), points)]
 
 
-def pooled_timing(label: str, calls: list[Calls]) -> Timing:
+def pooled_timing(label: str, calls: list[Calls], back_to_back: np.ndarray | None = None) -> Timing:
     micro = np.concatenate([c.seconds for c in calls]) * 1e6
     solver_micro = np.concatenate([c.solve_seconds for c in calls]) * 1e6
+    consecutive = {}
+    if back_to_back is not None and back_to_back.size:
+        consecutive = {"back_to_back_median_us": float(np.median(back_to_back) * 1e6),
+                       "back_to_back_p99_us": float(np.percentile(back_to_back, 99) * 1e6),
+                       "back_to_back_calls": int(back_to_back.size)}
     return Timing(allocator=label, calls=int(micro.size), median_us=float(np.median(micro)),
                   p99_us=float(np.percentile(micro, 99)), max_us=float(micro.max()),
-                  solver_median_us=float(np.median(solver_micro)), solver_p99_us=float(np.percentile(solver_micro, 99)))
+                  solver_median_us=float(np.median(solver_micro)), solver_p99_us=float(np.percentile(solver_micro, 99)),
+                  **consecutive)
+
+
+def time_back_to_back(allocators: list[Allocator], wrenches: np.ndarray, block: int = BLOCK_CALLS,
+                      limit: int = BACK_TO_BACK_CALLS) -> list[np.ndarray]:
+    """Seconds per call of each allocator on the first ``limit`` demands, in blocks of consecutive calls,
+    the allocators taking turns per block in a rotating order."""
+    wrenches = wrenches[:limit]
+    seconds = [np.zeros(len(wrenches)) for _ in allocators]
+    for b, first in enumerate(range(0, len(wrenches), block)):
+        for step in range(len(allocators)):
+            i = (b + step) % len(allocators)
+            for j in range(first, min(first + block, len(wrenches))):
+                start = time.perf_counter()
+                allocators[i].allocate(wrenches[j])
+                seconds[i][j] = time.perf_counter() - start
+    return seconds
 
 
 def score_slices(grids: list[WrenchSlice], specs: list[AllocatorSpec], allocators: list[Allocator]) -> list[SliceScore]:
@@ -327,7 +363,11 @@ def run_benchmark(config: BenchConfig | None = None, params: FlexbeeParams | Non
         for spec, calls in zip(specs, run_calls(allocators, demands.wrenches)):
             scores.append(score_calls(spec.label, demands, calls))
             per_allocator[spec.label].append(calls)
-    timing = [pooled_timing(spec.label, per_allocator[spec.label]) for spec in specs]
+    # Back to back over a mix of every set's demands (shuffled with the seed, so each block mixes them).
+    pooled = np.concatenate([d.wrenches for d in sets])
+    pooled = pooled[np.random.default_rng(config.seed).permutation(len(pooled))]
+    consecutive = time_back_to_back(allocators, pooled)
+    timing = [pooled_timing(spec.label, per_allocator[spec.label], b2b) for spec, b2b in zip(specs, consecutive)]
     slices = []
     if config.slice_points > 0:
         slices = score_slices(default_slices(params, solver, config.slice_points), specs, allocators)
