@@ -106,3 +106,56 @@ def test_bad_shape_is_rejected(params):
 
     with pytest.raises(ValueError, match="4 finite alpha"):
         LockedNozzleController(params, NozzleShape(alpha=np.zeros(3), beta=np.zeros(4)))
+
+
+def _hover_in_crosswind(params, controller, wind, seconds):
+    """Locked hover at the grasp shape with a constant wind force and +10 % mass/inertia in the plant."""
+    from flexbee_opt.plant import Plant
+    from flexbee_opt.simulation import saturate_commands
+
+    model = FlexbeeModel(params, thrust_lag=True, servo_dynamics=True)
+    plant = Plant(model, model.default_parameters(mass=1.1 * params.mass, inertia=1.1 * np.asarray(params.inertia),
+                                                  wind=wind))
+    x = plant.reset(model.hover_state(position=HOVER))
+    controller.reset(x)
+    reference = Reference(position=HOVER, nozzle_shape=controller.shape)
+    errors = []
+    for k in range(int(round(seconds / controller.dt))):
+        u, _ = saturate_commands(controller.compute(k * controller.dt, x, reference).commands, params)
+        x = plant.step(u, controller.dt)
+        errors.append(x[0:3] - HOVER)
+    return np.array(errors)
+
+
+def test_disturbance_observer_rejects_a_crosswind_and_leaves_no_offset(params):
+    shape = grasp_shape(params, ALPHA, skew=SKEW)
+    wind = np.array([0.0, 0.5, 0.0])
+    observed = _hover_in_crosswind(params, LockedNozzleController(params, shape), wind, 6.0)
+    plain = _hover_in_crosswind(params, LockedNozzleController(params, shape, disturbance_time_constant=None),
+                                wind, 6.0)
+    at = {s: int(round(s / 0.02)) - 1 for s in (2.0, 6.0)}
+    # the plain PI cascade: the static stiffness m Kp Kv = 5.4 N/m gives ~9 cm, its slow integral pole
+    # (-0.25 1/s) takes many seconds to remove it
+    assert np.linalg.norm(plain[at[2.0]]) > 0.05 and np.linalg.norm(plain[at[6.0]]) > 0.02
+    # the observer cancels the 0.5 N (and the 10 % weight) within ~tau: the peak is the first 0.3 s of drift
+    assert np.abs(observed).max() < 0.06
+    assert np.linalg.norm(observed[at[2.0]]) < 0.015
+    # and zero steady-state offset (integral action on top): within 2 mm after 6 s, the wind pushes +y
+    assert np.linalg.norm(observed[at[6.0]]) < 0.002
+    assert observed[:, 1].max() > 0.01  # the wind did push (the test is not vacuous)
+
+
+def test_disturbance_observer_learns_the_wind_and_can_be_frozen(params):
+    controller = LockedNozzleController(params, grasp_shape(params, ALPHA, skew=SKEW))
+    _hover_in_crosswind(params, controller, np.array([0.0, 0.5, 0.0]), 3.0)
+    # the estimate is the wind per unit (nominal) mass, plus the 10 % mass mismatch seen as a downward pull
+    expected = np.array([0.0, 0.5, -0.1 * params.mass * params.gravity]) / params.mass
+    np.testing.assert_allclose(controller.disturbance_estimate, expected, atol=0.03)
+    controller.hold_disturbance_estimate(True)
+    frozen = controller.disturbance_estimate.copy()
+    x = FlexbeeModel(params).hover_state(position=HOVER)
+    for k in range(10):  # held by a contact: no motion although the thrust does not carry the weight
+        controller.compute(3.0 + k * controller.dt, x, Reference(position=HOVER, nozzle_shape=controller.shape))
+    np.testing.assert_array_equal(controller.disturbance_estimate, frozen)
+    with pytest.raises(ValueError, match="disturbance_time_constant"):
+        LockedNozzleController(params, controller.shape, disturbance_time_constant=0.0)

@@ -11,7 +11,9 @@ roll and pitch references (clipped to roll_max, pitch_max) around the reference 
 on the body z axis is the collective. The rotation loop gives the moments. Thrusts solve B T = demand
 within [T_min, T_max] by priority: collective first, then roll/pitch, then yaw (each scaled down
 only as far as the thrust band needs), the classic quadrotor mixer desaturation. Axes B cannot move
-are dropped from the solve (truncated pseudo-inverse) rather than fought for.
+are dropped from the solve (truncated pseudo-inverse) rather than fought for. A disturbance observer
+(the force imbalance the last command left, low-passed) feeds the translation integrator, so a steady
+wind is cancelled in about 0.15 s instead of the soft cascade's many seconds (docs/control.md).
 """
 
 from __future__ import annotations
@@ -152,9 +154,24 @@ def _largest_fraction(base: np.ndarray, step: np.ndarray, low: float, high: floa
 LOCKED_TRANSLATION_GAINS = TranslationGains(position_p=(1.5, 1.5, 4.0), velocity_p=(3.0, 3.0, 8.0),
                                             velocity_i=(0.8, 0.8, 6.0))
 
+#: Time constant [s] of the disturbance observer that drives the translation integrator (see
+#: :class:`LockedNozzleController`): with only the PI integrator (0.8 1/s^2) a 0.4 N crosswind was still
+#: 3.4 cm off after 8 s (the cascade's slowest pole is at -0.25 1/s); the observer sees the force
+#: imbalance itself, one step after it appears, instead of waiting for the position error it causes.
+DISTURBANCE_TIME_CONSTANT = 0.15
+
 #: Largest rate of the tilt reference [rad/s]: at a handover from full actuation in wind the needed
 #: tilt appears at once; slewing to it avoids a thrust kick to T_min/T_max (30 deg/s).
 TILT_RATE_MAX = math.radians(30.0)
+
+
+def _lagged(state: np.ndarray, command: np.ndarray, time_constant: float, dt: float
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """A first-order lag driven by a held ``command`` for ``dt``: (mean over the period, value at its end)."""
+    if time_constant <= 0:
+        return command, command
+    decay = np.exp(-dt / time_constant)
+    return command + (state - command) * (time_constant / dt) * (1.0 - decay), command + (state - command) * decay
 
 
 def slerp_toward(q_from: np.ndarray, q_to: np.ndarray, max_angle: float) -> np.ndarray:
@@ -175,6 +192,23 @@ class LockedNozzleController(Controller):
 
     On construction the locked shape is checked (:attr:`report`); a rank-deficient shape is accepted
     (the axes it cannot move are named in the report and left to drift) but never hidden.
+
+    Disturbance observer (``disturbance_time_constant`` tau [s]; None = the plain PI integrator): the
+    world acceleration the body had over the last period, (v_k - v_{k-1}) / dt, minus what the
+    delivered force gives on the nominal model, F_w / m - g e_z (F_w: the period's mean thrusts through
+    the locked map, rotated by the mean of the two attitudes; the thrusts are the commands through the
+    fans' first-order lag ``motor_time_constant``, which matters where the shape turns thrust
+    differences into horizontal force, as the perch's pre-grasp shape does, and the map goes through
+    the servos' ``servo_time_constant``, which matters while a transition bends the nozzles), is the unknown disturbance per unit mass d (wind,
+    mass mismatch, the servos still moving). Its low-pass d_hat (rate dt / tau) is cancelled through
+    the translation integrator: I = I_pi - d_hat, where I_pi is the usual K_i (v_cmd - v) integral.
+    I is the state the loop uses and the PID hands over; :meth:`load_integrators` takes the handed I
+    as all disturbance (d_hat = -I, I_pi = 0), which is what the PID's integrator holds in steady state.
+    The force imbalance is so cancelled within about tau instead of the cascade's slow integral pole
+    (-0.25 1/s), while I_pi still removes whatever bias d_hat has (the locked map's force against the
+    plant's): zero steady-state offset. It uses the *delivered* force, so thrust saturation does not
+    wind it up; a contact that holds the vehicle would, so :meth:`hold_disturbance_estimate` freezes it
+    (the perch flight does, while gripped).
     """
 
     name = "locked"
@@ -182,7 +216,8 @@ class LockedNozzleController(Controller):
     def __init__(self, params: FlexbeeParams | None, shape: NozzleShape, *,
                  translation: TranslationGains | None = None, rotation: RotationGains | None = None,
                  dt: float = 0.02, anti_windup: bool = True, acceleration_feedforward: bool = True,
-                 tilt_rate_max: float = TILT_RATE_MAX):
+                 tilt_rate_max: float = TILT_RATE_MAX,
+                 disturbance_time_constant: float | None = DISTURBANCE_TIME_CONSTANT):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive finite period, got {dt!r}")
         self.params = params if params is not None else FlexbeeParams()
@@ -196,8 +231,22 @@ class LockedNozzleController(Controller):
         if not (np.isfinite(tilt_rate_max) and tilt_rate_max > 0):
             raise ValueError(f"tilt_rate_max must be a positive rate [rad/s], got {tilt_rate_max!r}")
         self.tilt_rate_max = float(tilt_rate_max)
+        if disturbance_time_constant is not None and not (np.isfinite(disturbance_time_constant)
+                                                          and disturbance_time_constant > 0):
+            raise ValueError(f"disturbance_time_constant must be a positive time [s] or None, "
+                             f"got {disturbance_time_constant!r}")
+        self.disturbance_time_constant = disturbance_time_constant
+        self.disturbance_frozen = False
         self.attitude_reference = np.array([1.0, 0.0, 0.0, 0.0])
         self._last_t: float | None = None
+        self._last_step: tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._fan_thrust = np.full(4, self.params.hover_thrust)
+        self._servo_map = np.zeros((3, 4))
+        self.disturbance_estimate = np.zeros(3)
+
+    def hold_disturbance_estimate(self, frozen: bool = True) -> None:
+        """Freeze (or release) the disturbance observer, e.g. while a contact holds the vehicle."""
+        self.disturbance_frozen = bool(frozen)
 
     def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
         self.translation.reset()
@@ -205,6 +254,32 @@ class LockedNozzleController(Controller):
         q = np.asarray(x0, dtype=float)[6:10]
         self.attitude_reference = q / np.linalg.norm(q)
         self._last_t: float | None = None
+        # (t, velocity, R, body force per thrust 3x4, thrust command) of the last compute
+        self._last_step = None
+        self._fan_thrust = np.full(4, self.params.hover_thrust)  # the observer's model of the fans [N]
+        self._servo_map = np.zeros((3, 4))  # ... and of the nozzles: body force per newton of thrust
+        self.disturbance_estimate = np.zeros(3)  #: d_hat, world disturbance acceleration [m/s^2]
+
+    def _observe_disturbance(self, t: float, velocity: np.ndarray, R: np.ndarray) -> None:
+        """Low-pass the disturbance seen over the last period into d_hat and cancel its change through I."""
+        last, tau = self._last_step, self.disturbance_time_constant
+        if tau is None or last is None or abs(t - last[0] - self.dt) > 1e-9:
+            return
+        prm = self.params
+        _, previous_velocity, previous_R, body_force_per_thrust, command = last
+        # fans and servos: first-order lags toward the held command (mean over the period, value at its end)
+        mean_thrust, self._fan_thrust = _lagged(self._fan_thrust, command, prm.motor_time_constant, self.dt)
+        mean_map, self._servo_map = _lagged(self._servo_map, body_force_per_thrust, prm.servo_time_constant, self.dt)
+        if self.disturbance_frozen:
+            return
+        force_world = 0.5 * (previous_R + R) @ (mean_map @ mean_thrust)
+        seen = (velocity - previous_velocity) / self.dt - force_world / prm.mass + np.array([0.0, 0.0, prm.gravity])
+        limit = np.asarray(self.translation.gains.integral_limit)
+        estimate = np.clip(self.disturbance_estimate + min(1.0, self.dt / tau) * (seen - self.disturbance_estimate),
+                           -limit, limit)
+        self.translation.integral = np.clip(self.translation.integral - (estimate - self.disturbance_estimate),
+                                            -limit, limit)
+        self.disturbance_estimate = estimate
 
     def integrators(self) -> IntegratorState:
         return IntegratorState(self.translation.integral.copy(), self.rotation.integral.copy())
@@ -212,6 +287,8 @@ class LockedNozzleController(Controller):
     def load_integrators(self, state: IntegratorState) -> None:
         self.translation.integral = np.clip(state.translation, -np.asarray(self.translation.gains.integral_limit),
                                             np.asarray(self.translation.gains.integral_limit))
+        if self.disturbance_time_constant is not None:  # what the integrator cancels is the disturbance
+            self.disturbance_estimate = -self.translation.integral.copy()
         self.rotation.integral = np.clip(state.rotation, -np.asarray(self.rotation.gains.integral_limit),
                                          np.asarray(self.rotation.gains.integral_limit))
 
@@ -243,6 +320,7 @@ class LockedNozzleController(Controller):
         matrix = full[2:6, :]
         position, velocity, q, omega = x[0:3], x[3:6], x[6:10], x[10:13]
         R = rotation_from_quat_np(q)
+        self._observe_disturbance(t, velocity, R)
         acceleration = self.translation.acceleration(position, velocity, reference)
         force_world = prm.mass * (acceleration + np.array([0.0, 0.0, prm.gravity]))
         yaw = float(euler_from_quat(reference.attitude)[2])
@@ -260,6 +338,9 @@ class LockedNozzleController(Controller):
         thrust = solve_thrusts(matrix, demand, rank, prm.thrust_min, prm.thrust_max)
         solve_time = time.perf_counter() - started
         achieved = full @ thrust
+        if self._last_step is None:  # first call: take the fans and servos as at the command
+            self._fan_thrust, self._servo_map = thrust.copy(), full[0:3, :].copy()
+        self._last_step = (t, velocity.copy(), R, full[0:3, :].copy(), thrust.copy())
         unallocated_moment = moment - achieved[3:6]
         # Translation: what the reference tilt and the delivered thrust give, against what was asked.
         force_delivered = rotation_from_quat_np(q_ref) @ achieved[0:3]

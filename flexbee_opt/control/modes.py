@@ -236,6 +236,16 @@ class ModeManager(Controller):
         self.events.append(ModeEvent(t, self.mode, mode, _name(incoming)))
         self.mode = mode
 
+    def integrators(self):
+        """The active controller's integrators (None if it keeps none), for a handover to another stack."""
+        active = self.active
+        return active.integrators() if hasattr(active, "integrators") else None
+
+    def load_integrators(self, state) -> None:
+        """Seed the active controller's integrators (e.g. an NMPC's fallback taking over mid-flight)."""
+        if state is not None and hasattr(self.active, "load_integrators"):
+            self.active.load_integrators(state)
+
     def compute(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
         if reference.mode is not self.mode:
             self.switch(t, x, reference.mode)

@@ -25,7 +25,10 @@ model's wind parameter (``disturbance_gain``; 0 turns it off).
 
 A failed solve (solver status, or a non-finite result) returns the ``fallback`` controller's
 command (or, without one, the last good command), with status ``fallback``; it is logged and
-counted in ``failure_count``, and the warm start is dropped. See docs/nmpc.md.
+counted in ``failure_count``, and the warm start is dropped. A fallback that takes over afresh (not
+used the step before) is reset at the current state, its integrators seeded with the NMPC's
+disturbance estimate, so it does not resume from integrators that went stale while it was idle.
+See docs/nmpc.md.
 """
 
 from __future__ import annotations
@@ -39,14 +42,42 @@ import numpy as np
 
 from ..allocation import SoftMixer, forces_from_commands
 from ..params import FlexbeeParams
+from ..rotations import euler_from_quat, quat_from_euler
 from .base import ControlOutput, Controller, Mode, Reference, Trajectory
 from .nmpc_solvers import Guess, OcpInstance, SolveResult, make_solver
 from .ocp import NU, NX, NmpcOcp, NmpcSettings
+from .pid import IntegratorState
 
 log = logging.getLogger(__name__)
 
 #: Modes in which a reference's nozzle shape is a hard schedule for the prediction.
 SCHEDULED_MODES = (Mode.TRANSITION, Mode.LOCKED, Mode.PERCHED)
+
+
+#: Largest change of a nozzle's thrust direction between two periods [rad] for which the one-step
+#: prediction (which has no servo dynamics) is trusted to update the disturbance estimate. Beyond it the
+#: rope servos (first-order 0.02 s, slew-limited) are still moving and their lag would be learnt as wind:
+#: after the return to full actuation in ``transition_disturbed`` that drove the estimate to +-6 N.
+SERVO_SETTLED_TURN = np.radians(3.0)
+
+
+def _largest_turn(forces_a: np.ndarray, forces_b: np.ndarray) -> float:
+    """Largest angle between the nozzles' force directions in two (12,) force vectors [rad]."""
+    a, b = forces_a.reshape(4, 3), forces_b.reshape(4, 3)
+    cos = np.sum(a * b, axis=1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-12)
+    return float(np.max(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+def balancing_tilt(force_world: np.ndarray, attitude: np.ndarray, params: FlexbeeParams) -> np.ndarray:
+    """The attitude at ``attitude``'s yaw whose body z lies along ``force_world``, roll/pitch clipped."""
+    yaw = float(euler_from_quat(attitude)[2])
+    c, s = np.cos(yaw), np.sin(yaw)
+    forward, left = c * force_world[0] + s * force_world[1], -s * force_world[0] + c * force_world[1]
+    up = max(float(force_world[2]), 1e-6)
+    pitch = np.arctan2(forward, up)
+    roll = np.arctan2(-left, np.hypot(forward, up))
+    return quat_from_euler(float(np.clip(roll, -params.roll_max, params.roll_max)),
+                           float(np.clip(pitch, -params.pitch_max, params.pitch_max)), yaw)
 
 
 @dataclass(frozen=True)
@@ -127,12 +158,15 @@ class NmpcController(Controller):
 
     def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
         self.disturbance_estimate = np.zeros(3)  #: estimated constant world force [N]
+        self.disturbance_holds = 0  #: steps the estimate was held because the nozzles were being re-aimed
+        self._earlier_forces: np.ndarray | None = None  # the forces applied the period before the last
         self._previous_step: tuple[float, np.ndarray] | None = None  # (t, x) of the last compute
         self._last: SolveResult | None = None
         self._applied_forces = self._hover_forces.copy()
         self._beta = np.zeros(4)
         self._last_good_commands = np.concatenate([np.zeros(8), np.full(4, self.params.hover_thrust)])
         self.prediction = None
+        self._fallback_t: float | None = None  # time of the fallback's last use (consecutive: it stays warm)
         if self.fallback is not None:
             self.fallback.reset(x0, t0)
 
@@ -148,18 +182,23 @@ class NmpcController(Controller):
         blocks = np.zeros((len(refs), st.size))
         q_ref = np.array([r.attitude for r in refs], dtype=float)
         q_ref /= np.linalg.norm(q_ref, axis=1, keepdims=True)
+        mass, wind = self.model_parameters[0], self.model_parameters[4:7] + self.disturbance_estimate
+        force_world = mass * (np.array([r.acceleration for r in refs], dtype=float) + [0.0, 0.0, prm.gravity]) - wind
+        locked = np.array([r.mode in SCHEDULED_MODES and r.nozzle_shape is not None for r in refs])
+        for k in np.flatnonzero(locked):
+            # with the shapes locked the body must tilt to hold a horizontal force: a level attitude
+            # reference would make the cost fight the physics (a standing offset and a slow pitch
+            # oscillation in transition_disturbed); the reference is the tilt that carries force_world
+            q_ref[k] = balancing_tilt(force_world[k], q_ref[k], prm)
         q_ref[q_ref @ q_now < 0] *= -1  # same rotation, in the hemisphere of the measured attitude
         blocks[:, st.position] = [r.position for r in refs]
         blocks[:, st.velocity] = [r.velocity for r in refs]
         blocks[:, st.attitude] = q_ref
         blocks[:, st.angular_velocity] = [r.angular_velocity for r in refs]
-        mass, wind = self.model_parameters[0], self.model_parameters[4:7] + self.disturbance_estimate
-        force_world = mass * (np.array([r.acceleration for r in refs], dtype=float) + [0.0, 0.0, prm.gravity]) - wind
         force_body = np.einsum("kji,kj->ki", np.array([rotation_matrix(q) for q in q_ref]), force_world)
         blocks[:, st.force] = np.tile(force_body / 4.0, (1, 4))
         blocks[:, st.lock_e1] = np.tile([1.0, 0.0, 0.0], 4)
         blocks[:, st.lock_e2] = np.tile([0.0, 1.0, 0.0], 4)
-        locked = np.array([r.mode in SCHEDULED_MODES and r.nozzle_shape is not None for r in refs])
         stages = np.flatnonzero(locked)
         if stages.size:
             alpha = np.array([refs[k].nozzle_shape.alpha for k in stages], dtype=float)
@@ -182,6 +221,11 @@ class NmpcController(Controller):
         """Integrate the one-step velocity prediction error into the disturbance force estimate."""
         previous, self._previous_step = self._previous_step, (t, x)
         if self.disturbance_gain == 0.0 or previous is None or abs(t - previous[0] - self.dt) > 1e-9:
+            return
+        earlier, self._earlier_forces = self._earlier_forces, self._applied_forces.copy()
+        if earlier is not None and _largest_turn(earlier, self._applied_forces) > SERVO_SETTLED_TURN:
+            # the nozzles were re-aimed: the servos lag the command, the prediction error is theirs, not wind
+            self.disturbance_holds += 1
             return
         predicted = np.asarray(self.ocp.step(previous[1], self._applied_forces, self._prediction_parameters())).ravel()
         innovation = self.model_parameters[0] * (x[3:6] - predicted[3:6]) / self.dt
@@ -257,6 +301,15 @@ class NmpcController(Controller):
         return ControlOutput(commands=commands, wrench=wrench, mode=reference.mode, status="ok", message=message,
                              solve_time=result.solve_time, iterations=result.iterations)
 
+    def _start_fallback(self, t: float, x_full: np.ndarray) -> None:
+        """A fresh takeover: reset the fallback at the current state and seed its integrators with the
+        disturbance the NMPC has estimated (-d/m, the acceleration they cancel in steady state), instead of
+        whatever they held at its last use, maybe seconds and metres ago."""
+        self.fallback.reset(x_full, t)
+        if hasattr(self.fallback, "load_integrators"):
+            self.fallback.load_integrators(IntegratorState(
+                translation=-self.disturbance_estimate / self.model_parameters[0], rotation=np.zeros(3)))
+
     def _fall_back(self, t, x_full, reference, problem, result, elapsed) -> ControlOutput:
         self.failure_count += 1
         self._last = None  # the failed iterate is no warm start
@@ -266,6 +319,9 @@ class NmpcController(Controller):
         log.warning(message)
         iterations = 0 if result is None else result.iterations
         if self.fallback is not None:
+            if self._fallback_t is None or abs(t - self._fallback_t - self.dt) > 1e-9:
+                self._start_fallback(t, x_full)
+            self._fallback_t = t
             out = self.fallback.compute(t, x_full, reference)
             commands, wrench, allocation = np.asarray(out.commands, dtype=float), out.wrench, out.allocation
         else:

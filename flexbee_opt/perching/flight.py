@@ -19,7 +19,9 @@ hover      fully_actuated  cascaded PID holding the target
 =========  ==============  =========================================================================
 
 At each change of controller the incoming one is reset and takes the outgoing one's integrators
-(bumpless transfer, as :class:`~flexbee_opt.control.modes.ModeManager` does).
+(bumpless transfer, as :class:`~flexbee_opt.control.modes.ModeManager` does); the release takes those
+from before the perch (the idle fans keep none). The locked controller's disturbance observer is
+frozen while gripped (:data:`GRIPPED_PHASES`): the pipe's force is not wind.
 """
 
 from __future__ import annotations
@@ -41,6 +43,11 @@ from ..scenarios import Disturbance
 from ..simulation import FlightLog, saturate_commands
 from .problem import PerchScenario
 from .result import PerchPlan
+
+
+#: Phases in which the pipe's contact force may hold the vehicle (the locked controller's disturbance
+#: observer is frozen in them, else it would learn the pipe's support as wind and wind up against it).
+GRIPPED_PHASES = ("grip", "perched", "release")
 
 
 @dataclass(frozen=True)
@@ -211,7 +218,7 @@ def fly_perch(plan: PerchPlan, scenario: PerchScenario, *, timings: PerchTimings
                attitude_ref=np.zeros((steps, 4)), commands=np.zeros((steps, 12)), saturated=np.zeros(steps, bool),
                solve_time=np.zeros(steps), wrench=np.zeros((steps, 6)), contact=np.zeros(steps))
     modes, statuses, phases = [], [], []
-    active = None
+    active, held = None, None
     started = time.perf_counter()
     for k in range(steps):
         t = k * dt
@@ -219,9 +226,14 @@ def fly_perch(plan: PerchPlan, scenario: PerchScenario, *, timings: PerchTimings
         controller = controllers[reference.mode]
         if controller is not active:
             controller.reset(x, t)
-            if active is not None and hasattr(active, "integrators") and hasattr(controller, "load_integrators"):
-                controller.load_integrators(active.integrators())
+            if active is not None and hasattr(active, "integrators"):
+                held = active.integrators()
+            # the idle fans keep no integrators: the release takes those from before the perch (same wind)
+            if held is not None and hasattr(controller, "load_integrators"):
+                controller.load_integrators(held)
             active = controller
+        # while the tips touch the pipe its force is no disturbance to learn: freeze the locked observer
+        locked.hold_disturbance_estimate(trajectory.phase(t).name in GRIPPED_PHASES)
         output = controller.compute(t, x, reference)
         u, saturated = saturate_commands(output.commands, params)
         log["t"][k], log["state"][k] = t, x[0:13]
