@@ -27,6 +27,17 @@ def rotation_from_quat(q):
     )
 
 
+def quat_multiply_np(q, r) -> np.ndarray:
+    """Hamilton product q (x) r of NumPy 4-vectors."""
+    qw, qv = q[0], np.asarray(q[1:4])
+    rw, rv = r[0], np.asarray(r[1:4])
+    return np.concatenate([[qw * rw - qv @ rv], qw * rv + rw * qv + np.cross(qv, rv)])
+
+
+def quat_conjugate_np(q) -> np.ndarray:
+    return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
 def rotation_from_quat_np(q) -> np.ndarray:
     return np.array(ca.DM(rotation_from_quat(ca.DM(np.asarray(q, dtype=float)))))
 

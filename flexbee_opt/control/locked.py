@@ -285,12 +285,10 @@ class LockedNozzleController(Controller):
         return IntegratorState(self.translation.integral.copy(), self.rotation.integral.copy())
 
     def load_integrators(self, state: IntegratorState) -> None:
-        self.translation.integral = np.clip(state.translation, -np.asarray(self.translation.gains.integral_limit),
-                                            np.asarray(self.translation.gains.integral_limit))
+        self.translation.set_integral(state.translation)
         if self.disturbance_time_constant is not None:  # what the integrator cancels is the disturbance
             self.disturbance_estimate = -self.translation.integral.copy()
-        self.rotation.integral = np.clip(state.rotation, -np.asarray(self.rotation.gains.integral_limit),
-                                         np.asarray(self.rotation.gains.integral_limit))
+        self.rotation.set_integral(state.rotation)
 
     def _map(self, shape: NozzleShape) -> tuple[np.ndarray, int]:
         alpha, beta = shape_arrays(shape)

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..allocation import Allocator, AllocationResult, make_allocator
 from ..params import FlexbeeParams
-from ..rotations import euler_from_quat, quat_from_euler, rotation_from_quat_np
+from ..rotations import euler_from_quat, quat_conjugate_np, quat_from_euler, quat_multiply_np, rotation_from_quat_np
 from .base import ControlOutput, Controller, Mode, Reference
 
 #: An axis counts as saturated when more than this much of its demand was not delivered [N, N m].
@@ -81,16 +81,6 @@ class IntegratorState:
     rotation: np.ndarray  # body angular acceleration [rad/s^2]
 
 
-def quat_multiply_np(q, r) -> np.ndarray:
-    qw, qv = q[0], np.asarray(q[1:4])
-    rw, rv = r[0], np.asarray(r[1:4])
-    return np.concatenate([[qw * rw - qv @ rv], qw * rv + rw * qv + np.cross(qv, rv)])
-
-
-def quat_conjugate_np(q) -> np.ndarray:
-    return np.array([q[0], -q[1], -q[2], -q[3]])
-
-
 def attitude_error(q, q_ref) -> np.ndarray:
     """Rotation vector [rad] (body axes) that turns attitude ``q`` into ``q_ref``, shortest way."""
     error = quat_multiply_np(quat_conjugate_np(q), q_ref)
@@ -133,6 +123,11 @@ class TranslationLoop:
         self.integral = np.zeros(3)
         self.velocity_error = np.zeros(3)
 
+    def set_integral(self, value) -> None:
+        """Load an integrator state (a handover), clamped to ``integral_limit``."""
+        limit = np.asarray(self.gains.integral_limit)
+        self.integral = np.clip(np.asarray(value, dtype=float), -limit, limit)
+
     def acceleration(self, position, velocity, reference: Reference) -> np.ndarray:
         g = self.gains
         velocity_command = reference.velocity + np.asarray(g.position_p) * (reference.position - position)
@@ -161,6 +156,11 @@ class RotationLoop:
     def reset(self) -> None:
         self.integral = np.zeros(3)
         self.rate_error = np.zeros(3)
+
+    def set_integral(self, value) -> None:
+        """Load an integrator state (a handover), clamped to ``integral_limit``."""
+        limit = np.asarray(self.gains.integral_limit)
+        self.integral = np.clip(np.asarray(value, dtype=float), -limit, limit)
 
     def moment(self, q, omega, q_ref, omega_ref) -> np.ndarray:
         g = self.gains
@@ -241,10 +241,8 @@ class CascadedPid(Controller):
         return IntegratorState(self.translation.integral.copy(), self.rotation.integral.copy())
 
     def load_integrators(self, state: IntegratorState) -> None:
-        self.translation.integral = np.clip(state.translation, -np.asarray(self.translation.gains.integral_limit),
-                                            np.asarray(self.translation.gains.integral_limit))
-        self.rotation.integral = np.clip(state.rotation, -np.asarray(self.rotation.gains.integral_limit),
-                                         np.asarray(self.rotation.gains.integral_limit))
+        self.translation.set_integral(state.translation)
+        self.rotation.set_integral(state.rotation)
 
     def body_wrench(self, x: np.ndarray, reference: Reference) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(wrench sent to the allocator, the part the controller's own limits cut off, R)."""
