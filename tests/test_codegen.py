@@ -257,3 +257,25 @@ def test_embedded_profile_fits_the_m4f_budget_and_runs_there(tmp_path):
     host = tc.run_harness(project.path, np.array(DEFAULT_DEMO_WRENCHES))
     np.testing.assert_array_equal(m4.status, host.status)
     assert relative_error(m4.forces, host.forces).max() <= 1e-5
+
+
+@needs_cc
+def test_pinv_start_matches_python_qp_and_forgets_the_history(tmp_path, reference):
+    # The start only picks DAQP's first working set (the rows A+ w violates most); the optimum is
+    # unique, so the answers are the Python qp's, and with no history the order of the demands is moot.
+    wrenches, results = reference
+    project = generate_allocator(tmp_path / "pinv_start", pinv_start=True)
+    assert project.pinv_start and not project.warm_start
+    tc.make(project.path)
+    c = tc.run_harness(project.path, wrenches)
+    np.testing.assert_array_equal(c.status, [STATUS_CODE[r.status.value] for r in results])
+    assert np.abs(c.forces - stack(results, "forces")).max() <= 1e-6
+    assert np.abs(c.ropes - stack(results, "ropes")).max() <= 1e-6
+    backwards = tc.run_harness(project.path, wrenches[::-1])
+    np.testing.assert_array_equal(backwards.iterations[::-1], c.iterations)
+    assert np.abs(backwards.forces[::-1] - c.forces).max() <= 1e-9
+    cold = generate_allocator(tmp_path / "cold_start", warm_start=False)
+    tc.make(cold.path)
+    assert np.any(tc.run_harness(cold.path, wrenches).iterations != c.iterations)  # the start took effect
+    with pytest.raises(ValueError, match="pinv_start"):
+        generate_allocator(tmp_path / "bad", pinv_start=1)

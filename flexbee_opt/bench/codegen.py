@@ -153,6 +153,12 @@ def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int 
                      TimeStats.of(f"C qp 16/5 (warm), {order}, compute", qp_compute),
                      TimeStats.of(f"C pinv, {order}, single", pinv_single),
                      TimeStats.of(f"C pinv, {order}, compute", pinv_compute)]
+        # the history-free start from the rows the presolve's A+ w violates most (docs/codegen.md)
+        pinv_start = generate_allocator(tmp / "default_pinv_start", pinv_start=True)
+        tc.make(pinv_start.path, "bench", "host")
+        for order, wrenches in orders.items():
+            qp_compute, _, _ = tc.time_host(pinv_start.path, wrenches, repeats=REPEATS)
+            rows.append(TimeStats.of(f"C qp 16/5 (pinv start), {order}, compute", qp_compute))
         allocator = make_allocator("qp")
         for order, wrenches in orders.items():
             seconds = []

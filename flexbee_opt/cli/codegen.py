@@ -1,5 +1,5 @@
-"""``flexbee codegen allocator [--method qp] [--params file.toml] [--float32] [--profile NAME | --facets N
---cap-rings N] --out DIR``: the embedded C allocator (docs/codegen.md)."""
+"""``flexbee codegen allocator [--method qp] [--params file.toml] [--float32] [--cold-start | --pinv-start]
+[--profile NAME | --facets N --cap-rings N] --out DIR``: the embedded C allocator (docs/codegen.md)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,11 @@ def register(subparsers) -> None:
     alloc.add_argument("--method", default="qp", choices=["qp"], help="allocator to generate (default qp)")
     alloc.add_argument("--params", type=Path, default=None, help="FlexbeeParams TOML file (default: built-in values)")
     alloc.add_argument("--float32", action="store_true", help="float interface and mixer (solver core stays double)")
-    alloc.add_argument("--cold-start", action="store_true", help="no warm start from the previous solve's working set")
+    start = alloc.add_mutually_exclusive_group()
+    start.add_argument("--cold-start", action="store_true", help="no warm start from the previous solve's working set")
+    start.add_argument("--pinv-start", action="store_true",
+                       help="start each solve from the rows the unconstrained A+ w violates most (history-free; "
+                            "fewer iterations than cold on independent demands, more than warm on a walk)")
     alloc.add_argument("--profile", choices=sorted(PROFILES), default="default",
                        help="; ".join(f"{p.name}: {p.facets} facets, {p.cap_rings} cap rings, {p.why}"
                                       for p in PROFILES.values()))
@@ -39,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         params = FlexbeeParams.from_toml(args.params) if args.params is not None else FlexbeeParams()
         project = generate_allocator(args.out, params, method=args.method, float32=args.float32,
-                                     warm_start=not args.cold_start, facets=facets, cap_rings=cap_rings)
+                                     warm_start=not args.cold_start, pinv_start=args.pinv_start, facets=facets, cap_rings=cap_rings)
     except ValueError as error:  # bad parameters or options: the message names the field
         print(f"flexbee codegen allocator: {error}", file=sys.stderr)
         return 2

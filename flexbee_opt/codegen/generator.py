@@ -22,6 +22,8 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 TEMPLATES = PACKAGE_DIR / "templates"
 VENDOR_DAQP = PACKAGE_DIR / "vendor" / "daqp"
 METHODS = ("qp",)
+#: Rows per nozzle of the pinv start (the most violated ones).
+PINV_START_ROWS = 1
 
 
 @dataclass(frozen=True)
@@ -68,6 +70,7 @@ class GeneratedProject:
     tables: AllocatorTables
     method: str
     warm_start: bool
+    pinv_start: bool
     files: tuple[str, ...]
 
     @property
@@ -77,16 +80,20 @@ class GeneratedProject:
 
 def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: str = "qp", float32: bool = False,
                        iter_limit: int = DEFAULT_ITERATION_LIMIT, warm_start: bool = True,
-                       **qp_options) -> GeneratedProject:
+                       pinv_start: bool = False, **qp_options) -> GeneratedProject:
     """Write the project into ``out_dir`` (created; existing generated files are overwritten).
 
     ``qp_options`` are the problem options of the Python ``qp`` allocator (``weights``,
     ``regularisation``, ``facets``, ``cap_rings``): pass the same ones to compare with it.
     ``warm_start``: start each solve from the last one's working set (a controller's consecutive
-    demands are close); False gives a history-free cold start.
+    demands are close); False gives a history-free cold start. ``pinv_start``: instead start each
+    solve from the rows the unconstrained answer A+ w violates most (one per nozzle, plus breached
+    thrust floors; history-free; overrides ``warm_start``; measured in docs/codegen.md).
     """
     if not isinstance(warm_start, bool):
         raise ValueError(f"warm_start must be True or False, got {warm_start!r}")
+    if not isinstance(pinv_start, bool):
+        raise ValueError(f"pinv_start must be True or False, got {pinv_start!r}")
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     params = params if params is not None else FlexbeeParams()
@@ -122,12 +129,13 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
         if source.is_file():
             shutil.copyfile(source, daqp_dir / source.name)
             files.append(f"daqp/{source.name}")
-    (out / "flexbee_alloc_data.h").write_text(data_header(tables, warm_start))
+    (out / "flexbee_alloc_data.h").write_text(data_header(tables, warm_start and not pinv_start, pinv_start))
     (out / "flexbee_alloc_data.c").write_text(data_source(tables))
     files += ["flexbee_alloc_data.h", "flexbee_alloc_data.c"]
     write_demo_demands(out, DEFAULT_DEMO_WRENCHES)
     files += ["m4/demands.h", "m4/demands.c"]
-    return GeneratedProject(path=out, tables=tables, method=method, warm_start=warm_start, files=tuple(files))
+    return GeneratedProject(path=out, tables=tables, method=method, warm_start=warm_start and not pinv_start,
+                            pinv_start=pinv_start, files=tuple(files))
 
 
 def params_summary(params: FlexbeeParams) -> str:
@@ -165,10 +173,11 @@ ARRAYS = (
 )
 
 
-def data_header(tables: AllocatorTables, warm_start: bool) -> str:
+def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = False) -> str:
     s = tables.settings
     scalars = {
-        "FB_WARM_START": str(int(warm_start)),
+        "FB_WARM_START": str(int(warm_start)), "FB_PINV_START": str(int(pinv_start)),
+        "FB_PINV_START_ROWS": str(PINV_START_ROWS),
         "FB_BATCH_PRODUCTS": "0" if tables.float32 else "1",
         "FB_N": str(tables.M.shape[1]), "FB_NC": str(tables.n_constraints),
         "FB_ROWS_PER_NOZZLE": str(tables.nozzle_rows.shape[0]),

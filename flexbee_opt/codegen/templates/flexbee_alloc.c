@@ -197,10 +197,48 @@ static int fb_inside_qp(const flexbee_real f[12]) {
     return 1;
 }
 
+/* Pinv start (FB_PINV_START 1): the working set is, per nozzle, the LDP row the presolve's f = A+ w
+ * violates most (FB_PINV_START_ROWS of them, scaled as DAQP scales it), and the thrust floor if f
+ * breaches it. Rows of different nozzles act on different forces (Rinv keeps independence), so the set
+ * is linearly independent unless a nozzle's rows are (DAQP then drops the dependent one). History-free;
+ * measured against warm and cold in docs/codegen.md (fewer iterations than cold, more than warm on a walk). */
+static void fb_pinv_working_set(const flexbee_real f[12]) {
+    int i, k, r;
+    for (i = 0; i < FB_NC; i++) ws_sense[i] = 0;
+    for (i = 0; i < 4; i++) {
+        int worst[FB_PINV_START_ROWS];
+        c_float worst_violation[FB_PINV_START_ROWS];
+        for (r = 0; r < FB_PINV_START_ROWS; r++) {
+            worst[r] = -1;
+            worst_violation[r] = 0;
+        }
+        for (k = 0; k < FB_ROWS_PER_NOZZLE; k++) {
+            const flexbee_real *row = fb_nozzle_rows + 3 * k;
+            const int ldp_row = i * FB_ROWS_PER_NOZZLE + k;
+            c_float violation = fb_scaling[ldp_row] * (row[0] * f[3 * i] + row[1] * f[3 * i + 1]
+                                                       + row[2] * f[3 * i + 2] - fb_nozzle_rhs[k]);
+            int candidate = ldp_row;
+            for (r = 0; r < FB_PINV_START_ROWS; r++) /* insertion into the short sorted list */
+                if (violation > worst_violation[r]) {
+                    const c_float v = worst_violation[r];
+                    const int c = worst[r];
+                    worst_violation[r] = violation;
+                    worst[r] = candidate;
+                    violation = v;
+                    candidate = c;
+                }
+        }
+        for (r = 0; r < FB_PINV_START_ROWS; r++)
+            if (worst[r] >= 0) ws_sense[worst[r]] = DAQP_ACTIVE;
+        if (f[3 * i + 2] < FB_THRUST_MIN) ws_sense[4 * FB_ROWS_PER_NOZZLE + i] = DAQP_ACTIVE;
+    }
+}
+
 /* The QP by DAQP. Cold start (FB_WARM_START 0): the same answer for the same demand whatever came
  * before. Warm start (1): from the last solve's working set, fewer iterations for nearby demands; the
- * optimum is unique (P is positive definite), so only round-off depends on the history. */
-static int fb_solve_qp(const flexbee_real wrench[6], flexbee_real f[12]) {
+ * optimum is unique (P is positive definite), so only round-off depends on the history. pinv_forces
+ * (A+ w, read only before f is written, so it may be f) seeds the pinv start. */
+static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_forces[12], flexbee_real f[12]) {
     int i, j, k, row, exitflag;
     c_float w[6];
     for (j = 0; j < 6; j++) w[j] = (c_float)wrench[j];
@@ -218,6 +256,7 @@ static int fb_solve_qp(const flexbee_real wrench[6], flexbee_real f[12]) {
         ws_dupper[row] = fb_scaling[row] * b + shift;
         if (!FB_WARM_START) ws_sense[row] = 0;
     }
+    if (FB_PINV_START) fb_pinv_working_set(pinv_forces);
     for (i = 0; i < FB_N; i++) {
         ws_u[i] = 0;
         ws_prox_mask[i] = 0;
@@ -227,7 +266,7 @@ static int fb_solve_qp(const flexbee_real wrench[6], flexbee_real f[12]) {
     fb_work.n_prox = 0;
     fb_work.soft_slack = 0;
     /* warm start: the working set of the last solve (its constraints are still marked active in sense) */
-    if (FB_WARM_START && daqp_activate_constraints(&fb_work) != 1) {
+    if ((FB_WARM_START || FB_PINV_START) && daqp_activate_constraints(&fb_work) != 1) {
         for (i = 0; i < FB_NC; i++) ws_sense[i] = 0;
         reset_daqp_workspace(&fb_work);
     }
@@ -279,7 +318,7 @@ int flexbee_alloc(const flexbee_real wrench[6], const flexbee_real previous[12],
         for (j = 0; j < 6; j++) capped[j] = fb_clip(wrench[j], -fb_demand_cap[j], fb_demand_cap[j]);
         fb_pseudo_inverse(capped, forces);
         if (!fb_inside_qp(forces)) {
-            if (!fb_solve_qp(capped, forces)) {
+            if (!fb_solve_qp(capped, forces, forces)) {
                 fb_safe_forces(wrench[2], prev, forces);
                 status = FLEXBEE_ALLOC_FALLBACK;
             } else if (fb_limit_violation(forces) > 0) {
