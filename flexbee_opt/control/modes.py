@@ -44,6 +44,14 @@ def check_switch(previous: Mode, mode: Mode) -> None:
                               f"from {previous.value}: {allowed}")
 
 
+def phase_containing(phases, t: float):
+    """The first of consecutive phases (each with an ``end``) that ends after ``t``; the last one past them all."""
+    for phase in phases:
+        if t < phase.end:
+            return phase
+    return phases[-1]
+
+
 def minimum_jerk(fraction: float) -> float:
     """10 s^3 - 15 s^4 + 6 s^5: 0 -> 1 with zero rate and acceleration at both ends."""
     s = min(max(fraction, 0.0), 1.0)
@@ -162,10 +170,7 @@ class ModeSchedule:
         return cls(tuple(p for p in phases if p.end > p.start))
 
     def phase_at(self, t: float) -> ModePhase:
-        for phase in self.phases:
-            if t < phase.end:
-                return phase
-        return self.phases[-1]
+        return phase_containing(self.phases, t)
 
     def mode_at(self, t: float) -> Mode:
         return self.phase_at(t).mode

@@ -34,7 +34,7 @@ import numpy as np
 from ..contact import ContactParams, PipeContact
 from ..control.base import ControlOutput, Controller, Mode, NozzleShape, Reference
 from ..control.locked import LockedNozzleController
-from ..control.modes import blend_shapes, minimum_jerk
+from ..control.modes import blend_shapes, minimum_jerk, phase_containing
 from ..control.pid import CascadedPid
 from ..dynamics import FlexbeeModel
 from ..plant import Plant
@@ -102,10 +102,7 @@ class PerchTrajectory:
         self.duration = start
 
     def phase(self, t: float) -> Phase:
-        for phase in self.phases:
-            if t < phase.end:
-                return phase
-        return self.phases[-1]
+        return phase_containing(self.phases, t)
 
     def reference(self, t: float) -> Reference:
         phase = self.phase(t)

@@ -18,6 +18,7 @@ from matplotlib.patches import Patch
 
 from ..analysis.attainable import Verdict
 from ..analysis.demand_sets import WrenchSlice
+from . import save_figure
 
 _COLOURS = ("white", "#f3e08a", "0.82", "tab:green", "tab:olive", "tab:red")
 _LABELS = ("unattainable", "ambiguous", "attainable, not met", "attainable, met", "ambiguous, met",
@@ -70,6 +71,4 @@ def slice_figure(grid: WrenchSlice, reached: dict[str, np.ndarray], axis_names=_
 
 def save_slice_figure(grid: WrenchSlice, reached: dict[str, np.ndarray], path: Path, axis_names=_DEFAULT_AXES) -> Path:
     fig = slice_figure(grid, reached, axis_names)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, tight=False)

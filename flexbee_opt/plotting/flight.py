@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ..simulation import FlightLog
+from . import save_figure
 
 _MODE_COLOURS = {"transition": ("tab:orange", 0.15), "locked": ("0.5", 0.15)}
 _NOZZLE_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red")
@@ -53,10 +54,7 @@ def plot_path_3d(log: FlightLog, path: Path) -> Path:
         setter(c - 1.1 * span, c + 1.1 * span)
     ax.set_title(_title(log, "3D path vs reference (world ENU)"))
     ax.legend(loc="upper left")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_position_errors(log: FlightLog, path: Path) -> Path:
@@ -71,10 +69,7 @@ def plot_position_errors(log: FlightLog, path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time [s]")
     axes[0].set_title(_title(log, "Position error (flown - reference), world axes"))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_attitude(log: FlightLog, path: Path) -> Path:
@@ -89,10 +84,7 @@ def plot_attitude(log: FlightLog, path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time [s]")
     axes[0].set_title(_title(log, "Attitude (roll, pitch, yaw; ZYX)"))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_nozzles(log: FlightLog, path: Path, thrust_limits: tuple[float, float] | None = None,
@@ -116,10 +108,7 @@ def plot_nozzles(log: FlightLog, path: Path, thrust_limits: tuple[float, float] 
         ax.legend(loc="upper right", fontsize=7, ncol=3)
     axes[-1].set_xlabel("time [s]")
     axes[0].set_title(_title(log, "Nozzle commands as applied"))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_flight(log: FlightLog, out: Path, thrust_limits: tuple[float, float] | None = None,

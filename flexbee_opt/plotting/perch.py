@@ -8,6 +8,7 @@ import numpy as np
 
 from ..effectiveness import duct_centres
 from ..rotations import euler_from_quat, rotation_from_quat_np
+from . import save_figure
 from .vehicle import draw_vehicle, nozzle_centreline
 
 
@@ -58,9 +59,7 @@ def plot_plan_3d(plan, path, perch_position=None, grip=None, instants: int = 4) 
     ax.set_zlabel("z [m]")
     ax.set_title(f"perch approach, minimum {problem.objective}: {plan.duration:.2f} s")
     ax.legend(loc="upper left")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def plot_plan_timeseries(plan, path) -> None:
@@ -99,9 +98,7 @@ def plot_plan_timeseries(plan, path) -> None:
         ax.grid(alpha=0.3)
     for ax in axes[2]:
         ax.set_xlabel("t [s]")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def plot_grasp_side_view(params, grasp, obj_outline, path, title: str = "") -> None:
@@ -120,9 +117,7 @@ def plot_grasp_side_view(params, grasp, obj_outline, path, title: str = "") -> N
     ax.set_ylabel("z body [m]")
     ax.set_title(title)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def plot_flight(log, trajectory, contact_force, path) -> None:
@@ -149,9 +144,7 @@ def plot_flight(log, trajectory, contact_force, path) -> None:
     for phase in trajectory.phases:
         axes[0].text((phase.start + phase.end) / 2, axes[0].get_ylim()[1], phase.name, ha="center", va="bottom",
                      fontsize=7, rotation=30)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
 
 
 def plot_flight_3d(log, trajectory, params, path, pipe) -> None:
@@ -183,6 +176,4 @@ def plot_flight_3d(log, trajectory, params, path, pipe) -> None:
     whole.set_title("flown perch")
     close.set_title("at the pipe: open (pre-grasp) and perched (grip)")
     whole.legend(loc="upper left")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)

@@ -8,6 +8,7 @@ import numpy as np
 from .. import svpn
 from ..effectiveness import duct_centres
 from ..params import FlexbeeParams
+from . import save_figure
 
 
 def nozzle_centreline(alpha: float, beta_bend: float, s: float, centre, points: int = 30) -> np.ndarray:
@@ -57,6 +58,4 @@ def plot_nozzle_shapes(params: FlexbeeParams, cases, path) -> None:
         ax.set_ylim(-0.2, 0.2)
         ax.set_zlim(-0.2, 0.1)
         ax.set_box_aspect((1, 1, 0.75))
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi=120)
