@@ -83,9 +83,14 @@ def test_demands_cover_inside_edge_and_outside(reference):
 
 
 @needs_cc
-def test_compiles_with_werror_and_has_no_heap(double_project):
-    # the build itself used -std=c99 -Wall -Wextra -Werror -O2; now: no heap anywhere, libm only
+def test_compiles_with_werror_and_has_no_heap(double_project, tmp_path):
+    # the build used -std=c99 -Wall -Wextra -Werror -O2 (-funroll-loops on daqp/); here every source with
+    # exactly the flags, then: no heap anywhere, libm only
     sources = sorted(double_project.path.glob("*.c")) + sorted((double_project.path / "daqp").glob("*.c"))
+    for source in sources:
+        subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-O2", "-I.", "-Idaqp", "-DDAQP_STRUCTURED_M",
+                        "-c", str(source), "-o", str(tmp_path / (source.stem + ".o"))],
+                       cwd=double_project.path, check=True, capture_output=True)
     for source in sources:
         assert not re.search(r"\b(malloc|calloc|realloc|free)\s*\(", source.read_text()), source.name
     objects = sorted((double_project.path / "build" / "host").rglob("*.o"))
@@ -279,3 +284,82 @@ def test_pinv_start_matches_python_qp_and_forgets_the_history(tmp_path, referenc
     assert np.any(tc.run_harness(cold.path, wrenches).iterations != c.iterations)  # the start took effect
     with pytest.raises(ValueError, match="pinv_start"):
         generate_allocator(tmp_path / "bad", pinv_start=1)
+
+
+@pytest.mark.parametrize("facets, cap_rings", [(8, 1), (12, 3), (16, 5)])
+def test_sector_search_finds_the_most_violated_row_of_a_full_scan(facets, cap_rings):
+    # The generated constraint search (structured_m.h) looks at one facet a group: the one whose
+    # direction has the largest projection of f_xy. SectorForm.most_violated is that rule in NumPy;
+    # here against all rows, with forces anywhere, on facet boundaries and on the axis.
+    tables = AllocatorTables.from_params(facets=facets, cap_rings=cap_rings)
+    rows, rhs, sector = tables.nozzle_rows, tables.nozzle_rhs, tables.sector
+    rng = np.random.default_rng(3)
+    forces = list(rng.normal(0.0, 8.0, (400, 3)))
+    boundary_azimuths = 2 * np.pi * np.arange(facets) / facets  # between two facets: a tie
+    forces += [np.array([r * np.cos(b), r * np.sin(b), z]) for b in boundary_azimuths for r, z in ((3.0, 1.0), (9.0, 9.0))]
+    forces += [np.array([0.0, 0.0, z]) for z in (-1.0, 0.0, 5.0, 20.0)]
+    for f in forces:
+        row, raw = sector.most_violated(f)
+        full = rows @ f - rhs
+        assert raw == pytest.approx(full.max(), abs=1e-12)
+        assert full[row] == pytest.approx(full.max(), abs=1e-12)
+
+
+def test_sector_form_refuses_rows_of_another_form():
+    from flexbee_opt.codegen.tables import SectorForm
+
+    tables = AllocatorTables.from_params()
+    rows, rhs, facets = tables.nozzle_rows, tables.nozzle_rhs, tables.problem.facets
+    SectorForm.of(rows, rhs, facets)  # the real rows pass
+    tilted = rows.copy()
+    tilted[facets + 3, 2] += 1e-6  # one cap row no longer a turned copy of its group's first row
+    shuffled = np.vstack([rows[1:facets], rows[:1], rows[facets:]])  # facet 0 moved into the wrong quadrant
+    other_rhs = rhs.copy()
+    other_rhs[-1] *= 1.001
+    for bad_rows, bad_rhs in ((tilted, rhs), (shuffled, rhs), (rows, other_rhs)):
+        with pytest.raises(ValueError, match="sector form"):
+            SectorForm.of(bad_rows, bad_rhs, facets)
+    with pytest.raises(ValueError, match="multiple of 4"):
+        SectorForm.of(rows[:-2], rhs[:-2], facets)
+
+
+@needs_cc
+def test_structured_search_equals_daqps_own_scan(double_project, reference):
+    # The same project built with DAQP's unpatched scan over all rows (make daqp-scan): both solve the
+    # same QP exactly, so they agree to the solver's tolerance, whatever rows each added on the way.
+    wrenches, results = reference
+    tc.make(double_project.path, "daqp-scan")
+    structured = tc.run_harness(double_project.path, wrenches)
+    scan = tc.run_harness(double_project.path, wrenches, harness=tc.HOST_HARNESS_DAQP_SCAN)
+    np.testing.assert_array_equal(structured.status, scan.status)
+    assert np.abs(structured.forces - scan.forces).max() <= 1e-6
+    assert np.abs(structured.ropes - scan.ropes).max() <= 1e-6
+    solved = scan.iterations > 0
+    assert solved.sum() > len(wrenches) // 2  # most of the reference demands go through the QP
+    np.testing.assert_array_equal(structured.iterations > 0, solved)
+
+
+@needs_cc
+def test_warm_start_keeps_the_working_set_only_for_a_near_demand(tmp_path):
+    # A controller-like walk: the warm start pays (far fewer iterations than cold, same answers). With a
+    # radius below any change of A+ w every solve starts cold: the cold project's iterations exactly.
+    from flexbee_opt.bench.codegen import demand_orders
+
+    orders = demand_orders(3000, 0)
+    projects = {name: generate_allocator(tmp_path / name, **options) for name, options in (
+        ("warm", {}), ("cold", {"warm_start": False}), ("never_near", {"warm_radius": 1e-12}))}
+    for project in projects.values():
+        tc.make(project.path)
+    walk = {name: tc.run_harness(p.path, orders["walk"]) for name, p in projects.items()}
+    assert walk["warm"].iterations.sum() < 0.2 * walk["cold"].iterations.sum()
+    assert np.abs(walk["warm"].forces - walk["cold"].forces).max() <= 1e-7
+    np.testing.assert_array_equal(walk["warm"].status, walk["cold"].status)
+    box = {name: tc.run_harness(projects[name].path, orders["box"][:500]) for name in ("cold", "never_near")}
+    np.testing.assert_array_equal(box["never_near"].iterations, box["cold"].iterations)
+    np.testing.assert_array_equal(box["never_near"].forces, box["cold"].forces)
+    for bad in (0.0, -1.0, math.nan, True):
+        with pytest.raises(ValueError, match="warm_radius"):
+            generate_allocator(tmp_path / "bad", warm_radius=bad)
+    assert cli_main(["codegen", "allocator", "--warm-radius", "0", "--out", str(tmp_path / "cli_bad")]) == 2
+    assert cli_main(["codegen", "allocator", "--warm-radius", "inf", "--out", str(tmp_path / "cli_always")]) == 0
+    assert "INFINITY" in (tmp_path / "cli_always" / "flexbee_alloc_data.h").read_text()

@@ -40,7 +40,9 @@ TARGETS = {"host_median_us": 5.0, "host_max_us": 20.0, "m4_flash_bytes": 64 * 10
 SWEEP = ((8, 1), (8, 2), (12, 3), (16, 3), (16, 4), (16, 5))
 DEFAULT_CONFIG = (16, 5)
 #: Timings per call for the compute time (each from the same solver state).
-REPEATS = 3
+REPEATS = 5
+#: The default problem's variants are timed in turn this many times (compute time: shortest over all).
+ROUNDS = 3
 #: The C is compared with the Python qp (same options, daqp at the C's primal tolerance) on this many box demands.
 N_AGREEMENT = 300
 
@@ -59,6 +61,23 @@ class TimeStats:
         us = np.asarray(seconds) * 1e6
         return cls(label, len(us), float(np.median(us)), float(np.percentile(us, 99)), float(np.percentile(us, 99.9)),
                    float(us.max()))
+
+
+@dataclass(frozen=True)
+class IterationStats:
+    """DAQP iterations of the calls that ran the QP (the presolve answers the others with 0)."""
+
+    qp_calls: int
+    median: float
+    p99: float
+    max: int
+
+    @classmethod
+    def of(cls, iterations) -> IterationStats:
+        solved = np.asarray(iterations)[np.asarray(iterations) > 0]
+        if len(solved) == 0:
+            return cls(0, 0.0, 0.0, 0)
+        return cls(len(solved), float(np.median(solved)), float(np.percentile(solved, 99)), int(solved.max()))
 
 
 @dataclass(frozen=True)
@@ -145,14 +164,36 @@ def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         project = generate_allocator(tmp / "default_warm")
-        tc.make(project.path, "bench", "host")
+        tc.make(project.path, "bench", "host", "daqp-scan")
+        # the same generated C with plain -O2 for the solver core too (the Makefile's SOLVER_CFLAGS emptied)
+        plain = generate_allocator(tmp / "default_plain_o2")
+        tc.make(plain.path, "bench", "SOLVER_CFLAGS=")
+        iterations = {}
         for order, wrenches in orders.items():
+            # side by side: the structured search, DAQP's own scan (the baseline) and plain -O2, run in
+            # turn ROUNDS times; each call's compute time is its shortest over the rounds too, so a slow
+            # spell of this shared machine does not fall on one variant only
             qp_single, pinv_single, _ = tc.time_host(project.path, wrenches)
-            qp_compute, pinv_compute, _ = tc.time_host(project.path, wrenches, repeats=REPEATS)
-            rows += [TimeStats.of(f"C qp 16/5 (warm), {order}, single", qp_single),
-                     TimeStats.of(f"C qp 16/5 (warm), {order}, compute", qp_compute),
+            variants = {"qp": (project.path, tc.BENCH_HARNESS), "scan": (project.path, tc.BENCH_HARNESS_DAQP_SCAN),
+                        "plain": (plain.path, tc.BENCH_HARNESS)}
+            best: dict[str, np.ndarray] = {}
+            for _ in range(ROUNDS):
+                for name, (path, harness) in variants.items():
+                    qp_s, pinv_s, _ = tc.time_host(path, wrenches, repeats=REPEATS, harness=harness)
+                    best[name] = qp_s if name not in best else np.minimum(best[name], qp_s)
+                    if name == "qp":
+                        best["pinv"] = pinv_s if "pinv" not in best else np.minimum(best["pinv"], pinv_s)
+            qp_compute, scan_compute, plain_compute, pinv_compute = (best[k] for k in ("qp", "scan", "plain", "pinv"))
+            rows += [TimeStats.of(f"C qp 16/5, {order}, single", qp_single),
+                     TimeStats.of(f"C qp 16/5, {order}, compute", qp_compute),
+                     TimeStats.of(f"C qp 16/5, DAQP's own scan, {order}, compute", scan_compute),
+                     TimeStats.of(f"C qp 16/5, plain -O2, {order}, compute", plain_compute),
                      TimeStats.of(f"C pinv, {order}, single", pinv_single),
                      TimeStats.of(f"C pinv, {order}, compute", pinv_compute)]
+            iterations[order] = {
+                name: IterationStats.of(tc.run_harness(project.path, wrenches, harness=harness).iterations)
+                for name, harness in (("structured search", tc.HOST_HARNESS),
+                                      ("DAQP's own scan", tc.HOST_HARNESS_DAQP_SCAN))}
         # the history-free start from the rows the presolve's A+ w violates most (docs/codegen.md)
         pinv_start = generate_allocator(tmp / "default_pinv_start", pinv_start=True)
         tc.make(pinv_start.path, "bench", "host")
@@ -171,10 +212,11 @@ def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int 
         sweep = [sweep_row(tmp, f, c, orders, attainable, m4_tools) for f, c in SWEEP]
     default_row = next(r for r in sweep if (r.facets, r.cap_rings) == DEFAULT_CONFIG)
     report = {
-        "demands": n, "seed": seed, "repeats": REPEATS, "targets": TARGETS,
+        "demands": n, "seed": seed, "repeats": REPEATS, "rounds": ROUNDS, "targets": TARGETS,
         "coverage_demands": n_coverage, "attainable": int(len(attainable)),
         "embedded_profile": dict(EMBEDDED_PROFILE),
         "host_times": [asdict(r) for r in rows],
+        "iterations": {order: {name: asdict(s) for name, s in by.items()} for order, by in iterations.items()},
         "sweep": [{**asdict(r), "meets": r.meets()} for r in sweep],
         "worst_stack_bytes": None if default_row.m4 is None else max(r.m4["stack_worst_path"] for r in sweep),
     }
@@ -191,11 +233,18 @@ def markdown(report: dict) -> str:
     lines = [f"Host time per call, default problem 16 facets / 5 cap rings ({report['demands']} seeded demands; box: "
              "independent draws, walk: a controller-like random walk from hover; single: one shot each, OS "
              f"preemptions of this shared 2-core machine included; compute: shortest of {report['repeats']} shots "
-             "from the same solver state)", "",
+             f"from the same solver state, in each of {report['rounds']} rounds over the variants; C qp: the generated project's default build, structured constraint search, "
+             "solver core with -funroll-loops; DAQP's own scan: the same build with the unpatched scan; plain -O2: "
+             "the structured search without -funroll-loops)", "",
              "| allocator | calls | median us | p99 us | p99.9 us | max us |", "|---|---|---|---|---|---|"]
     for r in report["host_times"]:
         lines.append(f"| {r['label']} | {r['calls']} | {r['median_us']:.2f} | {r['p99_us']:.2f} | {r['p999_us']:.2f} | "
                      f"{r['max_us']:.1f} |")
+    lines += ["", "DAQP iterations of the calls that ran the QP (default problem, warm start):", "",
+              "| order | search | QP calls | median | p99 | max |", "|---|---|---|---|---|---|"]
+    for order, by in report["iterations"].items():
+        for name, s in by.items():
+            lines.append(f"| {order} | {name} | {s['qp_calls']} | {s['median']:.0f} | {s['p99']:.0f} | {s['max']} |")
     lines += ["", f"Configuration sweep (coverage: share of the {report['attainable']} attainable demands among "
               f"{report['coverage_demands']} of the issue's box that the Python qp with these options meets; C "
               "compute time, double, box demands unless walk; M4F: float32 build, -Os, flash/RAM in bytes; "

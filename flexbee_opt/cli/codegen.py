@@ -1,5 +1,5 @@
 """``flexbee codegen allocator [--method qp] [--params file.toml] [--float32] [--cold-start | --pinv-start]
-[--profile NAME | --facets N --cap-rings N] --out DIR``: the embedded C allocator (docs/codegen.md)."""
+[--warm-radius N] [--profile NAME | --facets N --cap-rings N] --out DIR``: the embedded C allocator (docs/codegen.md)."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from pathlib import Path
 
 def register(subparsers) -> None:
     from ..codegen import PROFILES
+    from ..codegen.generator import DEFAULT_WARM_RADIUS
 
     parser = subparsers.add_parser("codegen", help="generate embedded C code")
     targets = parser.add_subparsers(dest="codegen_target", required=True, metavar="TARGET")
@@ -22,6 +23,9 @@ def register(subparsers) -> None:
     start.add_argument("--pinv-start", action="store_true",
                        help="start each solve from the rows the unconstrained A+ w violates most (history-free; "
                             "fewer iterations than cold on independent demands, more than warm on a walk)")
+    alloc.add_argument("--warm-radius", type=float, default=DEFAULT_WARM_RADIUS, metavar="NEWTONS",
+                       help="warm start only when no nozzle's unconstrained force A+ w moved more than this since the "
+                            f"last solve (default {DEFAULT_WARM_RADIUS} N; inf: always)")
     alloc.add_argument("--profile", choices=sorted(PROFILES), default="default",
                        help="; ".join(f"{p.name}: {p.facets} facets, {p.cap_rings} cap rings, {p.why}"
                                       for p in PROFILES.values()))
@@ -43,7 +47,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         params = FlexbeeParams.from_toml(args.params) if args.params is not None else FlexbeeParams()
         project = generate_allocator(args.out, params, method=args.method, float32=args.float32,
-                                     warm_start=not args.cold_start, pinv_start=args.pinv_start, facets=facets, cap_rings=cap_rings)
+                                     warm_start=not args.cold_start, pinv_start=args.pinv_start,
+                                     warm_radius=args.warm_radius, facets=facets, cap_rings=cap_rings)
     except ValueError as error:  # bad parameters or options: the message names the field
         print(f"flexbee codegen allocator: {error}", file=sys.stderr)
         return 2

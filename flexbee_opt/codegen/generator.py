@@ -9,6 +9,7 @@ and ``flexbee_alloc_data.{h,c}`` (the numbers of :class:`~flexbee_opt.codegen.ta
 from __future__ import annotations
 
 import math
+import operator
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +25,10 @@ VENDOR_DAQP = PACKAGE_DIR / "vendor" / "daqp"
 METHODS = ("qp",)
 #: Rows per nozzle of the pinv start (the most violated ones).
 PINV_START_ROWS = 1
+#: The warm start keeps the last working set when no nozzle's unconstrained force A+ w moved more than
+#: this [N] since the last solve (about the polytope's shortest edge at the default 16 facets / 5 rings;
+#: the iterations are the same from 0.25 to 5 N on both demand orders, docs/codegen.md).
+DEFAULT_WARM_RADIUS = 0.5
 
 
 @dataclass(frozen=True)
@@ -48,7 +53,7 @@ PROFILES = {
 }
 EMBEDDED_PROFILE = PROFILES["embedded"].options()
 #: Files copied from templates/ as they are, or with @NAME@ placeholders filled in.
-TEMPLATE_FILES = ("flexbee_alloc.h", "flexbee_alloc.c", "Makefile", "README.md", "harness/main_host.c",
+TEMPLATE_FILES = ("flexbee_alloc.h", "flexbee_alloc.c", "structured_m.h", "Makefile", "README.md", "harness/main_host.c",
                   "harness/bench_host.c", "m4/startup.c", "m4/mps2_an386.ld", "m4/main_m4.c", "m4/size_probe.c",
                   "m4/empty_probe.c")
 #: Demands of the M4F harness unless the caller writes others (write_demo_demands).
@@ -71,6 +76,7 @@ class GeneratedProject:
     method: str
     warm_start: bool
     pinv_start: bool
+    warm_radius: float
     files: tuple[str, ...]
 
     @property
@@ -80,13 +86,15 @@ class GeneratedProject:
 
 def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: str = "qp", float32: bool = False,
                        iter_limit: int = DEFAULT_ITERATION_LIMIT, warm_start: bool = True,
-                       pinv_start: bool = False, **qp_options) -> GeneratedProject:
+                       pinv_start: bool = False, warm_radius: float = DEFAULT_WARM_RADIUS,
+                       **qp_options) -> GeneratedProject:
     """Write the project into ``out_dir`` (created; existing generated files are overwritten).
 
     ``qp_options`` are the problem options of the Python ``qp`` allocator (``weights``,
     ``regularisation``, ``facets``, ``cap_rings``): pass the same ones to compare with it.
     ``warm_start``: start each solve from the last one's working set (a controller's consecutive
-    demands are close); False gives a history-free cold start. ``pinv_start``: instead start each
+    demands are close) when no nozzle's unconstrained force A+ w moved more than ``warm_radius`` [N]
+    since the last solve (``math.inf``: always); False gives a history-free cold start. ``pinv_start``: instead start each
     solve from the rows the unconstrained answer A+ w violates most (one per nozzle, plus breached
     thrust floors; history-free; overrides ``warm_start``; measured in docs/codegen.md).
     """
@@ -94,6 +102,8 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
         raise ValueError(f"warm_start must be True or False, got {warm_start!r}")
     if not isinstance(pinv_start, bool):
         raise ValueError(f"pinv_start must be True or False, got {pinv_start!r}")
+    if isinstance(warm_radius, bool) or not isinstance(warm_radius, (int, float)) or not warm_radius > 0:
+        raise ValueError(f"warm_radius must be a positive number of newtons (math.inf: always warm), got {warm_radius!r}")
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     params = params if params is not None else FlexbeeParams()
@@ -129,13 +139,14 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
         if source.is_file():
             shutil.copyfile(source, daqp_dir / source.name)
             files.append(f"daqp/{source.name}")
-    (out / "flexbee_alloc_data.h").write_text(data_header(tables, warm_start and not pinv_start, pinv_start))
+    (out / "flexbee_alloc_data.h").write_text(data_header(tables, warm_start and not pinv_start, pinv_start,
+                                                         float(warm_radius)))
     (out / "flexbee_alloc_data.c").write_text(data_source(tables))
     files += ["flexbee_alloc_data.h", "flexbee_alloc_data.c"]
     write_demo_demands(out, DEFAULT_DEMO_WRENCHES)
     files += ["m4/demands.h", "m4/demands.c"]
     return GeneratedProject(path=out, tables=tables, method=method, warm_start=warm_start and not pinv_start,
-                            pinv_start=pinv_start, files=tuple(files))
+                            pinv_start=pinv_start, warm_radius=float(warm_radius), files=tuple(files))
 
 
 def params_summary(params: FlexbeeParams) -> str:
@@ -166,6 +177,8 @@ def c_array(name: str, values, c_type: str = "flexbee_real", per_line: int = 6) 
 ARRAYS = (
     ("fb_M", "M", "c_float"), ("fb_scaling", "scaling", "c_float"), ("fb_ldp_rhs", "ldp_rhs", "c_float"),
     ("fb_Rinv", "Rinv_packed", "c_float"), ("fb_V", "V", "c_float"),
+    ("fb_facet_directions", "sector.directions", "c_float"), ("fb_group_radial", "sector.radial", "c_float"),
+    ("fb_group_vertical", "sector.vertical", "c_float"), ("fb_group_rhs", "sector.rhs", "c_float"),
     ("fb_pinv", "pseudo_inverse", "flexbee_real"), ("fb_A", "A", "flexbee_real"),
     ("fb_nozzle_rows", "nozzle_rows", "flexbee_real"), ("fb_nozzle_rhs", "nozzle_rhs", "flexbee_real"),
     ("fb_lower", "lower", "flexbee_real"), ("fb_upper", "upper", "flexbee_real"),
@@ -173,14 +186,15 @@ ARRAYS = (
 )
 
 
-def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = False) -> str:
+def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = False,
+                warm_radius: float = DEFAULT_WARM_RADIUS) -> str:
     s = tables.settings
     scalars = {
         "FB_WARM_START": str(int(warm_start)), "FB_PINV_START": str(int(pinv_start)),
         "FB_PINV_START_ROWS": str(PINV_START_ROWS),
-        "FB_BATCH_PRODUCTS": "0" if tables.float32 else "1",
         "FB_N": str(tables.M.shape[1]), "FB_NC": str(tables.n_constraints),
         "FB_ROWS_PER_NOZZLE": str(tables.nozzle_rows.shape[0]),
+        "FB_FACETS": str(tables.problem.facets), "FB_ROW_GROUPS": str(tables.problem.cap_rings + 1),
         "FB_PRIMAL_TOL": c_number(s.primal_tol), "FB_DUAL_TOL": c_number(s.dual_tol),
         "FB_ZERO_TOL": c_number(s.zero_tol), "FB_PIVOT_TOL": c_number(s.pivot_tol),
         "FB_PROGRESS_TOL": c_number(s.progress_tol), "FB_CYCLE_TOL": str(s.cycle_tol),
@@ -192,7 +206,7 @@ def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = Fa
         "FB_TAN_ALPHA_MAX": tables.tan_alpha_max, "FB_THRUST_MIN": tables.thrust_min,
         "FB_THRUST_MAX": tables.thrust_max, "FB_HOVER_THRUST": tables.hover_thrust_per_nozzle,
         "FB_STRAIGHT_TOLERANCE": tables.straight_tolerance, "FB_ATTAINED_TOLERANCE": tables.attained_tolerance,
-        "FB_PREVIOUS_TOLERANCE": tables.previous_tolerance,
+        "FB_PREVIOUS_TOLERANCE": tables.previous_tolerance, "FB_WARM_RADIUS": warm_radius,
     }
     lines = ["/* flexbee_alloc_data.h: generated numbers (do not edit; regenerate with flexbee codegen). */",
              "#ifndef FLEXBEE_ALLOC_DATA_H", "#define FLEXBEE_ALLOC_DATA_H", "", '#include "flexbee_alloc.h"',
@@ -201,8 +215,10 @@ def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = Fa
     lines += [f"#define {key} ((flexbee_real){c_number(value)})" for key, value in reals.items()]
     lines.append("")
     for name, attribute, c_type in ARRAYS:
-        lines.append(f"extern const {c_type} {name}[{np.asarray(getattr(tables, attribute)).size}];")
+        lines.append(f"extern const {c_type} {name}[{np.asarray(operator.attrgetter(attribute)(tables)).size}];")
     lines.append("extern const c_float fb_no_lower[FB_NC]; /* DAQP's lower bounds: none (-DAQP_INF) */")
+    lines.append("/* x = Rinv u, Rinv's numbers written into the code (78 products, no loop or index arithmetic) */")
+    lines.append("void fb_rinv_times(const c_float u[FB_N], c_float x[FB_N]);")
     lines += ["", "#endif /* FLEXBEE_ALLOC_DATA_H */", ""]
     return "\n".join(lines)
 
@@ -211,11 +227,33 @@ def data_source(tables: AllocatorTables) -> str:
     parts = ["/* flexbee_alloc_data.c: generated numbers (see flexbee_opt/codegen/tables.py for their meaning). */",
              '#include "flexbee_alloc_data.h"', ""]
     for name, attribute, c_type in ARRAYS:
-        parts.append(c_array(name, getattr(tables, attribute), c_type))
+        parts.append(c_array(name, operator.attrgetter(attribute)(tables), c_type))
     parts.append(f"const c_float fb_no_lower[FB_NC] = {{\n" + "\n".join(
         "    " + "-DAQP_INF, " * min(8, tables.n_constraints - start) for start in range(0, tables.n_constraints, 8))
         + "\n};\n")
+    parts.append(rinv_function(tables.Rinv))
     return "\n".join(parts)
+
+
+def rinv_function(rinv: np.ndarray) -> str:
+    """C of fb_rinv_times: x = Rinv u for the upper-triangular Rinv.
+
+    One statement a row with the numbers in the code (no loop or index arithmetic: ~6 % fewer host
+    instructions a call), or, in a size-optimised build (-Os defines __OPTIMIZE_SIZE__), the loop over
+    the packed fb_Rinv DAQP keeps anyway (on the Cortex-M4F every double product is a soft-float call,
+    so the unrolled form costs ~3 KB of flash). Both sum in the same order: the same numbers.
+    """
+    n = rinv.shape[0]
+    lines = ["void fb_rinv_times(const c_float u[FB_N], c_float x[FB_N]) {", "#ifdef __OPTIMIZE_SIZE__",
+             "    int i, j, k;", "    for (i = 0, k = 0; i < FB_N; i++) {", "        c_float sum = 0;",
+             "        for (j = i; j < FB_N; j++) sum += fb_Rinv[k++] * u[j];", "        x[i] = sum;", "    }",
+             "#else"]
+    for i in range(n):
+        terms = [f"{c_number(rinv[i, j])} * u[{j}]" for j in range(i, n)]
+        body = " +\n           ".join(" + ".join(terms[k:k + 3]) for k in range(0, len(terms), 3))
+        lines.append(f"    x[{i}] = {body};")
+    lines += ["#endif", "}"]
+    return "\n".join(lines) + "\n"
 
 
 def write_demo_demands(project_dir, wrenches, previous=None) -> None:

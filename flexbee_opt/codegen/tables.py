@@ -21,8 +21,13 @@ solved by DAQP's dual active-set core as the least-distance problem (LDP) DAQP i
 - the LDP solution u gives f = Rinv (u - v).
 
 G is block diagonal with four identical k x 3 blocks, but M = diag(s) C Rinv is dense (Rinv couples the
-nozzles) and DAQP's core reads M row by row, so M is stored whole; the presolve and the limits use the
-one k x 3 block.
+nozzles) and DAQP's core reads the rows of its working set from M, so M is stored whole; the presolve
+and the limits use the one k x 3 block.
+
+The search for the most violated row (DAQP's constraint scan, replaced by templates/structured_m.h)
+uses the sector form of that block, :class:`SectorForm`: groups (the cone, then one per cap band) of
+``facets`` rows, row j of group g being radial_g (cos mu_j, sin mu_j, 0) + (0, 0, vertical_g) with
+right-hand side rhs_g. :meth:`SectorForm.of` derives it from the rows and refuses rows of any other form.
 
 Also here: the paper's pseudo-inverse (the presolve of the Python allocator and the C baseline),
 the per-nozzle polytope rows (the presolve's feasibility test), the rope map of the soft mixer and
@@ -54,6 +59,11 @@ from ..params import FlexbeeParams
 
 #: DAQP's infinite bound (DAQP_INF in its constants.h).
 DAQP_INF = 1e30
+#: Iterations without progress before DAQP reorders and refactors its working set (its default: 10).
+#: The polytope's vertices are degenerate (four facets meet at each), where DAQP can cycle; on the
+#: controller-like walk of `flexbee bench codegen` one demand in 10 000 cycled, 70 iterations at 10 and
+#: 56 at 3, with no change elsewhere (docs/codegen.md).
+CYCLE_TOLERANCE = 3
 #: Default worst-case number of DAQP iterations (each adds or drops one constraint); see docs/codegen.md.
 DEFAULT_ITERATION_LIMIT = 400
 #: The previous command is reused by the safe command when it breaks no limit by more than this [N]
@@ -69,7 +79,8 @@ class SolverSettings:
 
     The solver core is double in both builds (see flexbee_alloc.c), so ``float32`` changes nothing
     here: DAQP's defaults except primal_tol 1e-9 (default 1e-6), so the result is the optimum to well
-    below the 1e-6 the C is checked to (compare with ``qp`` on the ``daqp`` back-end at the same primal_tol).
+    below the 1e-6 the C is checked to (compare with ``qp`` on the ``daqp`` back-end at the same primal_tol),
+    and cycle_tol (CYCLE_TOLERANCE), which only changes when DAQP restarts a cycling solve.
     """
 
     primal_tol: float
@@ -87,7 +98,66 @@ class SolverSettings:
         if isinstance(iter_limit, bool) or not isinstance(iter_limit, int) or iter_limit < 2:
             raise ValueError(f"iter_limit must be an integer >= 2, got {iter_limit!r}")
         return cls(primal_tol=1e-9, dual_tol=1e-12, zero_tol=1e-11, pivot_tol=1e-8, progress_tol=1e-14,
-                   cycle_tol=10, iter_limit=iter_limit, sing_tol=3.7e-11, refactor_tol=1e-9)
+                   cycle_tol=CYCLE_TOLERANCE, iter_limit=iter_limit, sing_tol=3.7e-11, refactor_tol=1e-9)
+
+
+#: Relative tolerance of the sector-form check (the rows are built from cos/sin of the same azimuths).
+SECTOR_FORM_TOLERANCE = 1e-12
+
+
+@dataclass(frozen=True)
+class SectorForm:
+    """One nozzle's polytope rows as groups of rotated copies (see the module docstring).
+
+    ``directions`` (facets x 2): unit horizontal direction of each facet, facet j in quadrant
+    floor(j / (facets / 4)); ``radial``, ``vertical``, ``rhs`` (groups): the row of group g at facet j is
+    radial[g] * directions[j] . f_xy + vertical[g] * f_z <= rhs[g], radial[g] > 0. Then the row of a
+    group that f violates most is the one at the facet of largest directions[j] . f_xy, the same for
+    every group, and that facet lies in f_xy's quadrant: what the generated constraint search uses.
+    """
+
+    directions: np.ndarray
+    radial: np.ndarray
+    vertical: np.ndarray
+    rhs: np.ndarray
+
+    @classmethod
+    def of(cls, rows: np.ndarray, rhs: np.ndarray, facets: int) -> SectorForm:
+        rows = np.asarray(rows, dtype=float)
+        rhs = np.asarray(rhs, dtype=float)
+        if facets % 4 or rows.shape[0] % facets or rows.shape[1] != 3 or rhs.shape != (rows.shape[0],):
+            raise ValueError(f"polytope rows {rows.shape} are not groups of {facets} facets (a multiple of 4)")
+        groups = rows.shape[0] // facets
+        by_group = rows.reshape(groups, facets, 3)
+        radial = np.linalg.norm(by_group[:, 0, :2], axis=1)
+        directions = by_group[0, :, :2] / np.linalg.norm(by_group[0, :, :2], axis=1)[:, None]
+        rebuilt = np.concatenate([radial[:, None, None] * directions[None, :, :],
+                                  np.broadcast_to(by_group[:, :1, 2:], (groups, facets, 1))], axis=2)
+        scale = max(1.0, float(np.abs(rows).max()), float(np.abs(rhs).max()))
+        azimuths = np.mod(np.arctan2(directions[:, 1], directions[:, 0]), 2 * np.pi)
+        quadrants = np.floor(azimuths / (np.pi / 2)).astype(int)
+        rhs_by_group = rhs.reshape(groups, facets)
+        if (np.abs(rebuilt - by_group).max() > SECTOR_FORM_TOLERANCE * scale
+                or np.abs(rhs_by_group - rhs_by_group[:, :1]).max() > SECTOR_FORM_TOLERANCE * scale
+                or np.any(radial <= 0)
+                or not np.array_equal(quadrants, np.arange(facets) // (facets // 4))):
+            raise ValueError("the polytope rows are not in the sector form the generated constraint search "
+                             "assumes (rotated copies per group, positive radial part, facets ordered by quadrant)")
+        return cls(directions=directions, radial=radial, vertical=by_group[:, 0, 2].copy(),
+                   rhs=rhs_by_group[:, 0].copy())
+
+    @property
+    def groups(self) -> int:
+        return len(self.radial)
+
+    def most_violated(self, nozzle_forces) -> tuple[int, float]:
+        """(row index within the nozzle's block, raw violation) of the row the search picks for one nozzle."""
+        fx, fy, fz = np.asarray(nozzle_forces, dtype=float)
+        facet = int(np.argmax(self.directions @ np.array([fx, fy])))
+        projection = float(self.directions[facet] @ np.array([fx, fy]))
+        raw = self.radial * projection + self.vertical * fz - self.rhs
+        group = int(np.argmax(raw))
+        return group * len(self.directions) + facet, float(raw[group])
 
 
 @dataclass(frozen=True)
@@ -109,6 +179,7 @@ class AllocatorTables:
     A: np.ndarray  # (6, 12)
     nozzle_rows: np.ndarray  # (k, 3) one nozzle's polytope rows (the same for all nozzles)
     nozzle_rhs: np.ndarray  # (k,)
+    sector: SectorForm  # the same rows as rotated groups (the generated constraint search)
     lower: np.ndarray  # (12,)
     upper: np.ndarray  # (12,)
     # mixer
@@ -162,7 +233,8 @@ class AllocatorTables:
             ldp_rhs=np.append(problem.h[:rows_per_nozzle], -params.thrust_min),
             Rinv_packed=np.concatenate([Rinv[i, i:] for i in range(N_FORCES)]), Rinv=Rinv, V=V,
             pseudo_inverse=A.T @ np.linalg.inv(A @ A.T), A=A, nozzle_rows=nozzle_rows,
-            nozzle_rhs=problem.h[:rows_per_nozzle], lower=problem.lower, upper=problem.upper,
+            nozzle_rhs=problem.h[:rows_per_nozzle],
+            sector=SectorForm.of(nozzle_rows, problem.h[:rows_per_nozzle], problem.facets), lower=problem.lower, upper=problem.upper,
             rope_blocks=rope_blocks, nozzle_length=params.nozzle_length, reel_radius=params.reel_radius,
             sqrt_thrust_coefficient=math.sqrt(params.thrust_coefficient), alpha_max=params.alpha_max,
             tan_alpha_max=math.tan(params.alpha_max), thrust_min=params.thrust_min, thrust_max=params.thrust_max,

@@ -20,6 +20,9 @@ M4_PACKAGES = ("gcc-arm-none-eabi", "libnewlib-arm-none-eabi", "qemu-system-arm"
 HOST_HARNESS = "build/host/flexbee_alloc_host"
 ASAN_HARNESS = "build/asan/flexbee_alloc_host"
 BENCH_HARNESS = "build/host/flexbee_alloc_bench"
+#: The same harnesses with DAQP's own constraint scan (``make daqp-scan``): the baseline of structured_m.h.
+HOST_HARNESS_DAQP_SCAN = "build/host/flexbee_alloc_host_daqp_scan"
+BENCH_HARNESS_DAQP_SCAN = "build/host/flexbee_alloc_bench_daqp_scan"
 SHARED_LIBRARY = "build/host/libflexbee_alloc.so"
 M4_HARNESS = "build/m4/flexbee_alloc_m4.elf"
 M4_SIZE_PROBE = "build/m4/size_probe.elf"
@@ -147,8 +150,10 @@ def run_m4(project_dir, timeout: float = QEMU_TIMEOUT) -> HarnessResults:
     return parse_harness_output(result.stdout)
 
 
-def time_host(project_dir, wrenches, repeats: int = 1, timeout: float = 300.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-call times [s] of flexbee_alloc and flexbee_alloc_pinv (built with ``make bench``) and the statuses.
+def time_host(project_dir, wrenches, repeats: int = 1, timeout: float = 300.0, *,
+              harness: str = BENCH_HARNESS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-call times [s] of flexbee_alloc and flexbee_alloc_pinv (built with ``make bench``, or
+    ``make daqp-scan`` for ``BENCH_HARNESS_DAQP_SCAN``) and the statuses.
 
     ``repeats`` > 1: each call's shortest of that many timings, every one from the same solver state
     (see harness/bench_host.c): the compute time without the operating system's preemptions.
@@ -156,10 +161,10 @@ def time_host(project_dir, wrenches, repeats: int = 1, timeout: float = 300.0) -
     if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
         raise ValueError(f"repeats must be a positive integer, got {repeats!r}")
     w = np.atleast_2d(np.asarray(wrenches, dtype=float))
-    result = subprocess.run([str(Path(project_dir) / BENCH_HARNESS), str(repeats)], input=demand_lines(w),
+    result = subprocess.run([str(Path(project_dir) / harness), str(repeats)], input=demand_lines(w),
                             capture_output=True, text=True, timeout=timeout)
     if result.returncode != 0:
-        raise BuildError(f"{BENCH_HARNESS} exited with {result.returncode}:\n{result.stderr[-2000:]}")
+        raise BuildError(f"{harness} exited with {result.returncode}:\n{result.stderr[-2000:]}")
     table = np.array([[int(v) for v in line.split()] for line in result.stdout.splitlines() if line.strip()])
     return table[:, 0] * 1e-9, table[:, 1] * 1e-9, table[:, 2]
 

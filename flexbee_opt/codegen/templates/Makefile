@@ -2,16 +2,24 @@
 #   make            host library and harness (build/host/)
 #   make shared     build/host/libflexbee_alloc.so (for ctypes)
 #   make bench      build/host/flexbee_alloc_bench (per-call timing harness)
+#   make daqp-scan  the stdin and timing harnesses with DAQP's own constraint scan instead of
+#                   structured_m.h (build/host/*_daqp_scan): the baseline the structured search is checked against
 #   make sanitize   harness with AddressSanitizer + UndefinedBehaviorSanitizer (build/asan/)
 #   make m4         Cortex-M4F images (build/m4/): the semihosting harness and the size probe
 #   make run-m4     run the M4F harness under qemu-system-arm -M mps2-an386
 #   make size-m4    text/data/bss of the size probe, of the empty probe (start-up only) and the worst stack frames
 CC ?= cc
 CFLAGS ?= -std=c99 -Wall -Wextra -Werror -O2
+# host builds of the solver core (daqp/*.c): its loops run over n = 12 and the working set; unrolled
+# they take ~8 % less time a call (docs/codegen.md). Empty it for plain -O2 (also warning-free).
+SOLVER_CFLAGS ?= -funroll-loops
 PRECISION_FLAGS = @PRECISION_FLAGS@
-CPPFLAGS_ALL = -I. -Idaqp $(PRECISION_FLAGS)
+# structured_m.h replaces DAQP's scan for the most violated constraint (daqp/VENDORED.md)
+SCAN_FLAGS = -DDAQP_STRUCTURED_M
+CPPFLAGS_ALL = -I. -Idaqp $(SCAN_FLAGS) $(PRECISION_FLAGS)
+CPPFLAGS_DAQP_SCAN = -I. -Idaqp $(PRECISION_FLAGS)
 LIB_SRC = flexbee_alloc.c flexbee_alloc_data.c daqp/daqp.c daqp/auxiliary.c daqp/factorization.c
-LIB_HDR = flexbee_alloc.h flexbee_alloc_data.h $(wildcard daqp/*.h)
+LIB_HDR = flexbee_alloc.h flexbee_alloc_data.h structured_m.h $(wildcard daqp/*.h)
 
 ARM_CC ?= arm-none-eabi-gcc
 ARM_SIZE ?= arm-none-eabi-size
@@ -22,18 +30,25 @@ M4_CFLAGS = -std=c99 -Wall -Wextra -Werror $(M4_OPT) $(M4_FLAGS) -ffunction-sect
 M4_LDFLAGS = $(M4_FLAGS) -T m4/mps2_an386.ld -nostartfiles -Wl,--gc-sections
 M4_LIB_OBJ = $(patsubst %.c,build/m4/%.o,$(LIB_SRC))
 
-.PHONY: all host shared bench sanitize m4 run-m4 size-m4 clean
+.PHONY: all host shared bench daqp-scan sanitize m4 run-m4 size-m4 clean
 
 all: host
 host: build/host/flexbee_alloc_host build/host/libflexbee_alloc.a
 
-HOST_LIB_OBJ = $(patsubst %.c,build/host/%.o,$(LIB_SRC))
-build/host/%.o: %.c $(LIB_HDR)
-	@mkdir -p $(dir $@)
-	$(CC) $(CFLAGS) $(CPPFLAGS_ALL) -c $< -o $@
-
-build/host/libflexbee_alloc.a: $(HOST_LIB_OBJ)
-	$(AR) rcs $@ $^
+# host_library(DIR, CPPFLAGS): DIR/libflexbee_alloc.a from LIB_SRC, the solver core with SOLVER_CFLAGS
+define host_library
+$(1)/daqp/%.o: daqp/%.c $$(LIB_HDR)
+	@mkdir -p $$(dir $$@)
+	$$(CC) $$(CFLAGS) $$(SOLVER_CFLAGS) $(2) -c $$< -o $$@
+$(1)/%.o: %.c $$(LIB_HDR)
+	@mkdir -p $$(dir $$@)
+	$$(CC) $$(CFLAGS) $(2) -c $$< -o $$@
+$(1)/libflexbee_alloc.a: $$(patsubst %.c,$(1)/%.o,$$(LIB_SRC))
+	$$(AR) rcs $$@ $$^
+endef
+$(eval $(call host_library,build/host,$(CPPFLAGS_ALL)))
+# the same library with DAQP's own constraint scan (make daqp-scan)
+$(eval $(call host_library,build/host_daqp_scan,$(CPPFLAGS_DAQP_SCAN)))
 
 build/host/flexbee_alloc_host: harness/main_host.c build/host/libflexbee_alloc.a
 	$(CC) $(CFLAGS) $(CPPFLAGS_ALL) $< build/host/libflexbee_alloc.a -lm -o $@
@@ -41,12 +56,19 @@ build/host/flexbee_alloc_host: harness/main_host.c build/host/libflexbee_alloc.a
 shared: build/host/libflexbee_alloc.so
 build/host/libflexbee_alloc.so: $(LIB_SRC) $(LIB_HDR)
 	@mkdir -p build/host
-	$(CC) $(CFLAGS) -fPIC -shared $(CPPFLAGS_ALL) $(LIB_SRC) -lm -o $@
+	$(CC) $(CFLAGS) $(SOLVER_CFLAGS) -fPIC -shared $(CPPFLAGS_ALL) $(LIB_SRC) -lm -o $@
 
 bench: build/host/flexbee_alloc_bench
-build/host/flexbee_alloc_bench: harness/bench_host.c $(LIB_SRC) $(LIB_HDR)
+build/host/flexbee_alloc_bench: harness/bench_host.c build/host/libflexbee_alloc.a
+	$(CC) $(CFLAGS) $(CPPFLAGS_ALL) $< build/host/libflexbee_alloc.a -lm -o $@
+
+daqp-scan: build/host/flexbee_alloc_host_daqp_scan build/host/flexbee_alloc_bench_daqp_scan
+build/host/flexbee_alloc_host_daqp_scan: harness/main_host.c build/host_daqp_scan/libflexbee_alloc.a
 	@mkdir -p build/host
-	$(CC) $(CFLAGS) $(CPPFLAGS_ALL) harness/bench_host.c $(LIB_SRC) -lm -o $@
+	$(CC) $(CFLAGS) $(CPPFLAGS_DAQP_SCAN) $< build/host_daqp_scan/libflexbee_alloc.a -lm -o $@
+build/host/flexbee_alloc_bench_daqp_scan: harness/bench_host.c build/host_daqp_scan/libflexbee_alloc.a
+	@mkdir -p build/host
+	$(CC) $(CFLAGS) $(CPPFLAGS_DAQP_SCAN) $< build/host_daqp_scan/libflexbee_alloc.a -lm -o $@
 
 sanitize: build/asan/flexbee_alloc_host
 build/asan/flexbee_alloc_host: harness/main_host.c $(LIB_SRC) $(LIB_HDR)

@@ -34,12 +34,7 @@ typedef char fb_solver_is_double[(sizeof(c_float) == sizeof(double)) ? 1 : -1];
 
 /* ---- DAQP workspace: static arrays, the constant ones are the generated tables ---- */
 static c_float ws_dupper[FB_NC]; /* all constraints are upper bounds: dlower is the constant fb_no_lower */
-#if FB_BATCH_PRODUCTS
-static c_float ws_Mu[FB_NC];
-#define FB_MU ws_Mu
-#else
-#define FB_MU NULL /* row-by-row products: the same arithmetic, less RAM */
-#endif
+c_float fb_scan_y[FB_N]; /* Rinv v of the current solve (structured_m.h) */
 static int ws_sense[FB_NC];
 static c_float ws_v[FB_N], ws_u[FB_N], ws_xold[FB_N];
 static c_float ws_lam[FB_N + 1], ws_lam_star[FB_N + 1], ws_D[FB_N + 1], ws_xldl[FB_N + 1], ws_zldl[FB_N + 1];
@@ -64,7 +59,7 @@ static DAQPWorkspace fb_work = {
     .L = ws_L, .D = ws_D, .xldl = ws_xldl, .zldl = ws_zldl, .reuse_ind = 0,
     .WS = ws_WS, .n_active = 0, .iterations = 0, .sing_ind = DAQP_EMPTY_IND,
     .prox_mask = ws_prox_mask, .n_prox = 0, .soft_slack = 0, .settings = &fb_settings,
-    .bnb = NULL, .outer_iter = 1, .hierarchy = NULL, .avi = NULL, .eq = NULL, .timer = NULL, .Mu = FB_MU,
+    .bnb = NULL, .outer_iter = 1, .hierarchy = NULL, .avi = NULL, .eq = NULL, .timer = NULL, .Mu = NULL,
     .rho_ls = NULL, .rho_us = NULL, .w_ls = NULL, .w_us = NULL, .state = 0,
 };
 
@@ -234,28 +229,55 @@ static void fb_pinv_working_set(const flexbee_real f[12]) {
     }
 }
 
+/* Warm start: the last solve's working set is kept only when every nozzle's unconstrained force A+ w
+ * is within FB_WARM_RADIUS [N] of the last solve's, i.e. the demand moved less than about a facet of the
+ * polytope. Farther, most of that working set is wrong and dropping it row by row costs more than
+ * starting cold (docs/codegen.md: the box and walk iterations). Records this solve's A+ w. */
+static int fb_near_last_solve(const flexbee_real pinv_forces[12]) {
+    static flexbee_real last[FB_N];
+    static int have_last = 0;
+    int i, near = have_last;
+    for (i = 0; i < FB_N; i++) {
+        const flexbee_real change = pinv_forces[i] - last[i];
+        if (change > FB_WARM_RADIUS || change < -FB_WARM_RADIUS) near = 0;
+        last[i] = pinv_forces[i];
+    }
+    have_last = 1;
+    return near;
+}
+
 /* The QP by DAQP. Cold start (FB_WARM_START 0): the same answer for the same demand whatever came
- * before. Warm start (1): from the last solve's working set, fewer iterations for nearby demands; the
- * optimum is unique (P is positive definite), so only round-off depends on the history. pinv_forces
- * (A+ w, read only before f is written, so it may be f) seeds the pinv start. */
+ * before. Warm start (1): from the last solve's working set when the demand is near it (above), fewer
+ * iterations for a controller's consecutive demands; the optimum is unique (P is positive definite),
+ * so only round-off depends on the history. pinv_forces (A+ w, read only before f is written, so it
+ * may be f) seeds the pinv start and the nearness test. */
 static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_forces[12], flexbee_real f[12]) {
-    int i, j, k, row, exitflag;
-    c_float w[6];
+    int i, j, row, exitflag;
+    c_float w[6], projection[FB_FACETS];
     for (j = 0; j < 6; j++) w[j] = (c_float)wrench[j];
     for (i = 0; i < FB_N; i++) {
         c_float sum = 0;
         for (j = 0; j < 6; j++) sum += fb_V[6 * i + j] * w[j];
         ws_v[i] = sum;
     }
-    /* d = scaling * b + M v; b repeats per nozzle (h), then the four thrust floors -T_min */
-    for (row = 0; row < FB_NC; row++) {
-        const c_float *m = fb_M + FB_N * row;
-        const c_float b = row < 4 * FB_ROWS_PER_NOZZLE ? fb_ldp_rhs[row % FB_ROWS_PER_NOZZLE] : fb_ldp_rhs[FB_ROWS_PER_NOZZLE];
-        c_float shift = 0;
-        for (k = 0; k < FB_N; k++) shift += m[k] * ws_v[k];
-        ws_dupper[row] = fb_scaling[row] * b + shift;
-        if (!FB_WARM_START) ws_sense[row] = 0;
+    /* d = scaling * b + M v = scaling * (b + C y), y = Rinv v (M = diag(scaling) C Rinv, C block
+     * diagonal in the sector form of structured_m.h: two products a row); b repeats per nozzle (h),
+     * then the four thrust floors -T_min */
+    fb_rinv_times(ws_v, fb_scan_y);
+    for (i = 0, row = 0; i < 4; i++) {
+        const c_float *y = fb_scan_y + 3 * i;
+        int g;
+        for (j = 0; j < FB_FACETS; j++)
+            projection[j] = fb_facet_directions[2 * j] * y[0] + fb_facet_directions[2 * j + 1] * y[1];
+        for (g = 0; g < FB_ROW_GROUPS; g++)
+            for (j = 0; j < FB_FACETS; j++, row++)
+                ws_dupper[row] = fb_scaling[row]
+                                 * (fb_group_rhs[g] + fb_group_radial[g] * projection[j] + fb_group_vertical[g] * y[2]);
     }
+    for (i = 0; i < 4; i++, row++)
+        ws_dupper[row] = fb_scaling[row] * (fb_ldp_rhs[FB_ROWS_PER_NOZZLE] - fb_scan_y[3 * i + 2]);
+    if (!(FB_WARM_START && fb_near_last_solve(pinv_forces)))
+        for (row = 0; row < FB_NC; row++) ws_sense[row] = 0;
     if (FB_PINV_START) fb_pinv_working_set(pinv_forces);
     for (i = 0; i < FB_N; i++) {
         ws_u[i] = 0;

@@ -1,0 +1,74 @@
+/* structured_m.h: DAQP's search for the most violated constraint, from the structure of the
+ * allocation QP (included by daqp/auxiliary.c when DAQP_STRUCTURED_M is defined: the one patch to the
+ * vendored core, daqp/VENDORED.md; docs/codegen.md has the measurements).
+ *
+ * DAQP's rule: add the general row j with the smallest scaled slack d_j - M_j u below
+ * -primal_tol * scaling_j, i.e. with the largest scaled violation scaling_j (C_j f - b_j) among the
+ * rows whose raw violation C_j f - b_j exceeds primal_tol (f = Rinv (u - v), the current primal).
+ * Unpatched that is m products of length 12 every iteration (388 rows at 16 facets, 5 rings). Here:
+ *  - f = Rinv u - Rinv v: one triangular product a scan (Rinv v is formed once a solve);
+ *  - C is block diagonal, and each nozzle's polytope rows come in FB_ROW_GROUPS groups (the cone,
+ *    then one per cap band) of FB_FACETS rows: row j of group g is
+ *        radial_g (cos mu_j, sin mu_j) . f_xy + vertical_g f_z <= rhs_g,   radial_g > 0,
+ *    mu_j the azimuth of facet j (tables.py checks this form when generating). Within a group the
+ *    raw violation is therefore largest at the facet j* whose direction has the largest projection
+ *    p* of f_xy, the same j* for every group; f_xy's quadrant holds j*. So a nozzle costs 4
+ *    projections and two products a group, and the row (group, j*) is the only candidate of its group.
+ *    If no candidate is violated beyond primal_tol, no row is: DAQP's termination test is unchanged.
+ * Among the violated candidates (and the thrust floors f_z >= T_min) the choice is DAQP's, the
+ * largest scaled violation. That may be another violated row than the unpatched scan picks (it ranks a
+ * group's rows by scaled violation, and the scaling differs from row to row); any violated row is a
+ * valid step of the dual active-set method, and the optimum is unique (P positive definite). */
+#ifndef FLEXBEE_STRUCTURED_M_H
+#define FLEXBEE_STRUCTURED_M_H
+
+#include "types.h"
+#include "constants.h"
+#include "flexbee_alloc_data.h"
+
+extern c_float fb_scan_y[FB_N]; /* Rinv v of the current solve (flexbee_alloc.c) */
+
+static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const c_float ep, const c_float noise,
+                                                c_float *min_val) {
+    c_float f[FB_N];
+    int i, j, g, add_ind = DAQP_EMPTY_IND;
+    c_float best = -*min_val; /* largest scaled violation so far (DAQP passes min_val = 0) */
+    /* DAQP's test slack < bound, bound = min(ep * scaling, noise), as a test on the raw violation:
+     * raw > -ep always, and raw > -noise / scaling when the noise floor is raised (cycling) */
+    const c_float tolerance = -ep;
+    fb_rinv_times(work->u, f);
+    for (i = 0; i < FB_N; i++) f[i] -= fb_scan_y[i];
+    for (i = 0; i < 4; i++) {
+        const c_float fx = f[3 * i], fy = f[3 * i + 1], fz = f[3 * i + 2];
+        const int first = (FB_FACETS / 4) * (fy >= 0 ? (fx > 0 ? 0 : 1) : (fx <= 0 ? 2 : 3));
+        int facet = first;
+        c_float projection = fb_facet_directions[2 * first] * fx + fb_facet_directions[2 * first + 1] * fy;
+        for (j = first + 1; j < first + FB_FACETS / 4; j++) {
+            const c_float p = fb_facet_directions[2 * j] * fx + fb_facet_directions[2 * j + 1] * fy;
+            if (p > projection) {
+                projection = p;
+                facet = j;
+            }
+        }
+        for (g = 0; g <= FB_ROW_GROUPS; g++) { /* row (g, facet) of each group, then the thrust floor */
+            const c_float raw = g < FB_ROW_GROUPS
+                                    ? fb_group_radial[g] * projection + fb_group_vertical[g] * fz - fb_group_rhs[g]
+                                    : -fz - fb_ldp_rhs[FB_ROWS_PER_NOZZLE]; /* -f_z <= -T_min */
+            const int row = work->ms + (g < FB_ROW_GROUPS ? i * FB_ROWS_PER_NOZZLE + g * FB_FACETS + facet
+                                                          : 4 * FB_ROWS_PER_NOZZLE + i);
+            c_float scaled;
+            if (raw <= tolerance) continue;
+            if (work->sense[row] & (DAQP_ACTIVE + DAQP_IMMUTABLE)) continue;
+            scaled = work->scaling[row] * raw;
+            if (noise < 0 && -scaled >= noise) continue;
+            if (scaled > best) {
+                best = scaled;
+                add_ind = row;
+            }
+        }
+    }
+    if (add_ind != DAQP_EMPTY_IND) *min_val = -best;
+    return add_ind;
+}
+
+#endif /* FLEXBEE_STRUCTURED_M_H */
