@@ -363,3 +363,24 @@ def test_warm_start_keeps_the_working_set_only_for_a_near_demand(tmp_path):
     assert cli_main(["codegen", "allocator", "--warm-radius", "0", "--out", str(tmp_path / "cli_bad")]) == 2
     assert cli_main(["codegen", "allocator", "--warm-radius", "inf", "--out", str(tmp_path / "cli_always")]) == 0
     assert "INFINITY" in (tmp_path / "cli_always" / "flexbee_alloc_data.h").read_text()
+
+
+@pytest.mark.skipif(not tc.have_m4_tools(),
+                    reason="needs arm-none-eabi-gcc and qemu-system-arm (apt: " + " ".join(tc.M4_PACKAGES) + ")")
+def test_instruction_counts_on_cortex_m4f_and_m7(float_project):
+    # Under QEMU -icount the SysTick counts instructions: 40 a tick on the AN386/AN500 (25 MHz at 1 ns an
+    # instruction). The M7's double-precision FPU runs the double solver core in hardware, the M4F in
+    # software: the same QP call takes many times fewer instructions there, the pinv about as many.
+    counts = {core: tc.count_instructions(float_project.path, core) for core in ("m4", "m7")}
+    host = tc.run_harness(float_project.path, np.array(DEFAULT_DEMO_WRENCHES))
+    for c in counts.values():
+        assert c.instructions_per_tick == pytest.approx(40.0)
+        np.testing.assert_array_equal(c.status, host.status)
+        np.testing.assert_array_equal(c.iterations, host.iterations)
+    solved = host.iterations > 0
+    assert solved.sum() >= 2
+    assert np.all(counts["m4"].qp[solved] > 5 * counts["m7"].qp[solved])
+    assert np.all(counts["m4"].qp[solved] > 20 * counts["m4"].pinv[solved])
+    assert np.all(np.abs(counts["m4"].pinv - counts["m7"].pinv) <= 0.5 * counts["m4"].pinv)
+    with pytest.raises(ValueError, match="core"):
+        tc.count_instructions(float_project.path, "m3")

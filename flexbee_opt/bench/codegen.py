@@ -29,7 +29,7 @@ import numpy as np
 
 from ..allocation import ATTAINED_TOLERANCE, make_allocator
 from ..allocation.polytope_cost import AttainabilitySOCP, demand_box
-from ..codegen import EMBEDDED_PROFILE, generate_allocator
+from ..codegen import EMBEDDED_PROFILE, generate_allocator, write_demo_demands
 from ..codegen import toolchain as tc
 from ..params import FlexbeeParams
 
@@ -78,6 +78,46 @@ class IterationStats:
         if len(solved) == 0:
             return cls(0, 0.0, 0.0, 0)
         return cls(len(solved), float(np.median(solved)), float(np.percentile(solved, 99)), int(solved.max()))
+
+
+#: Demands of each order run through the Cortex-M instruction counter (QEMU -icount; seconds each).
+N_COUNT = 300
+#: Clock rates [Hz] of typical flight-controller parts for the time bounds: STM32F4 (M4F), STM32H7 (M7).
+CORE_CLOCKS = {"m4": 168e6, "m7": 480e6}
+
+
+@dataclass(frozen=True)
+class InstructionRow:
+    """Instructions per call on one core (embedded profile, float32 build), one demand order."""
+
+    core: str
+    order: str
+    calls: int
+    qp_calls: int
+    median: float
+    p99: float
+    max: float
+    pinv_median: float
+    clock_hz: float
+
+    @classmethod
+    def of(cls, counts, order: str) -> InstructionRow:
+        return cls(core=counts.core, order=order, calls=len(counts.qp), qp_calls=int((counts.iterations > 0).sum()),
+                   median=float(np.median(counts.qp)), p99=float(np.percentile(counts.qp, 99)),
+                   max=float(counts.qp.max()), pinv_median=float(np.median(counts.pinv)),
+                   clock_hz=CORE_CLOCKS[counts.core])
+
+
+def instruction_rows(tmp: Path, orders) -> list[InstructionRow]:
+    """The embedded-profile float32 allocator on a Cortex-M4F and a Cortex-M7 (QEMU -icount)."""
+    rows = []
+    for order, wrenches in orders.items():
+        project = generate_allocator(tmp / f"count_{order}", float32=True, **EMBEDDED_PROFILE)
+        # box: the first demands; walk: its last stretch (the walk starts at hover, where the presolve answers)
+        write_demo_demands(project.path, wrenches[:N_COUNT] if order == "box" else wrenches[-N_COUNT:])
+        for core in ("m4", "m7"):
+            rows.append(InstructionRow.of(tc.count_instructions(project.path, core), order))
+    return rows
 
 
 @dataclass(frozen=True)
@@ -210,6 +250,7 @@ def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int 
                 seconds.append(time.perf_counter() - start)
             rows.append(TimeStats.of(f"Python qp 16/5 [daqp], {order} (first {n_python}), single", seconds))
         sweep = [sweep_row(tmp, f, c, orders, attainable, m4_tools) for f, c in SWEEP]
+        counts = instruction_rows(tmp, orders) if m4_tools else []
     default_row = next(r for r in sweep if (r.facets, r.cap_rings) == DEFAULT_CONFIG)
     report = {
         "demands": n, "seed": seed, "repeats": REPEATS, "rounds": ROUNDS, "targets": TARGETS,
@@ -218,6 +259,7 @@ def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int 
         "host_times": [asdict(r) for r in rows],
         "iterations": {order: {name: asdict(s) for name, s in by.items()} for order, by in iterations.items()},
         "sweep": [{**asdict(r), "meets": r.meets()} for r in sweep],
+        "instructions": [asdict(r) for r in counts],
         "worst_stack_bytes": None if default_row.m4 is None else max(r.m4["stack_worst_path"] for r in sweep),
     }
     out = Path(out)
@@ -262,6 +304,18 @@ def markdown(report: dict) -> str:
                      f"{r['box_warm']['median_us']:.2f} | {r['box_warm']['p99_us']:.2f} | {r['box_warm']['max_us']:.1f} | "
                      f"{r['box_cold']['median_us']:.2f} | {r['box_cold']['max_us']:.1f} | {r['walk_warm']['median_us']:.2f} | "
                      f"{r['max_iterations']} {sizes} |")
+    if report["instructions"]:
+        lines += ["", f"Instructions per call on Cortex-M cores (embedded profile, float32 build, first "
+                  f"{report['instructions'][0]['calls']} demands of the box, last of the walk, under qemu-system-arm -icount: a "
+                  "count, not cycles; time = instructions / clock is a lower bound). M4F: FPv4-SP, the double "
+                  "solver core in software; M7: FPv5-D16, double in hardware", "",
+                  "| core | order | QP calls | median | p99 | max | pinv median | at clock | median us (>=) | max us (>=) |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for r in report["instructions"]:
+            mhz = r["clock_hz"] / 1e6
+            lines.append(f"| {r['core']} | {r['order']} | {r['qp_calls']} | {r['median']:.0f} | {r['p99']:.0f} | "
+                         f"{r['max']:.0f} | {r['pinv_median']:.0f} | {mhz:.0f} MHz | {r['median'] / mhz:.0f} | "
+                         f"{r['max'] / mhz:.0f} |")
     t = report["targets"]
     lines += ["", f"Targets: host median <= {t['host_median_us']} us, max <= {t['host_max_us']} us; M4F flash <= "
               f"{t['m4_flash_bytes']} B, RAM <= {t['m4_ram_bytes']} B (the allocator). Embedded profile: "

@@ -53,9 +53,9 @@ PROFILES = {
 }
 EMBEDDED_PROFILE = PROFILES["embedded"].options()
 #: Files copied from templates/ as they are, or with @NAME@ placeholders filled in.
-TEMPLATE_FILES = ("flexbee_alloc.h", "flexbee_alloc.c", "structured_m.h", "Makefile", "README.md", "harness/main_host.c",
-                  "harness/bench_host.c", "m4/startup.c", "m4/mps2_an386.ld", "m4/main_m4.c", "m4/size_probe.c",
-                  "m4/empty_probe.c")
+TEMPLATE_FILES = ("flexbee_alloc.h", "flexbee_alloc.c", "structured_m.h", "Makefile", "README.md",
+                  "harness/main_host.c", "harness/bench_host.c", "harness/print_result.h", "m4/startup.c",
+                  "m4/mps2_an386.ld", "m4/main_m4.c", "m4/count_m4.c", "m4/size_probe.c", "m4/empty_probe.c")
 #: Demands of the M4F harness unless the caller writes others (write_demo_demands).
 DEFAULT_DEMO_WRENCHES = (
     (0.0, 0.0, 11.76, 0.0, 0.0, 0.0),  # hover

@@ -59,11 +59,12 @@ from ..params import FlexbeeParams
 
 #: DAQP's infinite bound (DAQP_INF in its constants.h).
 DAQP_INF = 1e30
-#: Iterations without progress before DAQP reorders and refactors its working set (its default: 10).
-#: The polytope's vertices are degenerate (four facets meet at each), where DAQP can cycle; on the
-#: controller-like walk of `flexbee bench codegen` one demand in 10 000 cycled, 70 iterations at 10 and
-#: 56 at 3, with no change elsewhere (docs/codegen.md).
-CYCLE_TOLERANCE = 3
+#: DAQP's primal feasibility tolerance [N, the polytope rows are unit normals] in the C. At the polytope's
+#: degenerate vertices (four facets meet at each, sixteen at the apex) round-off amplified by cond(P) ~ 4e8
+#: shows as violations of ~1e-9 that send DAQP round the facets: 1e-9 took 107 iterations for a straight-up
+#: demand beyond the thrust limit and 56 on the walk's worst demand, 1e-8 takes 59 and 16 (box unchanged;
+#: docs/codegen.md). Answers move by far less than the 1e-6 N the C is checked to.
+PRIMAL_TOLERANCE = 1e-8
 #: Default worst-case number of DAQP iterations (each adds or drops one constraint); see docs/codegen.md.
 DEFAULT_ITERATION_LIMIT = 400
 #: The previous command is reused by the safe command when it breaks no limit by more than this [N]
@@ -78,9 +79,9 @@ class SolverSettings:
     """DAQP settings written into the generated workspace.
 
     The solver core is double in both builds (see flexbee_alloc.c), so ``float32`` changes nothing
-    here: DAQP's defaults except primal_tol 1e-9 (default 1e-6), so the result is the optimum to well
-    below the 1e-6 the C is checked to (compare with ``qp`` on the ``daqp`` back-end at the same primal_tol),
-    and cycle_tol (CYCLE_TOLERANCE), which only changes when DAQP restarts a cycling solve.
+    here: DAQP's defaults except primal_tol (PRIMAL_TOLERANCE, default 1e-6), so the result is the optimum
+    to well below the 1e-6 the C is checked to (against ``qp`` on the ``daqp`` back-end at primal_tol
+    1e-9).
     """
 
     primal_tol: float
@@ -97,8 +98,8 @@ class SolverSettings:
     def for_precision(cls, float32: bool, iter_limit: int = DEFAULT_ITERATION_LIMIT) -> SolverSettings:
         if isinstance(iter_limit, bool) or not isinstance(iter_limit, int) or iter_limit < 2:
             raise ValueError(f"iter_limit must be an integer >= 2, got {iter_limit!r}")
-        return cls(primal_tol=1e-9, dual_tol=1e-12, zero_tol=1e-11, pivot_tol=1e-8, progress_tol=1e-14,
-                   cycle_tol=CYCLE_TOLERANCE, iter_limit=iter_limit, sing_tol=3.7e-11, refactor_tol=1e-9)
+        return cls(primal_tol=PRIMAL_TOLERANCE, dual_tol=1e-12, zero_tol=1e-11, pivot_tol=1e-8, progress_tol=1e-14,
+                   cycle_tol=10, iter_limit=iter_limit, sing_tol=3.7e-11, refactor_tol=1e-9)
 
 
 #: Relative tolerance of the sector-form check (the rows are built from cos/sin of the same azimuths).

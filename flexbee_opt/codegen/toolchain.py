@@ -150,6 +150,50 @@ def run_m4(project_dir, timeout: float = QEMU_TIMEOUT) -> HarnessResults:
     return parse_harness_output(result.stdout)
 
 
+#: Instruction-counting images (``make m4-count`` / ``make m7-count``) and the QEMU machine each runs on.
+COUNT_TARGETS = {"m4": ("build/m4/flexbee_alloc_count.elf", "mps2-an386"),
+                 "m7": ("build/m7/flexbee_alloc_count.elf", "mps2-an500")}
+
+
+@dataclass(frozen=True)
+class InstructionCounts:
+    """Guest instructions per call on a Cortex-M under ``qemu-system-arm -icount shift=0`` (count_m4.c).
+
+    QEMU then advances its virtual clock 1 ns per instruction, so the SysTick counts instructions at a
+    fixed ratio, ``instructions_per_tick``, measured on a loop of known length. A count, not cycles: a
+    Cortex-M needs at least a cycle per instruction, so count / clock is a lower bound on the time.
+    """
+
+    core: str  # "m4" or "m7"
+    instructions_per_tick: float
+    status: np.ndarray  # (n,)
+    iterations: np.ndarray  # (n,)
+    qp: np.ndarray  # (n,) instructions of flexbee_alloc (tick resolution: instructions_per_tick)
+    pinv: np.ndarray  # (n,) instructions of flexbee_alloc_pinv
+
+
+def count_instructions(project_dir, core: str = "m4", timeout: float = 600.0) -> InstructionCounts:
+    """Build and run the instruction counter over the project's m4/demands.c (see write_demo_demands)."""
+    if core not in COUNT_TARGETS:
+        raise ValueError(f"core must be one of {sorted(COUNT_TARGETS)}, got {core!r}")
+    image, machine = COUNT_TARGETS[core]
+    make(project_dir, f"{core}-count", timeout=timeout)
+    command = ["qemu-system-arm", "-M", machine, "-nographic", "-monitor", "none", "-serial", "none",
+               "-icount", "shift=0", "-semihosting-config", "enable=on,target=native",
+               "-kernel", str(Path(project_dir) / image)]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
+    if result.returncode != 0:
+        raise BuildError(f"qemu ({machine}) exited with {result.returncode}:\n{result.stderr[-2000:]}")
+    lines = [line.split() for line in result.stdout.splitlines() if line.strip()]
+    if not lines or lines[0][0] != "calibrate" or len(lines[0]) != 4 or int(lines[0][3]) <= 0:
+        raise ValueError(f"instruction counter printed no calibration line: {result.stdout[:200]!r}")
+    loops, per_loop, ticks = (int(v) for v in lines[0][1:])
+    per_tick = loops * per_loop / ticks
+    table = np.array([[int(v) for v in line] for line in lines[1:]])
+    return InstructionCounts(core=core, instructions_per_tick=per_tick, status=table[:, 0], iterations=table[:, 1],
+                             qp=table[:, 2] * per_tick, pinv=table[:, 3] * per_tick)
+
+
 def time_host(project_dir, wrenches, repeats: int = 1, timeout: float = 300.0, *,
               harness: str = BENCH_HARNESS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-call times [s] of flexbee_alloc and flexbee_alloc_pinv (built with ``make bench``, or

@@ -8,6 +8,8 @@
 #   make m4         Cortex-M4F images (build/m4/): the semihosting harness and the size probe
 #   make run-m4     run the M4F harness under qemu-system-arm -M mps2-an386
 #   make size-m4    text/data/bss of the size probe, of the empty probe (start-up only) and the worst stack frames
+#   make run-m4-count  instructions per call on the M4F (QEMU -icount: an instruction count, not cycles)
+#   make run-m7-count  the same on a Cortex-M7 with a double-precision FPU (fpv5-d16, QEMU mps2-an500)
 CC ?= cc
 CFLAGS ?= -std=c99 -Wall -Wextra -Werror -O2
 # host builds of the solver core (daqp/*.c): its loops run over n = 12 and the working set; unrolled
@@ -29,8 +31,12 @@ M4_OPT ?= -Os
 M4_CFLAGS = -std=c99 -Wall -Wextra -Werror $(M4_OPT) $(M4_FLAGS) -ffunction-sections -fdata-sections -ffp-contract=off -fstack-usage
 M4_LDFLAGS = $(M4_FLAGS) -T m4/mps2_an386.ld -nostartfiles -Wl,--gc-sections
 M4_LIB_OBJ = $(patsubst %.c,build/m4/%.o,$(LIB_SRC))
+# Cortex-M7 with FPv5-D16: the double-precision solver core in hardware (the M4F emulates it in software)
+M7_FLAGS = -mcpu=cortex-m7 -mthumb -mfpu=fpv5-d16 -mfloat-abi=hard
+M7_CFLAGS = -std=c99 -Wall -Wextra -Werror $(M4_OPT) $(M7_FLAGS) -ffunction-sections -fdata-sections -ffp-contract=off
+M7_OBJ = $(patsubst %.c,build/m7/%.o,$(LIB_SRC) m4/count_m4.c m4/demands.c m4/startup.c)
 
-.PHONY: all host shared bench daqp-scan sanitize m4 run-m4 size-m4 clean
+.PHONY: all host shared bench daqp-scan sanitize m4 run-m4 size-m4 m4-count run-m4-count m7-count run-m7-count clean
 
 all: host
 host: build/host/flexbee_alloc_host build/host/libflexbee_alloc.a
@@ -50,7 +56,7 @@ $(eval $(call host_library,build/host,$(CPPFLAGS_ALL)))
 # the same library with DAQP's own constraint scan (make daqp-scan)
 $(eval $(call host_library,build/host_daqp_scan,$(CPPFLAGS_DAQP_SCAN)))
 
-build/host/flexbee_alloc_host: harness/main_host.c build/host/libflexbee_alloc.a
+build/host/flexbee_alloc_host: harness/main_host.c harness/print_result.h build/host/libflexbee_alloc.a
 	$(CC) $(CFLAGS) $(CPPFLAGS_ALL) $< build/host/libflexbee_alloc.a -lm -o $@
 
 shared: build/host/libflexbee_alloc.so
@@ -63,7 +69,7 @@ build/host/flexbee_alloc_bench: harness/bench_host.c build/host/libflexbee_alloc
 	$(CC) $(CFLAGS) $(CPPFLAGS_ALL) $< build/host/libflexbee_alloc.a -lm -o $@
 
 daqp-scan: build/host/flexbee_alloc_host_daqp_scan build/host/flexbee_alloc_bench_daqp_scan
-build/host/flexbee_alloc_host_daqp_scan: harness/main_host.c build/host_daqp_scan/libflexbee_alloc.a
+build/host/flexbee_alloc_host_daqp_scan: harness/main_host.c harness/print_result.h build/host_daqp_scan/libflexbee_alloc.a
 	@mkdir -p build/host
 	$(CC) $(CFLAGS) $(CPPFLAGS_DAQP_SCAN) $< build/host_daqp_scan/libflexbee_alloc.a -lm -o $@
 build/host/flexbee_alloc_bench_daqp_scan: harness/bench_host.c build/host_daqp_scan/libflexbee_alloc.a
@@ -71,14 +77,14 @@ build/host/flexbee_alloc_bench_daqp_scan: harness/bench_host.c build/host_daqp_s
 	$(CC) $(CFLAGS) $(CPPFLAGS_DAQP_SCAN) $< build/host_daqp_scan/libflexbee_alloc.a -lm -o $@
 
 sanitize: build/asan/flexbee_alloc_host
-build/asan/flexbee_alloc_host: harness/main_host.c $(LIB_SRC) $(LIB_HDR)
+build/asan/flexbee_alloc_host: harness/main_host.c harness/print_result.h $(LIB_SRC) $(LIB_HDR)
 	@mkdir -p build/asan
 	$(CC) -std=c99 -Wall -Wextra -Werror -O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined \
 	  -fno-sanitize-recover=all $(CPPFLAGS_ALL) harness/main_host.c $(LIB_SRC) -lm -o $@
 
 m4: build/m4/flexbee_alloc_m4.elf build/m4/size_probe.elf build/m4/empty_probe.elf
 
-build/m4/%.o: %.c $(LIB_HDR) m4/demands.h
+build/m4/%.o: %.c $(LIB_HDR) m4/demands.h harness/print_result.h
 	@mkdir -p $(dir $@)
 	$(ARM_CC) $(M4_CFLAGS) $(CPPFLAGS_ALL) -c $< -o $@
 
@@ -95,6 +101,27 @@ build/m4/size_probe.elf: $(M4_LIB_OBJ) build/m4/m4/size_probe.o build/m4/m4/star
 # the same start-up and a main that calls nothing: size_probe - empty_probe = the allocator's footprint
 build/m4/empty_probe.elf: build/m4/m4/empty_probe.o build/m4/m4/startup_bare.o m4/mps2_an386.ld
 	$(ARM_CC) $(M4_LDFLAGS) --specs=nosys.specs $(filter %.o,$^) -lm -o $@
+
+m4-count: build/m4/flexbee_alloc_count.elf
+build/m4/flexbee_alloc_count.elf: $(M4_LIB_OBJ) build/m4/m4/count_m4.o build/m4/m4/demands.o build/m4/m4/startup.o m4/mps2_an386.ld
+	$(ARM_CC) $(M4_LDFLAGS) --specs=nano.specs --specs=rdimon.specs $(filter %.o,$^) -lm -lc -lrdimon -o $@
+
+run-m4-count: build/m4/flexbee_alloc_count.elf
+	$(QEMU) -M mps2-an386 -nographic -monitor none -serial none -icount shift=0 \
+	  -semihosting-config enable=on,target=native -kernel $<
+
+build/m7/%.o: %.c $(LIB_HDR) m4/demands.h
+	@mkdir -p $(dir $@)
+	$(ARM_CC) $(M7_CFLAGS) $(CPPFLAGS_ALL) -c $< -o $@
+
+m7-count: build/m7/flexbee_alloc_count.elf
+build/m7/flexbee_alloc_count.elf: $(M7_OBJ) m4/mps2_an386.ld
+	$(ARM_CC) $(M7_FLAGS) -T m4/mps2_an386.ld -nostartfiles -Wl,--gc-sections --specs=nano.specs --specs=rdimon.specs \
+	  $(filter %.o,$^) -lm -lc -lrdimon -o $@
+
+run-m7-count: build/m7/flexbee_alloc_count.elf
+	$(QEMU) -M mps2-an500 -nographic -monitor none -serial none -icount shift=0 \
+	  -semihosting-config enable=on,target=native -kernel $<
 
 run-m4: build/m4/flexbee_alloc_m4.elf
 	$(QEMU) -M mps2-an386 -nographic -monitor none -serial none \

@@ -3,17 +3,13 @@
  *   status iterations forces(12) alpha(4) beta(4) omega(4) ropes(12) servo(12)
  * Usage: flexbee_alloc_host [--pinv] < demands.txt */
 #include "flexbee_alloc.h"
+#include "print_result.h"
 
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #define LINE_MAX_CHARS 4096
-
-static void print_values(const flexbee_real *x, int n) {
-    int i;
-    for (i = 0; i < n; i++) printf(" %.*g", FLEXBEE_PRINT_DIGITS, (double)x[i]);
-}
 
 int main(int argc, char **argv) {
     char line[LINE_MAX_CHARS];
@@ -22,7 +18,7 @@ int main(int argc, char **argv) {
         double values[18];
         int count = 0, status;
         char *cursor = line, *end;
-        flexbee_real wrench[6], previous[12], forces[12], alpha[4], beta[4], omega[4], ropes[12], servo[12];
+        flexbee_real wrench[6], previous[12], forces[12], alpha[4], beta[4], omega[4], ropes[12];
         while (count < 18) {
             double value = strtod(cursor, &end);
             if (end == cursor) break;
@@ -38,15 +34,7 @@ int main(int argc, char **argv) {
         for (status = 0; status < 12 && count == 18; status++) previous[status] = (flexbee_real)values[6 + status];
         status = use_pinv ? flexbee_alloc_pinv(wrench, count == 18 ? previous : NULL, forces, alpha, beta, omega, ropes)
                           : flexbee_alloc(wrench, count == 18 ? previous : NULL, forces, alpha, beta, omega, ropes);
-        flexbee_alloc_servo(ropes, servo);
-        printf("%d %d", status, use_pinv ? 0 : flexbee_alloc_iterations());
-        print_values(forces, 12);
-        print_values(alpha, 4);
-        print_values(beta, 4);
-        print_values(omega, 4);
-        print_values(ropes, 12);
-        print_values(servo, 12);
-        printf("\n");
+        flexbee_print_result(status, use_pinv ? 0 : flexbee_alloc_iterations(), forces, alpha, beta, omega, ropes);
     }
     return 0;
 }
