@@ -1,14 +1,15 @@
-"""Embedded allocator benchmark (see flexbee_opt/bench/codegen.py): ``python benchmarks/bench_codegen.py [--quick]``."""
+"""The embedded allocator benchmark (flexbee_opt.bench.codegen): prints JSON and a markdown table.
 
-import argparse
+    python benchmarks/bench_codegen.py [--quick] [--out benchmarks/results] [--seed 0]
+
+Same as ``flexbee bench codegen``; see docs/codegen.md for what each number means.
+"""
+
+from __future__ import annotations
+
 import sys
 
-from flexbee_opt.bench.codegen import main
+from flexbee_opt.cli import main
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--out", default="benchmarks/results")
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args()
-    sys.exit(main(quick=args.quick, out=args.out, seed=args.seed))
+    sys.exit(main(["bench", "codegen", *sys.argv[1:]]))

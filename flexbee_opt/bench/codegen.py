@@ -19,7 +19,6 @@ Run: ``python benchmarks/bench_codegen.py`` or ``flexbee bench codegen [--quick]
 
 from __future__ import annotations
 
-import json
 import tempfile
 import time
 from dataclasses import asdict, dataclass
@@ -29,6 +28,7 @@ import numpy as np
 
 from ..allocation import ATTAINED_TOLERANCE, make_allocator
 from ..allocation.polytope_cost import AttainabilitySOCP, demand_box
+from . import write_report
 from ..codegen import EMBEDDED_PROFILE, generate_allocator, write_demo_demands
 from ..codegen import toolchain as tc
 from ..params import FlexbeeParams
@@ -167,28 +167,43 @@ def agreement(project_dir, wrenches, facets: int, cap_rings: int) -> tuple[float
     return gap, bool(np.array_equal(c.status, [codes[r.status.value] for r in results]))
 
 
-def sweep_row(tmp: Path, facets: int, cap_rings: int, orders, attainable, m4_tools: bool) -> SweepRow:
-    stats, iterations = {}, 0
-    for warm in (True, False):
-        project = generate_allocator(tmp / f"d_{facets}_{cap_rings}_{int(warm)}", warm_start=warm, facets=facets,
-                                     cap_rings=cap_rings)
-        tc.make(project.path, "bench", "host")
-        for order in (("box", "walk") if warm else ("box",)):
-            qp_s, _, _ = tc.time_host(project.path, orders[order], repeats=REPEATS)
-            stats[(warm, order)] = TimeStats.of(f"C qp {facets}/{cap_rings} {'warm' if warm else 'cold'} {order}", qp_s)
-            iterations = max(iterations, int(tc.run_harness(project.path, orders[order]).iterations.max()))
-        if warm:
-            gap, same = agreement(project.path, orders["box"][:N_AGREEMENT], facets, cap_rings)
-            constraints = project.tables.n_constraints
-    m4 = None
-    if m4_tools:
-        project = generate_allocator(tmp / f"f_{facets}_{cap_rings}", float32=True, facets=facets, cap_rings=cap_rings)
-        tc.make(project.path, "m4")
-        m4 = {k: v for k, v in asdict(tc.m4_size(project.path)).items() if k != "stack_frames"}
-    return SweepRow(facets=facets, cap_rings=cap_rings, constraints=constraints,
-                    coverage=coverage(attainable, facets, cap_rings), agreement_n=gap, statuses_agree=same,
-                    box_warm=stats[(True, "box")], box_cold=stats[(False, "box")], walk_warm=stats[(True, "walk")],
-                    max_iterations=iterations, m4=m4)
+def sweep_rows(tmp: Path, orders, attainable, m4_tools: bool) -> list[SweepRow]:
+    """One SweepRow per SWEEP configuration; the C timings run in turn over all configurations ROUNDS
+    times (each call's compute time: its shortest over the rounds), as for the default problem."""
+    projects = {}
+    for facets, cap_rings in SWEEP:
+        for warm in (True, False):
+            project = generate_allocator(tmp / f"d_{facets}_{cap_rings}_{int(warm)}", warm_start=warm, facets=facets,
+                                         cap_rings=cap_rings)
+            tc.make(project.path, "bench", "host")
+            projects[(facets, cap_rings, warm)] = project
+    runs = [(key, order) for key in projects for order in (("box", "walk") if key[2] else ("box",))]
+    best: dict = {}
+    for _ in range(ROUNDS):
+        for key, order in runs:
+            qp_s, _, _ = tc.time_host(projects[key].path, orders[order], repeats=REPEATS)
+            best[(key, order)] = qp_s if (key, order) not in best else np.minimum(best[(key, order)], qp_s)
+    rows = []
+    for facets, cap_rings in SWEEP:
+        def stats(warm: bool, order: str) -> TimeStats:
+            label = f"C qp {facets}/{cap_rings} {'warm' if warm else 'cold'} {order}"
+            return TimeStats.of(label, best[((facets, cap_rings, warm), order)])
+
+        iterations = max(int(tc.run_harness(projects[key].path, orders[order]).iterations.max())
+                         for key, order in runs if key[:2] == (facets, cap_rings))
+        warm_project = projects[(facets, cap_rings, True)]
+        gap, same = agreement(warm_project.path, orders["box"][:N_AGREEMENT], facets, cap_rings)
+        m4 = None
+        if m4_tools:
+            project = generate_allocator(tmp / f"f_{facets}_{cap_rings}", float32=True, facets=facets,
+                                         cap_rings=cap_rings)
+            tc.make(project.path, "m4")
+            m4 = {k: v for k, v in asdict(tc.m4_size(project.path)).items() if k != "stack_frames"}
+        rows.append(SweepRow(facets=facets, cap_rings=cap_rings, constraints=warm_project.tables.n_constraints,
+                             coverage=coverage(attainable, facets, cap_rings), agreement_n=gap, statuses_agree=same,
+                             box_warm=stats(True, "box"), box_cold=stats(False, "box"), walk_warm=stats(True, "walk"),
+                             max_iterations=iterations, m4=m4))
+    return rows
 
 
 def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int = 0) -> int:
@@ -249,7 +264,7 @@ def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int 
                 previous = allocator.allocate(w, previous=previous)
                 seconds.append(time.perf_counter() - start)
             rows.append(TimeStats.of(f"Python qp 16/5 [daqp], {order} (first {n_python}), single", seconds))
-        sweep = [sweep_row(tmp, f, c, orders, attainable, m4_tools) for f, c in SWEEP]
+        sweep = sweep_rows(tmp, orders, attainable, m4_tools)
         counts = instruction_rows(tmp, orders) if m4_tools else []
     default_row = next(r for r in sweep if (r.facets, r.cap_rings) == DEFAULT_CONFIG)
     report = {
@@ -262,12 +277,7 @@ def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int 
         "instructions": [asdict(r) for r in counts],
         "worst_stack_bytes": None if default_row.m4 is None else max(r.m4["stack_worst_path"] for r in sweep),
     }
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "codegen.json").write_text(json.dumps(report, indent=2))
-    (out / "codegen.md").write_text(markdown(report))
-    print(json.dumps(report, indent=2))
-    print(markdown(report))
+    write_report(out, "codegen", report, markdown(report))
     return 0
 
 
@@ -289,7 +299,7 @@ def markdown(report: dict) -> str:
             lines.append(f"| {order} | {name} | {s['qp_calls']} | {s['median']:.0f} | {s['p99']:.0f} | {s['max']} |")
     lines += ["", f"Configuration sweep (coverage: share of the {report['attainable']} attainable demands among "
               f"{report['coverage_demands']} of the issue's box that the Python qp with these options meets; C "
-              "compute time, double, box demands unless walk; M4F: float32 build, -Os, flash/RAM in bytes; "
+              f"compute time as above ({report['rounds']} rounds over the configurations), double, box demands unless walk; M4F: float32 build, -Os, flash/RAM in bytes; "
               "alloc = size probe minus empty probe, image = semihosting test harness with printf)", "",
               "| facets | rings | constraints | coverage | C = Py [N] | warm median us | warm p99 us | warm max us "
               "| cold median us | cold max us | walk median us | max iter | M4 alloc flash | M4 alloc RAM "

@@ -74,6 +74,13 @@ def _codegen(options: BenchOptions) -> int:
     return main(quick=options.quick, out=options.out, seed=options.seed)
 
 
+@bench_target("codegen-routes", "the QP's C routes side by side: OSQP and CasADi qrqp codegen vs the DAQP project")
+def _codegen_routes(options: BenchOptions) -> int:
+    from ..bench.codegen_routes import main
+
+    return main(quick=options.quick, out=options.out, seed=options.seed)
+
+
 def register(subparsers) -> None:
     parser = subparsers.add_parser("bench", help="run a benchmark (JSON, markdown table and figures)")
     targets = parser.add_subparsers(dest="target", required=True, metavar="TARGET")
