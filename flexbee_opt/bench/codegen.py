@@ -300,15 +300,17 @@ def markdown(report: dict) -> str:
     lines += ["", f"Configuration sweep (coverage: share of the {report['attainable']} attainable demands among "
               f"{report['coverage_demands']} of the issue's box that the Python qp with these options meets; C "
               f"compute time as above ({report['rounds']} rounds over the configurations), double, box demands unless walk; M4F: float32 build, -Os, flash/RAM in bytes; "
+              "probe = text / data / bss of the size probe (one flexbee_alloc call, start-up, no stdio); "
               "alloc = size probe minus empty probe, image = semihosting test harness with printf)", "",
               "| facets | rings | constraints | coverage | C = Py [N] | warm median us | warm p99 us | warm max us "
-              "| cold median us | cold max us | walk median us | max iter | M4 alloc flash | M4 alloc RAM "
-              "| M4 image flash | M4 image RAM | stack B |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "| cold median us | cold max us | walk median us | max iter | M4 probe text / data / bss "
+              "| M4 alloc flash | M4 alloc RAM | M4 image flash | M4 image RAM | stack B |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in report["sweep"]:
         m4 = r["m4"]
-        sizes = ("| " + " | ".join(str(m4[k]) for k in ("allocator_flash", "allocator_ram", "harness_flash", "harness_ram",
-                                                        "stack_worst_path")) if m4 else "| - | - | - | - | -")
+        sizes = ("| " + f"{m4['text']} / {m4['data']} / {m4['bss']} | "
+                 + " | ".join(str(m4[k]) for k in ("allocator_flash", "allocator_ram", "harness_flash", "harness_ram",
+                                                    "stack_worst_path")) if m4 else "| - | - | - | - | - | -")
         lines.append(f"| {r['facets']} | {r['cap_rings']} | {r['constraints']} | {r['coverage']:.3f} | "
                      f"{r['agreement_n']:.1e}{'' if r['statuses_agree'] else ' (statuses differ)'} | "
                      f"{r['box_warm']['median_us']:.2f} | {r['box_warm']['p99_us']:.2f} | {r['box_warm']['max_us']:.1f} | "
