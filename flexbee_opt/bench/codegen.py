@@ -167,9 +167,22 @@ def agreement(project_dir, wrenches, facets: int, cap_rings: int) -> tuple[float
     return gap, bool(np.array_equal(c.status, [codes[r.status.value] for r in results]))
 
 
+def shortest_times(runs: dict) -> dict:
+    """Compute times [s] of timing runs (key -> (project path, bench harness, demands)): each call's
+    shortest of REPEATS shots, over ROUNDS rounds in which the runs take turns, so a slow spell of this
+    shared machine does not fall on one run only. Returns key -> (flexbee_alloc, flexbee_alloc_pinv)."""
+    best: dict = {}
+    for _ in range(ROUNDS):
+        for key, (path, harness, wrenches) in runs.items():
+            qp_s, pinv_s, _ = tc.time_host(path, wrenches, repeats=REPEATS, harness=harness)
+            best[key] = (qp_s, pinv_s) if key not in best else (np.minimum(best[key][0], qp_s),
+                                                                  np.minimum(best[key][1], pinv_s))
+    return best
+
+
 def sweep_rows(tmp: Path, orders, attainable, m4_tools: bool) -> list[SweepRow]:
-    """One SweepRow per SWEEP configuration; the C timings run in turn over all configurations ROUNDS
-    times (each call's compute time: its shortest over the rounds), as for the default problem."""
+    """One SweepRow per SWEEP configuration; the C timings take turns over all configurations
+    (shortest_times), as for the default problem."""
     projects = {}
     for facets, cap_rings in SWEEP:
         for warm in (True, False):
@@ -178,16 +191,12 @@ def sweep_rows(tmp: Path, orders, attainable, m4_tools: bool) -> list[SweepRow]:
             tc.make(project.path, "bench", "host")
             projects[(facets, cap_rings, warm)] = project
     runs = [(key, order) for key in projects for order in (("box", "walk") if key[2] else ("box",))]
-    best: dict = {}
-    for _ in range(ROUNDS):
-        for key, order in runs:
-            qp_s, _, _ = tc.time_host(projects[key].path, orders[order], repeats=REPEATS)
-            best[(key, order)] = qp_s if (key, order) not in best else np.minimum(best[(key, order)], qp_s)
+    best = shortest_times({(key, order): (projects[key].path, tc.BENCH_HARNESS, orders[order]) for key, order in runs})
     rows = []
     for facets, cap_rings in SWEEP:
         def stats(warm: bool, order: str) -> TimeStats:
             label = f"C qp {facets}/{cap_rings} {'warm' if warm else 'cold'} {order}"
-            return TimeStats.of(label, best[((facets, cap_rings, warm), order)])
+            return TimeStats.of(label, best[((facets, cap_rings, warm), order)][0])
 
         iterations = max(int(tc.run_harness(projects[key].path, orders[order]).iterations.max())
                          for key, order in runs if key[:2] == (facets, cap_rings))
@@ -229,16 +238,10 @@ def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int 
             # turn ROUNDS times; each call's compute time is its shortest over the rounds too, so a slow
             # spell of this shared machine does not fall on one variant only
             qp_single, pinv_single, _ = tc.time_host(project.path, wrenches)
-            variants = {"qp": (project.path, tc.BENCH_HARNESS), "scan": (project.path, tc.BENCH_HARNESS_DAQP_SCAN),
-                        "plain": (plain.path, tc.BENCH_HARNESS)}
-            best: dict[str, np.ndarray] = {}
-            for _ in range(ROUNDS):
-                for name, (path, harness) in variants.items():
-                    qp_s, pinv_s, _ = tc.time_host(path, wrenches, repeats=REPEATS, harness=harness)
-                    best[name] = qp_s if name not in best else np.minimum(best[name], qp_s)
-                    if name == "qp":
-                        best["pinv"] = pinv_s if "pinv" not in best else np.minimum(best["pinv"], pinv_s)
-            qp_compute, scan_compute, plain_compute, pinv_compute = (best[k] for k in ("qp", "scan", "plain", "pinv"))
+            best = shortest_times({"qp": (project.path, tc.BENCH_HARNESS, wrenches),
+                                   "scan": (project.path, tc.BENCH_HARNESS_DAQP_SCAN, wrenches),
+                                   "plain": (plain.path, tc.BENCH_HARNESS, wrenches)})
+            (qp_compute, pinv_compute), (scan_compute, _), (plain_compute, _) = best["qp"], best["scan"], best["plain"]
             rows += [TimeStats.of(f"C qp 16/5, {order}, single", qp_single),
                      TimeStats.of(f"C qp 16/5, {order}, compute", qp_compute),
                      TimeStats.of(f"C qp 16/5, DAQP's own scan, {order}, compute", scan_compute),

@@ -175,7 +175,7 @@ def c_array(name: str, values, c_type: str = "flexbee_real", per_line: int = 6) 
 #: (C name, AllocatorTables attribute, C type) of the arrays in flexbee_alloc_data.c. The solver's
 #: tables are DAQP's c_float (double), the rest flexbee_real (double, or float with --float32).
 ARRAYS = (
-    ("fb_M", "M", "c_float"), ("fb_scaling", "scaling", "c_float"), ("fb_ldp_rhs", "ldp_rhs", "c_float"),
+    ("fb_M", "M", "c_float"), ("fb_scaling", "scaling", "c_float"),
     ("fb_Rinv", "Rinv_packed", "c_float"), ("fb_V", "V", "c_float"),
     ("fb_facet_directions", "sector.directions", "c_float"), ("fb_group_radial", "sector.radial", "c_float"),
     ("fb_group_vertical", "sector.vertical", "c_float"), ("fb_group_rhs", "sector.rhs", "c_float"),
@@ -213,6 +213,8 @@ def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = Fa
              '#include "types.h"', '#include "constants.h"', ""]
     lines += [f"#define {key} {value}" for key, value in scalars.items()]
     lines += [f"#define {key} ((flexbee_real){c_number(value)})" for key, value in reals.items()]
+    # the thrust floors' right-hand side -T_min of -f_z <= -T_min, in the solver's type
+    lines.append(f"#define FB_FLOOR_RHS ((c_float){c_number(float(tables.ldp_rhs[-1]))})")
     lines.append("")
     for name, attribute, c_type in ARRAYS:
         lines.append(f"extern const {c_type} {name}[{np.asarray(operator.attrgetter(attribute)(tables)).size}];")

@@ -15,9 +15,9 @@ solved by DAQP's dual active-set core as the least-distance problem (LDP) DAQP i
   (``ms = 0``: all rows general, DAQP's simple-bound path is not needed);
 - M = diag(scaling) C Rinv with unit rows (the only large table: m x 12 doubles);
 - per call v = Rinv' q(w) = V w (V = Rinv' Q, 12 x 6) and the upper bounds
-  d = scaling * b + M v, formed in the C from the k + 1 distinct numbers of b (h repeats per nozzle)
-  instead of a stored m-vector or a precomputed m x 6 map M V; there are no lower bounds (DAQP reads
-  a constant -DAQP_INF vector);
+  d = scaling * b + M v = scaling * (b + C Rinv v), formed in the C from the sector form below (one
+  right-hand side a group; h repeats per nozzle) and -T_min, instead of a stored m-vector or a
+  precomputed m x 6 map M V; there are no lower bounds (DAQP reads a constant -DAQP_INF vector);
 - the LDP solution u gives f = Rinv (u - v).
 
 G is block diagonal with four identical k x 3 blocks, but M = diag(s) C Rinv is dense (Rinv couples the
@@ -171,7 +171,7 @@ class AllocatorTables:
     # LDP of DAQP (m = rows of G + 4 thrust floors, all upper bounds)
     M: np.ndarray  # (m, 12) unit rows
     scaling: np.ndarray  # (m,)
-    ldp_rhs: np.ndarray  # (k + 1,) one nozzle's h, then -T_min: b = [tile(h, 4); -T_min x 4]
+    ldp_rhs: np.ndarray  # (k + 1,) one nozzle's h, then -T_min: b = [tile(h, 4); -T_min x 4] (C: FB_FLOOR_RHS)
     Rinv_packed: np.ndarray  # (78,) rows of the upper-triangular Rinv, DAQP's packing
     Rinv: np.ndarray  # (12, 12)
     V: np.ndarray  # (12, 6)
@@ -246,7 +246,7 @@ class AllocatorTables:
 
     @property
     def ldp_upper(self) -> np.ndarray:
-        """b of C f <= b (m,): what the C forms from ``ldp_rhs`` (unscaled)."""
+        """b of C f <= b (m,), unscaled: what the C forms from the sector form's rhs and FB_FLOOR_RHS."""
         k = self.nozzle_rows.shape[0]
         return np.concatenate([np.tile(self.ldp_rhs[:k], N_NOZZLES), np.full(N_NOZZLES, self.ldp_rhs[k])])
 

@@ -140,14 +140,22 @@ def run_harness(project_dir, wrenches, previous=None, *, harness: str = HOST_HAR
     return parse_harness_output(result.stdout)
 
 
-def run_m4(project_dir, timeout: float = QEMU_TIMEOUT) -> HarnessResults:
-    """Run the M4F harness (build it with ``make m4`` first) under QEMU's mps2-an386 with semihosting."""
-    command = ["qemu-system-arm", "-M", "mps2-an386", "-nographic", "-monitor", "none", "-serial", "none",
-               "-semihosting-config", "enable=on,target=native", "-kernel", str(Path(project_dir) / M4_HARNESS)]
+def run_qemu(image, machine: str = "mps2-an386", *, icount: bool = False, timeout: float = QEMU_TIMEOUT) -> str:
+    """Run a bare-metal image under qemu-system-arm with semihosting (the Makefile's run targets'
+    command); ``icount``: 1 ns of virtual time per guest instruction. Returns what it printed."""
+    command = ["qemu-system-arm", "-M", machine, "-nographic", "-monitor", "none", "-serial", "none",
+               *(["-icount", "shift=0"] if icount else []), "-semihosting-config", "enable=on,target=native",
+               "-kernel", str(image)]
     result = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
     if result.returncode != 0:
-        raise BuildError(f"qemu exited with {result.returncode}:\n{result.stdout[-2000:]}\n{result.stderr[-2000:]}")
-    return parse_harness_output(result.stdout)
+        raise BuildError(f"qemu ({machine}) exited with {result.returncode}:\n{result.stdout[-2000:]}\n"
+                         f"{result.stderr[-2000:]}")
+    return result.stdout
+
+
+def run_m4(project_dir, timeout: float = QEMU_TIMEOUT) -> HarnessResults:
+    """Run the M4F harness (build it with ``make m4`` first) under QEMU's mps2-an386 with semihosting."""
+    return parse_harness_output(run_qemu(Path(project_dir) / M4_HARNESS, timeout=timeout))
 
 
 #: Instruction-counting images (``make m4-count`` / ``make m7-count``) and the QEMU machine each runs on.
@@ -178,15 +186,10 @@ def count_instructions(project_dir, core: str = "m4", timeout: float = 600.0) ->
         raise ValueError(f"core must be one of {sorted(COUNT_TARGETS)}, got {core!r}")
     image, machine = COUNT_TARGETS[core]
     make(project_dir, f"{core}-count", timeout=timeout)
-    command = ["qemu-system-arm", "-M", machine, "-nographic", "-monitor", "none", "-serial", "none",
-               "-icount", "shift=0", "-semihosting-config", "enable=on,target=native",
-               "-kernel", str(Path(project_dir) / image)]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
-    if result.returncode != 0:
-        raise BuildError(f"qemu ({machine}) exited with {result.returncode}:\n{result.stderr[-2000:]}")
-    lines = [line.split() for line in result.stdout.splitlines() if line.strip()]
+    printed = run_qemu(Path(project_dir) / image, machine, icount=True, timeout=timeout)
+    lines = [line.split() for line in printed.splitlines() if line.strip()]
     if not lines or lines[0][0] != "calibrate" or len(lines[0]) != 4 or int(lines[0][3]) <= 0:
-        raise ValueError(f"instruction counter printed no calibration line: {result.stdout[:200]!r}")
+        raise ValueError(f"instruction counter printed no calibration line: {printed[:200]!r}")
     loops, per_loop, ticks = (int(v) for v in lines[0][1:])
     per_tick = loops * per_loop / ticks
     table = np.array([[int(v) for v in line] for line in lines[1:]])

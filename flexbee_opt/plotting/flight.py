@@ -39,6 +39,25 @@ def shade_modes(ax, log: FlightLog) -> None:
             labelled.add(mode)
 
 
+def _time_panels(log: FlightLog, height: float = 7.0):
+    """Three stacked panels over the flight's time, mode spans shaded and a grid on each."""
+    fig, axes = plt.subplots(3, 1, figsize=(8, height), sharex=True)
+    for ax in axes:
+        shade_modes(ax, log)
+        ax.grid(alpha=0.3)
+    return fig, axes
+
+
+def _save_time_panels(fig, axes, log: FlightLog, title: str, path: Path, legend_fontsize: float = 8,
+                      legend_columns: int = 1) -> Path:
+    """Legends, the time label and the title of :func:`_time_panels`' figure, then save it."""
+    for ax in axes:
+        ax.legend(loc="upper right", fontsize=legend_fontsize, ncol=legend_columns)
+    axes[-1].set_xlabel("time [s]")
+    axes[0].set_title(_title(log, title))
+    return save_figure(fig, path)
+
+
 def plot_path_3d(log: FlightLog, path: Path) -> Path:
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
@@ -59,56 +78,40 @@ def plot_path_3d(log: FlightLog, path: Path) -> Path:
 
 def plot_position_errors(log: FlightLog, path: Path) -> Path:
     error = log.position - log.position_ref
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    fig, axes = _time_panels(log)
     for i, (ax, name) in enumerate(zip(axes, "xyz")):
-        shade_modes(ax, log)
         ax.plot(log.t, error[:, i] * 100, color="tab:blue", label=f"{name} - {name}_ref")
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_ylabel(f"{name} error [cm]")
-        ax.legend(loc="upper right", fontsize=8)
-        ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("time [s]")
-    axes[0].set_title(_title(log, "Position error (flown - reference), world axes"))
-    return save_figure(fig, path)
+    return _save_time_panels(fig, axes, log, "Position error (flown - reference), world axes", path)
 
 
 def plot_attitude(log: FlightLog, path: Path) -> Path:
     euler, euler_ref = np.degrees(log.euler), np.degrees(log.euler_ref)
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    fig, axes = _time_panels(log)
     for i, (ax, name) in enumerate(zip(axes, ("roll", "pitch", "yaw"))):
-        shade_modes(ax, log)
         ax.plot(log.t, euler_ref[:, i], "k--", lw=1, label=f"{name} reference")
         ax.plot(log.t, euler[:, i], color="tab:blue", label=name)
         ax.set_ylabel(f"{name} [deg]")
-        ax.legend(loc="upper right", fontsize=8)
-        ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("time [s]")
-    axes[0].set_title(_title(log, "Attitude (roll, pitch, yaw; ZYX)"))
-    return save_figure(fig, path)
+    return _save_time_panels(fig, axes, log, "Attitude (roll, pitch, yaw; ZYX)", path)
 
 
 def plot_nozzles(log: FlightLog, path: Path, thrust_limits: tuple[float, float] | None = None,
                  alpha_max: float | None = None) -> Path:
     u = log.commands
-    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    fig, axes = _time_panels(log, height=8.0)
     panels = [(np.degrees(u[:, 0:4]), "tilt alpha [deg]"), (np.degrees(u[:, 4:8]), "thrust azimuth beta [deg]"),
               (u[:, 8:12], "thrust [N]")]
     for ax, (values, label) in zip(axes, panels):
-        shade_modes(ax, log)
         for i in range(4):
             ax.plot(log.t, values[:, i], color=_NOZZLE_COLOURS[i], lw=1.2, label=f"nozzle {i + 1}")
         ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
     if alpha_max is not None:
         axes[0].axhline(np.degrees(alpha_max), color="k", ls=":", lw=1, label="alpha_max")
     if thrust_limits is not None:
         for value, name in zip(thrust_limits, ("T_min", "T_max")):
             axes[2].axhline(value, color="k", ls=":", lw=1, label=name)
-    for ax in axes:
-        ax.legend(loc="upper right", fontsize=7, ncol=3)
-    axes[-1].set_xlabel("time [s]")
-    axes[0].set_title(_title(log, "Nozzle commands as applied"))
-    return save_figure(fig, path)
+    return _save_time_panels(fig, axes, log, "Nozzle commands as applied", path, legend_fontsize=7, legend_columns=3)
 
 
 def plot_flight(log: FlightLog, out: Path, thrust_limits: tuple[float, float] | None = None,

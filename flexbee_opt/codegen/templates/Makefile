@@ -31,6 +31,8 @@ M4_OPT ?= -Os
 M4_CFLAGS = -std=c99 -Wall -Wextra -Werror $(M4_OPT) $(M4_FLAGS) -ffunction-sections -fdata-sections -ffp-contract=off -fstack-usage
 M4_LDFLAGS = $(M4_FLAGS) -T m4/mps2_an386.ld -nostartfiles -Wl,--gc-sections
 M4_LIB_OBJ = $(patsubst %.c,build/m4/%.o,$(LIB_SRC))
+# a bare-metal image under QEMU with semihosting (stdout, exit status); the image comes last
+QEMU_RUN = $(QEMU) -nographic -monitor none -serial none -semihosting-config enable=on,target=native
 # Cortex-M7 with FPv5-D16: the double-precision solver core in hardware (the M4F emulates it in software)
 M7_FLAGS = -mcpu=cortex-m7 -mthumb -mfpu=fpv5-d16 -mfloat-abi=hard
 M7_CFLAGS = -std=c99 -Wall -Wextra -Werror $(M4_OPT) $(M7_FLAGS) -ffunction-sections -fdata-sections -ffp-contract=off
@@ -107,8 +109,7 @@ build/m4/flexbee_alloc_count.elf: $(M4_LIB_OBJ) build/m4/m4/count_m4.o build/m4/
 	$(ARM_CC) $(M4_LDFLAGS) --specs=nano.specs --specs=rdimon.specs $(filter %.o,$^) -lm -lc -lrdimon -o $@
 
 run-m4-count: build/m4/flexbee_alloc_count.elf
-	$(QEMU) -M mps2-an386 -nographic -monitor none -serial none -icount shift=0 \
-	  -semihosting-config enable=on,target=native -kernel $<
+	$(QEMU_RUN) -M mps2-an386 -icount shift=0 -kernel $<
 
 build/m7/%.o: %.c $(LIB_HDR) m4/demands.h
 	@mkdir -p $(dir $@)
@@ -120,12 +121,10 @@ build/m7/flexbee_alloc_count.elf: $(M7_OBJ) m4/mps2_an386.ld
 	  $(filter %.o,$^) -lm -lc -lrdimon -o $@
 
 run-m7-count: build/m7/flexbee_alloc_count.elf
-	$(QEMU) -M mps2-an500 -nographic -monitor none -serial none -icount shift=0 \
-	  -semihosting-config enable=on,target=native -kernel $<
+	$(QEMU_RUN) -M mps2-an500 -icount shift=0 -kernel $<
 
 run-m4: build/m4/flexbee_alloc_m4.elf
-	$(QEMU) -M mps2-an386 -nographic -monitor none -serial none \
-	  -semihosting-config enable=on,target=native -kernel $<
+	$(QEMU_RUN) -M mps2-an386 -kernel $<
 
 size-m4: build/m4/size_probe.elf
 	$(ARM_SIZE) $(M4_LIB_OBJ) build/m4/size_probe.elf build/m4/empty_probe.elf build/m4/flexbee_alloc_m4.elf

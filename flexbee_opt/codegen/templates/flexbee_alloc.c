@@ -261,8 +261,8 @@ static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_for
         ws_v[i] = sum;
     }
     /* d = scaling * b + M v = scaling * (b + C y), y = Rinv v (M = diag(scaling) C Rinv, C block
-     * diagonal in the sector form of structured_m.h: two products a row); b repeats per nozzle (h),
-     * then the four thrust floors -T_min */
+     * diagonal in the sector form of structured_m.h: two products a row); b repeats per nozzle (the
+     * groups' right-hand sides), then the four thrust floors FB_FLOOR_RHS = -T_min */
     fb_rinv_times(ws_v, fb_scan_y);
     for (i = 0, row = 0; i < 4; i++) {
         const c_float *y = fb_scan_y + 3 * i;
@@ -275,7 +275,7 @@ static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_for
                                  * (fb_group_rhs[g] + fb_group_radial[g] * projection[j] + fb_group_vertical[g] * y[2]);
     }
     for (i = 0; i < 4; i++, row++)
-        ws_dupper[row] = fb_scaling[row] * (fb_ldp_rhs[FB_ROWS_PER_NOZZLE] - fb_scan_y[3 * i + 2]);
+        ws_dupper[row] = fb_scaling[row] * (FB_FLOOR_RHS - fb_scan_y[3 * i + 2]);
     if (!(FB_WARM_START && fb_near_last_solve(pinv_forces)))
         for (row = 0; row < FB_NC; row++) ws_sense[row] = 0;
     if (FB_PINV_START) fb_pinv_working_set(pinv_forces);

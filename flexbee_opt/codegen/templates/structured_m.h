@@ -53,7 +53,7 @@ static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const
         for (g = 0; g <= FB_ROW_GROUPS; g++) { /* row (g, facet) of each group, then the thrust floor */
             const c_float raw = g < FB_ROW_GROUPS
                                     ? fb_group_radial[g] * projection + fb_group_vertical[g] * fz - fb_group_rhs[g]
-                                    : -fz - fb_ldp_rhs[FB_ROWS_PER_NOZZLE]; /* -f_z <= -T_min */
+                                    : -fz - FB_FLOOR_RHS; /* -f_z <= -T_min */
             const int row = work->ms + (g < FB_ROW_GROUPS ? i * FB_ROWS_PER_NOZZLE + g * FB_FACETS + facet
                                                           : 4 * FB_ROWS_PER_NOZZLE + i);
             c_float scaled;
