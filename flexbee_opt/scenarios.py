@@ -23,6 +23,7 @@ from .control.locked import grasp_shape
 from .control.modes import ModeRequest, ModeSchedule
 from .dynamics import FlexbeeModel
 from .params import FlexbeeParams
+from .problem_files import problems_dir
 from .rotations import quat_from_euler
 
 if sys.version_info >= (3, 11):
@@ -30,8 +31,8 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-#: Where the scenario files live (the repository's ``problems/``).
-PROBLEMS_DIR = Path(__file__).resolve().parents[1] / "problems"
+#: Where the scenario files live (the repository's ``problems/``, installed with the package).
+PROBLEMS_DIR = problems_dir()
 
 _DEG = math.pi / 180.0
 

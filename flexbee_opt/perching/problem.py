@@ -18,6 +18,7 @@ import numpy as np
 from ..contact import Pipe
 from ..grasp import Cylinder, GraspOptions, GraspResult, plan_grasp
 from ..params import FlexbeeParams
+from ..problem_files import problems_dir
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -25,8 +26,8 @@ else:  # pragma: no cover - exercised on Python 3.10 only
     import tomli as tomllib
 
 OBJECTIVES = ("time", "energy")
-#: The repository's ``problems/`` folder, where ``perch_pipe.toml`` lives.
-PROBLEMS_DIR = Path(__file__).resolve().parents[2] / "problems"
+#: The repository's ``problems/`` folder (installed with the package), where ``perch_pipe.toml`` lives.
+PROBLEMS_DIR = problems_dir()
 
 
 def _finite_vector(name: str, value, size: int) -> np.ndarray:
