@@ -1,4 +1,4 @@
-"""``flexbee simulate SCENARIO --controller {pid,nmpc} [--allocator NAME] [--duration S] --out DIR``.
+"""``flexbee simulate SCENARIO --controller {pid,nmpc} [--allocator NAME] [--duration S] [--params FILE] --out DIR``.
 
 Writes DIR/log.csv (one row per control step; columns in ``simulation.CSV_COLUMNS``, SI units,
 radians), DIR/metrics.json (``metrics.compute_metrics`` of that log) and DIR/*.png (3D path,
@@ -30,6 +30,8 @@ def register(subparsers) -> None:
     parser.add_argument("--compiled", action="store_true",
                         help="NMPC: run its functions as C compiled with gcc (built once, then cached)")
     parser.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
+    parser.add_argument("--params", type=Path, help="vehicle parameters (TOML) of the plant and the controller; "
+                                                    "defaults to the paper's vehicle")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -55,7 +57,11 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         print(f"flexbee simulate: --duration must be > 0 seconds, got {args.duration}", file=sys.stderr)
         return 2
-    params = FlexbeeParams()
+    try:
+        params = FlexbeeParams.from_toml(args.params) if args.params else FlexbeeParams()
+    except (OSError, ValueError) as error:  # the parameter file: unreadable or invalid values
+        print(f"flexbee simulate: cannot use parameters {args.params}: {error}", file=sys.stderr)
+        return 2
     nmpc_options = {}
     if args.solver:
         nmpc_options["solver"] = args.solver
