@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.optimize import lsq_linear
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -163,9 +164,54 @@ def test_rate_limits_hold_between_calls():
     assert previous.status is Status.OK
 
 
-@pytest.mark.parametrize("backend", ["daqp", "qpsolvers:daqp", "qrqp"])
+def kkt_residual(allocator, wrench, forces, previous=None) -> tuple[float, int]:
+    """(relative stationarity residual, active constraints) of ``forces`` for the allocation QP.
+
+    The QP is convex, so f is its minimiser iff some multipliers lambda >= 0 on the active rows of
+    C f <= d (polytope G f <= h and the bounds) give P f + q + C_A' lambda = 0. The best lambda >= 0
+    is a bounded least-squares problem (BVLS), solved apart from any QP back-end; the residual is
+    relative to |q|. Active: slack below 1e-7 N (the solutions' slacks are 1e-15 or above 3e-3 N).
+    """
+    problem = allocator.problem
+    lower, upper, _ = allocator.bounds(previous)
+    seen = np.clip(wrench, -allocator.demand_cap, allocator.demand_cap)  # the demand the solver is given
+    gradient = problem.P @ forces + problem.q(seen)
+    rows = np.vstack([problem.G, np.eye(12), -np.eye(12)])
+    slack = np.concatenate([problem.h, upper, -lower]) - rows @ forces
+    assert slack.min() > -1e-9  # feasible
+    active = rows[slack < 1e-7]
+    if len(active) == 0:
+        return float(np.linalg.norm(gradient) / np.linalg.norm(problem.q(seen))), 0
+    multipliers = lsq_linear(active.T, -gradient, bounds=(0.0, np.inf), method="bvls", tol=1e-14).x
+    residual = np.linalg.norm(active.T @ multipliers + gradient)
+    return float(residual / np.linalg.norm(problem.q(seen))), len(active)
+
+
+@pytest.mark.parametrize("rate_limited", [False, True])
+def test_default_backend_meets_the_optimality_conditions(rate_limited):
+    """The default back-end (DAQP) checked against the KKT conditions of the QP, not against itself:
+    stationarity holds to 1e-12 of |q| with non-negative multipliers on the active limits, on demands
+    that activate a dozen limits or more (the rate box among them); a point just off the optimum fails it."""
+    allocator = make_allocator("qp", PARAMS, presolve=False, dt=0.01 if rate_limited else None)
+    previous = allocator.allocate(HOVER) if rate_limited else None
+    most_active = 0
+    for w in demands_saturating(4, 25):
+        solution = allocator.solve_forces(w, previous)
+        assert solution.solved, solution.message
+        residual, active = kkt_residual(allocator, w, solution.forces, previous)
+        assert residual < 1e-12, (w, active)
+        most_active = max(most_active, active)
+        # control: 0.1 % of the way toward straight hover thrust (inside every limit) is not optimal
+        inside = np.tile([0.0, 0.0, MG / 4], 4)
+        off, _ = kkt_residual(allocator, w, 0.999 * solution.forces + 0.001 * inside, previous)
+        assert off > 1e-6
+    assert most_active >= 12  # as many active limits as forces: vertices, not only faces
+
+
+@pytest.mark.parametrize("backend", ["qpsolvers:daqp", "qrqp"])
 def test_active_set_backends_agree_with_the_default(qp_solver_only, backend):
-    """Active-set solvers find the same vertex of the same QP: forces agree to 1e-6 N."""
+    """Active-set solvers find the same vertex of the same QP: forces agree to 1e-6 N (qpsolvers:daqp
+    is DAQP behind qpsolvers' dense interface; qrqp is CasADi's own active-set method)."""
     other = make_allocator("qp", PARAMS, backend=backend, presolve=False)
     agreed = 0
     for w in demands_saturating(4, 25):
