@@ -36,7 +36,7 @@ DEFAULT_ALLOCATOR = "pinv"  # the paper's
 
 
 class ControllerUnavailable(ValueError):
-    """A controller name that is unknown, or known but not installed in this tree (the message says which)."""
+    """A controller name that is not one of :data:`CONTROLLER_NAMES` (the message lists them)."""
 
 
 def nmpc_available() -> tuple[bool, str]:
@@ -74,9 +74,6 @@ def build_controller(name: str, scenario: Scenario, params: FlexbeeParams, alloc
     if name == "pid":
         return build_pid(scenario, params, allocator, acceleration_feedforward=acceleration_feedforward)
     if name == "nmpc":
-        ok, why = nmpc_available()
-        if not ok:
-            raise ControllerUnavailable(f"controller 'nmpc' is not available in this installation: {why}")
         from .control.nmpc import NmpcController
         from .control.ocp import NmpcSettings
 

@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 
+from flexbee_opt import FlexbeeParams
 from flexbee_opt.cli import main
 from flexbee_opt.metrics import compute_metrics
 from flexbee_opt.simulation import nmpc_available, read_csv
@@ -81,9 +82,9 @@ def test_bad_allocator_is_named(tmp_path, capsys):
     assert "unknown allocator 'nope'; available:" in capsys.readouterr().err
 
 
-def test_nmpc_unavailable_is_reported_clearly(tmp_path, capsys, monkeypatch):
-    import flexbee_opt.simulation as simulation
+def test_unknown_controller_lists_the_available_ones():
+    from flexbee_opt.scenarios import load_scenario
+    from flexbee_opt.simulation import ControllerUnavailable, build_controller
 
-    monkeypatch.setattr(simulation, "nmpc_available", lambda: (False, "flexbee_opt.control.nmpc cannot be imported"))
-    assert main(["simulate", "circle", "--controller", "nmpc", "--out", str(tmp_path / "x")]) == 3
-    assert "controller 'nmpc' is not available in this installation" in capsys.readouterr().err
+    with pytest.raises(ControllerUnavailable, match="unknown controller 'lqr'; available: pid, nmpc"):
+        build_controller("lqr", load_scenario("circle"), FlexbeeParams())
