@@ -1,6 +1,6 @@
 """Flexbee's 6-DOF rigid-body dynamics with optional actuator states, as one CasADi function.
 
-x' = f(x, u, p) (MODEL.md section 5; the paper's Euler-angle form is wrong, see section 8):
+x' = f(x, u, p) (docs/conventions.md section 5; the paper's Euler-angle form is wrong, see section 8):
 
     m p'' = R(q) F_b - m g e_z + F_wind      (world ENU)
     J w'  = M_b - w x J w                    (body FLU)

@@ -1,7 +1,7 @@
 """Vehicle parameters of Flexbee: one frozen, validated dataclass, SI units and radians.
 
 Every field carries its unit and its source in the field metadata: ``paper`` for numbers printed
-in the paper, ``assumed`` for the project's documented assumptions (MODEL.md section 1).
+in the paper, ``assumed`` for the project's documented assumptions (docs/conventions.md section 1).
 ``FlexbeeParams()`` gives the defaults; :meth:`FlexbeeParams.from_toml` and
 :meth:`FlexbeeParams.to_toml` read and write a flat TOML table whose keys are the field names.
 """
@@ -45,7 +45,7 @@ class FlexbeeParams:
     - ``roll_max``, ``pitch_max`` [rad]: largest body roll and pitch, 30 deg.
     - ``arm_ratio_paper`` [-]: the paper's fixed moment arm a = 0.5135 s.
 
-    Assumed (not in the paper; MODEL.md section 1):
+    Assumed (not in the paper; docs/conventions.md section 1):
 
     - ``thrust_min``, ``thrust_max`` [N]: one nozzle's thrust at fan idle and full throttle, 0.2 and 8.0.
     - ``thrust_coefficient`` [N/(rad/s)^2]: c_t in T = c_t omega^2, 6.2e-7.
@@ -56,7 +56,7 @@ class FlexbeeParams:
     - ``nozzle_length_min`` [m]: s_min, shortest nozzle when retracted, 0.10.
     - ``servo_time_constant`` [s]: servo position loop below its slew limit, 0.02.
 
-    Conventions (MODEL.md section 2):
+    Conventions (docs/conventions.md section 2):
 
     - ``nozzle_azimuths`` [rad]: psi_i of the duct centres in the body x-y plane, 45/135/225/315 deg.
     - ``mount_offsets`` [rad]: gamma_i, rope layout offset of each nozzle, 90 (i - 1) deg.

@@ -1,7 +1,7 @@
 """Unit quaternions [qw, qx, qy, qz] (Hamilton, body-to-world) and roll-pitch-yaw (ZYX) at the edges.
 
 The CasADi versions build expressions for the models; the NumPy versions serve references,
-logs and reports. Euler angles are only ever for reports and references (MODEL.md section 2).
+logs and reports. Euler angles are only ever for reports and references (docs/conventions.md section 2).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 A nozzle's shape is (alpha, beta_bend, s): bend angle, bend azimuth in the body x-y plane and arc
 length. The thrust points along u(alpha, beta) with beta = beta_bend + pi: the jet leaves toward the
-bend, so the vehicle is pushed the other way (MODEL.md section 3). Code names keep ``beta`` (thrust
+bend, so the vehicle is pushed the other way (docs/conventions.md section 3). Code names keep ``beta`` (thrust
 azimuth) and ``beta_bend`` (bend azimuth) apart.
 
 Everything here is a CasADi expression of its inputs, so the same formulas serve numbers, SX and MX.
@@ -20,7 +20,7 @@ import casadi as ca
 
 from .params import FlexbeeParams
 
-#: Rope azimuths relative to the mounting offset gamma_i (MODEL.md section 3).
+#: Rope azimuths relative to the mounting offset gamma_i (docs/conventions.md section 3).
 ROPE_AZIMUTHS = (math.pi / 2, math.pi / 2 + 2 * math.pi / 3, math.pi / 2 + 4 * math.pi / 3)
 
 #: Below this alpha^2 the even functions of alpha switch to their Taylor series. At alpha = 1e-4 the
@@ -108,7 +108,7 @@ def shape_from_ropes(ropes, gamma, h):
 
     alpha = 2 q / (3 h), r = (m1 + m2 + m3) h / (2 q), b = atan2(m2 + m3 - 2 m1, sqrt(3) (m2 - m3)):
     the paper prints arctan((m2 + m3 - 2 m1) / sqrt(3 (m2 - m3))) with three quadrant cases, which
-    misplaces the square root and the quadrants (MODEL.md section 8). r is infinite when straight.
+    misplaces the square root and the quadrants (docs/conventions.md section 8). r is infinite when straight.
     """
     m1, m2, m3 = ropes[0], ropes[1], ropes[2]
     # q^2 = m1^2 + m2^2 + m3^2 - m1 m2 - m1 m3 - m2 m3, written as a sum of squares: never negative.

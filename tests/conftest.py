@@ -25,5 +25,5 @@ def effectiveness(params) -> Effectiveness:
 
 @pytest.fixture(scope="session")
 def vectors() -> dict:
-    """Independent values (MODEL.md section 9), copied from shared/vectors/model_vectors.json."""
+    """Independent values (docs/conventions.md section 9), computed outside the project's code."""
     return json.loads((DATA / "model_vectors.json").read_text())

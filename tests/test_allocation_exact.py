@@ -43,7 +43,7 @@ def test_commands_reproduce_the_achieved_wrench_in_the_exact_model(reaction):
 
 def test_exact_meets_what_the_paper_model_misses(exact, effectiveness):
     """qp's forces meet the demand in the paper model (fixed arm); through the exact arm they leave a
-    moment error, which exact removes. (The fixed arm is within 2.7 % of a(alpha), MODEL.md 3.)"""
+    moment error, which exact removes. (The fixed arm is within 2.7 % of a(alpha), docs/conventions.md section 3.)"""
     w = [6.0, -3.0, 14.0, 0.1, 0.05, 0.0]
     qp_forces = make_allocator("qp", PARAMS).allocate(w).forces_flat
     s = effectiveness.default_lengths()

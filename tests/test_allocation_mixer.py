@@ -56,7 +56,7 @@ def test_clipped_pinv_never_breaks_a_limit(wrench):
 
 
 def test_pinv_matches_the_independent_vectors(vectors):
-    """The paper's allocation of the test vectors (MODEL.md section 9), computed outside the project."""
+    """The paper's allocation of the test vectors (docs/conventions.md section 9), computed outside the project."""
     pinv = make_allocator("pinv", PARAMS)
     for case in vectors["pinv"]:
         r = pinv.allocate(case["wrench"])

@@ -1,4 +1,4 @@
-"""The SOCP attainability verdict against physical facts and closed forms (MODEL.md sections 1 and 4).
+"""The SOCP attainability verdict against physical facts and closed forms (docs/conventions.md sections 1 and 4).
 
 Default vehicle: m g = 11.76 N, T_min = 0.2 N, T_max = 8 N, alpha_max = 45 deg, l = 0.1 m.
 """

@@ -59,7 +59,7 @@ def test_json_has_the_documented_keys(report):
 
 
 def test_paper_allocator_meets_every_wrench_but_breaks_limits_on_the_box(report):
-    """A A+ = I: pinv always meets the wrench; MODEL.md: it breaks limits on much of the box."""
+    """A A+ = I: pinv always meets the wrench; docs/conventions.md section 4: it breaks limits on much of the box."""
     report, _ = report
     box = report.score("pinv", "box")
     assert box.wrench_met == 1.0

@@ -1,4 +1,4 @@
-"""Locked-nozzle control: rank of the (Fz, Mx, My, Mz) map (MODEL.md section 6), hover, thrust solve, steps."""
+"""Locked-nozzle control: rank of the (Fz, Mx, My, Mz) map (docs/conventions.md section 6), hover, thrust solve, steps."""
 
 import math
 

@@ -1,6 +1,6 @@
 """Per-nozzle limits the allocators respect, and how far a set of forces breaks them.
 
-Per nozzle (MODEL.md section 4): the tilt cone |f_xy| <= tan(alpha_max) f_z, and the thrust band
+Per nozzle (docs/conventions.md section 4): the tilt cone |f_xy| <= tan(alpha_max) f_z, and the thrust band
 T_min <= |f| <= T_max. With a control period, rate limits relative to the previous command: the
 fan lag bounds the thrust change, the servo slew bounds the change of the tilt vector.
 """

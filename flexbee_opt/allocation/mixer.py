@@ -1,7 +1,7 @@
 """The soft mixer: nozzle forces -> (alpha, beta, thrust, omega) -> rope lengths -> servo angles.
 
 alpha = atan2(|f_xy|, f_z), beta = atan2(f_y, f_x), omega = sqrt(|f| / c_t) (the paper writes c_tau
-inside a fourth root; MODEL.md section 8). The ropes follow from the tilt vector of the bend,
+inside a fourth root; docs/conventions.md section 8). The ropes follow from the tilt vector of the bend,
 alpha (cos beta_bend, sin beta_bend) with beta_bend = beta + pi, through the linear map of
 :func:`flexbee_opt.svpn.ropes_from_tilt`, evaluated once at construction.
 

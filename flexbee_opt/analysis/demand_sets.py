@@ -1,6 +1,6 @@
 """Seeded sets of wrench demands for the allocation benchmark, each demand classified by the SOCP.
 
-- ``box``: uniform in the box around hover of MODEL.md section 4: |Fx|, |Fy| <= 12 N,
+- ``box``: uniform in the box around hover of docs/conventions.md section 4: |Fx|, |Fy| <= 12 N,
   0 <= Fz <= 32 N, |Mx|, |My|, |Mz| <= 0.6 N m (each component independently).
 - ``boundary``: just inside the attainable set: hover + k * lambda_inner * d for random directions d,
   k uniform in [0.98, 0.999], lambda_inner the inner set's extent along d (attainable by convexity).

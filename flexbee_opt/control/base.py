@@ -19,7 +19,7 @@ from ..allocation.result import AllocationResult
 
 
 class Mode(str, Enum):
-    """Flight modes (MODEL.md section 6). ``str`` values are what logs carry in the ``mode`` column."""
+    """Flight modes (docs/conventions.md section 6). ``str`` values are what logs carry in the ``mode`` column."""
 
     FULLY_ACTUATED = "fully_actuated"
     TRANSITION = "transition"  #: nozzles moving between free and locked shapes

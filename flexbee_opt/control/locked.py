@@ -1,6 +1,6 @@
 """Locked-nozzle (grasping/perching) control: the shapes are fixed, only the four thrusts move.
 
-With the shapes locked the vehicle is a quadrotor (MODEL.md section 6): the four thrusts reach
+With the shapes locked the vehicle is a quadrotor (docs/conventions.md section 6): the four thrusts reach
 (Fz, Mx, My, Mz) through a 4x4 map B (columns = thrusts), built from the effectiveness model at
 the locked shape, and the horizontal force comes from tilting the body. :func:`check_locked_shape`
 reports the rank of B and which axes it cannot move: all-radial bends lose yaw unless k_q > 0;

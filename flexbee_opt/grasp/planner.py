@@ -2,7 +2,7 @@
 
 Each nozzle bends in one vertical plane, the one through its duct that faces the object (the
 object's closing direction n_i, optionally skewed by +d / -d on nozzles 1, 3 / 2, 4 to restore
-yaw authority, MODEL.md section 6). Its tilt vector is theta n_i: theta < 0 bends the exit away
+yaw authority, docs/conventions.md section 6). Its tilt vector is theta n_i: theta < 0 bends the exit away
 from the object (pre-grasp, open), theta > 0 toward it. For one arc length s shared by the four
 nozzles:
 
