@@ -1,6 +1,8 @@
-"""Every notebook in notebooks/ runs top to bottom in a fresh kernel without an error.
+"""Every notebook in notebooks/ runs top to bottom in a fresh kernel without an error, and is committed
+with its outputs (``python notebooks/execute.py`` regenerates them).
 
-Parametrized over the folder, so a notebook added later is run too. Each gets its own timeout.
+Parametrized over the folder, so a notebook added later is run too. Each gets its own timeout. The
+notebooks assert the figures they print, so running them checks those too. Nothing is written back.
 """
 
 from pathlib import Path
@@ -17,6 +19,16 @@ TIMEOUT = 180
 
 def test_the_notebook_folder_is_not_empty():
     assert NOTEBOOKS, "notebooks/ holds no .ipynb"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
+def test_notebook_is_committed_executed(path):
+    """A reader sees the figures without running anything: every code cell ran once, in order, without error."""
+    notebook = nbformat.read(path, as_version=4)
+    code = [cell for cell in notebook.cells if cell.cell_type == "code" and cell.source.strip()]
+    assert [cell.execution_count for cell in code] == list(range(1, len(code) + 1)), \
+        f"{path.name} is not saved executed top to bottom: run python notebooks/execute.py {path.name}"
+    assert not [o for cell in code for o in cell.outputs if o.get("output_type") == "error"]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
