@@ -52,11 +52,13 @@ def test_the_installed_copy_finds_its_problems_inside_itself(installed, tmp_path
     target, env = installed
     probe = ("import flexbee_opt, flexbee_opt.scenarios as s, flexbee_opt.perching.problem as p; "
              "print(flexbee_opt.__file__); print(p.perch_scenario_path('perch_pipe').resolve()); "
-             "print(','.join(s.available_scenarios()))")
-    package, perch, scenarios = _run([sys.executable, "-c", probe], tmp_path, env).stdout.split()
+             "print(','.join(s.available_scenarios())); "
+             "print(p.load_perch_scenario('perch_pipe').problem.pipe.radius)")  # what `flexbee plan` reads
+    package, perch, scenarios, pipe_radius = _run([sys.executable, "-c", probe], tmp_path, env).stdout.split()
     assert Path(package).is_relative_to(target)
     assert Path(perch).is_relative_to(target) and Path(perch).is_file()
     assert {"circle", "circle_fast", "transition"} <= set(scenarios.split(","))
+    assert float(pipe_radius) == 0.05  # m, problems/perch_pipe.toml
 
 
 def test_installed_wheel_flies_the_circle_from_another_folder(installed, tmp_path):
