@@ -16,7 +16,13 @@ from flexbee_opt.analysis import (
     Verdict,
     hover_wrench,
 )
-from flexbee_opt.analysis.demand_sets import DemandSetSizes, make_demand_sets, wrench_slice
+from flexbee_opt.analysis.demand_sets import (
+    DemandSetSizes,
+    attainable_box_demands,
+    box_wrenches,
+    make_demand_sets,
+    wrench_slice,
+)
 
 
 @pytest.fixture(scope="module")
@@ -146,6 +152,22 @@ def test_demand_sets_are_seeded_and_classified_as_built(solver, params):
         np.testing.assert_array_equal(demands.depths[decided] <= 1 + 1e-6, demands.mask(Verdict.ATTAINABLE)[decided])
     with pytest.raises(ValueError, match="box"):
         DemandSetSizes(box=0)
+
+
+def test_coverage_sets_are_the_box_sets_attainable_demands(solver, params):
+    """One demand set: the coverage benchmarks' attainable demands are the allocation benchmark's box
+    set for the same seed, those the checker decides attainable; a larger set starts with the smaller."""
+    box = make_demand_sets(params, DemandSetSizes(box=60, boundary=1, unattainable=1), seed=4, solver=solver)[0]
+    attainable = attainable_box_demands(solver, 60, seed=4)
+    np.testing.assert_array_equal(attainable, box.wrenches[box.mask(Verdict.ATTAINABLE)])
+    assert 0 < len(attainable) < 60
+    np.testing.assert_array_equal(box_wrenches(90, seed=4)[:60], box.wrenches)
+    # the verdict is backed by forces that produce the demand and keep every limit
+    limits = NozzleLimits.from_params(params)
+    for w in attainable[:5]:
+        forces = solver.check(w).forces
+        np.testing.assert_allclose(solver.problem.matrix @ forces.reshape(-1), w, atol=1e-5)
+        assert limit_violation(forces, limits) <= 1e-6
 
 
 def test_mx_my_slice_at_hover_is_symmetric(solver, params):

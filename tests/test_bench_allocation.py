@@ -4,6 +4,7 @@ No timing asserts: times are reported, never tested.
 """
 
 import json
+import math
 from dataclasses import fields
 
 import pytest
@@ -102,3 +103,38 @@ def test_cli_runs_the_quick_allocation_target(tmp_path, capsys, monkeypatch):
     assert main(["bench", "allocation", "--quick", "--out", str(tmp_path)]) == 0
     assert json.loads((tmp_path / "allocation.json").read_text())["config"]["sizes"]["box"] == 8
     assert "| pinv | box |" in capsys.readouterr().out
+
+
+def test_one_checker_one_box_one_coverage_figure(params):
+    """The allocation benchmark's "met" on the box set and the coverage of the polytope-cost and codegen
+    benchmarks are one figure: same demands, same verdicts, same rule. A coarse polytope (8 facets, 1 cap
+    ring) misses some attainable demands, so the agreement is on a share below 1, not on a trivial 100 %."""
+    from flexbee_opt.analysis.attainable import AttainabilityProblem, AttainabilitySolver
+    from flexbee_opt.analysis.demand_sets import attainable_box_demands
+    from flexbee_opt.bench import codegen as codegen_bench
+    from flexbee_opt.bench.allocation import AllocatorSpec
+    from flexbee_opt.bench.polytope_cost import coverage
+
+    config = BenchConfig(sizes=DemandSetSizes(box=160, boundary=1, unattainable=1), seed=2, slice_points=0)
+    specs = [AllocatorSpec("qp 8/1", "qp", (("facets", 8), ("cap_rings", 1))), AllocatorSpec("qp", "qp")]
+    report = run_benchmark(config, params=params, specs=specs)
+    attainable = attainable_box_demands(AttainabilitySolver(AttainabilityProblem.from_params(params)), 160, seed=2)
+    coarse = report.score("qp 8/1", "box")
+    assert coarse.attainable == len(attainable)
+    assert coarse.met == coverage(attainable, 8, 1, params) < 1.0
+    assert report.score("qp", "box").met == coverage(attainable, 16, 5, params) > coarse.met
+    assert codegen_bench.coverage is coverage  # the codegen sweep's column is the same function
+
+
+def test_polytope_cost_target_writes_its_table(tmp_path, monkeypatch):
+    """`flexbee bench polytope-cost --quick`: one row per setting; the losses are the closed forms."""
+    monkeypatch.setattr("flexbee_opt.bench.polytope_cost.QUICK_DEMANDS", 40)
+    monkeypatch.setattr("flexbee_opt.bench.polytope_cost.SETTINGS", ((8, 1), (16, 5)))
+    assert main(["bench", "polytope-cost", "--quick", "--out", str(tmp_path)]) == 0
+    data = json.loads((tmp_path / "polytope_cost.json").read_text())
+    assert data["demands"] == 40 and 0 < data["attainable"] < 40
+    coarse, default = data["rows"]
+    assert coarse["lateral_loss"] == pytest.approx(1 - math.cos(math.pi / 8))
+    assert default["rows"] == 384  # docs/allocation.md: 16 facets, 5 rings, 4 nozzles
+    assert coarse["attainable_met"] <= default["attainable_met"]
+    assert "| 16 | 5 | 384 |" in (tmp_path / "polytope_cost.md").read_text()

@@ -1,4 +1,4 @@
-"""Seeded sets of wrench demands for the allocation benchmark, each demand classified by the SOCP.
+"""Seeded sets of wrench demands for every benchmark, each attainability verdict from the one SOCP checker.
 
 - ``box``: uniform in the box around hover of MODEL.md section 4: |Fx|, |Fy| <= 12 N,
   0 <= Fz <= 32 N, |Mx|, |My|, |Mz| <= 0.6 N m (each component independently).
@@ -13,8 +13,16 @@ the same demands; every demand carries the SOCP's verdict (the boundary and unat
 checked too, not trusted to their construction), and its depth: ||w - hover|| over the distance from
 hover to the inner set's boundary in the same direction (< 1 inside, 1 on the rim, > 1 outside).
 
+:func:`attainable_box_demands` is the box set's attainable demands alone (the same draws as ``box`` for
+the same seed): the coverage of the polytope-cost and codegen benchmarks, so their "attainable met" is
+the allocation benchmark's box figure.
+
 :func:`wrench_slice` is a grid in a plane of two wrench axes through a centre (e.g. Mx-My at hover),
 spanning the attainable set's extent in that plane with a margin, for figures of what allocators reach.
+
+Timing orders (no verdicts; what a solver is timed on): :func:`codegen_orders` (independent draws and a
+random walk around hover, the codegen benchmarks) and :func:`allocation_timing_orders` (a
+mean-reverting walk and a box beyond the limits, the allocation timing benchmark).
 """
 
 from __future__ import annotations
@@ -82,6 +90,17 @@ def box_demands(rng: np.random.Generator, n: int) -> np.ndarray:
     return rng.uniform(low, high, size=(n, 6))
 
 
+def box_wrenches(n: int, seed: int = 0) -> np.ndarray:
+    """The ``box`` set's demands for ``seed`` (its own stream: the first n of a larger set are the same)."""
+    return box_demands(np.random.default_rng([seed, 0]), n)
+
+
+def attainable_box_demands(solver: AttainabilitySolver, n: int, seed: int = 0) -> np.ndarray:
+    """The demands of :func:`box_wrenches` that ``solver`` decides attainable (ambiguous ones left out)."""
+    wrenches = box_wrenches(n, seed)
+    return wrenches[[r.verdict is Verdict.ATTAINABLE for r in solver.check_many(wrenches)]]
+
+
 def ray_demands(solver: AttainabilitySolver, centre: np.ndarray, rng: np.random.Generator, n: int,
                 factor_range: tuple[float, float], bracket: str) -> np.ndarray:
     """centre + k * extent * d for n random d, k uniform in ``factor_range``; ``bracket`` 'inner' or 'outer'."""
@@ -110,7 +129,7 @@ def make_demand_sets(params: FlexbeeParams | None = None, sizes: DemandSetSizes 
     sizes = sizes if sizes is not None else DemandSetSizes()
     solver = solver if solver is not None else AttainabilitySolver(AttainabilityProblem.from_params(params))
     # One stream per set, so changing one size leaves the other sets as they were.
-    box_rng, boundary_rng, beyond_rng = (np.random.default_rng([seed, k]) for k in range(3))
+    boundary_rng, beyond_rng = (np.random.default_rng([seed, k]) for k in (1, 2))
     hover = hover_wrench(params)
     n_gross = int(round(GROSS_SHARE * sizes.unattainable))
     beyond = np.vstack([
@@ -118,7 +137,7 @@ def make_demand_sets(params: FlexbeeParams | None = None, sizes: DemandSetSizes 
         ray_demands(solver, hover, beyond_rng, n_gross, GROSS_FACTOR, "outer"),
     ])
     raw = [
-        ("box", "uniform in |Fx|,|Fy| <= 12 N, 0 <= Fz <= 32 N, |M| <= 0.6 N m", box_demands(box_rng, sizes.box)),
+        ("box", "uniform in |Fx|,|Fy| <= 12 N, 0 <= Fz <= 32 N, |M| <= 0.6 N m", box_wrenches(sizes.box, seed)),
         ("boundary", "hover + (0.98..0.999) x inner extent along random directions",
          ray_demands(solver, hover, boundary_rng, sizes.boundary, BOUNDARY_FRACTION, "inner")),
         ("unattainable", f"hover + (1.02..1.5) x outer extent, {GROSS_SHARE:.0%} gross (3..10 x)", beyond),
@@ -171,3 +190,32 @@ def wrench_slice(solver: AttainabilitySolver, name: str, centre, axes: tuple[int
     verdicts = np.array([r.verdict.value for r in solver.check_many(wrenches)]).reshape(points, points)
     return WrenchSlice(name=name, centre=centre, axes=tuple(axes), first=first, second=second,
                        wrenches=wrenches, verdicts=verdicts)
+
+
+# ---------------------------------------------------------------------------------------------------
+def codegen_orders(n: int, seed: int) -> dict[str, np.ndarray]:
+    """Timing orders of the codegen benchmarks: ``box``, independent draws hover +- BOX_HALF_WIDTH (Fz
+    -4.24..27.76 N, about 74 % unattainable), and ``walk``, a random walk from hover (steps of 1 % of the
+    half-widths), as a controller's consecutive demands."""
+    rng = np.random.default_rng(seed)
+    hover = hover_wrench(FlexbeeParams())
+    box = hover + rng.uniform(-1, 1, (n, 6)) * BOX_HALF_WIDTH
+    walk = hover + np.cumsum(rng.normal(0, 0.01, (n, 6)) * BOX_HALF_WIDTH, axis=0)
+    return {"box": box, "walk": walk}
+
+
+def allocation_timing_orders(params: FlexbeeParams, n: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """Timing orders of the allocation timing benchmark: ``walk``, an Ornstein-Uhlenbeck process around
+    hover (correlated from call to call, spread 2.5, 2.5, 3 N, 0.12 N m, so that it keeps touching the
+    limits: pinv leaves the QP polytope on about a quarter of it), and ``box``, independent demands
+    hover + (0, 0, 4 N, 0, 0, 0) +- BOX_HALF_WIDTH (many active constraints, about 60 % unattainable)."""
+    rng = np.random.default_rng(seed)
+    hover = hover_wrench(params)
+    spread, reversion = np.array([2.5, 2.5, 3, 0.12, 0.12, 0.12]), 0.02
+    walk = np.empty((n, 6))
+    state = np.zeros(6)
+    for k in range(n):
+        state = (1 - reversion) * state + spread * np.sqrt(2 * reversion) * rng.normal(size=6)
+        walk[k] = hover + state
+    box = hover + np.array([0, 0, 4, 0, 0, 0]) + rng.uniform(-1, 1, (n, 6)) * BOX_HALF_WIDTH
+    return {"walk": walk, "box": box}

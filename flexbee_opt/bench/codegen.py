@@ -9,8 +9,9 @@ and the trade-off of the QP's polytope size (facets, cap rings) against speed, s
   (shortest of REPEATS shots from the same solver state: the allocator's own time);
 - the Python ``qp`` allocator (``allocate()`` wall time, default daqp back-end) on a subset;
 - the sweep over (facets, cap_rings): constraints, the fraction of attainable demands met (the
-  issue's box, attainability by the exact SOCP of polytope_cost.py, met = relative wrench error
-  <= 1e-3 by the Python qp with those options), the C's agreement with that Python qp, its host
+  allocation benchmark's box set and SOCP verdicts, ``demand_sets.attainable_box_demands``; met as
+  there, by the Python qp with those options: ``polytope_cost.coverage``), the C's agreement with
+  that Python qp, its host
   compute time, and the Cortex-M4F float32 build's flash/RAM: the allocator alone (size probe minus
   the empty probe) and the whole semihosting test image (printf, newlib-nano); worst stack.
 
@@ -26,15 +27,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..allocation import ATTAINED_TOLERANCE, make_allocator
-from ..allocation.polytope_cost import AttainabilitySOCP, demand_box
+from ..allocation import make_allocator
+from ..analysis.attainable import AttainabilityProblem, AttainabilitySolver
+from ..analysis.demand_sets import DemandSetSizes, attainable_box_demands, codegen_orders
 from . import write_report
+from .polytope_cost import coverage
 from ..codegen import EMBEDDED_PROFILE, generate_allocator, write_demo_demands
 from ..codegen import toolchain as tc
 from ..params import FlexbeeParams
 
-HOVER = np.array([0.0, 0.0, 11.76, 0.0, 0.0, 0.0])
-HALF_WIDTH = np.array([12.0, 12.0, 16.0, 0.6, 0.6, 0.6])
 TARGETS = {"host_median_us": 5.0, "host_max_us": 20.0, "m4_flash_bytes": 64 * 1024, "m4_ram_bytes": 8 * 1024}
 #: (facets, cap_rings) of the sweep; (16, 5) is the Python qp's default.
 SWEEP = ((8, 1), (8, 2), (12, 3), (16, 3), (16, 4), (16, 5))
@@ -144,19 +145,6 @@ class SweepRow:
                 "m4_ram": bool(m4) and m4["allocator_ram"] <= TARGETS["m4_ram_bytes"]}
 
 
-def demand_orders(n: int, seed: int) -> dict[str, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    box = HOVER + rng.uniform(-1, 1, (n, 6)) * HALF_WIDTH
-    walk = HOVER + np.cumsum(rng.normal(0, 0.01, (n, 6)) * HALF_WIDTH, axis=0)
-    return {"box": box, "walk": walk}
-
-
-def coverage(attainable: np.ndarray, facets: int, cap_rings: int) -> float:
-    allocator = make_allocator("qp", facets=facets, cap_rings=cap_rings)
-    errors = np.array([allocator.allocate(w).relative_wrench_error() for w in attainable])
-    return float(np.mean(errors <= ATTAINED_TOLERANCE))
-
-
 def agreement(project_dir, wrenches, facets: int, cap_rings: int) -> tuple[float, bool]:
     python = make_allocator("qp", backend="daqp", backend_settings={"primal_tol": 1e-9}, facets=facets,
                             cap_rings=cap_rings)
@@ -218,12 +206,11 @@ def sweep_rows(tmp: Path, orders, attainable, m4_tools: bool) -> list[SweepRow]:
 def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int = 0) -> int:
     n = 1000 if quick else 10000
     n_python = 50 if quick else 200
-    n_coverage = 500 if quick else 3000
-    orders = demand_orders(n, seed)
+    n_coverage = 200 if quick else DemandSetSizes().box  # the allocation benchmark's box set
+    orders = codegen_orders(n, seed)
     rows: list[TimeStats] = []
-    socp = AttainabilitySOCP(FlexbeeParams())
-    box_cov = demand_box(n_coverage)  # the set of docs/allocation.md's polytope table (seed 0)
-    attainable = box_cov[[socp.attainable(w) for w in box_cov]]
+    attainable = attainable_box_demands(AttainabilitySolver(AttainabilityProblem.from_params(FlexbeeParams())),
+                                        n_coverage, seed)
     m4_tools = tc.have_m4_tools()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

@@ -4,7 +4,7 @@ The issue asked to choose the embedded route "by measured speed and code size": 
 conic code generation, OSQP's embedded code generation, or another embedded QP solver (the chosen
 one: the generated DAQP project, flexbee_opt/codegen). All three get the same QP (the Python ``qp``
 allocator's, :class:`~flexbee_opt.allocation.qp_problem.AllocationQP`, default 16 facets / 5 cap rings)
-and the same demands (:func:`flexbee_opt.bench.codegen.demand_orders`: ``box`` independent draws,
+and the same demands (:func:`flexbee_opt.analysis.demand_sets.codegen_orders`: ``box`` independent draws,
 ``walk`` a controller-like random walk). Per route and setting:
 
 - host time per solve inside C (clock_gettime around the call, -O2): each demand's shortest of
@@ -42,10 +42,11 @@ import numpy as np
 
 from ..allocation import make_allocator
 from ..allocation.qp_problem import AllocationQP
+from ..analysis.demand_sets import codegen_orders
 from . import write_report
 from ..codegen import generate_allocator
 from ..codegen import toolchain as tc
-from .codegen import TimeStats, demand_orders
+from .codegen import TimeStats
 
 #: Timings per demand (the shortest is kept), each from the same solver state.
 REPEATS = 5
@@ -505,7 +506,7 @@ def daqp_runs(folder: Path, wrenches_by_order: dict, references: dict) -> tuple[
 def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int = 0) -> int:
     n = N_QUICK if quick else N_FULL
     n_slow = N_SLOW_QUICK if quick else N_SLOW_FULL
-    orders = demand_orders(n, seed)
+    orders = codegen_orders(n, seed)
     references = {order: Reference.of(wrenches) for order, wrenches in orders.items()}
     problem = references["box"].problem
     full = {order: n for order in orders}

@@ -9,14 +9,16 @@ Add a target with the decorator, in this module, importing the benchmark lazily 
         return main(quick=options.quick, out=options.out, seed=options.seed)
 
 Every target gets the same options: ``--quick`` (small sets, for CI and a first look), ``--out DIR``
-(where JSON, markdown and figures go; default ``benchmarks/results``) and ``--seed``.
+(where JSON, markdown and figures go; default ``benchmarks/results``) and ``--seed``. A target with
+options of its own passes ``arguments=`` (a function adding them to its parser); it finds their values
+in ``options.target_args``.
 """
 
 from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 DEFAULT_OUT = Path("benchmarks/results")
@@ -27,6 +29,7 @@ class BenchOptions:
     quick: bool
     out: Path
     seed: int
+    target_args: argparse.Namespace = field(default_factory=argparse.Namespace)  # the target's own options
 
 
 @dataclass(frozen=True)
@@ -34,17 +37,18 @@ class BenchTarget:
     name: str
     summary: str
     run: Callable[[BenchOptions], int]
+    arguments: Callable[[argparse.ArgumentParser], None] | None = None
 
 
 _TARGETS: dict[str, BenchTarget] = {}
 
 
-def bench_target(name: str, summary: str):
+def bench_target(name: str, summary: str, arguments: Callable[[argparse.ArgumentParser], None] | None = None):
     """Decorator: register ``run(options) -> exit code`` as ``flexbee bench <name>``."""
     def register_target(run: Callable[[BenchOptions], int]) -> Callable[[BenchOptions], int]:
         if name in _TARGETS:
             raise ValueError(f"bench target {name!r} is registered twice")
-        _TARGETS[name] = BenchTarget(name=name, summary=summary, run=run)
+        _TARGETS[name] = BenchTarget(name=name, summary=summary, run=run, arguments=arguments)
         return run
     return register_target
 
@@ -81,6 +85,20 @@ def _codegen_routes(options: BenchOptions) -> int:
     return main(quick=options.quick, out=options.out, seed=options.seed)
 
 
+@bench_target("allocation-timing", "time per allocate() call of every allocator and QP back-end")
+def _allocation_timing(options: BenchOptions) -> int:
+    from ..bench.allocation_timing import main
+
+    return main(quick=options.quick, out=options.out, seed=options.seed)
+
+
+@bench_target("polytope-cost", "attainable box demands the QP's inner polytope misses, per facets / cap rings")
+def _polytope_cost(options: BenchOptions) -> int:
+    from ..bench.polytope_cost import main
+
+    return main(quick=options.quick, out=options.out, seed=options.seed)
+
+
 def register(subparsers) -> None:
     parser = subparsers.add_parser("bench", help="run a benchmark (JSON, markdown table and figures)")
     targets = parser.add_subparsers(dest="target", required=True, metavar="TARGET")
@@ -89,9 +107,11 @@ def register(subparsers) -> None:
         sub.add_argument("--quick", action="store_true", help="small sets: seconds, not minutes")
         sub.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
         sub.add_argument("--seed", type=int, default=0, help="seed of the demand sets (default 0)")
+        if target.arguments is not None:
+            target.arguments(sub)
         sub.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     target = _TARGETS[args.target]
-    return target.run(BenchOptions(quick=args.quick, out=args.out, seed=args.seed))
+    return target.run(BenchOptions(quick=args.quick, out=args.out, seed=args.seed, target_args=args))
