@@ -99,6 +99,29 @@ def _polytope_cost(options: BenchOptions) -> int:
     return main(quick=options.quick, out=options.out, seed=options.seed)
 
 
+def _nmpc_solver_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--solvers", nargs="+", metavar="SOLVER",
+                        help="back-ends, plus the variants rti-speed (HPIPM speed mode) and rti-no-lookahead (the "
+                             "controller is not given the schedule); default all (--quick: rti gn-sqp)")
+    parser.add_argument("--speed", type=float, default=2.0, help="circle speed [m/s] (default 2)")
+    parser.add_argument("--circle-duration", type=float, default=10.0, help="[s] (default 10: 500 steps at 50 Hz)")
+    parser.add_argument("--wind", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("FX", "FY", "FZ"),
+                        help="constant world force on the plant [N], unknown to the controller's model")
+    parser.add_argument("--no-compile", action="store_true", help="run the CasADi functions uncompiled")
+    parser.add_argument("--json", type=Path, help="also write the JSON here")
+
+
+@bench_target("nmpc-solvers", "NMPC back-ends in closed loop on problems/circle and transition",
+              arguments=_nmpc_solver_arguments)
+def _nmpc_solvers(options: BenchOptions) -> int:
+    from ..bench.nmpc_solvers import main
+
+    extra = options.target_args
+    return main(quick=options.quick, out=options.out, seed=options.seed, solvers=extra.solvers, speed=extra.speed,
+                circle_duration=extra.circle_duration, wind=tuple(extra.wind), compiled=not extra.no_compile,
+                json_path=extra.json)
+
+
 def register(subparsers) -> None:
     parser = subparsers.add_parser("bench", help="run a benchmark (JSON, markdown table and figures)")
     targets = parser.add_subparsers(dest="target", required=True, metavar="TARGET")
