@@ -80,3 +80,18 @@ def test_a_wrapper_runs_its_target(tmp_path):
     done = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_nmpc_solvers.py"), "--help"],
                           capture_output=True, text=True, cwd=tmp_path, check=True)
     assert "flexbee bench nmpc-solvers" in done.stdout and "--solvers" in done.stdout
+
+
+def test_bad_options_are_refused_before_anything_runs(tmp_path, capsys):
+    from flexbee_opt.cli import main
+
+    assert main(["bench", "nmpc-solvers", "--solvers", "rti", "nope", "--out", str(tmp_path)]) == 2
+    error = capsys.readouterr().err
+    assert "unknown solver(s) ['nope']" in error and "rti-no-lookahead" in error
+    assert main(["bench", "nmpc-solvers", "--speed", "-1", "--out", str(tmp_path)]) == 2
+    assert "speed must be positive" in capsys.readouterr().err
+    a_file = tmp_path / "results.txt"
+    a_file.write_text("the user's file\n")
+    assert main(["bench", "polytope-cost", "--quick", "--out", str(a_file)]) == 2
+    assert "is a file" in capsys.readouterr().err and a_file.read_text() == "the user's file\n"
+    assert list(tmp_path.iterdir()) == [a_file]  # nothing written

@@ -42,11 +42,23 @@ SOLVERS = ("rti", "rti-speed", "rti-no-lookahead", "gn-sqp", "ipopt", "fatrop")
 QUICK_SOLVERS = ("rti", "gn-sqp")
 #: Benchmark variants of a back-end: name -> (solver, solver options, look-ahead).
 VARIANTS = {"rti-speed": ("rti", {"hpipm_mode": "speed"}, True), "rti-no-lookahead": ("rti", None, False)}
+CIRCLE_DURATION = 10.0  # s: 500 steps at 50 Hz
 QUICK_DURATIONS = {"circle": 3.0, "transition": 4.0}
 
 
 def known_solvers() -> list[str]:
     return available_solvers() + sorted(VARIANTS)
+
+
+def check_options(solvers: Sequence[str], speed: float, circle_duration: float | None) -> None:
+    """ValueError naming the bad option, before anything is built or flown (None: the default duration)."""
+    unknown = sorted(set(solvers) - set(known_solvers()))
+    if unknown:
+        raise ValueError(f"unknown solver(s) {unknown}; available: {known_solvers()}")
+    if not (np.isfinite(speed) and speed > 0):
+        raise ValueError(f"speed must be positive and finite [m/s], got {speed!r}")
+    if circle_duration is not None and not (np.isfinite(circle_duration) and circle_duration > 0):
+        raise ValueError(f"circle_duration must be positive and finite [s], got {circle_duration!r}")
 
 
 def circle_at(speed: float) -> Scenario:
@@ -63,7 +75,8 @@ def fly(solver: str, scenario: Scenario, duration: float, params: FlexbeeParams,
     trajectory = scenario.trajectory(params)
     built = time.perf_counter()
     controller = NmpcController(params, trajectory=trajectory if lookahead else None, solver=solver,
-                                solver_options=options, compiled=compiled)
+                                solver_options=options, compiled=compiled,
+                                settings=NmpcSettings(dt=scenario.control_period))
     build_time = time.perf_counter() - built
     model = scenario.plant_model(params)
     p = scenario.plant_parameters(model)
@@ -118,18 +131,17 @@ def markdown(rows) -> str:
 
 
 def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int = 0, *,
-         solvers: Sequence[str] | None = None, speed: float = 2.0, circle_duration: float = 10.0,
+         solvers: Sequence[str] | None = None, speed: float = 2.0, circle_duration: float | None = None,
          wind=(0.0, 0.0, 0.0), compiled: bool = True, json_path: Path | str | None = None) -> int:
-    """Fly every solver on both scenarios; ``seed`` is unused (nothing here is random)."""
+    """Fly every solver on both scenarios; ``seed`` is unused (nothing here is random). ``circle_duration``
+    [s]: default CIRCLE_DURATION (--quick: QUICK_DURATIONS)."""
     solvers = list(solvers) if solvers else list(QUICK_SOLVERS if quick else SOLVERS)
-    unknown = sorted(set(solvers) - set(known_solvers()))
-    if unknown:
-        raise ValueError(f"unknown solver(s) {unknown}; available: {known_solvers()}")
-    if not (np.isfinite(circle_duration) and circle_duration > 0):
-        raise ValueError(f"circle_duration must be positive and finite [s], got {circle_duration!r}")
-    params, settings = FlexbeeParams(), NmpcSettings()  # the controller's defaults, as flown
+    check_options(solvers, speed, circle_duration)
+    if circle_duration is None:
+        circle_duration = QUICK_DURATIONS["circle"] if quick else CIRCLE_DURATION
+    params, settings = FlexbeeParams(), NmpcSettings()  # the controller's defaults (dt: each scenario's)
     transition = load_scenario("transition")
-    runs = [("circle", circle_at(speed), QUICK_DURATIONS["circle"] if quick else circle_duration),
+    runs = [("circle", circle_at(speed), circle_duration),
             ("transition", transition, QUICK_DURATIONS["transition"] if quick else transition.duration)]
     rows = []
     for name in solvers:

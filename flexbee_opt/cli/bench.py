@@ -17,6 +17,7 @@ in ``options.target_args``.
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -104,7 +105,7 @@ def _nmpc_solver_arguments(parser: argparse.ArgumentParser) -> None:
                         help="back-ends, plus the variants rti-speed (HPIPM speed mode) and rti-no-lookahead (the "
                              "controller is not given the schedule); default all (--quick: rti gn-sqp)")
     parser.add_argument("--speed", type=float, default=2.0, help="circle speed [m/s] (default 2)")
-    parser.add_argument("--circle-duration", type=float, default=10.0, help="[s] (default 10: 500 steps at 50 Hz)")
+    parser.add_argument("--circle-duration", type=float, help="[s] (default 10: 500 steps at 50 Hz; --quick: 3)")
     parser.add_argument("--wind", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("FX", "FY", "FZ"),
                         help="constant world force on the plant [N], unknown to the controller's model")
     parser.add_argument("--no-compile", action="store_true", help="run the CasADi functions uncompiled")
@@ -114,9 +115,14 @@ def _nmpc_solver_arguments(parser: argparse.ArgumentParser) -> None:
 @bench_target("nmpc-solvers", "NMPC back-ends in closed loop on problems/circle and transition",
               arguments=_nmpc_solver_arguments)
 def _nmpc_solvers(options: BenchOptions) -> int:
-    from ..bench.nmpc_solvers import main
+    from ..bench.nmpc_solvers import QUICK_SOLVERS, SOLVERS, check_options, main
 
     extra = options.target_args
+    try:
+        check_options(extra.solvers or (QUICK_SOLVERS if options.quick else SOLVERS), extra.speed, extra.circle_duration)
+    except ValueError as error:
+        print(f"flexbee bench nmpc-solvers: {error}", file=sys.stderr)
+        return 2
     return main(quick=options.quick, out=options.out, seed=options.seed, solvers=extra.solvers, speed=extra.speed,
                 circle_duration=extra.circle_duration, wind=tuple(extra.wind), compiled=not extra.no_compile,
                 json_path=extra.json)
@@ -137,4 +143,7 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     target = _TARGETS[args.target]
+    if args.out.exists() and not args.out.is_dir():  # checked before a run of minutes, not after it
+        print(f"flexbee bench {target.name}: --out {args.out} is a file, not a folder", file=sys.stderr)
+        return 2
     return target.run(BenchOptions(quick=args.quick, out=args.out, seed=args.seed, target_args=args))
