@@ -95,3 +95,26 @@ def test_bad_options_are_refused_before_anything_runs(tmp_path, capsys):
     assert main(["bench", "polytope-cost", "--quick", "--out", str(a_file)]) == 2
     assert "is a file" in capsys.readouterr().err and a_file.read_text() == "the user's file\n"
     assert list(tmp_path.iterdir()) == [a_file]  # nothing written
+
+
+def test_the_nmpc_benchmark_flies_problems_circle_at_the_requested_speed():
+    """The circle is problems/circle.toml's (loaded, not redefined): after the ramp the reference runs
+    at the requested speed on the file's radius about its centre, with centripetal acceleration v^2 / R."""
+    import numpy as np
+
+    from flexbee_opt.bench.nmpc_solvers import circle_at
+    from flexbee_opt.params import FlexbeeParams
+    from flexbee_opt.scenarios import load_scenario
+
+    circle = load_scenario("circle")
+    fast = circle_at(2.0)
+    assert fast.source == circle.source and fast.duration == circle.duration
+    trajectory = fast.trajectory(FlexbeeParams())
+    for t in (circle.path.ramp_time + 0.1, 7.3):
+        reference = trajectory.reference(t)
+        offset = reference.position - circle.path.centre
+        assert np.linalg.norm(offset) == pytest.approx(circle.path.radius)
+        assert np.linalg.norm(reference.velocity) == pytest.approx(2.0)
+        assert np.linalg.norm(reference.acceleration) == pytest.approx(2.0 ** 2 / circle.path.radius)
+    with pytest.raises(ValueError, match="speed"):
+        circle_at(0.0)
