@@ -343,9 +343,9 @@ def test_structured_search_equals_daqps_own_scan(double_project, reference):
 def test_warm_start_keeps_the_working_set_only_for_a_near_demand(tmp_path):
     # A controller-like walk: the warm start pays (far fewer iterations than cold, same answers). With a
     # radius below any change of A+ w every solve starts cold: the cold project's iterations exactly.
-    from flexbee_opt.bench.codegen import demand_orders
+    from flexbee_opt.analysis.demand_sets import codegen_orders
 
-    orders = demand_orders(3000, 0)
+    orders = codegen_orders(3000, 0)
     projects = {name: generate_allocator(tmp_path / name, **options) for name, options in (
         ("warm", {}), ("cold", {"warm_start": False}), ("never_near", {"warm_radius": 1e-12}))}
     for project in projects.values():
