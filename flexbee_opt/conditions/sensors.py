@@ -1,0 +1,202 @@
+"""Sensor models: an IMU (Allan-variance parameters) and pose sources (motion capture, RTK GNSS, barometer,
+magnetometer), each at its own rate and latency, with scheduled dropouts. Numbers: docs/conditions.md.
+
+The closed loop knows the true state on the control grid only, so a sensor faster than the control loop
+delivers one sample per control period: for the IMU that sample is the mean over the period (a delta-angle /
+delta-velocity IMU, as PX4's EKF2 down-samples to its 10 ms prediction), whose white-noise sigma is
+N / sqrt(period) whatever the raw rate; a slower sensor samples on the first control step at or after each of
+its own sample instants.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..rotations import quat_multiply_np as quat_multiply
+
+MEASUREMENT_KINDS = ("pose", "position", "height", "yaw")
+
+
+def _positive(where: str, value: float) -> float:
+    if not (np.isfinite(value) and value > 0):
+        raise ValueError(f"{where} must be a positive finite number, got {value!r}")
+    return float(value)
+
+
+def _non_negative(where: str, value: float) -> float:
+    if not (np.isfinite(value) and value >= 0):
+        raise ValueError(f"{where} must be a non-negative finite number, got {value!r}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class ImuSpec:
+    """Allan-variance parameters of a 3-axis gyro and accelerometer.
+
+    ``gyro_noise_density`` [rad/s/sqrt(Hz)] (the angle random walk N: Allan deviation N / sqrt(tau)),
+    ``gyro_bias_random_walk`` [rad/s^2/sqrt(Hz)] (K: Allan deviation K sqrt(tau / 3)),
+    ``gyro_bias_initial`` [rad/s] (sigma of the turn-on bias), likewise ``accel_*`` [m/s^2/sqrt(Hz)],
+    [m/s^3/sqrt(Hz)], [m/s^2]; ``rate`` [Hz]: the raw output rate.
+    """
+
+    gyro_noise_density: float
+    gyro_bias_random_walk: float
+    gyro_bias_initial: float
+    accel_noise_density: float
+    accel_bias_random_walk: float
+    accel_bias_initial: float
+    rate: float
+
+    def __post_init__(self):
+        _positive("[sensors.imu] rate", self.rate)
+        for name in ("gyro_noise_density", "gyro_bias_random_walk", "gyro_bias_initial", "accel_noise_density",
+                     "accel_bias_random_walk", "accel_bias_initial"):
+            _non_negative(f"[sensors.imu] {name}", getattr(self, name))
+
+
+class Imu:
+    """Gyro and accelerometer with white noise and bias random walks; ``rng``: this IMU's own stream."""
+
+    def __init__(self, spec: ImuSpec, rng: np.random.Generator):
+        self.spec, self._rng = spec, rng
+        self.gyro_bias = spec.gyro_bias_initial * rng.standard_normal(3)
+        self.accel_bias = spec.accel_bias_initial * rng.standard_normal(3)
+
+    def measure(self, angular_rate, specific_force, period: float) -> tuple[np.ndarray, np.ndarray]:
+        """(gyro [rad/s], accel [m/s^2]) averaged over ``period`` [s] given the true mean body rate and specific
+        force over it; then the biases walk on by one period."""
+        s, rng = self.spec, self._rng
+        root = math.sqrt(period)
+        gyro = np.asarray(angular_rate, float) + self.gyro_bias + s.gyro_noise_density / root * rng.standard_normal(3)
+        accel = (np.asarray(specific_force, float) + self.accel_bias
+                 + s.accel_noise_density / root * rng.standard_normal(3))
+        self.gyro_bias = self.gyro_bias + s.gyro_bias_random_walk * root * rng.standard_normal(3)
+        self.accel_bias = self.accel_bias + s.accel_bias_random_walk * root * rng.standard_normal(3)
+        return gyro, accel
+
+    def raw(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """(n, 3) gyro and accel samples of a still IMU (zero rate and specific force) at its raw rate: the model
+        of :meth:`measure`, drawn in blocks (for Allan deviation and spectra)."""
+        s, rng, dt = self.spec, self._rng, 1.0 / self.spec.rate
+        out = []
+        for density, walk, bias in ((s.gyro_noise_density, s.gyro_bias_random_walk, self.gyro_bias),
+                                    (s.accel_noise_density, s.accel_bias_random_walk, self.accel_bias)):
+            steps = walk * math.sqrt(dt) * rng.standard_normal((n, 3))
+            biases = bias + np.vstack([np.zeros(3), np.cumsum(steps, axis=0)[:-1]])
+            out.append(biases + density / math.sqrt(dt) * rng.standard_normal((n, 3)))
+            if density is s.gyro_noise_density:
+                self.gyro_bias = biases[-1] + steps[-1]
+            else:
+                self.accel_bias = biases[-1] + steps[-1]
+        return out[0], out[1]
+
+
+@dataclass(frozen=True)
+class Dropout:
+    """No samples from ``start`` to ``end`` [s] (an occlusion, an outage)."""
+
+    start: float
+    end: float
+
+    def __post_init__(self):
+        if not (np.isfinite(self.start) and np.isfinite(self.end) and self.end > self.start):
+            raise ValueError(f"dropout needs finite start < end [s], got {self.start!r}..{self.end!r}")
+
+    def covers(self, t: float) -> bool:
+        return self.start <= t < self.end
+
+
+@dataclass(frozen=True)
+class AidingSpec:
+    """A pose source: ``kind`` ``pose`` (position and attitude: motion capture), ``position`` (GNSS),
+    ``height`` (barometer: world z) or ``yaw`` (magnetometer heading); ``rate`` [Hz]; ``latency`` [s] from the
+    time of validity to the time the estimator has it; ``position_sigma`` [m] per world axis (x, y, z; for
+    ``height`` only z is read); ``angle_sigma`` [rad] per body axis (``pose``; for ``yaw`` the heading sigma
+    is angle_sigma[2]); ``dropouts``."""
+
+    kind: str
+    rate: float
+    latency: float
+    position_sigma: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    angle_sigma: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    dropouts: tuple[Dropout, ...] = field(default_factory=tuple)
+
+    def __post_init__(self):
+        if self.kind not in MEASUREMENT_KINDS:
+            raise ValueError(f"sensor kind must be one of {MEASUREMENT_KINDS}, got {self.kind!r}")
+        _positive(f"[sensors] {self.kind} rate", self.rate)
+        _non_negative(f"[sensors] {self.kind} latency", self.latency)
+        for name in ("position_sigma", "angle_sigma"):
+            values = getattr(self, name)
+            if len(values) != 3:
+                raise ValueError(f"[sensors] {self.kind} {name} must have 3 entries, got {values!r}")
+            for v in values:
+                _non_negative(f"[sensors] {self.kind} {name}", v)
+        used = {"pose": self.position_sigma + self.angle_sigma, "position": self.position_sigma,
+                "height": self.position_sigma[2:], "yaw": self.angle_sigma[2:]}[self.kind]
+        if min(used) <= 0:
+            raise ValueError(f"[sensors] {self.kind}: the sigmas it measures must be > 0 (the estimator divides by them)")
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One aiding sample: valid at ``t``, usable from ``arrival`` on; ``value`` and its 1-sigma ``sigma``.
+
+    ``pose``: value = position (3) + quaternion (4), sigma = position (3) + body angle (3);
+    ``position``: 3 / 3; ``height``: z / sigma_z; ``yaw``: heading [rad] / sigma.
+    """
+
+    source: str
+    kind: str
+    t: float
+    arrival: float
+    value: np.ndarray
+    sigma: np.ndarray
+
+
+def small_rotation(angles) -> np.ndarray:
+    """The unit quaternion of the rotation vector ``angles`` [rad]."""
+    angles = np.asarray(angles, dtype=float)
+    angle = float(np.linalg.norm(angles))
+    if angle < 1e-12:
+        return np.concatenate([[1.0], 0.5 * angles])
+    return np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) * angles / angle])
+
+
+class AidingSensor:
+    """Samples one :class:`AidingSpec` on the control grid; ``rng``: this sensor's own stream."""
+
+    def __init__(self, name: str, spec: AidingSpec, rng: np.random.Generator):
+        self.name, self.spec, self._rng = name, spec, rng
+        self._next_sample = 0.0
+
+    def sample(self, t: float, position, quaternion, yaw: float) -> Measurement | None:
+        """A measurement of the true state at ``t`` when one falls due and no dropout covers ``t``, else None.
+
+        Noise is drawn for every due sample, dropped or not, so a dropout does not shift later noise.
+        """
+        if t + 1e-9 < self._next_sample:
+            return None
+        period = 1.0 / self.spec.rate
+        while self._next_sample <= t + 1e-9:
+            self._next_sample += period
+        s, rng = self.spec, self._rng
+        noise_p = np.asarray(s.position_sigma) * rng.standard_normal(3)
+        noise_a = np.asarray(s.angle_sigma) * rng.standard_normal(3)
+        if any(d.covers(t) for d in s.dropouts):
+            return None
+        if s.kind == "pose":
+            q = quat_multiply(np.asarray(quaternion, float), small_rotation(noise_a))
+            value = np.concatenate([np.asarray(position, float) + noise_p, q / np.linalg.norm(q)])
+            sigma = np.concatenate([s.position_sigma, s.angle_sigma])
+        elif s.kind == "position":
+            value, sigma = np.asarray(position, float) + noise_p, np.asarray(s.position_sigma, float)
+        elif s.kind == "height":
+            value, sigma = np.array([position[2] + noise_p[2]]), np.array([s.position_sigma[2]])
+        else:
+            value = np.array([math.remainder(yaw + noise_a[2], 2 * math.pi)])
+            sigma = np.array([s.angle_sigma[2]])
+        return Measurement(self.name, s.kind, t, t + s.latency, value, sigma)
