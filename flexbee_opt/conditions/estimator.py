@@ -1,0 +1,285 @@
+"""Error-state EKF (the kind PX4's EKF2 is): IMU-driven prediction, pose-source updates fused at their time.
+
+Nominal state: position p and velocity v (world ENU), attitude q (body to world), gyro bias b_g, accel bias
+b_a. Error state (15): dp, dv, dtheta (local: q_true = q (x) Exp(dtheta)), db_g, db_a (Sola, "Quaternion
+kinematics for the error-state Kalman filter", 2017, sections 5 and 6). The IMU sample over a period is its
+mean rate and specific force; the prediction integrates it with the mid-period rotation.
+
+Latency: every control step keeps (t, nominal state, covariance) and the IMU sample that followed, for
+``buffer_time`` seconds. A measurement that arrives late is fused at its time of validity, after which the
+buffered IMU samples re-propagate state and covariance to now (one forward sweep for all the measurements
+that arrived in a step, oldest first). PX4's EKF2 fuses on a delayed horizon and predicts forward with an
+output predictor instead; both fuse each measurement at the state it describes, which is what consistency
+needs. ``delay_compensation=False`` fuses on arrival against the current state (what a filter that ignores
+latency does), for comparison.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..rotations import quat_multiply_np as quat_multiply
+from .sensors import Measurement, small_rotation
+
+P, V, TH, BG, BA = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15))
+N_ERROR = 15
+
+
+def skew(w) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def rotation(q) -> np.ndarray:
+    """R(q), body to world, of a unit quaternion [w, x, y, z]."""
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def rotation_log(q) -> np.ndarray:
+    """The rotation vector of a unit quaternion (shortest way round)."""
+    q = np.asarray(q, float) * (1.0 if q[0] >= 0 else -1.0)
+    s = float(np.linalg.norm(q[1:4]))
+    if s < 1e-12:
+        return 2.0 * q[1:4]
+    return 2.0 * math.atan2(s, q[0]) * q[1:4] / s
+
+
+def yaw_of(q) -> float:
+    w, x, y, z = q
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """Process noise (densities, as the IMU's Allan parameters: ``gyro_noise`` [rad/s/sqrt(Hz)], ``accel_noise``
+    [m/s^2/sqrt(Hz)], ``gyro_bias_noise`` [rad/s^2/sqrt(Hz)], ``accel_bias_noise`` [m/s^3/sqrt(Hz)]), initial
+    1-sigma uncertainty (``initial_position`` [m], ``initial_velocity`` [m/s], ``initial_angle`` [rad],
+    ``initial_gyro_bias`` [rad/s], ``initial_accel_bias`` [m/s^2]), ``buffer_time`` [s] of the delay buffer,
+    ``gravity`` [m/s^2] and ``delay_compensation``."""
+
+    gyro_noise: float
+    accel_noise: float
+    gyro_bias_noise: float
+    accel_bias_noise: float
+    initial_position: float = 0.01
+    initial_velocity: float = 0.01
+    initial_angle: float = 0.01
+    initial_gyro_bias: float = 1e-3
+    initial_accel_bias: float = 0.02
+    buffer_time: float = 0.5
+    gravity: float = 9.8
+    delay_compensation: bool = True
+
+    def __post_init__(self):
+        for name in ("gyro_noise", "accel_noise", "gyro_bias_noise", "accel_bias_noise", "initial_position",
+                     "initial_velocity", "initial_angle", "initial_gyro_bias", "initial_accel_bias", "buffer_time",
+                     "gravity"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"[estimator] {name} must be a non-negative finite number, got {value!r}")
+
+    def initial_covariance(self) -> np.ndarray:
+        sigmas = np.repeat([self.initial_position, self.initial_velocity, self.initial_angle,
+                            self.initial_gyro_bias, self.initial_accel_bias], 3)
+        return np.diag(sigmas ** 2)
+
+
+@dataclass
+class NominalState:
+    position: np.ndarray
+    velocity: np.ndarray
+    quaternion: np.ndarray
+    gyro_bias: np.ndarray
+    accel_bias: np.ndarray
+
+    def copy(self) -> "NominalState":
+        return NominalState(self.position.copy(), self.velocity.copy(), self.quaternion.copy(),
+                            self.gyro_bias.copy(), self.accel_bias.copy())
+
+
+@dataclass
+class _Record:
+    t: float
+    state: NominalState
+    covariance: np.ndarray
+    imu: tuple[np.ndarray, np.ndarray, float] | None = None  # the sample over [t, t + period)
+
+
+class ErrorStateEkf:
+    """``reset`` at a first estimate, then per control step ``predict(gyro, accel, period)`` and
+    ``fuse(measurements, now)`` with whatever has arrived. Not thread-safe: one filter per flight."""
+
+    def __init__(self, settings: EstimatorSettings):
+        self.settings = settings
+        self.rejected_late = 0  # measurements older than the buffer
+
+    def reset(self, t: float, position, velocity, quaternion, gyro_bias=(0, 0, 0), accel_bias=(0, 0, 0)) -> None:
+        q = np.asarray(quaternion, float)
+        state = NominalState(np.asarray(position, float).copy(), np.asarray(velocity, float).copy(),
+                             q / np.linalg.norm(q), np.asarray(gyro_bias, float).copy(),
+                             np.asarray(accel_bias, float).copy())
+        self._history: deque[_Record] = deque([_Record(float(t), state, self.settings.initial_covariance())])
+        self._last_rate = np.zeros(3)
+        self._last_gyro = np.zeros(3)
+
+    # -- state -----------------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        return self._history[-1].t
+
+    @property
+    def state(self) -> NominalState:
+        return self._history[-1].state
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return self._history[-1].covariance
+
+    @property
+    def angular_rate(self) -> np.ndarray:
+        """The last gyro sample less the estimated bias [rad/s, body]."""
+        return self._last_rate
+
+    def estimate_vector(self) -> np.ndarray:
+        """(13,) position, velocity, quaternion, angular rate: what a controller reads in place of the true state."""
+        s = self.state
+        return np.concatenate([s.position, s.velocity, s.quaternion, self._last_rate])
+
+    def error(self, position, velocity, quaternion, gyro_bias, accel_bias) -> np.ndarray:
+        """The 15-vector true minus estimate (the attitude as the local rotation vector)."""
+        s = self.state
+        q_err = quat_multiply(np.array([s.quaternion[0], *-s.quaternion[1:]]), np.asarray(quaternion, float))
+        return np.concatenate([np.asarray(position) - s.position, np.asarray(velocity) - s.velocity,
+                               rotation_log(q_err), np.asarray(gyro_bias) - s.gyro_bias,
+                               np.asarray(accel_bias) - s.accel_bias])
+
+    def nees(self, *truth) -> float:
+        """Normalised estimation error squared of the true state ``truth`` (as :meth:`error` takes it)."""
+        e = self.error(*truth)
+        return float(e @ np.linalg.solve(self.covariance, e))
+
+    # -- prediction ------------------------------------------------------------------------------
+    def predict(self, gyro, accel, period: float) -> None:
+        """Advance by ``period`` [s] with the IMU's mean rate ``gyro`` [rad/s] and specific force ``accel``."""
+        gyro, accel = np.asarray(gyro, float), np.asarray(accel, float)
+        last = self._history[-1]
+        last.imu = (gyro, accel, float(period))
+        state, covariance = self._propagate(last.state, last.covariance, gyro, accel, period)
+        self._history.append(_Record(last.t + period, state, covariance))
+        self._last_gyro = gyro
+        self._last_rate = gyro - state.gyro_bias
+        while self._history[-1].t - self._history[0].t > self.settings.buffer_time + 1e-9:
+            self._history.popleft()
+
+    def _propagate(self, s: NominalState, Pk: np.ndarray, gyro, accel, dt: float):
+        cfg = self.settings
+        w = gyro - s.gyro_bias
+        f = accel - s.accel_bias
+        R = rotation(s.quaternion)
+        dq = small_rotation(w * dt)
+        R_mid = rotation(quat_multiply(s.quaternion, small_rotation(0.5 * w * dt)))
+        a = R_mid @ f - np.array([0.0, 0.0, cfg.gravity])
+        q = quat_multiply(s.quaternion, dq)
+        new = NominalState(s.position + s.velocity * dt + 0.5 * a * dt * dt, s.velocity + a * dt,
+                           q / np.linalg.norm(q), s.gyro_bias.copy(), s.accel_bias.copy())
+        F = np.eye(N_ERROR)
+        Rf = R_mid @ skew(f)
+        F[P, V] = dt * np.eye(3)
+        F[P, TH], F[P, BA] = -0.5 * dt * dt * Rf, -0.5 * dt * dt * R_mid
+        F[V, TH], F[V, BA] = -dt * Rf, -dt * R_mid
+        F[TH, TH] = rotation(dq).T
+        F[TH, BG] = -dt * np.eye(3)
+        # the sample noise (density / sqrt(dt)) enters over one dt; the biases walk density * sqrt(dt)
+        G = np.zeros((N_ERROR, 6))
+        G[P, 3:6], G[V, 3:6] = -0.5 * dt * dt * R_mid, -dt * R_mid
+        G[TH, 0:3] = -dt * np.eye(3)
+        sample = np.diag(np.repeat([cfg.gyro_noise ** 2 / dt, cfg.accel_noise ** 2 / dt], 3))
+        Q = G @ sample @ G.T
+        Q[BG, BG] += cfg.gyro_bias_noise ** 2 * dt * np.eye(3)
+        Q[BA, BA] += cfg.accel_bias_noise ** 2 * dt * np.eye(3)
+        Pn = F @ Pk @ F.T + Q
+        return new, 0.5 * (Pn + Pn.T)
+
+    # -- updates ---------------------------------------------------------------------------------
+    def fuse(self, measurements: list[Measurement]) -> int:
+        """Fuse the measurements that have arrived (each at its time of validity); returns how many were fused."""
+        if not measurements:
+            return 0
+        if not self.settings.delay_compensation:
+            last = self._history[-1]
+            for m in measurements:
+                last.state, last.covariance = self._update(last.state, last.covariance, m)
+            return len(measurements)
+        history = self._history
+        t0, tol = history[0].t, 1e-6
+        pending = sorted((m for m in measurements if m.t >= t0 - tol), key=lambda m: m.t)
+        self.rejected_late += len(measurements) - len(pending)
+        if not pending:
+            return 0
+        # the record each measurement belongs to: the last one at or before its time of validity
+        times = np.array([r.t for r in history])
+        slots = [int(np.searchsorted(times, m.t + tol, side="right")) - 1 for m in pending]
+        first = slots[0]
+        record = history[first]
+        state, covariance = record.state, record.covariance
+        j = 0
+        for i in range(first, len(history)):
+            if i > first:
+                previous = history[i - 1]
+                gyro, accel, period = previous.imu
+                state, covariance = self._propagate(previous.state, previous.covariance, gyro, accel, period)
+            while j < len(pending) and slots[j] == i:
+                state, covariance = self._update(state, covariance, pending[j])
+                j += 1
+            history[i].state, history[i].covariance = state, covariance
+        self._last_rate = self._last_gyro - state.gyro_bias
+        return len(pending)
+
+    def _update(self, s: NominalState, Pk: np.ndarray, m: Measurement):
+        H, residual = self._innovation(s, m)
+        Rm = np.diag(np.asarray(m.sigma, float) ** 2)
+        S = H @ Pk @ H.T + Rm
+        K = np.linalg.solve(S, H @ Pk).T
+        dx = K @ residual
+        IKH = np.eye(N_ERROR) - K @ H
+        Pn = IKH @ Pk @ IKH.T + K @ Rm @ K.T  # Joseph form
+        q = quat_multiply(s.quaternion, small_rotation(dx[TH]))
+        new = NominalState(s.position + dx[P], s.velocity + dx[V], q / np.linalg.norm(q),
+                           s.gyro_bias + dx[BG], s.accel_bias + dx[BA])
+        G = np.eye(N_ERROR)
+        G[TH, TH] = np.eye(3) - 0.5 * skew(dx[TH])  # reset of the local attitude error
+        Pn = G @ Pn @ G.T
+        return new, 0.5 * (Pn + Pn.T)
+
+    @staticmethod
+    def _innovation(s: NominalState, m: Measurement) -> tuple[np.ndarray, np.ndarray]:
+        if m.kind == "pose":
+            H = np.zeros((6, N_ERROR))
+            H[0:3, P], H[3:6, TH] = np.eye(3), np.eye(3)
+            q_err = quat_multiply(np.array([s.quaternion[0], *-s.quaternion[1:]]), m.value[3:7])
+            return H, np.concatenate([m.value[0:3] - s.position, rotation_log(q_err)])
+        if m.kind == "position":
+            H = np.zeros((3, N_ERROR))
+            H[:, P] = np.eye(3)
+            return H, m.value - s.position
+        if m.kind == "height":
+            H = np.zeros((1, N_ERROR))
+            H[0, 2] = 1.0
+            return H, np.array([m.value[0] - s.position[2]])
+        if m.kind == "yaw":
+            H = np.zeros((1, N_ERROR))
+            yaw, h = yaw_of(s.quaternion), 1e-6
+            for axis in range(3):  # d yaw / d dtheta by central differences (the closed form is long)
+                e = np.zeros(3)
+                e[axis] = h
+                up = yaw_of(quat_multiply(s.quaternion, small_rotation(e)))
+                down = yaw_of(quat_multiply(s.quaternion, small_rotation(-e)))
+                H[0, 6 + axis] = math.remainder(up - down, 2 * math.pi) / (2 * h)
+            return H, np.array([math.remainder(m.value[0] - yaw, 2 * math.pi)])
+        raise ValueError(f"measurement kind {m.kind!r} unknown to the estimator")
