@@ -52,6 +52,20 @@ class ParameterLayout:
     size: int = 7
 
 
+@dataclass(frozen=True)
+class ConditionsParameterLayout:
+    """Where the flight-conditions parameters live in p (after :class:`ParameterLayout`), when enabled:
+    wind velocity [m/s, world], quadratic and linear drag coefficients [N/(m/s)^2], [N/(m/s)] (body axes),
+    centre-of-mass offset [m, body] and the four fans' time constants [s]."""
+
+    wind_velocity: slice = field(default_factory=lambda: slice(7, 10))
+    drag_quadratic: slice = field(default_factory=lambda: slice(10, 13))
+    drag_linear: slice = field(default_factory=lambda: slice(13, 16))
+    com_offset: slice = field(default_factory=lambda: slice(16, 19))
+    fan_time_constants: slice = field(default_factory=lambda: slice(19, 23))
+    size: int = 23
+
+
 class FlexbeeModel:
     """Symbolic model: ``model.f(x, u, p) -> x'`` plus the layouts and equilibrium helpers.
 
@@ -61,10 +75,12 @@ class FlexbeeModel:
     smoothly (tanh), so the integrator sees a differentiable right-hand side. ``contact``: an
     optional contact model (e.g. :class:`flexbee_opt.contact.PipeContact`, commands input only)
     whose ``body_wrench(model, x, u)`` is added to the nozzles' wrench; None leaves the model as is.
+    ``flight_conditions``: p grows by :class:`ConditionsParameterLayout` (airspeed drag, CoM offset, a time
+    constant per fan; :mod:`flexbee_opt.conditions`); off, the model is exactly the ideal one.
     """
 
     def __init__(self, params: FlexbeeParams | None = None, *, inputs: str = "commands", arm: str = "exact",
-                 thrust_lag: bool = False, servo_dynamics: bool = False, contact=None):
+                 thrust_lag: bool = False, servo_dynamics: bool = False, contact=None, flight_conditions: bool = False):
         if inputs not in INPUT_KINDS:
             raise ValueError(f"inputs must be one of {INPUT_KINDS}, got {inputs!r}")
         if arm not in ARM_MODELS:
@@ -85,12 +101,18 @@ class FlexbeeModel:
             ropes_slice, size = slice(size, size + 12), size + 12
         self.state = StateLayout(thrust=thrust_slice, ropes=ropes_slice, size=size)
         self.parameters = ParameterLayout()
-        self.nx, self.nu, self.np = size, 12, self.parameters.size
+        self.flight_conditions = bool(flight_conditions)
+        self.conditions = ConditionsParameterLayout() if flight_conditions else None
+        self.nx, self.nu = size, 12
+        self.np = self.conditions.size if flight_conditions else self.parameters.size
         x, u, p = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu), ca.SX.sym("p", self.np)
         wrench, actuator_rates = self._wrench_and_actuators(x, u)
         if contact is not None:
             wrench = wrench + contact.body_wrench(self, x, u)
-        xdot = ca.vertcat(rigid_body_rates(x, wrench, p, self.params.gravity), actuator_rates)
+        total = wrench  # flight conditions add p-dependent terms, kept out of ``self.wrench`` (x, u only)
+        if flight_conditions:
+            total, actuator_rates = self._conditions_terms(x, u, p, wrench, actuator_rates)
+        xdot = ca.vertcat(rigid_body_rates(x, total, p, self.params.gravity), actuator_rates)
         self.f = ca.Function("flexbee_dynamics", [x, u, p], [xdot], ["x", "u", "p"], ["xdot"])
         self.wrench = ca.Function("flexbee_wrench", [x, u], [wrench], ["x", "u"], ["w"])
 
@@ -132,6 +154,21 @@ class FlexbeeModel:
         wrench = body_wrench(forces, arms, prm, thrusts=thrust)
         return wrench, (ca.vertcat(*rates) if rates else ca.SX(0, 1))
 
+    def _conditions_terms(self, x, u, p, wrench, actuator_rates):
+        """Drag of the airspeed v - wind (quadratic body drag and linear duct momentum drag, acting at the CoM),
+        the moment of the body force about an offset CoM, and a time constant per fan."""
+        c = self.conditions
+        R = rotation_from_quat(x[self.state.quaternion])
+        airspeed = ca.mtimes(R.T, x[self.state.velocity] - p[c.wind_velocity])  # body axes
+        speed = ca.sqrt(ca.sumsqr(airspeed) + 1e-6)  # smooth at zero airspeed (1 mm/s)
+        drag = -(speed * p[c.drag_quadratic] + p[c.drag_linear]) * airspeed
+        moment = -ca.cross(p[c.com_offset], wrench[0:3])  # nozzle moments are about the geometric centre
+        wrench = wrench + ca.vertcat(drag, moment)
+        if self.state.thrust is not None:
+            thrust_rates = (u[8:12] - x[self.state.thrust]) / p[c.fan_time_constants]
+            actuator_rates = ca.vertcat(thrust_rates, actuator_rates[4:])
+        return wrench, actuator_rates
+
     # ------------------------------------------------------------------------------------------
     def default_parameters(self, mass: float | None = None, inertia=None, wind=(0.0, 0.0, 0.0)) -> np.ndarray:
         """The parameter vector p: the vehicle's mass and inertia unless overridden, and a wind force [N]."""
@@ -140,6 +177,8 @@ class FlexbeeModel:
         p[self.parameters.mass] = prm.mass if mass is None else mass
         p[self.parameters.inertia] = prm.inertia if inertia is None else inertia
         p[self.parameters.wind] = wind
+        if self.conditions is not None:  # still air, no drag, CoM at the centre, the nominal fans
+            p[self.conditions.fan_time_constants] = prm.motor_time_constant
         return p
 
     def hover_input(self) -> np.ndarray:
