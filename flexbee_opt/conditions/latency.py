@@ -1,0 +1,130 @@
+"""What lies between a controller's command and the plant's input: a compute delay, the servos' PWM frames
+(sample and hold), their quantisation and deadband, and each fan's thrust gain.
+
+The servo part works in servo angles: nozzle i's rope k has length m_k = s - h (a . d_k) (tilt vector a,
+rope azimuth d_k; docs/conventions.md "Ropes and servos"), so its servo turns h (a . d_k) / reel_radius.
+Quantisation rounds each servo angle to the PWM step; the deadband keeps a servo where it is while the new
+angle is within the band of the held one; the tilt the nozzle then takes is the least-squares tilt of the three
+held angles. Over one control period the plant input is piecewise constant: :meth:`ActuatorPipeline.segments`
+returns the pieces, which the loop integrates one after the other (one piece when nothing is configured).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..params import FlexbeeParams
+
+ROPE_AZIMUTHS = np.radians([90.0, 210.0, 330.0])  # relative to the nozzle's mount offset gamma_i
+
+
+@dataclass(frozen=True)
+class LatencySettings:
+    """``compute_delay`` [s]: the command acts this long after the state it was computed from;
+    ``measured_solve_time``: use each step's measured solve time instead (opt-in; breaks reproducibility);
+    ``servo_pwm_rate`` [Hz] (0: servos take commands continuously); ``servo_resolution`` [rad of servo angle per
+    PWM step] (0: none); ``servo_deadband`` [rad] (0: none)."""
+
+    compute_delay: float = 0.0
+    measured_solve_time: bool = False
+    servo_pwm_rate: float = 0.0
+    servo_resolution: float = 0.0
+    servo_deadband: float = 0.0
+
+    def __post_init__(self):
+        for name in ("compute_delay", "servo_pwm_rate", "servo_resolution", "servo_deadband"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"[latency] {name} must be a non-negative finite number, got {value!r}")
+
+    @property
+    def ideal(self) -> bool:
+        return (self.compute_delay == 0 and not self.measured_solve_time and self.servo_pwm_rate == 0
+                and self.servo_resolution == 0 and self.servo_deadband == 0)
+
+
+class ServoBank:
+    """The twelve rope servos' held angles [rad]; :meth:`apply` turns alpha/beta commands into what they hold."""
+
+    def __init__(self, settings: LatencySettings, params: FlexbeeParams):
+        self.settings, self.params = settings, params
+        self._directions = [np.stack([np.cos(g + ROPE_AZIMUTHS), np.sin(g + ROPE_AZIMUTHS)], axis=1)
+                            for g in params.mount_offsets]  # 3 x 2 per nozzle
+        self._scale = params.rope_radius / params.reel_radius  # servo angle per unit tilt projection
+        self._held: list[np.ndarray | None] = [None] * 4
+
+    def apply(self, command: np.ndarray) -> np.ndarray:
+        s, u = self.settings, np.array(command, dtype=float)
+        for i in range(4):
+            alpha, beta = u[i], u[4 + i]
+            tilt = alpha * np.array([math.cos(beta + math.pi), math.sin(beta + math.pi)])
+            angles = self._scale * (self._directions[i] @ tilt)
+            if s.servo_resolution > 0:
+                angles = np.round(angles / s.servo_resolution) * s.servo_resolution
+            held = self._held[i]
+            if held is not None and s.servo_deadband > 0:
+                angles = np.where(np.abs(angles - held) <= s.servo_deadband, held, angles)
+            self._held[i] = angles
+            tilt = np.linalg.lstsq(self._directions[i], angles / self._scale, rcond=None)[0]
+            alpha_held = float(np.hypot(*tilt))
+            u[i] = alpha_held
+            if alpha_held > 1e-12:
+                u[4 + i] = math.atan2(tilt[1], tilt[0]) - math.pi
+        return u
+
+
+class ActuatorPipeline:
+    """Delay, servo frames and fan gains between the controller and the plant (one per flight; not thread-safe).
+
+    ``initial_command``: what the actuators do before the first command acts (the hover input);
+    ``thrust_gains`` (4): each fan's thrust over the commanded thrust (dispersion, a degraded fan).
+    """
+
+    def __init__(self, settings: LatencySettings, params: FlexbeeParams, initial_command, thrust_gains=(1, 1, 1, 1)):
+        self.settings = settings
+        self.thrust_gains = np.asarray(thrust_gains, dtype=float)
+        if self.thrust_gains.shape != (4,) or np.any(~np.isfinite(self.thrust_gains)) or np.any(self.thrust_gains < 0):
+            raise ValueError(f"thrust_gains must be 4 non-negative numbers, got {thrust_gains!r}")
+        self._servos = ServoBank(settings, params)
+        self._quantised = settings.servo_resolution > 0 or settings.servo_deadband > 0
+        initial = np.asarray(initial_command, dtype=float)
+        self._queue: deque[tuple[float, np.ndarray]] = deque([(-math.inf, initial)])
+        self._shape = self._servo_shape(initial)
+        self._next_frame = 0.0
+
+    def _servo_shape(self, command: np.ndarray) -> np.ndarray:
+        return (self._servos.apply(command) if self._quantised else command.copy())[0:8]
+
+    def segments(self, t: float, dt: float, command, solve_time: float = 0.0) -> list[tuple[float, np.ndarray]]:
+        """Pieces (duration [s], plant input) covering [t, t + dt) for ``command`` computed at ``t``."""
+        s = self.settings
+        delay = solve_time if s.measured_solve_time else s.compute_delay
+        self._queue.append((t + delay, np.asarray(command, dtype=float)))
+        end, eps = t + dt, 1e-9 * max(dt, 1e-3)
+        points = {t} | {a for a, _ in self._queue if t < a < end - eps}
+        frames = []
+        if s.servo_pwm_rate > 0:
+            period = 1.0 / s.servo_pwm_rate
+            while self._next_frame < end - eps:
+                frames.append(self._next_frame)
+                self._next_frame += period
+            points |= {f for f in frames if f > t + eps}
+        pieces: list[tuple[float, np.ndarray]] = []
+        starts = sorted(points)
+        for j, start in enumerate(starts):
+            stop = starts[j + 1] if j + 1 < len(starts) else end
+            while len(self._queue) > 1 and self._queue[1][0] <= start + eps:
+                self._queue.popleft()
+            acting = self._queue[0][1]
+            if s.servo_pwm_rate == 0 or any(abs(f - start) <= eps for f in frames):
+                self._shape = self._servo_shape(acting)
+            u = np.concatenate([self._shape, self.thrust_gains * acting[8:12]])
+            if pieces and np.array_equal(pieces[-1][1], u):
+                pieces[-1] = (pieces[-1][0] + stop - start, u)
+            else:
+                pieces.append((stop - start, u))
+        return pieces

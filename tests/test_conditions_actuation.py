@@ -1,0 +1,103 @@
+"""Command delay, servo PWM frames, quantisation and deadband; parameter draws from TOML spreads."""
+
+import math
+
+import numpy as np
+import pytest
+
+from flexbee_opt.conditions.latency import ActuatorPipeline, LatencySettings, ServoBank
+from flexbee_opt.conditions.streams import stream
+from flexbee_opt.conditions.uncertainty import Spread, draw_vehicle
+from flexbee_opt.params import FlexbeeParams
+
+PARAMS = FlexbeeParams()
+HOVER = np.concatenate([np.zeros(8), np.full(4, 2.94)])
+
+
+def _command(alpha, beta, thrust):
+    return np.concatenate([np.full(4, alpha), np.full(4, beta), np.full(4, thrust)])
+
+
+def test_ideal_pipeline_passes_the_command_through_unchanged():
+    pipe = ActuatorPipeline(LatencySettings(), PARAMS, HOVER)
+    u = _command(0.2, 0.3, 3.1)
+    assert pipe.segments(0.0, 0.02, u) == [(0.02, pytest.approx(u, abs=0))]
+    assert np.array_equal(pipe.segments(0.02, 0.02, u)[0][1], u)
+
+
+def test_a_fractional_delay_splits_the_period_and_holds_the_previous_command():
+    pipe = ActuatorPipeline(LatencySettings(compute_delay=0.005), PARAMS, HOVER)
+    first, second = _command(0.1, 0.0, 3.0), _command(0.2, 0.0, 3.2)
+    pieces = pipe.segments(0.0, 0.02, first)
+    assert [d for d, _ in pieces] == pytest.approx([0.005, 0.015])
+    assert np.array_equal(pieces[0][1], HOVER) and np.array_equal(pieces[1][1], first)
+    pieces = pipe.segments(0.02, 0.02, second)
+    assert np.array_equal(pieces[0][1], first) and np.array_equal(pieces[1][1], second)
+    assert sum(d for d, _ in pieces) == pytest.approx(0.02)
+
+
+def test_delay_of_two_periods_shifts_the_commands_by_two_steps():
+    pipe = ActuatorPipeline(LatencySettings(compute_delay=0.04), PARAMS, HOVER)
+    commands = [_command(0.01 * k, 0.0, 3.0) for k in range(6)]
+    applied = [pipe.segments(0.02 * k, 0.02, commands[k]) for k in range(6)]
+    assert all(len(p) == 1 for p in applied)
+    assert np.array_equal(applied[1][0][1], HOVER) and np.array_equal(applied[5][0][1], commands[3])
+
+
+def test_servos_take_a_new_shape_only_at_pwm_frames_but_the_fans_at_once():
+    pipe = ActuatorPipeline(LatencySettings(servo_pwm_rate=50.0), PARAMS, HOVER)
+    pipe.segments(0.0, 0.02, HOVER)
+    pieces = pipe.segments(0.02, 0.01, _command(0.3, 0.0, 3.5))  # frame at 0.02: latched at once
+    assert pieces[0][1][0] == 0.3
+    pieces = pipe.segments(0.03, 0.01, _command(0.1, 0.0, 3.6))  # no frame in [0.03, 0.04)
+    assert pieces[0][1][0] == 0.3 and pieces[0][1][8] == 3.6
+
+
+def test_quantisation_and_deadband_in_servo_angles():
+    step = math.radians(0.12)  # 1 us of a 1000 us, 120 deg servo
+    bank = ServoBank(LatencySettings(servo_resolution=step), PARAMS)
+    held = bank.apply(_command(0.2, 0.7, 3.0))
+    # the tilt error is at most half a step per servo, mapped back to tilt by reel_radius / rope_radius
+    bound = 0.5 * step * PARAMS.reel_radius / PARAMS.rope_radius * math.sqrt(2)
+    tilt = lambda a, b: a * np.array([math.cos(b), math.sin(b)])
+    assert 0 < np.linalg.norm(tilt(held[0], held[4]) - tilt(0.2, 0.7)) <= bound
+    band = ServoBank(LatencySettings(servo_deadband=math.radians(1.0)), PARAMS)
+    first = band.apply(_command(0.2, 0.7, 3.0))
+    small_change = band.apply(_command(0.2 + 1e-3, 0.7, 3.0))
+    assert np.array_equal(first[0:8], small_change[0:8])  # within the band: the servos stay
+    assert band.apply(_command(0.3, 0.7, 3.0))[0] == pytest.approx(0.3, abs=1e-12)
+
+
+def test_fan_gains_scale_the_thrust():
+    pipe = ActuatorPipeline(LatencySettings(), PARAMS, HOVER, thrust_gains=(1.0, 0.6, 1.0, 1.0))
+    u = pipe.segments(0.0, 0.02, _command(0.0, 0.0, 3.0))[0][1]
+    assert u[8:12] == pytest.approx([3.0, 1.8, 3.0, 3.0])
+
+
+def test_parameter_draws_follow_their_spreads_and_the_seed():
+    spreads = {"mass": Spread.from_table("mass", {"relative_sigma": 0.02}),
+               "com_offset": Spread.from_table("com_offset", {"sigma": [0.003, 0.003, 0.002]}),
+               "nozzle_thrust": Spread.from_table("nozzle_thrust", {"relative_half_width": 0.05})}
+    draws = [draw_vehicle(spreads, PARAMS, stream(seed, "vehicle")) for seed in range(2000)]
+    masses = np.array([d.mass for d in draws])
+    assert np.mean(masses) == pytest.approx(PARAMS.mass, rel=2e-3)
+    assert np.std(masses) == pytest.approx(0.02 * PARAMS.mass, rel=0.08)
+    assert np.all(np.abs(masses / PARAMS.mass - 1) <= 0.06 + 1e-12)  # truncated at 3 sigma
+    gains = np.array([d.thrust_gains for d in draws])
+    assert gains.min() >= 0.95 and gains.max() <= 1.05 and np.std(gains) == pytest.approx(0.05 / math.sqrt(3), rel=0.05)
+    assert np.std([d.com_offset for d in draws], axis=0) == pytest.approx([0.003, 0.003, 0.002], rel=0.08)
+    assert all(d.params.arm_length == PARAMS.arm_length for d in draws[:5])  # no spread: nominal
+    again = draw_vehicle(spreads, PARAMS, stream(0, "vehicle"))
+    assert again.mass == draws[0].mass and np.array_equal(again.com_offset, draws[0].com_offset)
+    # adding a spread for one quantity leaves the others' draws alone
+    more = dict(spreads, inertia=Spread.from_table("inertia", {"relative_sigma": 0.05}))
+    assert draw_vehicle(more, PARAMS, stream(0, "vehicle")).mass == draws[0].mass
+
+
+def test_bad_spreads_are_named():
+    with pytest.raises(ValueError, match="unknown quantity 'massa'"):
+        Spread.from_table("massa", {"relative_sigma": 0.1})
+    with pytest.raises(ValueError, match="com_offset is absolute"):
+        Spread.from_table("com_offset", {"relative_sigma": 0.1})
+    with pytest.raises(ValueError, match="non-positive mass"):
+        Spread.from_table("mass", {"relative_sigma": 0.5})
