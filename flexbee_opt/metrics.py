@@ -11,7 +11,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -45,6 +45,9 @@ class FlightMetrics:
     mode_switches: list
     wall_time_s: float
     wall_time_per_simulated_s: float
+    conditions: str = "ideal"  # the conditions preset (flexbee_opt.conditions)
+    seed: int = 0
+    estimator: dict = field(default_factory=dict)  # estimate error RMS and NEES consistency, when estimated
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -73,4 +76,6 @@ def compute_metrics(log: FlightLog) -> FlightMetrics:
         steps_not_ok=int(sum(s != "ok" for s in log.status)),
         steps_fallback=int(sum(s.startswith("fallback") for s in log.status)),
         steps_saturated=int(log.saturated.sum()), mode_switches=switches, wall_time_s=log.wall_time,
-        wall_time_per_simulated_s=log.wall_time / simulated if simulated > 0 else 0.0)
+        wall_time_per_simulated_s=log.wall_time / simulated if simulated > 0 else 0.0,
+        conditions=log.conditions, seed=log.seed,
+        estimator=log.conditions_log.summary() if log.conditions_log is not None else {})

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +38,8 @@ _DEG = math.pi / 180.0
 # Allowed keys per table: (required, optional).
 _SCHEMA = {
     "": ({"name", "duration"}, {"description", "control_period", "extends", "path", "attitude", "plant",
-                                "disturbance", "shapes", "modes"}),
+                                "disturbance", "shapes", "modes",
+                                "sensors", "estimator", "wind", "latency", "uncertainty"}),  # flexbee_opt.conditions
     "path.circle": ({"kind", "centre", "radius", "speed"}, {"ramp_time", "start_angle_deg"}),
     "path.hover": ({"kind", "position"}, set()),
     "attitude": (set(), {"roll_deg", "pitch_deg", "yaw_deg"}),
@@ -188,6 +189,8 @@ class Scenario:
     disturbance: Disturbance
     shapes: tuple[ShapeSpec, ...] = ()
     modes: tuple[ModeEventSpec, ...] = ()
+    #: the scenario's own [sensors] [estimator] [wind] [latency] [uncertainty] tables, layered on the preset
+    conditions_tables: dict = field(default_factory=dict)
 
     def shape(self, name: str, params: FlexbeeParams) -> NozzleShape:
         for spec in self.shapes:
@@ -288,6 +291,21 @@ def _check_keys(where: str, table, schema: str) -> dict:
     return table
 
 
+def _conditions_tables(where: str, table: dict) -> dict:
+    """The scenario's condition tables, checked now by layering them on every preset (errors name the field)."""
+    from .conditions.presets import available_conditions, load_conditions
+    from .conditions.settings import TABLES
+
+    tables = {k: table[k] for k in TABLES if k in table}
+    if tables:
+        for preset in available_conditions():
+            try:
+                load_conditions(preset, tables)
+            except ValueError as error:
+                raise ValueError(f"{where}: {error}") from None
+    return tables
+
+
 def _number(where: str, value, *, positive=False, non_negative=False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise ValueError(f"{where} must be a finite number, got {value!r}")
@@ -377,6 +395,7 @@ def _build(table: dict, source: Path) -> Scenario:
         name=name, description=str(table.get("description", "")), source=source,
         duration=_number(f"{where} duration", table["duration"], positive=True),
         control_period=_number(f"{where} control_period", table.get("control_period", 0.02), positive=True),
-        path=path, attitude=attitude, plant=plant, disturbance=disturbance, shapes=tuple(shapes), modes=tuple(modes))
+        path=path, attitude=attitude, plant=plant, disturbance=disturbance, shapes=tuple(shapes), modes=tuple(modes),
+        conditions_tables=_conditions_tables(where, table))
     scenario.schedule(FlexbeeParams())  # validates the event order against the mode state machine
     return scenario

@@ -26,6 +26,7 @@ from .control.base import Controller, Mode
 from .control.locked import LockedNozzleController
 from .control.modes import ModeEvent, ModeManager
 from .control.pid import CascadedPid
+from .conditions.runtime import ConditionsLog, build_conditions
 from .params import FlexbeeParams
 from .plant import Plant
 from .rotations import euler_from_quat, quat_from_euler
@@ -112,6 +113,9 @@ class FlightLog:
     wrench: np.ndarray  # (n, 6)
     events: list[ModeEvent] = field(default_factory=list)
     wall_time: float = 0.0
+    conditions: str = "ideal"  # the preset's name
+    seed: int = 0
+    conditions_log: ConditionsLog | None = None  # estimate and wind per row (flexbee_opt.conditions)
 
     @property
     def position(self) -> np.ndarray:
@@ -140,13 +144,15 @@ CSV_COLUMNS = (["t", "x", "y", "z", "qw", "qx", "qy", "qz", "vx", "vy", "vz", "w
                + [f"alpha{i}" for i in range(1, 5)] + [f"beta{i}" for i in range(1, 5)]
                + [f"thrust{i}" for i in range(1, 5)]
                + ["roll", "pitch", "yaw", "status", "saturated", "solve_time_ms",
-                  "Fx", "Fy", "Fz", "Mx", "My", "Mz"])
+                  "Fx", "Fy", "Fz", "Mx", "My", "Mz"]
+               + ["x_est", "y_est", "z_est", "roll_est", "pitch_est", "yaw_est", "wind_x", "wind_y", "wind_z"])
 
 
 def write_csv(log: FlightLog, path: Path) -> None:
     """log.csv: angles in radians, SI units (see :data:`CSV_COLUMNS`)."""
     euler, euler_ref = log.euler, log.euler_ref
     s = log.state
+    estimate, wind = _estimate_columns(log)
     with open(path, "w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(CSV_COLUMNS)
@@ -154,8 +160,16 @@ def write_csv(log: FlightLog, path: Path) -> None:
             row = ([log.t[k]] + list(s[k, 0:3]) + list(s[k, 6:10]) + list(s[k, 3:6]) + list(s[k, 10:13])
                    + list(log.position_ref[k]) + list(euler_ref[k]) + [log.mode[k]] + list(log.commands[k])
                    + list(euler[k]) + [log.status[k], int(log.saturated[k]), log.solve_time[k] * 1e3]
-                   + list(log.wrench[k]))
+                   + list(log.wrench[k]) + list(estimate[k]) + list(wind[k]))
             writer.writerow([f"{v:.12g}" if isinstance(v, (float, np.floating)) else v for v in row])
+
+
+def _estimate_columns(log: FlightLog) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 6) estimated position and roll/pitch/yaw (the truth when the controller read the truth), (n, 3) wind."""
+    c = log.conditions_log
+    if c is None or len(c.estimate) != len(log.t):
+        return np.hstack([log.state[:, 0:3], log.euler]), np.zeros((len(log.t), 3))
+    return np.hstack([c.estimate[:, 0:3], euler_from_quat(c.estimate[:, 6:10])]), c.wind
 
 
 def read_csv(path: Path, *, scenario: str = "", controller: str = "", allocator: str = "") -> FlightLog:
@@ -193,8 +207,12 @@ def saturate_commands(commands: np.ndarray, params: FlexbeeParams) -> tuple[np.n
 
 def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, allocator: str = DEFAULT_ALLOCATOR,
              duration: float | None = None, params: FlexbeeParams | None = None, progress: bool = False,
-             initial_state: np.ndarray | None = None) -> FlightLog:
+             initial_state: np.ndarray | None = None, conditions="lab", seed: int = 0) -> FlightLog:
     """Fly ``scenario`` with ``controller`` (a name or a ready :class:`Controller`) and return the log.
+
+    ``conditions``: a preset name (``ideal``, ``lab`` (the default), ``outdoor``) or ready
+    :class:`~flexbee_opt.conditions.settings.ConditionsSettings`; ``seed`` draws every random source
+    (docs/conditions.md). The controller reads the estimate, the log keeps the true state.
 
     ``initial_state``: the plant's x0 instead of the scenario's (a hover at the path's start), e.g. for a step.
 
@@ -215,10 +233,11 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
     if abs(controller_dt - dt) > 1e-12:
         raise ValueError(f"controller period dt = {controller_dt} s differs from the scenario's control_period = {dt} s")
     trajectory = scenario.trajectory(params)
-    model = scenario.plant_model(params)
-    plant = Plant(model, scenario.plant_parameters(model), method=scenario.plant.method)
+    flight = build_conditions(conditions, scenario, params, seed)
+    model = flight.plant_model(scenario)
+    plant = Plant(model, flight.plant_parameters(scenario, model), method=scenario.plant.method)
     x = plant.reset(scenario.initial_state(model) if initial_state is None else initial_state)
-    controller.reset(x, 0.0)
+    controller.reset(flight.reset(x, model.hover_input()), 0.0)
     steps = int(round(duration / dt))
     rows = _Rows(steps)
     bar = None
@@ -231,10 +250,10 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
     for k in range(steps):
         t = k * dt
         reference = trajectory.reference(t)
-        output = controller.compute(t, x, reference)
+        output = controller.compute(t, flight.observe(t, x), reference)
         u, saturated = saturate_commands(output.commands, params)
         rows.add(k, t, x[0:13], reference, output, u, saturated)
-        x = plant.step(u, dt)
+        x = flight.advance(plant, t, dt, u, output.solve_time)
         if bar is not None:
             bar.update(1)
     wall = time.perf_counter() - start
@@ -244,7 +263,8 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
     return FlightLog(scenario=scenario.name, controller=controller_name, allocator=allocator, dt=dt, t=rows.t,
                      state=rows.state, position_ref=rows.position_ref, attitude_ref=rows.attitude_ref,
                      mode=rows.mode, commands=rows.commands, saturated=rows.saturated, status=rows.status,
-                     solve_time=rows.solve_time, wrench=rows.wrench, events=events, wall_time=wall)
+                     solve_time=rows.solve_time, wrench=rows.wrench, events=events, wall_time=wall,
+                     conditions=flight.name, seed=int(seed), conditions_log=flight.log())
 
 
 def mode_events_from_log(t: np.ndarray, modes: list[str], controller: str) -> list[ModeEvent]:

@@ -84,7 +84,7 @@ def test_small_step_settles_by_tilting(params):
     scenario = load_scenario("transition")
     controller = LockedNozzleController(params, grasp_shape(params, ALPHA, skew=SKEW))
     x0 = FlexbeeModel(params, thrust_lag=True, servo_dynamics=True).hover_state(position=HOVER - [0.2, 0, 0])
-    log = simulate(scenario, controller, duration=2.5, params=params, initial_state=x0)
+    log = simulate(scenario, controller, duration=2.5, params=params, initial_state=x0, conditions="ideal")
     error = (log.position - log.position_ref)[:, 0] / -0.2
     assert log.t[np.flatnonzero(np.abs(error) > 0.05)[-1]] < 2.0
     assert -error.min() < 0.10

@@ -76,7 +76,7 @@ def test_bad_requests_are_named(grasp):
 def test_manager_swaps_controllers_at_the_scheduled_times(params):
     scenario = load_scenario("transition")
     manager = build_pid(scenario, params)
-    log = simulate(scenario, manager, duration=7.5, params=params)
+    log = simulate(scenario, manager, duration=7.5, params=params, conditions="ideal")
     switches = [(e.t, e.previous, e.mode, e.controller) for e in manager.events[1:]]
     assert [(t, m) for t, _, m, _ in switches] == [(2.0, Mode.TRANSITION), (3.0, Mode.LOCKED),
                                                     (6.0, Mode.TRANSITION), (7.0, Mode.FULLY_ACTUATED)]

@@ -56,7 +56,8 @@ def test_roll_and_pitch_references_are_clipped_to_30_deg(params):
 def test_small_step_settles_without_large_overshoot(params, hover_scenario, axis):
     x0 = hover_state(params)
     x0[axis] -= 0.2  # start 0.2 m off the reference
-    log = simulate(hover_scenario, CascadedPid(params), duration=2.0, params=params, initial_state=x0)
+    log = simulate(hover_scenario, CascadedPid(params), duration=2.0, params=params, initial_state=x0,
+                   conditions="ideal")
     error = (log.position - log.position_ref)[:, axis] / -0.2  # 1 at the start, 0 when there
     settled = np.flatnonzero(np.abs(error) > 0.05)
     assert log.t[settled[-1]] < 1.5, "0.2 m step not within 5 % after 1.5 s"
@@ -95,7 +96,7 @@ def test_anti_windup_keeps_the_integrator_bounded_when_thrust_saturates(hover_sc
             integral.append(pid.translation.integral[2])
 
         pid.translation.integrate = recording
-        log = simulate(hover_scenario, pid, duration=6.0, params=weak, initial_state=x0)
+        log = simulate(hover_scenario, pid, duration=6.0, params=weak, initial_state=x0, conditions="ideal")
         saturated = np.all(log.commands[:, 8:12] >= weak.thrust_max - 1e-9, axis=1)
         assert saturated[:100].all()  # the climb is thrust-limited for its first 2 s
         results[anti_windup] = (np.array(integral)[saturated], log.position[:, 2].max() - HOVER[2])
@@ -107,7 +108,7 @@ def test_anti_windup_keeps_the_integrator_bounded_when_thrust_saturates(hover_sc
 
 def test_hover_stays_put_in_closed_loop_with_the_plant(params, hover_scenario):
     # lags, servo dynamics and the exact moment arm in the plant change nothing at the straight hover
-    log = simulate(hover_scenario, CascadedPid(params), duration=1.0, params=params)
+    log = simulate(hover_scenario, CascadedPid(params), duration=1.0, params=params, conditions="ideal")
     assert np.abs(log.position - HOVER).max() < 1e-9
     assert np.abs(log.euler).max() < 1e-9
     assert not log.saturated.any()

@@ -66,7 +66,8 @@ def run_benchmark(scenarios=SCENARIOS, controllers=CONTROLLERS, *, quick: bool =
                 runs.append(BenchRun(name, controller_name, None, str(error)))
                 continue
             log = simulate(scenario, controller, allocator=allocator, params=params,
-                           duration=QUICK_DURATION if quick else None, progress=progress)
+                           duration=QUICK_DURATION if quick else None, progress=progress,
+                           conditions="ideal")  # the published controller table is the ideal world's
             log.controller = controller_name
             runs.append(BenchRun(name, controller_name, compute_metrics(log)))
     return runs

@@ -92,7 +92,8 @@ def flight_section(params: FlexbeeParams, out: Path) -> str:
     for name, controller_name, allocator in FLIGHTS:
         scenario = load_scenario(name)
         controller = build_controller(controller_name, scenario, params, allocator)
-        log = simulate(scenario, controller, allocator=allocator, params=params, progress=True)
+        log = simulate(scenario, controller, allocator=allocator, params=params, progress=True,
+                       conditions="ideal")  # the README figures are the ideal world's (docs/conditions.md)
         log.controller = controller_name
         folder = out / f"{name}_{controller_name}"
         metrics, _ = write_run(log, folder, params)

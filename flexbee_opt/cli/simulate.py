@@ -1,4 +1,5 @@
-"""``flexbee simulate SCENARIO --controller {pid,nmpc} [--allocator NAME] [--duration S] --out DIR``.
+"""``flexbee simulate SCENARIO --controller {pid,nmpc} [--allocator NAME] [--conditions {ideal,lab,outdoor}]
+[--seed N] [--duration S] --out DIR``.
 
 Writes DIR/log.csv (one row per control step; columns in ``simulation.CSV_COLUMNS``, SI units,
 radians), DIR/metrics.json (``metrics.compute_metrics`` of that log) and DIR/*.png (3D path,
@@ -29,6 +30,11 @@ def register(subparsers) -> None:
     parser.add_argument("--solver", default=None, help="NMPC solver back-end (default: the NMPC's own default)")
     parser.add_argument("--compiled", action="store_true",
                         help="NMPC: run its functions as C compiled with gcc (built once, then cached)")
+    parser.add_argument("--conditions", default="lab", choices=("ideal", "lab", "outdoor"),
+                        help="flight conditions preset (problems/conditions/; docs/conditions.md): ideal = true state, "
+                             "no noise, no delay; lab = mocap + IMU + EKF, delays, dispersion; outdoor = RTK GNSS, "
+                             "wind, turbulence, gusts (default lab)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of every random source (default 0)")
     parser.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's)")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -55,6 +61,9 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         print(f"flexbee simulate: --duration must be > 0 seconds, got {args.duration}", file=sys.stderr)
         return 2
+    if args.seed < 0:
+        print(f"flexbee simulate: --seed must be >= 0, got {args.seed}", file=sys.stderr)
+        return 2
     params = FlexbeeParams()
     nmpc_options = {}
     if args.solver:
@@ -70,14 +79,24 @@ def run(args: argparse.Namespace) -> int:
         print(f"flexbee simulate: {error}", file=sys.stderr)
         return 2
     duration = scenario.duration if args.duration is None else args.duration
-    log = simulate(scenario, controller, allocator=allocator, duration=duration, params=params,
-                   progress=duration > PROGRESS_AFTER_S and not args.no_progress)
+    try:
+        log = simulate(scenario, controller, allocator=allocator, duration=duration, params=params,
+                       progress=duration > PROGRESS_AFTER_S and not args.no_progress, conditions=args.conditions,
+                       seed=args.seed)
+    except ValueError as error:  # e.g. a bad [sensors] table in the scenario
+        print(f"flexbee simulate: {error}", file=sys.stderr)
+        return 2
     log.controller = args.controller
     metrics, figures = write_run(log, args.out, params, figures=not args.no_figures)
     print(f"{scenario.name} with {args.controller}" + (f" ({allocator})" if args.controller == "pid" else "")
-          + f": {duration:g} s simulated in {log.wall_time:.1f} s")
+          + f", conditions {args.conditions}, seed {args.seed}: {duration:g} s simulated in {log.wall_time:.1f} s")
     print(f"  position RMSE {metrics.rmse_position_m * 100:.2f} cm, max attitude error "
           f"{metrics.max_attitude_error_deg:.3f} deg, max altitude error {metrics.max_altitude_error_m * 100:.2f} cm")
+    if metrics.estimator:
+        e = metrics.estimator
+        print(f"  estimate error RMS {e['estimate_rms_position_m'] * 1e3:.2f} mm, "
+              f"{e['estimate_rms_attitude_rad'] * 180 / 3.141592653589793:.3f} deg; "
+              f"NEES in its 95 % bounds on {e['nees_fraction_in_95_bounds'] * 100:.1f} % of steps")
     if metrics.steps_not_ok:
         print(f"  {metrics.steps_not_ok} steps not ok ({metrics.steps_fallback} fallback); see the status column")
     for switch in metrics.mode_switches:

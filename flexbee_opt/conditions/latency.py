@@ -54,6 +54,7 @@ class ServoBank:
         self.settings, self.params = settings, params
         self._directions = [np.stack([np.cos(g + ROPE_AZIMUTHS), np.sin(g + ROPE_AZIMUTHS)], axis=1)
                             for g in params.mount_offsets]  # 3 x 2 per nozzle
+        self._inverses = [np.linalg.pinv(d) for d in self._directions]  # least-squares tilt from 3 angles
         self._scale = params.rope_radius / params.reel_radius  # servo angle per unit tilt projection
         self._held: list[np.ndarray | None] = [None] * 4
 
@@ -69,7 +70,7 @@ class ServoBank:
             if held is not None and s.servo_deadband > 0:
                 angles = np.where(np.abs(angles - held) <= s.servo_deadband, held, angles)
             self._held[i] = angles
-            tilt = np.linalg.lstsq(self._directions[i], angles / self._scale, rcond=None)[0]
+            tilt = self._inverses[i] @ (angles / self._scale)
             alpha_held = float(np.hypot(*tilt))
             u[i] = alpha_held
             if alpha_held > 1e-12:
@@ -93,10 +94,14 @@ class ActuatorPipeline:
         self._quantised = settings.servo_resolution > 0 or settings.servo_deadband > 0
         initial = np.asarray(initial_command, dtype=float)
         self._queue: deque[tuple[float, np.ndarray]] = deque([(-math.inf, initial)])
+        self._latched_command = None
         self._shape = self._servo_shape(initial)
         self._next_frame = 0.0
 
     def _servo_shape(self, command: np.ndarray) -> np.ndarray:
+        if command is self._latched_command:  # the same command again: the servos hold (apply is idempotent)
+            return self._shape
+        self._latched_command = command
         return (self._servos.apply(command) if self._quantised else command.copy())[0:8]
 
     def segments(self, t: float, dt: float, command, solve_time: float = 0.0) -> list[tuple[float, np.ndarray]]:

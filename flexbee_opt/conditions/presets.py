@@ -1,0 +1,43 @@
+"""The condition presets ``ideal``, ``lab`` and ``outdoor`` (``problems/conditions/NAME.toml``; numbers and
+sources in docs/conditions.md), and a scenario's own tables layered on top."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ..scenarios import PROBLEMS_DIR
+from .settings import TABLES, ConditionsSettings, merge_tables, parse_conditions
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10 only
+    import tomli as tomllib
+
+PRESETS_DIR = PROBLEMS_DIR / "conditions"
+DEFAULT_CONDITIONS = "lab"
+
+
+def available_conditions() -> list[str]:
+    return sorted(p.stem for p in PRESETS_DIR.glob("*.toml"))
+
+
+def preset_table(name: str) -> dict:
+    path = PRESETS_DIR / f"{name}.toml"
+    if not path.is_file():
+        raise ValueError(f"unknown conditions {name!r}; available: {', '.join(available_conditions())}")
+    return tomllib.loads(path.read_text())
+
+
+def load_conditions(conditions: str | ConditionsSettings = DEFAULT_CONDITIONS,
+                    scenario_tables: dict | None = None) -> ConditionsSettings:
+    """The preset ``conditions`` (a name, or ready settings, returned as they are when nothing is layered) with a
+    scenario's ``[sensors]``/``[estimator]``/``[wind]``/``[latency]``/``[uncertainty]`` tables on top."""
+    scenario_tables = {k: v for k, v in (scenario_tables or {}).items() if k in TABLES}
+    if isinstance(conditions, ConditionsSettings):
+        if scenario_tables:
+            raise ValueError("scenario condition tables layer on a preset name, not on ready settings")
+        return conditions
+    table = merge_tables(preset_table(conditions), scenario_tables)
+    return parse_conditions(conditions, {k: v for k, v in table.items() if k != "name"},
+                            where=f"conditions {conditions!r}")

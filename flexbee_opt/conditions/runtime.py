@@ -1,0 +1,186 @@
+"""One flight's conditions at run time: the object the closed loop calls (``simulation.simulate``).
+
+``FlightConditions`` is built from a preset (plus a scenario's own tables) and a seed. It gives the plant model
+and parameters (the drawn vehicle), turns the true state into what the controller reads (:meth:`observe`:
+IMU + pose sources through the EKF, or the true state under ``ideal``), and carries a command to the plant
+(:meth:`advance`: wind at t, compute delay, servo frames, fan gains). Under ``ideal`` every method is the
+identity of today's loop, so the flight is bit for bit the same. One object per flight; not thread-safe.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+from ..dynamics import FlexbeeModel
+from ..params import FlexbeeParams
+from ..rotations import quat_multiply_np as quat_multiply
+from .estimator import ErrorStateEkf, rotation, rotation_log
+from .latency import ActuatorPipeline
+from .presets import DEFAULT_CONDITIONS, load_conditions
+from .sensors import AidingSensor, Imu, Measurement, small_rotation
+from .settings import ConditionsSettings
+from .streams import stream
+from .uncertainty import draw_vehicle
+from .wind import WindField
+
+NEES_PROBABILITY = 0.95
+
+
+@dataclass(frozen=True)
+class ConditionsLog:
+    """Per control step: what the controller read (13: position, velocity, quaternion, rate), the wind at the
+    vehicle [m/s, world], and (with an estimator) the 15-state error and its NEES."""
+
+    estimate: np.ndarray
+    wind: np.ndarray
+    error: np.ndarray | None
+    nees: np.ndarray | None
+
+    def summary(self) -> dict:
+        """Estimate error RMS (position [m], velocity [m/s], attitude [rad]) and the NEES inside its bounds."""
+        if self.error is None:
+            return {}
+        low, high = chi2.ppf([(1 - NEES_PROBABILITY) / 2, (1 + NEES_PROBABILITY) / 2], self.error.shape[1])
+        rms = lambda block: float(np.sqrt(np.mean(np.sum(self.error[:, block] ** 2, axis=1))))
+        return {"estimate_rms_position_m": rms(slice(0, 3)), "estimate_rms_velocity_m_s": rms(slice(3, 6)),
+                "estimate_rms_attitude_rad": rms(slice(6, 9)),
+                "nees_fraction_in_95_bounds": float(np.mean((self.nees >= low) & (self.nees <= high)))}
+
+
+class FlightConditions:
+    """The conditions of one flight (see the module docstring)."""
+
+    def __init__(self, settings: ConditionsSettings, params: FlexbeeParams, dt: float, seed: int = 0):
+        self.settings, self.params, self.dt, self.seed = settings, params, float(dt), int(seed)
+        stream(seed, "check")  # validates the seed
+        self.vehicle = draw_vehicle(settings.uncertainty, params, stream(seed, "vehicle"))
+        self._wind = WindField(settings.wind, dt, seed) if settings.wind.active else None
+        self._imu = Imu(settings.imu, stream(seed, "sensor:imu")) if settings.estimated else None
+        self._aiding = [AidingSensor(name, spec, stream(seed, f"sensor:{name}"))
+                        for name, spec in settings.aiding.items()]
+        self._ekf = ErrorStateEkf(settings.estimator_settings(params.gravity)) if settings.estimated else None
+        self._pipeline = None
+        self._rows: list[tuple] = []
+
+    @classmethod
+    def for_scenario(cls, conditions: str | ConditionsSettings, scenario, params: FlexbeeParams,
+                     seed: int = 0) -> "FlightConditions":
+        """The preset ``conditions`` with ``scenario``'s own condition tables (if it has any) on top."""
+        tables = getattr(scenario, "conditions_tables", None) or {}
+        return cls(load_conditions(conditions, tables), params, scenario.control_period, seed)
+
+    @property
+    def name(self) -> str:
+        return self.settings.name
+
+    # -- plant -----------------------------------------------------------------------------------
+    def plant_model(self, scenario) -> FlexbeeModel:
+        if self.settings.ideal:
+            return scenario.plant_model(self.params)
+        return FlexbeeModel(self.vehicle.params, inputs="commands", thrust_lag=scenario.plant.thrust_lag,
+                            servo_dynamics=scenario.plant.servo_dynamics, flight_conditions=True)
+
+    def plant_parameters(self, scenario, model: FlexbeeModel) -> np.ndarray:
+        """The plant's p: the drawn vehicle times the scenario's mismatch scales, its wind force, drag, CoM, fans."""
+        if self.settings.ideal:
+            return scenario.plant_parameters(model)
+        d, v = scenario.disturbance, self.vehicle
+        p = model.default_parameters(mass=v.mass * d.mass_scale, inertia=v.inertia * d.inertia_scale,
+                                     wind=d.wind_force)
+        c = model.conditions
+        p[c.drag_quadratic], p[c.drag_linear] = self.settings.drag.quadratic, self.settings.drag.linear
+        p[c.com_offset], p[c.fan_time_constants] = v.com_offset, v.fan_time_constants
+        self._base_parameters = p.copy()
+        return p
+
+    # -- loop ------------------------------------------------------------------------------------
+    def reset(self, x0: np.ndarray, initial_command: np.ndarray, t0: float = 0.0) -> np.ndarray:
+        """Start the flight at the true state ``x0``; returns what the controller reads at ``t0``."""
+        self._rows = []
+        self._previous = None
+        self._pending: list[Measurement] = []
+        if not self.settings.latency.ideal or np.any(self.vehicle.thrust_gains != 1.0):
+            self._pipeline = ActuatorPipeline(self.settings.latency, self.params, initial_command,
+                                              self.vehicle.thrust_gains)
+        if self._ekf is not None:
+            # the filter starts from the truth off by a draw of its own initial covariance
+            rng = stream(self.seed, "estimator")
+            sigma = np.sqrt(np.diag(self._ekf.settings.initial_covariance()))
+            self._ekf.reset(t0, x0[0:3] + sigma[0:3] * rng.standard_normal(3),
+                            x0[3:6] + sigma[3:6] * rng.standard_normal(3),
+                            quat_multiply(x0[6:10], small_rotation(sigma[6:9] * rng.standard_normal(3))))
+        return np.asarray(x0[0:13], dtype=float).copy()
+
+    def observe(self, t: float, x: np.ndarray) -> np.ndarray:
+        """What the controller reads at ``t`` given the true state ``x`` (call once per step, in order)."""
+        x = np.asarray(x, dtype=float)
+        wind = self._wind_at(t)
+        if self._ekf is None:
+            seen = x[0:13].copy()
+            self._rows.append((seen, wind, None, None))
+            return x.copy()
+        ekf, imu = self._ekf, self._imu
+        if self._previous is not None:
+            gyro, accel = imu.measure(*self._imu_truth(self._previous, x, self.dt), self.dt)
+            ekf.predict(gyro, accel, self.dt)
+        self._previous = x[0:13].copy()
+        yaw = math.atan2(2 * (x[6] * x[9] + x[7] * x[8]), 1 - 2 * (x[8] ** 2 + x[9] ** 2))
+        for sensor in self._aiding:
+            measurement = sensor.sample(t, x[0:3], x[6:10], yaw)
+            if measurement is not None:
+                self._pending.append(measurement)
+        arrived = [m for m in self._pending if m.arrival <= t + 1e-9]
+        self._pending = [m for m in self._pending if m.arrival > t + 1e-9]
+        ekf.fuse(arrived)
+        truth = (x[0:3], x[3:6], x[6:10], imu.gyro_bias, imu.accel_bias)
+        seen = ekf.estimate_vector()
+        self._rows.append((seen, wind, ekf.error(*truth), ekf.nees(*truth)))
+        out = x.copy()
+        out[0:13] = seen  # actuator states, if any, stay true: the controller's model does not read them
+        return out
+
+    def _imu_truth(self, previous: np.ndarray, x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """The mean body rate and specific force over the last period: the exact rotation increment over dt,
+        and the velocity increment seen through the mid-period attitude (what a delta-angle / delta-velocity
+        IMU integrates, in the form the EKF's prediction uses)."""
+        q0 = previous[6:10]
+        rate = rotation_log(quat_multiply(np.array([q0[0], *-q0[1:]]), x[6:10])) / dt
+        R_mid = rotation(quat_multiply(q0, small_rotation(0.5 * rate * dt)))
+        acceleration = (x[3:6] - previous[3:6]) / dt + np.array([0.0, 0.0, self.params.gravity])
+        return rate, R_mid.T @ acceleration
+
+    def _wind_at(self, t: float) -> np.ndarray:
+        self._wind_now = self._wind.velocity(t) if self._wind is not None else np.zeros(3)
+        return self._wind_now
+
+    def advance(self, plant, t: float, dt: float, command: np.ndarray, solve_time: float = 0.0) -> np.ndarray:
+        """Hold ``command`` (computed at ``t``) over [t, t + dt) through the actuators, in this step's wind."""
+        if self.settings.ideal:
+            return plant.step(command, dt)
+        p = self._base_parameters.copy()
+        p[plant.model.conditions.wind_velocity] = self._wind_now
+        plant.set_parameters(p)
+        pieces = (self._pipeline.segments(t, dt, command, solve_time) if self._pipeline is not None
+                  else [(dt, np.asarray(command, float))])
+        x = None
+        for duration, u in pieces:
+            x = plant.step(u, duration)
+        return x
+
+    def log(self) -> ConditionsLog:
+        estimate = np.array([r[0] for r in self._rows]).reshape(-1, 13)
+        wind = np.array([r[1] for r in self._rows]).reshape(-1, 3)
+        if self._ekf is None:
+            return ConditionsLog(estimate, wind, None, None)
+        return ConditionsLog(estimate, wind, np.array([r[2] for r in self._rows]), np.array([r[3] for r in self._rows]))
+
+
+def build_conditions(conditions: str | ConditionsSettings | None, scenario, params: FlexbeeParams,
+                     seed: int = 0) -> FlightConditions:
+    """``simulate``'s entry point: ``None`` means the default preset (``lab``)."""
+    return FlightConditions.for_scenario(DEFAULT_CONDITIONS if conditions is None else conditions, scenario, params,
+                                         seed)

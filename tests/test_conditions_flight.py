@@ -1,0 +1,84 @@
+"""Closed-loop flights under the condition presets: ideal is the truth, lab is seeded and consistent."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from flexbee_opt.metrics import compute_metrics
+from flexbee_opt.rotations import euler_from_quat
+from flexbee_opt.scenarios import load_scenario
+from flexbee_opt.simulation import CSV_COLUMNS, read_csv, simulate, write_csv
+
+
+def test_ideal_controller_reads_the_truth_and_no_wind_blows():
+    log = simulate("circle", "pid", duration=1.0, conditions="ideal")
+    assert np.array_equal(log.conditions_log.estimate, log.state)
+    assert np.all(log.conditions_log.wind == 0)
+    assert compute_metrics(log).estimator == {}
+
+
+def test_same_seed_same_flight_bit_for_bit_other_seed_another():
+    a = simulate("circle", "pid", duration=1.0, conditions="lab", seed=3)
+    b = simulate("circle", "pid", duration=1.0, conditions="lab", seed=3)
+    c = simulate("circle", "pid", duration=1.0, conditions="lab", seed=4)
+    assert np.array_equal(a.state, b.state) and np.array_equal(a.commands, b.commands)
+    assert np.array_equal(a.conditions_log.estimate, b.conditions_log.estimate)
+    assert not np.array_equal(a.state, c.state)
+
+
+def test_lab_estimator_is_consistent_in_closed_loop_and_the_log_carries_it(tmp_path):
+    log = simulate("circle", "pid", duration=6.0, conditions="lab", seed=0)
+    summary = compute_metrics(log).estimator
+    assert summary["nees_fraction_in_95_bounds"] >= 0.90
+    assert summary["estimate_rms_position_m"] < 2e-3  # mocap is sub-millimetre; the start is off by P0 (1 cm)
+    # the controller flew on the estimate: the error it saw is the estimate's, not zero
+    assert not np.array_equal(log.conditions_log.estimate[:, 0:3], log.position)
+    write_csv(log, tmp_path / "log.csv")
+    header = (tmp_path / "log.csv").read_text().splitlines()[0].split(",")
+    assert header == list(CSV_COLUMNS) and header[-9:] == ["x_est", "y_est", "z_est", "roll_est", "pitch_est",
+                                                            "yaw_est", "wind_x", "wind_y", "wind_z"]
+    rows = np.genfromtxt(tmp_path / "log.csv", delimiter=",", names=True, dtype=None, encoding=None)
+    assert np.allclose(rows["yaw_est"], euler_from_quat(log.conditions_log.estimate[:, 6:10])[:, 2], atol=1e-9)
+    assert len(read_csv(tmp_path / "log.csv").t) == len(log.t)  # the reader still reads it
+
+
+def test_outdoor_wind_at_the_vehicle_is_the_mean_plus_turbulence():
+    log = simulate("circle", "pid", duration=3.0, conditions="outdoor", seed=0)
+    wind = log.conditions_log.wind
+    assert np.all(np.abs(wind.mean(axis=0) - [5.96, 0.0, 0.0]) < 3 * np.array([1.52, 1.52, 0.77]))
+    assert np.std(wind[:, 2]) > 0.05  # Dryden vertical turbulence is there
+    assert compute_metrics(log).estimator["nees_fraction_in_95_bounds"] >= 0.80  # GNSS 110 ms: short run
+
+
+def test_a_scenario_gust_is_layered_on_any_preset_and_pushes_the_vehicle(tmp_path):
+    base = load_scenario("circle")
+    gust = {"wind": {"gusts": [{"start": 0.5, "amplitude": [0.0, 3.0, 0.0], "rise_time": 0.3, "hold": 0.5}]}}
+    gusty = dataclasses.replace(base, conditions_tables=gust)
+    calm = simulate(base, "pid", duration=1.5, conditions="ideal")
+    windy = simulate(gusty, "pid", duration=1.5, conditions="ideal")
+    assert np.max(windy.conditions_log.wind[:, 1]) == pytest.approx(3.0)
+    # with drag off under ideal, the wind has nothing to push: drag comes with lab and outdoor
+    assert np.allclose(windy.state, calm.state, atol=1e-9)
+    lab_gusty = simulate(gusty, "pid", duration=1.5, conditions="lab")
+    lab_calm = simulate(base, "pid", duration=1.5, conditions="lab")
+    pushed = lab_gusty.position[:, 1] - lab_calm.position[:, 1]
+    assert pushed.max() > 1e-3  # the gust blows towards +y and the vehicle gives way before the PID catches up
+
+
+def test_a_scheduled_mocap_dropout_grows_the_estimate_uncertainty():
+    scenario = dataclasses.replace(load_scenario("circle"),
+                                   conditions_tables={"sensors": {"mocap": {"dropouts": [[0.5, 1.0]]}}})
+    log = simulate(scenario, "pid", duration=1.5, conditions="lab", seed=0)
+    error = np.linalg.norm(log.conditions_log.error[:, 0:3], axis=1)
+    t = log.t
+    assert error[(t > 0.9) & (t < 1.0)].mean() > 3 * error[(t > 0.3) & (t < 0.5)].mean()
+
+
+def test_bad_condition_tables_in_a_scenario_are_named(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text('name = "bad"\nduration = 1.0\n[path]\nkind = "hover"\nposition = [0, 0, 1]\n'
+                    '[sensors.mocap]\nrate = -1.0\n')
+    with pytest.raises(ValueError, match="mocap"):
+        load_scenario(path)
