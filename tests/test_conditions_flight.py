@@ -82,3 +82,28 @@ def test_bad_condition_tables_in_a_scenario_are_named(tmp_path):
                     '[sensors.mocap]\nrate = -1.0\n')
     with pytest.raises(ValueError, match="mocap"):
         load_scenario(path)
+
+
+def test_the_noise_is_the_same_whichever_trajectory_is_flown():
+    from flexbee_opt.conditions.runtime import FlightConditions
+    from flexbee_opt.dynamics import FlexbeeModel
+    from flexbee_opt.params import FlexbeeParams
+
+    params, scenario = FlexbeeParams(), load_scenario("circle")
+    model = FlexbeeModel(params)
+    seen = []
+    for speed in (0.0, 0.7):  # two "controllers": one hovers, one flies off at 0.7 m/s
+        conditions = FlightConditions.for_scenario("lab", scenario, params, seed=11)
+        conditions.plant_parameters(scenario, conditions.plant_model(scenario))
+        x = model.hover_state(position=(0.0, 0.0, 1.0))
+        conditions.reset(x, model.hover_input())
+        gyro_biases = []
+        for k in range(1, 50):
+            x = x.copy()
+            x[3], x[0] = speed, speed * k * 0.02
+            conditions.observe(k * 0.02, x)
+            gyro_biases.append(conditions._imu.gyro_bias.copy())
+        seen.append((np.array(gyro_biases), conditions.vehicle.mass, conditions._aiding[0].sample(1.0, x[0:3], x[6:10], 0.0)))
+    assert np.array_equal(seen[0][0], seen[1][0]) and seen[0][1] == seen[1][1]
+    noise = [s[2].value[0:3] - [s_x, 0.0, 1.0] for s, s_x in zip(seen, (0.0, 0.7 * 49 * 0.02))]
+    assert np.allclose(noise[0], noise[1], atol=1e-15)  # the same mocap noise on different positions
