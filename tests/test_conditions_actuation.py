@@ -101,3 +101,11 @@ def test_bad_spreads_are_named():
         Spread.from_table("com_offset", {"relative_sigma": 0.1})
     with pytest.raises(ValueError, match="non-positive mass"):
         Spread.from_table("mass", {"relative_sigma": 0.5})
+
+
+def test_measured_solve_time_is_an_opt_in_delay():
+    pipe = ActuatorPipeline(LatencySettings(measured_solve_time=True), PARAMS, HOVER)
+    pieces = pipe.segments(0.0, 0.02, _command(0.1, 0.0, 3.0), solve_time=0.012)
+    assert [d for d, _ in pieces] == pytest.approx([0.012, 0.008])
+    fixed = ActuatorPipeline(LatencySettings(compute_delay=0.0), PARAMS, HOVER)
+    assert len(fixed.segments(0.0, 0.02, _command(0.1, 0.0, 3.0), solve_time=0.012)) == 1  # ignored when off
