@@ -109,3 +109,14 @@ def test_measured_solve_time_is_an_opt_in_delay():
     assert [d for d, _ in pieces] == pytest.approx([0.012, 0.008])
     fixed = ActuatorPipeline(LatencySettings(compute_delay=0.0), PARAMS, HOVER)
     assert len(fixed.segments(0.0, 0.02, _command(0.1, 0.0, 3.0), solve_time=0.012)) == 1  # ignored when off
+
+
+def test_a_fan_fault_takes_effect_at_its_time_on_its_nozzle():
+    from flexbee_opt.conditions.latency import FanFault
+
+    pipe = ActuatorPipeline(LatencySettings(), PARAMS, HOVER, thrust_gains=(1.0, 1.02, 1.0, 1.0),
+                            fan_faults=(FanFault(t=0.03, nozzle=2, gain=0.6),))
+    assert pipe.segments(0.0, 0.02, _command(0.0, 0.0, 3.0))[0][1][9] == pytest.approx(3.06)
+    pieces = pipe.segments(0.02, 0.02, _command(0.0, 0.0, 3.0))
+    assert [d for d, _ in pieces] == pytest.approx([0.01, 0.01])
+    assert pieces[1][1][8:12] == pytest.approx([3.0, 3.0 * 1.02 * 0.6, 3.0, 3.0])

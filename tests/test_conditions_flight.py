@@ -107,3 +107,22 @@ def test_the_noise_is_the_same_whichever_trajectory_is_flown():
     assert np.array_equal(seen[0][0], seen[1][0]) and seen[0][1] == seen[1][1]
     noise = [s[2].value[0:3] - [s_x, 0.0, 1.0] for s, s_x in zip(seen, (0.0, 0.7 * 49 * 0.02))]
     assert np.allclose(noise[0], noise[1], atol=1e-15)  # the same mocap noise on different positions
+
+
+def test_a_scheduled_fan_fault_changes_nothing_before_its_time_and_pushes_the_vehicle_after():
+    fault = {"uncertainty": {"fan_faults": [{"t": 0.5, "nozzle": 1, "gain": 0.6}]}}
+    scenario = dataclasses.replace(load_scenario("circle"), conditions_tables=fault)
+    faulty = simulate(scenario, "pid", duration=1.5, conditions="ideal")
+    healthy = simulate("circle", "pid", duration=1.5, conditions="ideal")
+    after = faulty.t > 0.5
+    assert np.allclose(faulty.state[~after][:, 0:3], healthy.state[~after][:, 0:3], atol=1e-9)
+    assert np.max(np.abs(faulty.position[after] - healthy.position[after])) > 1e-3
+
+
+def test_a_dropout_of_a_sensor_the_preset_does_not_fly_is_ignored():
+    from flexbee_opt.conditions.presets import load_conditions
+
+    tables = {"sensors": {"mocap": {"dropouts": [[1.0, 2.0]]}, "gnss": {"dropouts": [[3.0, 4.0]]}}}
+    outdoor, lab = load_conditions("outdoor", tables), load_conditions("lab", tables)
+    assert "mocap" not in outdoor.aiding and outdoor.aiding["gnss"].dropouts[0].start == 3.0
+    assert "gnss" not in lab.aiding and lab.aiding["mocap"].dropouts[0].start == 1.0

@@ -23,6 +23,24 @@ ROPE_AZIMUTHS = np.radians([90.0, 210.0, 330.0])  # relative to the nozzle's mou
 
 
 @dataclass(frozen=True)
+class FanFault:
+    """From ``t`` [s] on, nozzle ``nozzle`` (1..4) gives ``gain`` times the thrust it is asked for (0.6: a fan at
+    60 %)."""
+
+    t: float
+    nozzle: int
+    gain: float
+
+    def __post_init__(self):
+        if not (np.isfinite(self.t) and self.t >= 0):
+            raise ValueError(f"fan fault t must be >= 0 s, got {self.t!r}")
+        if self.nozzle not in (1, 2, 3, 4):
+            raise ValueError(f"fan fault nozzle must be 1..4, got {self.nozzle!r}")
+        if not (np.isfinite(self.gain) and self.gain >= 0):
+            raise ValueError(f"fan fault gain must be >= 0, got {self.gain!r}")
+
+
+@dataclass(frozen=True)
 class LatencySettings:
     """``compute_delay`` [s]: the command acts this long after the state it was computed from;
     ``measured_solve_time``: use each step's measured solve time instead (opt-in; breaks reproducibility);
@@ -82,14 +100,17 @@ class ActuatorPipeline:
     """Delay, servo frames and fan gains between the controller and the plant (one per flight; not thread-safe).
 
     ``initial_command``: what the actuators do before the first command acts (the hover input);
-    ``thrust_gains`` (4): each fan's thrust over the commanded thrust (dispersion, a degraded fan).
+    ``thrust_gains`` (4): each fan's thrust over the commanded thrust (dispersion); ``fan_faults``: scheduled
+    changes of one fan's gain (multiplying its dispersion), applied from their exact time.
     """
 
-    def __init__(self, settings: LatencySettings, params: FlexbeeParams, initial_command, thrust_gains=(1, 1, 1, 1)):
+    def __init__(self, settings: LatencySettings, params: FlexbeeParams, initial_command, thrust_gains=(1, 1, 1, 1),
+                 fan_faults: tuple[FanFault, ...] = ()):
         self.settings = settings
         self.thrust_gains = np.asarray(thrust_gains, dtype=float)
         if self.thrust_gains.shape != (4,) or np.any(~np.isfinite(self.thrust_gains)) or np.any(self.thrust_gains < 0):
             raise ValueError(f"thrust_gains must be 4 non-negative numbers, got {thrust_gains!r}")
+        self.fan_faults = tuple(sorted(fan_faults, key=lambda f: f.t))
         self._servos = ServoBank(settings, params)
         self._quantised = settings.servo_resolution > 0 or settings.servo_deadband > 0
         initial = np.asarray(initial_command, dtype=float)
@@ -104,13 +125,21 @@ class ActuatorPipeline:
         self._latched_command = command
         return (self._servos.apply(command) if self._quantised else command.copy())[0:8]
 
+    def _gains_at(self, t: float) -> np.ndarray:
+        gains = self.thrust_gains.copy()
+        for fault in self.fan_faults:
+            if fault.t <= t:
+                gains[fault.nozzle - 1] = self.thrust_gains[fault.nozzle - 1] * fault.gain
+        return gains
+
     def segments(self, t: float, dt: float, command, solve_time: float = 0.0) -> list[tuple[float, np.ndarray]]:
         """Pieces (duration [s], plant input) covering [t, t + dt) for ``command`` computed at ``t``."""
         s = self.settings
         delay = solve_time if s.measured_solve_time else s.compute_delay
         self._queue.append((t + delay, np.asarray(command, dtype=float)))
         end, eps = t + dt, 1e-9 * max(dt, 1e-3)
-        points = {t} | {a for a, _ in self._queue if t < a < end - eps}
+        points = {t} | {a for a, _ in self._queue if t < a < end - eps} | {f.t for f in self.fan_faults
+                                                                              if t < f.t < end - eps}
         frames = []
         if s.servo_pwm_rate > 0:
             period = 1.0 / s.servo_pwm_rate
@@ -127,7 +156,7 @@ class ActuatorPipeline:
             acting = self._queue[0][1]
             if s.servo_pwm_rate == 0 or any(abs(f - start) <= eps for f in frames):
                 self._shape = self._servo_shape(acting)
-            u = np.concatenate([self._shape, self.thrust_gains * acting[8:12]])
+            u = np.concatenate([self._shape, self._gains_at(start + eps) * acting[8:12]])
             if pieces and np.array_equal(pieces[-1][1], u):
                 pieces[-1] = (pieces[-1][0] + stop - start, u)
             else:

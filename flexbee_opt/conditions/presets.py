@@ -38,6 +38,14 @@ def load_conditions(conditions: str | ConditionsSettings = DEFAULT_CONDITIONS,
         if scenario_tables:
             raise ValueError("scenario condition tables layer on a preset name, not on ready settings")
         return conditions
-    table = merge_tables(preset_table(conditions), scenario_tables)
+    preset = preset_table(conditions)
+    # a scheduled dropout of a sensor this preset does not fly (mocap outdoors) has nothing to drop
+    sensors = scenario_tables.get("sensors")
+    if isinstance(sensors, dict):
+        flown = preset.get("sensors", {})
+        scenario_tables = dict(scenario_tables, sensors={
+            name: spec for name, spec in sensors.items()
+            if name in flown or not (isinstance(spec, dict) and set(spec) <= {"dropouts"})})
+    table = merge_tables(preset, scenario_tables)
     return parse_conditions(conditions, {k: v for k, v in table.items() if k != "name"},
                             where=f"conditions {conditions!r}")

@@ -78,11 +78,14 @@ class FlightConditions:
         return self.settings.name
 
     # -- plant -----------------------------------------------------------------------------------
-    def plant_model(self, scenario) -> FlexbeeModel:
-        if self.settings.ideal:
+    def plant_model(self, scenario, contact=None) -> FlexbeeModel:
+        """The plant: the scenario's own model under ``ideal``, else the drawn vehicle with the conditions terms.
+        ``contact``: a contact model for loops that perch (``flexbee_opt.contact``)."""
+        if self.settings.ideal and contact is None:
             return scenario.plant_model(self.params)
         return FlexbeeModel(self.vehicle.params, inputs="commands", thrust_lag=scenario.plant.thrust_lag,
-                            servo_dynamics=scenario.plant.servo_dynamics, flight_conditions=True)
+                            servo_dynamics=scenario.plant.servo_dynamics, contact=contact,
+                            flight_conditions=not self.settings.ideal)
 
     def plant_parameters(self, scenario, model: FlexbeeModel) -> np.ndarray:
         """The plant's p: the drawn vehicle times the scenario's mismatch scales, its wind force, drag, CoM, fans."""
@@ -103,9 +106,9 @@ class FlightConditions:
         self._rows = []
         self._previous = None
         self._pending: list[Measurement] = []
-        if not self.settings.latency.ideal or np.any(self.vehicle.thrust_gains != 1.0):
+        if not self.settings.latency.ideal or np.any(self.vehicle.thrust_gains != 1.0) or self.settings.fan_faults:
             self._pipeline = ActuatorPipeline(self.settings.latency, self.params, initial_command,
-                                              self.vehicle.thrust_gains)
+                                              self.vehicle.thrust_gains, self.settings.fan_faults)
         if self._ekf is not None:
             # the filter starts from the truth off by a draw of its own initial covariance
             rng = stream(self.seed, "estimator")
@@ -161,6 +164,8 @@ class FlightConditions:
         """Hold ``command`` (computed at ``t``) over [t, t + dt) through the actuators, in this step's wind."""
         if self.settings.ideal:
             return plant.step(command, dt)
+        if not hasattr(self, "_base_parameters"):
+            raise RuntimeError("FlightConditions.advance before plant_parameters: build the plant from this object")
         p = self._base_parameters.copy()
         p[plant.model.conditions.wind_velocity] = self._wind_now
         plant.set_parameters(p)

@@ -14,13 +14,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .estimator import EstimatorSettings
-from .latency import LatencySettings
+from .latency import FanFault, LatencySettings
 from .sensors import AidingSpec, Dropout, ImuSpec
 from .uncertainty import Spread
 from .wind import KNOT, W20_BY_INTENSITY, Gust, WindSettings
 
 TABLES = ("sensors", "estimator", "wind", "latency", "uncertainty")
-EVENT_LISTS = ("gusts", "dropouts")  # lists that layer by concatenation instead of replacement
+EVENT_LISTS = ("gusts", "dropouts", "fan_faults")  # lists that layer by concatenation instead of replacement
 
 
 @dataclass(frozen=True)
@@ -48,6 +48,7 @@ class ConditionsSettings:
     drag: DragSettings = field(default_factory=DragSettings)
     latency: LatencySettings = field(default_factory=LatencySettings)
     uncertainty: dict[str, Spread] = field(default_factory=dict)
+    fan_faults: tuple[FanFault, ...] = ()
 
     @property
     def estimated(self) -> bool:
@@ -56,7 +57,7 @@ class ConditionsSettings:
     @property
     def ideal(self) -> bool:
         return (not self.estimated and not self.wind.active and not self.drag.active and self.latency.ideal
-                and not self.uncertainty)
+                and not self.uncertainty and not self.fan_faults)
 
     def estimator_settings(self, gravity: float) -> EstimatorSettings:
         """The EKF's settings: process noise from the IMU's own parameters unless ``[estimator]`` sets it."""
@@ -189,6 +190,14 @@ def parse_conditions(name: str, table: dict, where: str = "conditions") -> Condi
     spreads_table = table.get("uncertainty", {})
     if not isinstance(spreads_table, dict):
         raise ValueError(f"{where} [uncertainty] must be a table")
-    uncertainty = {k: Spread.from_table(k, v) for k, v in spreads_table.items()}
+    faults = []
+    for k, fault in enumerate(spreads_table.get("fan_faults", [])):
+        here = f"{where} [[uncertainty.fan_faults]] {k}"
+        _check_keys(here, fault, {"t", "nozzle", "gain"})
+        if set(fault) != {"t", "nozzle", "gain"}:
+            raise ValueError(f"{here}: needs t [s], nozzle (1..4) and gain, got {sorted(fault)}")
+        faults.append(FanFault(_number(f"{here} t", fault["t"]), fault["nozzle"], _number(f"{here} gain", fault["gain"])))
+    uncertainty = {k: Spread.from_table(k, v) for k, v in spreads_table.items() if k != "fan_faults"}
     return ConditionsSettings(name=name, description=str(table.get("description", "")), imu=imu, aiding=aiding,
-                              estimator=estimator, wind=wind, drag=drag, latency=latency, uncertainty=uncertainty)
+                              estimator=estimator, wind=wind, drag=drag, latency=latency, uncertainty=uncertainty,
+                              fan_faults=tuple(faults))
