@@ -126,3 +126,22 @@ def test_a_dropout_of_a_sensor_the_preset_does_not_fly_is_ignored():
     outdoor, lab = load_conditions("outdoor", tables), load_conditions("lab", tables)
     assert "mocap" not in outdoor.aiding and outdoor.aiding["gnss"].dropouts[0].start == 3.0
     assert "gnss" not in lab.aiding and lab.aiding["mocap"].dropouts[0].start == 1.0
+
+
+def test_cli_conditions_and_seed_reach_the_log_and_the_metrics(tmp_path, capsys):
+    import json
+
+    from flexbee_opt.cli import main
+
+    out = tmp_path / "run"
+    assert main(["simulate", "circle", "--conditions", "outdoor", "--seed", "7", "--duration", "0.4",
+                 "--no-figures", "--no-progress", "--out", str(out)]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["conditions"] == "outdoor" and metrics["seed"] == 7
+    assert set(metrics["estimator"]) >= {"estimate_rms_position_m", "nees_fraction_in_95_bounds"}
+    rows = np.genfromtxt(out / "log.csv", delimiter=",", names=True, dtype=None, encoding=None)
+    assert np.all(rows["wind_x"] > 0)  # the outdoor mean wind blows towards +x
+    with pytest.raises(SystemExit):
+        main(["simulate", "circle", "--conditions", "windy", "--out", str(tmp_path / "x")])
+    assert main(["simulate", "circle", "--seed", "-1", "--out", str(tmp_path / "y")]) == 2
+    assert "--seed must be >= 0" in capsys.readouterr().err
