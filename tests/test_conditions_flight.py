@@ -145,3 +145,24 @@ def test_cli_conditions_and_seed_reach_the_log_and_the_metrics(tmp_path, capsys)
         main(["simulate", "circle", "--conditions", "windy", "--out", str(tmp_path / "x")])
     assert main(["simulate", "circle", "--seed", "-1", "--out", str(tmp_path / "y")]) == 2
     assert "--seed must be >= 0" in capsys.readouterr().err
+
+
+def test_ideal_is_bit_for_bit_the_loop_without_conditions():
+    from flexbee_opt.params import FlexbeeParams
+    from flexbee_opt.plant import Plant
+    from flexbee_opt.simulation import build_controller, saturate_commands
+
+    params, scenario = FlexbeeParams(), load_scenario("circle")
+    controller, trajectory = build_controller("pid", scenario, params), scenario.trajectory(params)
+    model = scenario.plant_model(params)
+    plant = Plant(model, scenario.plant_parameters(model), method=scenario.plant.method)
+    x = plant.reset(scenario.initial_state(model))
+    controller.reset(x, 0.0)
+    states = []
+    for k in range(50):  # the loop as it was before flexbee_opt.conditions
+        t = k * scenario.control_period
+        states.append(x[0:13])
+        u, _ = saturate_commands(controller.compute(t, x, trajectory.reference(t)).commands, params)
+        x = plant.step(u, scenario.control_period)
+    log = simulate(scenario, "pid", duration=50 * scenario.control_period, conditions="ideal")
+    assert np.array_equal(log.state, np.array(states))

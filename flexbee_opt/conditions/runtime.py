@@ -23,7 +23,7 @@ from .latency import ActuatorPipeline
 from .presets import DEFAULT_CONDITIONS, load_conditions
 from .sensors import AidingSensor, Imu, Measurement, small_rotation
 from .settings import ConditionsSettings
-from .streams import stream
+from .streams import check_seed, stream
 from .uncertainty import draw_vehicle
 from .wind import WindField
 
@@ -55,8 +55,7 @@ class FlightConditions:
     """The conditions of one flight (see the module docstring)."""
 
     def __init__(self, settings: ConditionsSettings, params: FlexbeeParams, dt: float, seed: int = 0):
-        self.settings, self.params, self.dt, self.seed = settings, params, float(dt), int(seed)
-        stream(seed, "check")  # validates the seed
+        self.settings, self.params, self.dt, self.seed = settings, params, float(dt), check_seed(seed)
         self.vehicle = draw_vehicle(settings.uncertainty, params, stream(seed, "vehicle"))
         self._wind = WindField(settings.wind, dt, seed) if settings.wind.active else None
         self._imu = Imu(settings.imu, stream(seed, "sensor:imu")) if settings.estimated else None
@@ -64,6 +63,7 @@ class FlightConditions:
                         for name, spec in settings.aiding.items()]
         self._ekf = ErrorStateEkf(settings.estimator_settings(params.gravity)) if settings.estimated else None
         self._pipeline = None
+        self._base_parameters: np.ndarray | None = None  # set by plant_parameters
         self._rows: list[tuple] = []
 
     @classmethod
@@ -164,7 +164,7 @@ class FlightConditions:
         """Hold ``command`` (computed at ``t``) over [t, t + dt) through the actuators, in this step's wind."""
         if self.settings.ideal:
             return plant.step(command, dt)
-        if not hasattr(self, "_base_parameters"):
+        if self._base_parameters is None:
             raise RuntimeError("FlightConditions.advance before plant_parameters: build the plant from this object")
         p = self._base_parameters.copy()
         p[plant.model.conditions.wind_velocity] = self._wind_now

@@ -12,13 +12,19 @@ import zlib
 import numpy as np
 
 
+def check_seed(seed) -> int:
+    """``seed`` as an int, or a ValueError naming it when it is not a non-negative integer."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    return int(seed)
+
+
 def stream(seed: int, name: str) -> np.random.Generator:
     """The generator of source ``name`` under ``seed`` (numpy ``SeedSequence`` with a name-derived spawn key).
 
     The name enters as its CRC-32 (stable across processes and Python versions, unlike ``hash``).
     """
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    check_seed(seed)
     if not name:
         raise ValueError("stream name must be a non-empty string")
     key = zlib.crc32(name.encode("utf-8"))
