@@ -166,3 +166,11 @@ def test_ideal_is_bit_for_bit_the_loop_without_conditions():
         x = plant.step(u, scenario.control_period)
     log = simulate(scenario, "pid", duration=50 * scenario.control_period, conditions="ideal")
     assert np.array_equal(log.state, np.array(states))
+
+
+def test_a_latency_longer_than_the_estimator_buffer_is_refused():
+    from flexbee_opt.conditions.presets import load_conditions
+
+    with pytest.raises(ValueError, match=r"sensors.gnss\] latency = 0.8 s must be shorter"):
+        load_conditions("outdoor", {"sensors": {"gnss": {"latency": 0.8}}})
+    assert load_conditions("outdoor", {"sensors": {"gnss": {"latency": 0.8}}, "estimator": {"buffer_time": 1.0}})

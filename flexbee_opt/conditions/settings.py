@@ -119,7 +119,8 @@ def parse_conditions(name: str, table: dict, where: str = "conditions") -> Condi
     """Typed settings from a merged table; every bad field is named in the error."""
     _check_keys(where, table, {"name", "description", *TABLES})
     sensors = table.get("sensors", {})
-    _check_keys(f"{where} [sensors]", sensors, set(sensors) if isinstance(sensors, dict) else set())
+    if not isinstance(sensors, dict):
+        raise ValueError(f"{where} [sensors] must be a table of sensor tables, got {sensors!r}")
     imu = None
     aiding: dict[str, AidingSpec] = {}
     for sensor_name, spec in sensors.items():
@@ -198,6 +199,11 @@ def parse_conditions(name: str, table: dict, where: str = "conditions") -> Condi
             raise ValueError(f"{here}: needs t [s], nozzle (1..4) and gain, got {sorted(fault)}")
         faults.append(FanFault(_number(f"{here} t", fault["t"]), fault["nozzle"], _number(f"{here} gain", fault["gain"])))
     uncertainty = {k: Spread.from_table(k, v) for k, v in spreads_table.items() if k != "fan_faults"}
+    buffer_time = estimator.get("buffer_time", EstimatorSettings.__dataclass_fields__["buffer_time"].default)
+    for sensor_name, spec in aiding.items():
+        if spec.latency >= buffer_time:
+            raise ValueError(f"{where} [sensors.{sensor_name}] latency = {spec.latency} s must be shorter than the "
+                             f"estimator's buffer_time = {buffer_time} s (raise [estimator] buffer_time)")
     return ConditionsSettings(name=name, description=str(table.get("description", "")), imu=imu, aiding=aiding,
                               estimator=estimator, wind=wind, drag=drag, latency=latency, uncertainty=uncertainty,
                               fan_faults=tuple(faults))
