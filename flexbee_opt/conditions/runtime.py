@@ -79,25 +79,37 @@ class FlightConditions:
 
     # -- plant -----------------------------------------------------------------------------------
     def plant_model(self, scenario, contact=None) -> FlexbeeModel:
-        """The plant: the scenario's own model under ``ideal``, else the drawn vehicle with the conditions terms.
-        ``contact``: a contact model for loops that perch (``flexbee_opt.contact``)."""
+        """The plant of ``scenario``: its own model under ``ideal``, else the drawn vehicle with the conditions
+        terms. ``contact``: a contact model for loops that perch (``flexbee_opt.contact``)."""
         if self.settings.ideal and contact is None:
             return scenario.plant_model(self.params)
-        return FlexbeeModel(self.vehicle.params, inputs="commands", thrust_lag=scenario.plant.thrust_lag,
-                            servo_dynamics=scenario.plant.servo_dynamics, contact=contact,
-                            flight_conditions=not self.settings.ideal)
+        return self.model_for(scenario.plant.thrust_lag, scenario.plant.servo_dynamics, contact)
+
+    def model_for(self, thrust_lag: bool = True, servo_dynamics: bool = True, contact=None) -> FlexbeeModel:
+        """The plant model for a loop without a :class:`~flexbee_opt.scenarios.Scenario` (e.g. the perch)."""
+        params = self.params if self.settings.ideal else self.vehicle.params
+        return FlexbeeModel(params, inputs="commands", thrust_lag=thrust_lag, servo_dynamics=servo_dynamics,
+                            contact=contact, flight_conditions=not self.settings.ideal)
 
     def plant_parameters(self, scenario, model: FlexbeeModel) -> np.ndarray:
         """The plant's p: the drawn vehicle times the scenario's mismatch scales, its wind force, drag, CoM, fans."""
-        if self.settings.ideal:
+        if self.settings.ideal and not model.flight_conditions:
             return scenario.plant_parameters(model)
-        d, v = scenario.disturbance, self.vehicle
-        p = model.default_parameters(mass=v.mass * d.mass_scale, inertia=v.inertia * d.inertia_scale,
-                                     wind=d.wind_force)
+        return self.parameters_for(model, scenario.disturbance)
+
+    def parameters_for(self, model: FlexbeeModel, disturbance=None) -> np.ndarray:
+        """p of ``model`` for the drawn vehicle and an optional ``disturbance`` (mass/inertia scales, wind force)."""
+        mass_scale = disturbance.mass_scale if disturbance is not None else 1.0
+        inertia_scale = disturbance.inertia_scale if disturbance is not None else 1.0
+        wind_force = disturbance.wind_force if disturbance is not None else (0.0, 0.0, 0.0)
+        v = self.vehicle
+        p = model.default_parameters(mass=v.mass * mass_scale, inertia=np.asarray(v.inertia) * inertia_scale,
+                                     wind=wind_force)
         c = model.conditions
-        p[c.drag_quadratic], p[c.drag_linear] = self.settings.drag.quadratic, self.settings.drag.linear
-        p[c.com_offset], p[c.fan_time_constants] = v.com_offset, v.fan_time_constants
-        self._base_parameters = p.copy()
+        if c is not None:
+            p[c.drag_quadratic], p[c.drag_linear] = self.settings.drag.quadratic, self.settings.drag.linear
+            p[c.com_offset], p[c.fan_time_constants] = v.com_offset, v.fan_time_constants
+            self._base_parameters = p.copy()
         return p
 
     # -- loop ------------------------------------------------------------------------------------
@@ -162,9 +174,9 @@ class FlightConditions:
 
     def advance(self, plant, t: float, dt: float, command: np.ndarray, solve_time: float = 0.0) -> np.ndarray:
         """Hold ``command`` (computed at ``t``) over [t, t + dt) through the actuators, in this step's wind."""
-        if self.settings.ideal:
-            return plant.step(command, dt)
         if self._base_parameters is None:
+            if self.settings.ideal:
+                return plant.step(command, dt)
             raise RuntimeError("FlightConditions.advance before plant_parameters: build the plant from this object")
         p = self._base_parameters.copy()
         p[plant.model.conditions.wind_velocity] = self._wind_now
