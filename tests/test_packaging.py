@@ -65,7 +65,7 @@ def test_installed_wheel_flies_the_circle_from_another_folder(installed, tmp_pat
     _, env = installed
     out = tmp_path / "run"
     _run([sys.executable, "-m", "flexbee_opt", "simulate", "circle", "--controller", "pid", "--duration", "1",
-          "--no-figures", "--out", str(out)], tmp_path, env)
+          "--conditions", "ideal", "--no-figures", "--out", str(out)], tmp_path, env)
     metrics = json.loads((out / "metrics.json").read_text())
     rows = list(csv.DictReader((out / "log.csv").open()))
     assert metrics["scenario"] == "circle" and metrics["steps"] == len(rows) == 50  # 1 s at 50 Hz
@@ -90,3 +90,5 @@ def test_installed_wheel_reads_a_users_toml_that_extends_a_shipped_scenario(inst
          tmp_path, env)
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["scenario"] == "mine" and metrics["steps"] == 20  # 0.4 s at the circle's 50 Hz
+    # The default conditions preset (lab) is read from the installed copy's problems/conditions/.
+    assert metrics["conditions"] == "lab"

@@ -22,7 +22,7 @@ def test_a_heavier_vehicle_hovers_on_more_thrust(tmp_path):
     for name, extra in (("nominal", []), ("heavy", ["--params", str(heavy)])):
         out = tmp_path / name
         assert main(["simulate", "transition", "--duration", "1", "--no-figures", "--no-progress",
-                     "--out", str(out), *extra]) == 0
+                     "--conditions", "ideal", "--out", str(out), *extra]) == 0
         runs[name] = hover_thrusts(out)
     # Hovering with the nozzles straight (the transition scenario holds a point for its first 2 s), the
     # fans carry the weight: sum T = m g, 11.76 N nominal and 14.70 N with 1.5 kg, at every step to 0.5 %
