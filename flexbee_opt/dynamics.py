@@ -9,7 +9,8 @@ x' = f(x, u, p) (MODEL.md section 5; the paper's Euler-angle form is wrong, see 
 State: position (3), velocity (3, world), quaternion (4, body to world), angular velocity (3, body),
 then, when enabled, the four fan thrusts (thrust lag) and the twelve rope lengths (servo dynamics).
 Input ``commands``: alpha (4), beta (4), thrust (4) per nozzle, as the soft mixer writes them;
-input ``forces``: the twelve nozzle forces (ideal actuators, as an NMPC uses them).
+input ``forces``: the twelve nozzle forces (ideal actuators, as an NMPC uses them). Both inputs' wrench is
+effectiveness.nozzle_wrench, fan reaction torque included.
 Parameters p: mass (1), principal inertia (3), constant wind force in world axes (3): they are
 symbolic so the same function serves a plant and a deliberately mismatched model.
 """
@@ -23,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from . import svpn
-from .effectiveness import N_NOZZLES, body_wrench, duct_centres
+from .effectiveness import N_NOZZLES, duct_centres, nozzle_wrench
 from .params import FlexbeeParams
 from .rotations import quat_from_euler, quat_multiply, rotation_from_quat
 
@@ -98,9 +99,7 @@ class FlexbeeModel:
     def _wrench_and_actuators(self, x, u):
         prm = self.params
         if self.inputs == "forces":
-            arms = [prm.arm_paper if self.arm == "paper" else svpn.arm_exact_from_force(u[3 * i:3 * i + 3], prm.nozzle_length)
-                    for i in range(N_NOZZLES)]
-            return body_wrench(u, arms, prm), ca.SX(0, 1)
+            return nozzle_wrench(prm, arm=self.arm, reaction_torque=True, forces=u), ca.SX(0, 1)
         alpha_cmd, beta_cmd, thrust_cmd = u[0:4], u[4:8], u[8:12]
         rates = []
         thrust = thrust_cmd
@@ -124,12 +123,8 @@ class FlexbeeModel:
             for i in range(N_NOZZLES):
                 tilts.append(svpn.tilt_vector(alpha_cmd[i], beta_cmd[i] + math.pi))
                 lengths.append(prm.nozzle_length)
-        forces = ca.vertcat(*[thrust[i] * svpn.thrust_direction_from_tilt(tilts[i]) for i in range(N_NOZZLES)])
-        if self.arm == "paper":
-            arms = [prm.arm_paper] * N_NOZZLES
-        else:
-            arms = [svpn.arm_exact_from_tilt(tilts[i], lengths[i]) for i in range(N_NOZZLES)]
-        wrench = body_wrench(forces, arms, prm, thrusts=thrust)
+        wrench = nozzle_wrench(prm, arm=self.arm, reaction_torque=True, tilts=ca.vertcat(*tilts), thrusts=thrust,
+                               lengths=lengths)
         return wrench, (ca.vertcat(*rates) if rates else ca.SX(0, 1))
 
     # ------------------------------------------------------------------------------------------

@@ -2,7 +2,9 @@
 
 Kept apart from allocation (as PX4 keeps ``ActuatorEffectiveness`` apart from ``ControlAllocation``):
 this module only says what wrench a set of nozzle forces or commands produces. The matrices are
-derived in code from d_i x f_i, with d_i = p_i - a e_z, never typed in.
+derived in code from d_i x f_i, with d_i = p_i - a e_z, never typed in: :func:`nozzle_wrench` is the
+one place the wrench is assembled, and the plant, the NMPC's prediction, the allocators, the perching
+OCP and the locked-mode thrust map all call it.
 
 Wrench convention: w = [Fx, Fy, Fz, Mx, My, Mz] in body FLU axes, moments about the centre of mass.
 Forces are stacked nozzle-major: f = [f1x, f1y, f1z, f2x, ..., f4z].
@@ -10,6 +12,7 @@ Forces are stacked nozzle-major: f = [f1x, f1y, f1z, f2x, ..., f4z].
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import casadi as ca
@@ -27,12 +30,43 @@ def duct_centres(params: FlexbeeParams) -> np.ndarray:
     return params.arm_length * np.column_stack([np.cos(psi), np.sin(psi), np.zeros(4)])
 
 
-def body_wrench(forces, arms, params: FlexbeeParams, thrusts=None):
-    """Wrench (6) of nozzle forces (12) acting at depths ``arms`` (4) below the duct centres.
+#: Moment arm models: ``exact`` a(alpha) = s tan(alpha / 2) / alpha, ``paper`` the fixed 0.5135 s.
+ARMS = ("exact", "paper")
 
-    With ``thrusts`` and k_q > 0, adds the fans' reaction torque k_q sigma_i T_i about body z
-    (the fans sit in fixed ducts, so their axis is body z whatever the nozzle does).
+
+def command_tilts(alpha, beta):
+    """Tilt vectors (8) of thrust tilts ``alpha`` (4) and thrust azimuths ``beta`` (4): the bend is toward beta + pi."""
+    return ca.vertcat(*[svpn.tilt_vector(alpha[i], beta[i] + math.pi) for i in range(N_NOZZLES)])
+
+
+def nozzle_wrench(params: FlexbeeParams, *, arm: str, reaction_torque: bool, forces=None, tilts=None,
+                  thrusts=None, lengths=None):
+    """The body wrench (6) of the four nozzles: the one place it is assembled (CasADi expression).
+
+    Give either ``forces`` (12; each nozzle's bend is its force's own tilt, its thrust |f_i|) or
+    ``tilts`` (8, tilt vectors alpha (cos beta_bend, sin beta_bend)) and ``thrusts`` (4; the forces are
+    T_i u(tilt_i)). ``arm``: ``exact`` (the arm a(alpha) of each nozzle's arc length ``lengths`` (4),
+    default the nominal s) or ``paper`` (the fixed params.arm_paper). ``reaction_torque``: add the fans'
+    k_q sigma_i T_i about body z (the fans sit in fixed ducts, so their axis is body z whatever the
+    nozzle does; nothing is added while k_q = 0). There is no default for either choice, so no caller
+    drops the fan torque by omission. Moments are d_i x f_i about the centre of mass, d_i = p_i - a_i e_z.
     """
+    if arm not in ARMS:
+        raise ValueError(f"arm must be one of {ARMS}, got {arm!r}")
+    if not isinstance(reaction_torque, bool):
+        raise ValueError(f"reaction_torque must be True or False, got {reaction_torque!r}")
+    if (forces is None) == (tilts is None) or (tilts is None) != (thrusts is None):
+        raise ValueError("give either forces, or tilts and thrusts")
+    if lengths is None:
+        lengths = [params.nozzle_length] * N_NOZZLES
+    if forces is None:
+        tilt = [tilts[2 * i:2 * i + 2] for i in range(N_NOZZLES)]
+        forces = ca.vertcat(*[thrusts[i] * svpn.thrust_direction_from_tilt(tilt[i]) for i in range(N_NOZZLES)])
+        exact_arm = [svpn.arm_exact_from_tilt(tilt[i], lengths[i]) for i in range(N_NOZZLES)]
+    else:
+        thrusts = [ca.norm_2(forces[3 * i:3 * i + 3]) for i in range(N_NOZZLES)]
+        exact_arm = [svpn.arm_exact_from_force(forces[3 * i:3 * i + 3], lengths[i]) for i in range(N_NOZZLES)]
+    arms = exact_arm if arm == "exact" else [params.arm_paper] * N_NOZZLES
     centres = duct_centres(params)
     force_sum = 0
     moment_sum = 0
@@ -41,7 +75,7 @@ def body_wrench(forces, arms, params: FlexbeeParams, thrusts=None):
         d_i = ca.vertcat(centres[i, 0], centres[i, 1], -arms[i])
         force_sum = force_sum + f_i
         moment_sum = moment_sum + ca.cross(d_i, f_i)
-    if thrusts is not None and params.reaction_torque_coefficient > 0:
+    if reaction_torque and params.reaction_torque_coefficient > 0:
         spin = params.spin_directions
         yaw = params.reaction_torque_coefficient * sum(spin[i] * thrusts[i] for i in range(N_NOZZLES))
         moment_sum = moment_sum + ca.vertcat(0, 0, yaw)
@@ -52,23 +86,27 @@ def effectiveness_matrix_paper(params: FlexbeeParams) -> np.ndarray:
     """The paper's constant A (6x12) with the fixed arm a = 0.5135 s, in the d x f convention.
 
     The paper's printed matrix is this one with its three moment rows negated (it writes
-    M_i = F_i x d_i); see MODEL.md section 8.
+    M_i = F_i x d_i); see MODEL.md section 8. The paper's linear model has no fan reaction torque.
     """
     forces = ca.SX.sym("f", 3 * N_NOZZLES)
-    wrench = body_wrench(forces, [params.arm_paper] * N_NOZZLES, params)
+    wrench = nozzle_wrench(params, arm="paper", reaction_torque=False, forces=forces)
     return np.array(ca.DM(ca.evalf(ca.jacobian(wrench, forces))))
 
 
 @dataclass(frozen=True)
 class Effectiveness:
-    """CasADi Functions of the force-to-wrench maps, paper (fixed arm) and exact (alpha-dependent arm).
+    """CasADi Functions of :func:`nozzle_wrench` for the paper (fixed arm) and exact (alpha-dependent arm) models.
 
-    - ``matrix_exact(alpha[4], s[4]) -> A (6x12)``: the exact model's A at the given bend angles.
-    - ``wrench_from_forces_paper(f[12]) -> w[6]``.
-    - ``wrench_from_forces_exact(f[12], s[4]) -> w[6]``: the arm follows each force's own tilt.
-    - ``wrench_from_commands(alpha[4], beta[4], thrust[4], s[4]) -> w[6]``: exact arm, and the
-      reaction torque when k_q > 0.
-    - ``wrench_from_commands_paper(alpha[4], beta[4], thrust[4]) -> w[6]``: the paper's fixed arm.
+    - ``matrix_paper``: the paper's constant A (6x12), no reaction torque.
+    - ``wrench_from_forces_paper(f[12]) -> w[6]``: A f.
+    - ``wrench_from_forces_exact(f[12], s[4]) -> w[6]``: the arm follows each force's own tilt, and the
+      reaction torque k_q sigma_i |f_i| when k_q > 0 (what the exact allocator and the NMPC predict).
+    - ``matrix_exact(f[12], s[4]) -> J (6x12)``: the Jacobian of ``wrench_from_forces_exact`` in f. The
+      wrench is positively homogeneous of degree 1 in f (the arm depends on the direction only), so
+      J(f) f = w(f); J itself differs from the fixed-arm matrix by the arm's own change with the tilt.
+    - ``wrench_from_commands(alpha[4], beta[4], thrust[4], s[4]) -> w[6]``: exact arm, reaction torque.
+    - ``wrench_from_commands_paper(alpha[4], beta[4], thrust[4]) -> w[6]``: the paper's fixed arm,
+      reaction torque.
     """
 
     params: FlexbeeParams
@@ -83,25 +121,24 @@ class Effectiveness:
     def from_params(cls, params: FlexbeeParams) -> Effectiveness:
         forces = ca.SX.sym("f", 3 * N_NOZZLES)
         alpha, beta, thrust, s = (ca.SX.sym(n, N_NOZZLES) for n in ("alpha", "beta", "thrust", "s"))
-        arms_exact = [svpn.arm_exact(alpha[i], s[i]) for i in range(N_NOZZLES)]
-        matrix_exact = ca.jacobian(body_wrench(forces, arms_exact, params), forces)
-        arms_from_forces = [svpn.arm_exact_from_force(forces[3 * i:3 * i + 3], s[i]) for i in range(N_NOZZLES)]
-        commanded = ca.vertcat(*[thrust[i] * svpn.thrust_direction(alpha[i], beta[i]) for i in range(N_NOZZLES)])
+        exact_of_forces = nozzle_wrench(params, arm="exact", reaction_torque=True, forces=forces, lengths=s)
+        tilts = command_tilts(alpha, beta)
         A_paper = effectiveness_matrix_paper(params)
+        F = ca.Function
         return cls(
             params=params,
             matrix_paper=A_paper,
-            matrix_exact=ca.Function("matrix_exact", [alpha, s], [matrix_exact], ["alpha", "s"], ["A"]),
-            wrench_from_forces_paper=ca.Function("wrench_from_forces_paper", [forces], [ca.mtimes(ca.DM(A_paper), forces)],
-                                                 ["f"], ["w"]),
-            wrench_from_forces_exact=ca.Function("wrench_from_forces_exact", [forces, s],
-                                                 [body_wrench(forces, arms_from_forces, params)], ["f", "s"], ["w"]),
-            wrench_from_commands=ca.Function(
+            matrix_exact=F("matrix_exact", [forces, s], [ca.jacobian(exact_of_forces, forces)], ["f", "s"], ["A"]),
+            wrench_from_forces_paper=F("wrench_from_forces_paper", [forces], [ca.mtimes(ca.DM(A_paper), forces)],
+                                       ["f"], ["w"]),
+            wrench_from_forces_exact=F("wrench_from_forces_exact", [forces, s], [exact_of_forces], ["f", "s"], ["w"]),
+            wrench_from_commands=F(
                 "wrench_from_commands", [alpha, beta, thrust, s],
-                [body_wrench(commanded, arms_exact, params, thrusts=thrust)], ["alpha", "beta", "thrust", "s"], ["w"]),
-            wrench_from_commands_paper=ca.Function(
+                [nozzle_wrench(params, arm="exact", reaction_torque=True, tilts=tilts, thrusts=thrust, lengths=s)],
+                ["alpha", "beta", "thrust", "s"], ["w"]),
+            wrench_from_commands_paper=F(
                 "wrench_from_commands_paper", [alpha, beta, thrust],
-                [body_wrench(commanded, [params.arm_paper] * N_NOZZLES, params, thrusts=thrust)],
+                [nozzle_wrench(params, arm="paper", reaction_torque=True, tilts=tilts, thrusts=thrust)],
                 ["alpha", "beta", "thrust"], ["w"]),
         )
 

@@ -38,30 +38,69 @@ def test_A_matches_vectors_and_pinv_forces(effectiveness, vectors):
         np.testing.assert_allclose(A_pinv @ np.array(case["wrench"]), case["forces"], atol=1e-12)
 
 
-def test_exact_matrix_at_the_papers_arm_equals_paper_matrix(params, effectiveness, kinematics):
-    # a(alpha) = 0.5135 s has one root in (0, 45 deg); there the exact model equals the paper's.
+def _forces(alpha, beta, thrust):
+    return np.concatenate([t * np.array([math.sin(a) * math.cos(b), math.sin(a) * math.sin(b), math.cos(a)])
+                           for a, b, t in zip(alpha, beta, thrust)])
+
+
+def test_exact_wrench_at_the_papers_arm_equals_paper_wrench(params, effectiveness, kinematics):
+    # a(alpha) = 0.5135 s has one root in (0, 45 deg); there the exact model's wrench equals the paper's.
     lo, hi = 1e-6, params.alpha_max
     for _ in range(80):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if float(kinematics.arm_exact(mid, params.nozzle_length)) < params.arm_paper else (lo, mid)
-    A_exact = np.array(effectiveness.matrix_exact([lo] * 4, effectiveness.default_lengths()))
-    np.testing.assert_allclose(A_exact, effectiveness.matrix_paper, atol=1e-12)
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        forces = _forces([lo] * 4, rng.uniform(-math.pi, math.pi, 4), rng.uniform(0.2, 8.0, 4))
+        exact = np.array(effectiveness.wrench_from_forces_exact(forces, effectiveness.default_lengths())).ravel()
+        np.testing.assert_allclose(exact, effectiveness.matrix_paper @ forces, atol=1e-12)
 
 
-def test_command_wrench_equals_exact_matrix_times_forces(effectiveness):
+def test_command_wrench_equals_force_wrench_and_jacobian_times_forces(effectiveness):
+    # The exact wrench is positively homogeneous of degree 1 in f (the arm depends on the direction only):
+    # Euler's theorem gives J(f) f = w(f) for its true Jacobian J.
     rng = np.random.default_rng(3)
     for _ in range(20):
         alpha = rng.uniform(0, math.radians(45), 4)
         beta = rng.uniform(-math.pi, math.pi, 4)
         thrust = rng.uniform(0.2, 8.0, 4)
         s = rng.uniform(0.10, 0.15, 4)
-        forces = np.concatenate([t * np.array([math.sin(a) * math.cos(b), math.sin(a) * math.sin(b), math.cos(a)])
-                                 for a, b, t in zip(alpha, beta, thrust)])
+        forces = _forces(alpha, beta, thrust)
         w_commands = np.array(effectiveness.wrench_from_commands(alpha, beta, thrust, s)).ravel()
-        w_matrix = np.array(effectiveness.matrix_exact(alpha, s)) @ forces
+        w_matrix = np.array(effectiveness.matrix_exact(forces, s)) @ forces
         w_forces = np.array(effectiveness.wrench_from_forces_exact(forces, s)).ravel()
-        np.testing.assert_allclose(w_commands, w_matrix, atol=1e-12)
-        np.testing.assert_allclose(w_forces, w_matrix, atol=1e-12)
+        np.testing.assert_allclose(w_commands, w_forces, atol=1e-12)
+        np.testing.assert_allclose(w_matrix, w_forces, atol=1e-12)
+
+
+@pytest.mark.parametrize("reaction_torque_coefficient", [0.0, 0.01])
+def test_exact_matrix_is_the_jacobian_of_the_exact_wrench(params, reaction_torque_coefficient):
+    effectiveness = Effectiveness.from_params(params.with_(reaction_torque_coefficient=reaction_torque_coefficient))
+    rng = np.random.default_rng(7)
+    s = effectiveness.default_lengths()
+    worst_fixed_arm = 0.0
+    for _ in range(10):
+        forces = _forces(rng.uniform(math.radians(5), math.radians(45), 4), rng.uniform(-math.pi, math.pi, 4),
+                         rng.uniform(0.5, 8.0, 4))
+        jacobian = np.array(effectiveness.matrix_exact(forces, s))
+        step = 1e-6
+        central = np.column_stack([
+            (np.array(effectiveness.wrench_from_forces_exact(forces + step * e, s)).ravel()
+             - np.array(effectiveness.wrench_from_forces_exact(forces - step * e, s)).ravel()) / (2 * step)
+            for e in np.eye(12)])
+        np.testing.assert_allclose(jacobian, central, atol=1e-8)
+        # the matrix with each arm held fixed at its force's tilt is not the Jacobian: it misses da/df
+        fixed = np.zeros((6, 12))
+        for i, centre in enumerate(duct_centres(params)):
+            f_i = forces[3 * i:3 * i + 3]
+            alpha = math.atan2(math.hypot(f_i[0], f_i[1]), f_i[2])
+            d = centre - [0.0, 0.0, s[i] * math.tan(alpha / 2) / alpha]
+            fixed[:3, 3 * i:3 * i + 3] = np.eye(3)
+            fixed[3:, 3 * i:3 * i + 3] = [[0, -d[2], d[1]], [d[2], 0, -d[0]], [-d[1], d[0], 0]]
+            fixed[5, 3 * i:3 * i + 3] += reaction_torque_coefficient * params.spin_directions[i] * f_i / np.linalg.norm(f_i)
+        np.testing.assert_allclose(fixed @ forces, jacobian @ forces, atol=1e-12)  # same wrench at f ...
+        worst_fixed_arm = max(worst_fixed_arm, np.abs(fixed[3:5] - jacobian[3:5]).max() / np.abs(jacobian[3:5]).max())
+    assert worst_fixed_arm > 0.01  # ... but not the same derivative
 
 
 def test_moment_rows_are_the_cross_product_of_arm_and_force(params, effectiveness):

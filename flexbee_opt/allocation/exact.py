@@ -8,9 +8,9 @@ Per call it solves, warm-started from the ``qp`` allocator's answer::
                 f_z >= T_min cos(alpha_max)                       (implied by the two; keeps f_z > 0,
                                                                    which makes the squared cone the cone)
 
-w_exact is :func:`flexbee_opt.effectiveness.body_wrench` with each nozzle's arm a(alpha(f_i)) from
-its own tilt (svpn.arm_exact_from_force) and the fan reaction torque k_q sigma_i |f_i| when k_q > 0:
-the same model ``wrench_from_commands`` evaluates. The NLP is built once at construction,
+w_exact is :func:`flexbee_opt.effectiveness.nozzle_wrench` of the forces: each nozzle's arm a(alpha(f_i))
+from its own tilt and the fan reaction torque k_q sigma_i |f_i| when k_q > 0, the model the plant and the
+NMPC's prediction evaluate. The NLP is built once at construction,
 parametric in the demand w; rate limits (``dt``) enter as bounds on f (AllocationQP.rate_box).
 
 Options: ``solver`` (``"ipopt"`` default, or ``"sqpmethod"``), ``solver_options`` (CasADi/plugin
@@ -39,8 +39,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from .. import svpn
-from ..effectiveness import N_NOZZLES, body_wrench
+from ..effectiveness import N_NOZZLES, nozzle_wrench
 from ..params import FlexbeeParams
 from .base import ATTAINED_TOLERANCE, Allocator, Previous, Solution, register_allocator
 from .limits import RateLimits, limit_violation
@@ -127,10 +126,7 @@ class ExactAllocator(Allocator):
         self._refine_ubg = np.append(self._ubg, 0.0)
 
     def _wrench_expression(self, forces):
-        s = self.params.nozzle_length
-        arms = [svpn.arm_exact_from_force(forces[3 * i:3 * i + 3], s) for i in range(N_NOZZLES)]
-        thrusts = [ca.norm_2(forces[3 * i:3 * i + 3]) for i in range(N_NOZZLES)]
-        return body_wrench(forces, arms, self.params, thrusts=thrusts)
+        return nozzle_wrench(self.params, arm="exact", reaction_torque=True, forces=forces)
 
     def achieved_wrench(self, forces: np.ndarray) -> np.ndarray:
         return np.asarray(self._wrench(forces), dtype=float).reshape(6)

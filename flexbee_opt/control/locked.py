@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..effectiveness import Effectiveness
+from ..effectiveness import command_tilts, nozzle_wrench
 from ..params import FlexbeeParams
 from ..rotations import rotation_from_quat_np, quat_from_euler, euler_from_quat
 from .base import ControlOutput, Controller, Mode, NozzleShape, Reference
@@ -51,9 +51,9 @@ class ThrustMap:
 
     def __init__(self, params: FlexbeeParams):
         self.params = params
-        effectiveness = Effectiveness.from_params(params)
         alpha, beta, thrust = (ca.SX.sym(n, 4) for n in ("alpha", "beta", "thrust"))
-        wrench = effectiveness.wrench_from_commands(alpha, beta, thrust, effectiveness.default_lengths())
+        wrench = nozzle_wrench(params, arm="exact", reaction_torque=True, tilts=command_tilts(alpha, beta),
+                               thrusts=thrust)
         self._jacobian = ca.Function("locked_thrust_map", [alpha, beta], [ca.jacobian(wrench, thrust)])
 
     def __call__(self, shape: NozzleShape) -> np.ndarray:

@@ -3,7 +3,7 @@
 Decision variables: states x_0..x_N (13 each), per interval the four tilt vectors and four thrusts
 held constant (as the plant holds its commands), and the duration when the objective is time. The
 dynamics are the shared model's (svpn thrust direction and exact arm from the tilt vector,
-effectiveness.body_wrench, dynamics.rigid_body_rates), written in the tilt vector so the straight
+effectiveness.nozzle_wrench, dynamics.rigid_body_rates), written in the tilt vector so the straight
 shape is smooth. Path constraints (attitude, body rates, speed, clearance of body points and tips
 from the pipe) hold at every node and every RK4 sub-step, tightened by the limits' back-off so they
 also hold between them. Inputs: tilt <= alpha_max, T_min <= T <= T_max, rope and thrust rates from
@@ -22,7 +22,7 @@ import numpy as np
 
 from .. import svpn
 from ..dynamics import ParameterLayout, StateLayout, rigid_body_rates
-from ..effectiveness import N_NOZZLES, body_wrench, duct_centres
+from ..effectiveness import N_NOZZLES, duct_centres, nozzle_wrench
 from ..rotations import quat_from_euler, rotation_from_quat
 from .problem import PerchProblem
 from .result import PerchPlan
@@ -45,12 +45,10 @@ def tilt_dynamics(problem: PerchProblem) -> ca.Function:
     """(x[13], tilts[8], thrust[4]) -> x' with the vehicle's own mass and inertia, no wind."""
     prm = problem.params
     x, tilt, thrust = ca.SX.sym("x", 13), ca.SX.sym("tilt", 8), ca.SX.sym("thrust", 4)
-    tilts = [tilt[2 * i:2 * i + 2] for i in range(N_NOZZLES)]
-    forces = ca.vertcat(*[thrust[i] * svpn.thrust_direction_from_tilt(tilts[i]) for i in range(N_NOZZLES)])
-    arms = [svpn.arm_exact_from_tilt(tilts[i], prm.nozzle_length) for i in range(N_NOZZLES)]
-    wrench = body_wrench(forces, arms, prm, thrusts=thrust)
-    p = np.zeros(ParameterLayout().size)
-    p[0], p[1:4] = prm.mass, prm.inertia
+    wrench = nozzle_wrench(prm, arm="exact", reaction_torque=True, tilts=tilt, thrusts=thrust)
+    layout = ParameterLayout()
+    p = np.zeros(layout.size)
+    p[layout.mass], p[layout.inertia] = prm.mass, prm.inertia
     return ca.Function("perch_dynamics", [x, tilt, thrust], [rigid_body_rates(x, wrench, ca.DM(p), prm.gravity)])
 
 
