@@ -18,12 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .control.base import Mode, NozzleShape, Reference
-from .control.locked import grasp_shape
+from .control.base import Mode, Reference
 from .control.modes import ModeRequest, ModeSchedule
 from .dynamics import FlexbeeModel
 from .params import FlexbeeParams
 from .rotations import quat_from_euler
+from .shapes import NozzleShape, grasp_shape
 
 if sys.version_info >= (3, 11):
     import tomllib

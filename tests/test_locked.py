@@ -9,13 +9,13 @@ from flexbee_opt.control.base import Reference
 from flexbee_opt.control.locked import (
     LockedNozzleController,
     check_locked_shape,
-    grasp_shape,
     solve_thrusts,
 )
 from flexbee_opt.dynamics import FlexbeeModel
 from flexbee_opt.params import FlexbeeParams
 from flexbee_opt.rotations import euler_from_quat
 from flexbee_opt.scenarios import load_scenario
+from flexbee_opt.shapes import grasp_shape
 from flexbee_opt.simulation import simulate
 
 ALPHA, SKEW = math.radians(30), math.radians(10)
@@ -102,7 +102,7 @@ def test_tilt_reference_respects_the_30_deg_limit(params):
 
 
 def test_bad_shape_is_rejected(params):
-    from flexbee_opt.control.base import NozzleShape
+    from flexbee_opt.shapes import NozzleShape
 
     with pytest.raises(ValueError, match="4 finite alpha"):
         LockedNozzleController(params, NozzleShape(alpha=np.zeros(3), beta=np.zeros(4)))

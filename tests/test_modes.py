@@ -5,8 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from flexbee_opt.control.base import Mode, NozzleShape, Reference
-from flexbee_opt.control.locked import LockedNozzleController, grasp_shape
+from flexbee_opt.control.base import Mode, Reference
+from flexbee_opt.control.locked import LockedNozzleController
+from flexbee_opt.shapes import NozzleShape, grasp_shape
 from flexbee_opt.control.modes import (
     ModeManager,
     ModeRequest,

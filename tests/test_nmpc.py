@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from flexbee_opt.allocation import forces_from_commands
-from flexbee_opt.control.base import Mode, NozzleShape, Reference
+from flexbee_opt.control.base import Mode, Reference
+from flexbee_opt.shapes import NozzleShape
 from flexbee_opt.control.nmpc import NmpcController, direction_basis
 from flexbee_opt.control.nmpc_solvers import Guess, available_solvers, make_solver
 from flexbee_opt.control.ocp import NmpcOcp, NmpcSettings, NmpcWeights

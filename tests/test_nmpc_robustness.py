@@ -44,7 +44,7 @@ def test_fallback_takes_over_with_the_estimated_disturbance_not_stale_integrator
 
 def test_locked_stages_reference_the_tilt_that_balances_the_estimated_wind(params):
     from flexbee_opt.control.base import Mode
-    from flexbee_opt.control.locked import grasp_shape
+    from flexbee_opt.shapes import grasp_shape
     from flexbee_opt.rotations import rotation_from_quat_np
 
     controller = NmpcController(params)

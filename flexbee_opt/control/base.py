@@ -16,6 +16,7 @@ from typing import Protocol
 import numpy as np
 
 from ..allocation.result import AllocationResult
+from ..shapes import NozzleShape  # also imported from here by control.modes and perching.flight
 
 
 class Mode(str, Enum):
@@ -28,14 +29,6 @@ class Mode(str, Enum):
 
     def __str__(self) -> str:
         return self.value
-
-
-@dataclass(frozen=True)
-class NozzleShape:
-    """Thrust tilt ``alpha`` (4) and thrust azimuth ``beta`` (4) of the four nozzles [rad]."""
-
-    alpha: np.ndarray
-    beta: np.ndarray
 
 
 @dataclass(frozen=True)

@@ -1,10 +1,9 @@
 """Locked-nozzle (grasping/perching) control: the shapes are fixed, only the four thrusts move.
 
 With the shapes locked the vehicle is a quadrotor (MODEL.md section 6): the four thrusts reach
-(Fz, Mx, My, Mz) through a 4x4 map B (columns = thrusts), built from the effectiveness model at
-the locked shape, and the horizontal force comes from tilting the body. :func:`check_locked_shape`
-reports the rank of B and which axes it cannot move: all-radial bends lose yaw unless k_q > 0;
-skewing the bends alternately by +d, -d restores it; a uniform skew does not.
+(Fz, Mx, My, Mz) through a 4x4 map B (:class:`flexbee_opt.shapes.ThrustMap`), and the horizontal
+force comes from tilting the body. :func:`flexbee_opt.shapes.check_locked_shape` reports the rank of
+B and which axes it cannot move.
 
 The controller: the same translation loop as the PID gives a world force; its direction sets the
 roll and pitch references (clipped to roll_max, pitch_max) around the reference yaw; its projection
@@ -20,102 +19,14 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
-from ..effectiveness import command_tilts, nozzle_wrench
 from ..params import FlexbeeParams
 from ..rotations import rotation_from_quat_np, quat_from_euler, euler_from_quat
-from .base import ControlOutput, Controller, Mode, NozzleShape, Reference
+from ..shapes import NozzleShape, ThrustMap, check_locked_shape, shape_arrays
+from .base import ControlOutput, Controller, Mode, Reference
 from .pid import IntegratorState, RotationGains, RotationLoop, TranslationGains, TranslationLoop
-
-#: Names of the rows of the locked map, in order.
-LOCKED_AXES = ("Fz", "Mx", "My", "Mz")
-
-#: Singular values below this fraction of the largest (of the map with moments divided by l) count as zero.
-RANK_TOLERANCE = 1e-6
-
-
-def shape_arrays(shape: NozzleShape) -> tuple[np.ndarray, np.ndarray]:
-    alpha = np.asarray(shape.alpha, dtype=float).reshape(-1)
-    beta = np.asarray(shape.beta, dtype=float).reshape(-1)
-    if alpha.size != 4 or beta.size != 4 or not (np.all(np.isfinite(alpha)) and np.all(np.isfinite(beta))):
-        raise ValueError(f"a nozzle shape needs 4 finite alpha and 4 finite beta, got {shape!r}")
-    return alpha, beta
-
-
-class ThrustMap:
-    """The wrench per newton of each nozzle's thrust at a shape: 6x4, from the exact effectiveness model."""
-
-    def __init__(self, params: FlexbeeParams):
-        self.params = params
-        alpha, beta, thrust = (ca.SX.sym(n, 4) for n in ("alpha", "beta", "thrust"))
-        wrench = nozzle_wrench(params, arm="exact", reaction_torque=True, tilts=command_tilts(alpha, beta),
-                               thrusts=thrust)
-        self._jacobian = ca.Function("locked_thrust_map", [alpha, beta], [ca.jacobian(wrench, thrust)])
-
-    def __call__(self, shape: NozzleShape) -> np.ndarray:
-        alpha, beta = shape_arrays(shape)
-        return np.array(self._jacobian(alpha, beta))
-
-
-@dataclass(frozen=True)
-class LockedMapReport:
-    """Controllability of a locked shape.
-
-    ``matrix``: B (4x4), rows (Fz, Mx, My, Mz) [N/N, N m/N], columns = thrusts 1..4.
-    ``singular_values``: of B with the moment rows divided by the arm length l (so rows compare).
-    ``uncontrollable_axes``: axes whose unit vector lies mostly (> 50 % of its norm squared) in the
-    left null space of B: no thrust change moves them independently of the others.
-    """
-
-    shape: NozzleShape
-    matrix: np.ndarray
-    rank: int
-    singular_values: np.ndarray
-    uncontrollable_axes: tuple[str, ...]
-
-    @property
-    def full_rank(self) -> bool:
-        return self.rank == len(LOCKED_AXES)
-
-    def describe(self) -> str:
-        if self.full_rank:
-            return "locked shape: rank 4, Fz, Mx, My, Mz all controllable"
-        return (f"locked shape: rank {self.rank} of 4; uncontrollable: {', '.join(self.uncontrollable_axes) or 'none'}"
-                f" (singular values {np.array2string(self.singular_values, precision=3)})")
-
-
-def check_locked_shape(params: FlexbeeParams, shape: NozzleShape, thrust_map: ThrustMap | None = None
-                       ) -> LockedMapReport:
-    """Rank and uncontrollable axes of the (Fz, Mx, My, Mz) map at ``shape``."""
-    full = (thrust_map or ThrustMap(params))(shape)
-    matrix = full[2:6, :]
-    scaled = matrix / np.array([1.0, params.arm_length, params.arm_length, params.arm_length])[:, None]
-    left, singular, _ = np.linalg.svd(scaled)
-    rank = int(np.sum(singular > RANK_TOLERANCE * singular[0]))
-    null_space = left[:, rank:]
-    weight = np.sum(null_space ** 2, axis=1)  # |projection of each axis' unit vector on the null space|^2
-    uncontrollable = tuple(axis for axis, w in zip(LOCKED_AXES, weight) if w > 0.5)
-    return LockedMapReport(shape=shape, matrix=matrix, rank=rank, singular_values=singular,
-                           uncontrollable_axes=uncontrollable)
-
-
-def grasp_shape(params: FlexbeeParams, alpha: float, *, inward: bool = True, skew: float = 0.0,
-                pattern: str = "alternate") -> NozzleShape:
-    """All four nozzles bent by ``alpha``, exits toward (``inward``) or away from the centre, skewed by ``skew``.
-
-    ``pattern``: ``alternate`` (+skew on nozzles 1, 3; -skew on 2, 4) or ``uniform`` (+skew on all).
-    Exits inward means bend azimuth psi_i + pi, so the thrust azimuth beta = psi_i (pointing outward).
-    """
-    if pattern not in ("alternate", "uniform"):
-        raise ValueError(f"skew pattern must be 'alternate' or 'uniform', got {pattern!r}")
-    psi = np.asarray(params.nozzle_azimuths)
-    signs = np.array([1.0, -1.0, 1.0, -1.0]) if pattern == "alternate" else np.ones(4)
-    beta = psi + (0.0 if inward else np.pi) + signs * skew
-    return NozzleShape(alpha=np.full(4, float(alpha)), beta=np.arctan2(np.sin(beta), np.cos(beta)))
 
 
 def solve_thrusts(matrix: np.ndarray, demand: np.ndarray, rank: int, thrust_min: float, thrust_max: float

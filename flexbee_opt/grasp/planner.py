@@ -26,10 +26,9 @@ import casadi as ca
 import numpy as np
 
 from .. import svpn
-from ..control.base import NozzleShape
-from ..control.locked import LockedMapReport, check_locked_shape
 from ..effectiveness import duct_centres
 from ..params import FlexbeeParams
+from ..shapes import LockedMapReport, NozzleShape, check_locked_shape
 from .objects import GraspObject
 
 #: Arc fractions at which nozzle points are checked against the object (0 = duct, 1 = tip).

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..control.base import Mode, NozzleShape, Reference
+from ..control.base import Mode, Reference
+from ..shapes import NozzleShape
 from ..rotations import euler_from_quat
 from .problem import PerchProblem
 
