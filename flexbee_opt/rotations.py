@@ -39,7 +39,19 @@ def quat_conjugate_np(q) -> np.ndarray:
 
 
 def rotation_from_quat_np(q) -> np.ndarray:
-    return np.array(ca.DM(rotation_from_quat(ca.DM(np.asarray(q, dtype=float)))))
+    """R(q) of NumPy quaternions, (..., 4) -> (..., 3, 3): :func:`rotation_from_quat` written out again.
+
+    The twin is for speed (evaluating the CasADi expression costs 0.4-0.5 ms a call, this about 10 us)
+    and is tested equal to it (tests/test_rotations.py).
+    """
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    matrix = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+    return matrix if matrix.ndim == 2 else np.moveaxis(matrix, (0, 1), (-2, -1))
 
 
 def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -53,6 +65,21 @@ def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
         cr * sp * cy + sr * cp * sy,
         cr * cp * sy - sr * sp * cy,
     ])
+
+
+def balancing_attitude(force_world, yaw: float, roll_max: float, pitch_max: float) -> np.ndarray:
+    """The attitude at ``yaw`` whose body z lies along ``force_world`` (world ENU), roll and pitch clipped.
+
+    What a vehicle that can only push along body z must tilt to: the quadrotor's attitude reference.
+    A force pointing down or sideways is taken as pointing up by at least 1e-6 N (no flip).
+    """
+    c, s = np.cos(yaw), np.sin(yaw)
+    forward, left = c * force_world[0] + s * force_world[1], -s * force_world[0] + c * force_world[1]
+    up = max(float(force_world[2]), 1e-6)
+    pitch = np.arctan2(forward, up)
+    roll = np.arctan2(-left, np.hypot(forward, up))
+    return quat_from_euler(float(np.clip(roll, -roll_max, roll_max)), float(np.clip(pitch, -pitch_max, pitch_max)),
+                           yaw)
 
 
 def euler_from_quat(q) -> np.ndarray:

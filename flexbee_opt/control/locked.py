@@ -23,7 +23,7 @@ import time
 import numpy as np
 
 from ..params import FlexbeeParams
-from ..rotations import rotation_from_quat_np, quat_from_euler, euler_from_quat
+from ..rotations import balancing_attitude, euler_from_quat, rotation_from_quat_np
 from ..shapes import NozzleShape, ThrustMap, check_locked_shape, shape_arrays
 from .base import ControlOutput, Controller, Mode, Reference
 from .pid import IntegratorState, RotationGains, RotationLoop, TranslationGains, TranslationLoop
@@ -212,14 +212,7 @@ class LockedNozzleController(Controller):
 
     def tilt_reference(self, force_world: np.ndarray, yaw: float) -> np.ndarray:
         """Attitude whose body z lies along ``force_world`` at ``yaw``, roll and pitch clipped."""
-        prm = self.params
-        c, s = np.cos(yaw), np.sin(yaw)
-        f1 = c * force_world[0] + s * force_world[1]
-        f2 = -s * force_world[0] + c * force_world[1]
-        pitch = np.arctan2(f1, max(force_world[2], 1e-6))
-        roll = np.arctan2(-f2, np.hypot(f1, max(force_world[2], 1e-6)))
-        return quat_from_euler(float(np.clip(roll, -prm.roll_max, prm.roll_max)),
-                               float(np.clip(pitch, -prm.pitch_max, prm.pitch_max)), yaw)
+        return balancing_attitude(force_world, yaw, self.params.roll_max, self.params.pitch_max)
 
     def compute(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
         prm = self.params

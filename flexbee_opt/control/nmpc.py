@@ -42,7 +42,7 @@ import numpy as np
 
 from ..allocation import SoftMixer, forces_from_commands
 from ..params import FlexbeeParams
-from ..rotations import euler_from_quat, quat_from_euler
+from ..rotations import balancing_attitude, euler_from_quat, rotation_from_quat_np
 from .base import ControlOutput, Controller, Mode, Reference, Trajectory
 from .nmpc_solvers import Guess, OcpInstance, SolveResult, make_solver
 from .ocp import NU, NX, NmpcOcp, NmpcSettings
@@ -68,18 +68,6 @@ def _largest_turn(forces_a: np.ndarray, forces_b: np.ndarray) -> float:
     return float(np.max(np.arccos(np.clip(cos, -1.0, 1.0))))
 
 
-def balancing_tilt(force_world: np.ndarray, attitude: np.ndarray, params: FlexbeeParams) -> np.ndarray:
-    """The attitude at ``attitude``'s yaw whose body z lies along ``force_world``, roll/pitch clipped."""
-    yaw = float(euler_from_quat(attitude)[2])
-    c, s = np.cos(yaw), np.sin(yaw)
-    forward, left = c * force_world[0] + s * force_world[1], -s * force_world[0] + c * force_world[1]
-    up = max(float(force_world[2]), 1e-6)
-    pitch = np.arctan2(forward, up)
-    roll = np.arctan2(-left, np.hypot(forward, up))
-    return quat_from_euler(float(np.clip(roll, -params.roll_max, params.roll_max)),
-                           float(np.clip(pitch, -params.pitch_max, params.pitch_max)), yaw)
-
-
 @dataclass(frozen=True)
 class Prediction:
     """The last solve's plan: times (N+1), states (N+1 x 13), nozzle forces (N x 12), locked stages (N)."""
@@ -88,14 +76,6 @@ class Prediction:
     x: np.ndarray
     u: np.ndarray
     locked: np.ndarray
-
-
-def rotation_matrix(q: np.ndarray) -> np.ndarray:
-    """R(q), body to world, in NumPy (the CasADi version is too slow to call 21 times a period)."""
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
 def direction_basis(alpha: np.ndarray, beta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -189,13 +169,14 @@ class NmpcController(Controller):
             # with the shapes locked the body must tilt to hold a horizontal force: a level attitude
             # reference would make the cost fight the physics (a standing offset and a slow pitch
             # oscillation in transition_disturbed); the reference is the tilt that carries force_world
-            q_ref[k] = balancing_tilt(force_world[k], q_ref[k], prm)
+            q_ref[k] = balancing_attitude(force_world[k], float(euler_from_quat(q_ref[k])[2]), prm.roll_max,
+                                          prm.pitch_max)
         q_ref[q_ref @ q_now < 0] *= -1  # same rotation, in the hemisphere of the measured attitude
         blocks[:, st.position] = [r.position for r in refs]
         blocks[:, st.velocity] = [r.velocity for r in refs]
         blocks[:, st.attitude] = q_ref
         blocks[:, st.angular_velocity] = [r.angular_velocity for r in refs]
-        force_body = np.einsum("kji,kj->ki", np.array([rotation_matrix(q) for q in q_ref]), force_world)
+        force_body = np.einsum("kji,kj->ki", rotation_from_quat_np(q_ref), force_world)
         blocks[:, st.force] = np.tile(force_body / 4.0, (1, 4))
         blocks[:, st.lock_e1] = np.tile([1.0, 0.0, 0.0], 4)
         blocks[:, st.lock_e2] = np.tile([0.0, 1.0, 0.0], 4)

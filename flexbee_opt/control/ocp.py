@@ -38,7 +38,8 @@ import numpy as np
 from ..dynamics import FlexbeeModel
 from ..effectiveness import N_NOZZLES
 from ..params import FlexbeeParams
-from ..rotations import quat_multiply
+from ..rk4 import rk4_states
+from ..rotations import quat_multiply, rotation_from_quat
 
 NX, NU = 13, 12
 #: per nozzle: cone, |f|^2, two locked-direction rows
@@ -154,15 +155,9 @@ class NmpcOcp:
 
     # ------------------------------------------------------------------------------------------
     def _rk4_step(self) -> ca.Function:
-        x, u, p = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", 7)
-        h = self.dt / self.settings.rk4_steps
-        xk = x
-        for _ in range(self.settings.rk4_steps):
-            k1 = self.model.f(xk, u, p)
-            k2 = self.model.f(xk + h / 2 * k1, u, p)
-            k3 = self.model.f(xk + h / 2 * k2, u, p)
-            k4 = self.model.f(xk + h * k3, u, p)
-            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x, u, p = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", self.model.np)
+        steps = self.settings.rk4_steps
+        xk = rk4_states(self.model.f, x, (u, p), self.dt / steps, steps)[-1]
         return ca.Function("nmpc_rk4_step", [x, u, p], [xk], ["x", "u", "p"], ["x_next"])
 
     def _stage_functions(self):
@@ -190,20 +185,20 @@ class NmpcOcp:
             tan_sq = math.tan(self.params.alpha_max) ** 2
             rows += [tan_sq * f[2] ** 2 - f[0] ** 2 - f[1] ** 2, ca.sumsqr(f),
                      ca.dot(ref[st.lock_e1][3 * i:3 * i + 3], f), ca.dot(ref[st.lock_e2][3 * i:3 * i + 3], f)]
-        body_z_up = 1 - 2 * (x[7] ** 2 + x[8] ** 2)
+        body_z_up = rotation_from_quat(q)[2, 2]  # R33 = 1 - 2 (q_x^2 + q_y^2)
         path = ca.Function("nmpc_path", [x, u, ref], [ca.vertcat(*rows, body_z_up)])
         terminal_path = ca.Function("nmpc_terminal_path", [x], [body_z_up])
         # The convex part of each path row's curvature, weighted by |multiplier|: for an active cone
         # (lower bound) -lam d2(cone) = |lam| diag(2, 2, -2 tan^2): keep the horizontal 2 |lam|;
         # thrust cap: 2 |lam| I; attitude: 4 |lam| on q_x, q_y. The lock rows are linear.
         weights = ca.SX.sym("abs_lam", PATH_ROWS_PER_NOZZLE * N_NOZZLES + 1)
-        curvature = weights[-1] * 2 * (x[7] ** 2 + x[8] ** 2)
+        curvature = weights[-1] * 2 * (q[1] ** 2 + q[2] ** 2)
         for i in range(N_NOZZLES):
             f, row = u[3 * i:3 * i + 3], PATH_ROWS_PER_NOZZLE * i
             curvature += weights[row] * (f[0] ** 2 + f[1] ** 2) + weights[row + 1] * ca.sumsqr(f)
         path_curvature = ca.Function("nmpc_path_curvature", [x, u, weights], [curvature])
         terminal_curvature = ca.Function("nmpc_terminal_curvature", [x, weights[-1]],
-                                         [weights[-1] * 2 * (x[7] ** 2 + x[8] ** 2)])
+                                         [weights[-1] * 2 * (q[1] ** 2 + q[2] ** 2)])
         return stage, first, terminal, path, terminal_path, path_curvature, terminal_curvature
 
     def _build(self):

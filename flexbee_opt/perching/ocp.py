@@ -23,6 +23,7 @@ import numpy as np
 from .. import svpn
 from ..dynamics import ParameterLayout, StateLayout, rigid_body_rates
 from ..effectiveness import N_NOZZLES, duct_centres, nozzle_wrench
+from ..rk4 import rk4_states
 from ..rotations import quat_from_euler, rotation_from_quat
 from .problem import PerchProblem
 from .result import PerchPlan
@@ -56,16 +57,8 @@ def rk4_interval(problem: PerchProblem) -> ca.Function:
     """(x, tilt, thrust, dt) -> (x after dt, the 13 x substeps states at the sub-step ends), in SX."""
     f = tilt_dynamics(problem)
     x, tilt, thrust, dt = ca.SX.sym("x", 13), ca.SX.sym("tilt", 8), ca.SX.sym("thrust", 4), ca.SX.sym("dt")
-    h = dt / problem.substeps
-    states, current = [], x
-    for _ in range(problem.substeps):
-        k1 = f(current, tilt, thrust)
-        k2 = f(current + h / 2 * k1, tilt, thrust)
-        k3 = f(current + h / 2 * k2, tilt, thrust)
-        k4 = f(current + h * k3, tilt, thrust)
-        current = current + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        states.append(current)
-    return ca.Function("perch_interval", [x, tilt, thrust, dt], [current, ca.horzcat(*states)])
+    states = rk4_states(f, x, (tilt, thrust), dt / problem.substeps, problem.substeps)
+    return ca.Function("perch_interval", [x, tilt, thrust, dt], [states[-1], ca.horzcat(*states)])
 
 
 def clearance_points(problem: PerchProblem, x, tilt) -> list:
@@ -84,10 +77,8 @@ def path_constraints(problem: PerchProblem) -> tuple[ca.Function, np.ndarray, np
     prm, lim = problem.params, problem.limits
     shrink = 1.0 - lim.backoff
     x, tilt = ca.SX.sym("x", 13), ca.SX.sym("tilt", 8)
-    q = x[6:10]
-    r31 = 2 * (q[1] * q[3] - q[0] * q[2])
-    r32 = 2 * (q[2] * q[3] + q[0] * q[1])
-    r33 = 1 - 2 * (q[1] ** 2 + q[2] ** 2)
+    rotation = rotation_from_quat(x[StateLayout().quaternion])
+    r31, r32, r33 = rotation[2, 0], rotation[2, 1], rotation[2, 2]  # world z of the body axes
     tan_roll = math.tan(shrink * prm.roll_max)
     g = [r31, r33, r32 - tan_roll * r33, r32 + tan_roll * r33, x[10:13], ca.sumsqr(x[3:6])]
     lb = [-math.sin(shrink * prm.pitch_max), math.cos(shrink * max(prm.roll_max, prm.pitch_max)), -np.inf, 0.0,
