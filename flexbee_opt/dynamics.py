@@ -34,7 +34,12 @@ ARM_MODELS = ("exact", "paper")
 
 @dataclass(frozen=True)
 class StateLayout:
-    """Where each part of the state vector lives; ``thrust`` and ``ropes`` are None when disabled."""
+    """Where each part of the state vector lives; ``thrust`` and ``ropes`` are None when disabled.
+
+    Every model's state begins with the rigid body (``rigid_body``: position, velocity, quaternion,
+    angular velocity); states a model adds (actuators, ...) follow it. Code outside the model reads
+    states through :data:`STATE` (or a model's own ``model.state``), never through literal indices.
+    """
 
     position: slice = field(default_factory=lambda: slice(0, 3))
     velocity: slice = field(default_factory=lambda: slice(3, 6))
@@ -43,6 +48,7 @@ class StateLayout:
     thrust: slice | None = None
     ropes: slice | None = None
     size: int = 13
+    rigid_body: slice = field(default_factory=lambda: slice(0, 13))
 
 
 @dataclass(frozen=True)
@@ -51,6 +57,11 @@ class ParameterLayout:
     inertia: slice = field(default_factory=lambda: slice(1, 4))
     wind: slice = field(default_factory=lambda: slice(4, 7))
     size: int = 7
+
+
+#: The rigid-body state layout (the first entries of every model's state) and the parameter layout.
+STATE = StateLayout()
+PARAMETERS = ParameterLayout()
 
 
 class FlexbeeModel:

@@ -26,6 +26,7 @@ from .control.base import Controller, Mode
 from .control.locked import LockedNozzleController
 from .control.modes import ModeEvent, ModeManager
 from .control.pid import CascadedPid
+from .dynamics import STATE
 from .params import FlexbeeParams
 from .plant import Plant
 from .rotations import euler_from_quat, quat_from_euler
@@ -115,11 +116,11 @@ class FlightLog:
 
     @property
     def position(self) -> np.ndarray:
-        return self.state[:, 0:3]
+        return self.state[:, STATE.position]
 
     @property
     def quaternion(self) -> np.ndarray:
-        return self.state[:, 6:10]
+        return self.state[:, STATE.quaternion]
 
     @property
     def euler(self) -> np.ndarray:
@@ -151,7 +152,8 @@ def write_csv(log: FlightLog, path: Path) -> None:
         writer = csv.writer(handle)
         writer.writerow(CSV_COLUMNS)
         for k in range(len(log.t)):
-            row = ([log.t[k]] + list(s[k, 0:3]) + list(s[k, 6:10]) + list(s[k, 3:6]) + list(s[k, 10:13])
+            row = ([log.t[k]] + list(s[k, STATE.position]) + list(s[k, STATE.quaternion]) + list(s[k, STATE.velocity])
+                   + list(s[k, STATE.angular_velocity])
                    + list(log.position_ref[k]) + list(euler_ref[k]) + [log.mode[k]] + list(log.commands[k])
                    + list(euler[k]) + [log.status[k], int(log.saturated[k]), log.solve_time[k] * 1e3]
                    + list(log.wrench[k]))
@@ -233,7 +235,7 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
         reference = trajectory.reference(t)
         output = controller.compute(t, x, reference)
         u, saturated = saturate_commands(output.commands, params)
-        rows.add(k, t, x[0:13], reference, output, u, saturated)
+        rows.add(k, t, x[STATE.rigid_body], reference, output, u, saturated)
         x = plant.step(u, dt)
         if bar is not None:
             bar.update(1)
@@ -263,7 +265,7 @@ class _Rows:
 
     def __init__(self, n: int):
         self.t = np.zeros(n)
-        self.state = np.zeros((n, 13))
+        self.state = np.zeros((n, STATE.size))
         self.position_ref = np.zeros((n, 3))
         self.attitude_ref = np.zeros((n, 4))
         self.commands = np.zeros((n, 12))

@@ -56,7 +56,7 @@ def hover_section(params: FlexbeeParams, out: Path) -> str:
     plant.reset(model.hover_state(position=(0.0, 0.0, 1.0)))
     for _ in range(100):
         x = plant.step(model.hover_input(), 0.01)
-    drift = float(np.linalg.norm(x[0:3] - [0.0, 0.0, 1.0]))
+    drift = float(np.linalg.norm(x[model.state.position] - [0.0, 0.0, 1.0]))
     bend = math.radians(30)
     inward = [psi + math.pi for psi in params.nozzle_azimuths]
     cases = [("hover", [0.0] * 4, [0.0] * 4, [params.hover_thrust] * 4),

@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 
+from ..dynamics import STATE
 from ..params import FlexbeeParams
 from ..rotations import balancing_attitude, euler_from_quat, rotation_from_quat_np
 from ..shapes import NozzleShape, ThrustMap, check_locked_shape, shape_arrays
@@ -162,7 +163,7 @@ class LockedNozzleController(Controller):
     def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
         self.translation.reset()
         self.rotation.reset()
-        q = np.asarray(x0, dtype=float)[6:10]
+        q = np.asarray(x0, dtype=float)[STATE.quaternion]
         self.attitude_reference = q / np.linalg.norm(q)
         self._last_t: float | None = None
         # (t, velocity, R, body force per thrust 3x4, thrust command) of the last compute
@@ -220,7 +221,8 @@ class LockedNozzleController(Controller):
         shape = reference.nozzle_shape if reference.nozzle_shape is not None else self.shape
         full, rank = self._map(shape)
         matrix = full[2:6, :]
-        position, velocity, q, omega = x[0:3], x[3:6], x[6:10], x[10:13]
+        position, velocity = x[STATE.position], x[STATE.velocity]
+        q, omega = x[STATE.quaternion], x[STATE.angular_velocity]
         R = rotation_from_quat_np(q)
         self._observe_disturbance(t, velocity, R)
         acceleration = self.translation.acceleration(position, velocity, reference)

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from ..allocation import SoftMixer, forces_from_commands
+from ..dynamics import STATE
 from ..params import FlexbeeParams
 from ..rotations import balancing_attitude, euler_from_quat, rotation_from_quat_np
 from .base import ControlOutput, Controller, Mode, Reference, Trajectory
@@ -114,7 +115,8 @@ class NmpcController(Controller):
                                   cache_dir=None if cache_dir is None else Path(cache_dir))
         model = self.ocp.model
         p = model.default_parameters() if model_parameters is None else np.asarray(model_parameters, dtype=float)
-        if p.shape != (model.np,) or not np.all(np.isfinite(p)) or p[0] <= 0 or np.any(p[1:4] <= 0):
+        if (p.shape != (model.np,) or not np.all(np.isfinite(p)) or p[model.parameters.mass] <= 0
+                or np.any(p[model.parameters.inertia] <= 0)):
             raise ValueError(f"model_parameters must be {model.np} finite values [mass>0, inertia>0 (3), wind (3)], "
                              f"got {model_parameters!r}")
         self.model_parameters = p
@@ -162,7 +164,9 @@ class NmpcController(Controller):
         blocks = np.zeros((len(refs), st.size))
         q_ref = np.array([r.attitude for r in refs], dtype=float)
         q_ref /= np.linalg.norm(q_ref, axis=1, keepdims=True)
-        mass, wind = self.model_parameters[0], self.model_parameters[4:7] + self.disturbance_estimate
+        layout = self.ocp.model.parameters
+        mass = self.model_parameters[layout.mass]
+        wind = self.model_parameters[layout.wind] + self.disturbance_estimate
         force_world = mass * (np.array([r.acceleration for r in refs], dtype=float) + [0.0, 0.0, prm.gravity]) - wind
         locked = np.array([r.mode in SCHEDULED_MODES and r.nozzle_shape is not None for r in refs])
         for k in np.flatnonzero(locked):
@@ -195,7 +199,7 @@ class NmpcController(Controller):
 
     def _prediction_parameters(self) -> np.ndarray:
         p = self.model_parameters.copy()
-        p[4:7] += self.disturbance_estimate
+        p[self.ocp.model.parameters.wind] += self.disturbance_estimate
         return p
 
     def _update_disturbance(self, t: float, x: np.ndarray) -> None:
@@ -209,9 +213,10 @@ class NmpcController(Controller):
             self.disturbance_holds += 1
             return
         predicted = np.asarray(self.ocp.step(previous[1], self._applied_forces, self._prediction_parameters())).ravel()
-        innovation = self.model_parameters[0] * (x[3:6] - predicted[3:6]) / self.dt
+        mass = self.model_parameters[self.ocp.model.parameters.mass]
+        innovation = mass * (x[STATE.velocity] - predicted[STATE.velocity]) / self.dt
         # bounded: a disturbance beyond half the weight is a fault, not something to integrate
-        bound = 0.5 * self.model_parameters[0] * self.params.gravity
+        bound = 0.5 * mass * self.params.gravity
         self.disturbance_estimate = np.clip(self.disturbance_estimate + self.disturbance_gain * innovation,
                                             -bound, bound)
 
@@ -219,7 +224,7 @@ class NmpcController(Controller):
         ocp, lay = self.ocp, self.ocp.layout
         p = np.zeros(lay.size)
         p[lay.model], p[lay.previous_force] = self._prediction_parameters(), self._applied_forces
-        blocks, locked = self._stage_blocks(self._references(t, reference), x[6:10])
+        blocks, locked = self._stage_blocks(self._references(t, reference), x[STATE.quaternion])
         p[lay.stage_block(0).start:] = blocks.reshape(-1)
         lbx, ubx = self._variable_bounds
         lbx, ubx = lbx.copy(), ubx.copy()
@@ -244,10 +249,10 @@ class NmpcController(Controller):
     # ------------------------------------------------------------------------------------------
     def compute(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
         x_full = np.asarray(x, dtype=float).reshape(-1)
-        if x_full.size < NX or not np.all(np.isfinite(x_full[:NX])):
+        if x_full.size < NX or not np.all(np.isfinite(x_full[STATE.rigid_body])):
             raise ValueError(f"x must hold at least {NX} finite state entries, got {x!r}")
-        x = x_full[:NX].copy()
-        x[6:10] /= np.linalg.norm(x[6:10])
+        x = x_full[STATE.rigid_body].copy()
+        x[STATE.quaternion] /= np.linalg.norm(x[STATE.quaternion])
         self._update_disturbance(t, x)
         started = time.perf_counter()
         instance, locked = self._instance(t, x, reference)
@@ -289,7 +294,8 @@ class NmpcController(Controller):
         self.fallback.reset(x_full, t)
         if hasattr(self.fallback, "load_integrators"):
             self.fallback.load_integrators(IntegratorState(
-                translation=-self.disturbance_estimate / self.model_parameters[0], rotation=np.zeros(3)))
+                translation=-self.disturbance_estimate / self.model_parameters[self.ocp.model.parameters.mass],
+                rotation=np.zeros(3)))
 
     def _fall_back(self, t, x_full, reference, problem, result, elapsed) -> ControlOutput:
         self.failure_count += 1
@@ -313,7 +319,7 @@ class NmpcController(Controller):
             message += "; the fallback's command was not finite, held the last good command"
         forces = forces_from_commands(commands[0:4], commands[4:8], commands[8:12]).reshape(-1)
         if wrench is None or not np.all(np.isfinite(wrench)):
-            wrench = np.asarray(self.ocp.model.wrench(x_full[:NX], forces)).ravel()
+            wrench = np.asarray(self.ocp.model.wrench(x_full[STATE.rigid_body], forces)).ravel()
         self._applied_forces, self._beta = forces, commands[4:8].copy()
         return ControlOutput(commands=commands, wrench=np.asarray(wrench, dtype=float), mode=reference.mode,
                              allocation=allocation, status="fallback", message=message,

@@ -35,13 +35,13 @@ from dataclasses import asdict, dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..dynamics import FlexbeeModel
+from ..dynamics import PARAMETERS, STATE, FlexbeeModel
 from ..effectiveness import N_NOZZLES
 from ..params import FlexbeeParams
 from ..rk4 import rk4_states
 from ..rotations import quat_multiply, rotation_from_quat
 
-NX, NU = 13, 12
+NX, NU = STATE.size, 12  #: the rigid-body state, the twelve nozzle forces
 #: per nozzle: cone, |f|^2, two locked-direction rows
 PATH_ROWS_PER_NOZZLE = 4
 
@@ -106,8 +106,8 @@ class StageReference:
 class ParameterLayout:
     """The OCP's parameter vector: model parameters, last applied forces, then N + 1 stage blocks."""
 
-    model = slice(0, 7)
-    previous_force = slice(7, 19)
+    model = slice(0, PARAMETERS.size)
+    previous_force = slice(PARAMETERS.size, PARAMETERS.size + 12)
     stage = StageReference()
 
     def __init__(self, horizon: int):
@@ -115,10 +115,10 @@ class ParameterLayout:
 
     @property
     def size(self) -> int:
-        return 19 + (self.horizon + 1) * self.stage.size
+        return self.previous_force.stop + (self.horizon + 1) * self.stage.size
 
     def stage_block(self, k: int) -> slice:
-        start = 19 + k * self.stage.size
+        start = self.previous_force.stop + k * self.stage.size
         return slice(start, start + self.stage.size)
 
 
@@ -164,14 +164,14 @@ class NmpcOcp:
         w, st = self.settings.weights, self.layout.stage
         x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
         ref, u_prev = ca.SX.sym("ref", st.size), ca.SX.sym("u_prev", NU)
-        q, q_ref = x[6:10], ref[st.attitude]
+        q, q_ref = x[STATE.quaternion], ref[st.attitude]
         q_ref_conj = ca.vertcat(q_ref[0], -q_ref[1:4])
         attitude_error = 2 * quat_multiply(q_ref_conj, q)[1:4]
         state_residual = ca.vertcat(
-            math.sqrt(w.position) * (x[0:3] - ref[st.position]),
-            math.sqrt(w.velocity) * (x[3:6] - ref[st.velocity]),
+            math.sqrt(w.position) * (x[STATE.position] - ref[st.position]),
+            math.sqrt(w.velocity) * (x[STATE.velocity] - ref[st.velocity]),
             math.sqrt(w.attitude) * attitude_error,
-            math.sqrt(w.angular_velocity) * (x[10:13] - ref[st.angular_velocity]),
+            math.sqrt(w.angular_velocity) * (x[STATE.angular_velocity] - ref[st.angular_velocity]),
         )
         force_residual = math.sqrt(w.force) * (u - ref[st.force])
         stage = ca.Function("nmpc_stage_residual", [x, u, ref], [ca.vertcat(state_residual, force_residual)])

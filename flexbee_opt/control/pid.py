@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..allocation import Allocator, AllocationResult, make_allocator
+from ..dynamics import STATE
 from ..params import FlexbeeParams
 from ..rotations import euler_from_quat, quat_conjugate_np, quat_from_euler, quat_multiply_np, rotation_from_quat_np
 from .base import ControlOutput, Controller, Mode, Reference
@@ -247,7 +248,8 @@ class CascadedPid(Controller):
     def body_wrench(self, x: np.ndarray, reference: Reference) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(wrench sent to the allocator, the part the controller's own limits cut off, R)."""
         prm = self.params
-        position, velocity, q, omega = x[0:3], x[3:6], x[6:10], x[10:13]
+        position, velocity = x[STATE.position], x[STATE.velocity]
+        q, omega = x[STATE.quaternion], x[STATE.angular_velocity]
         R = rotation_from_quat_np(q)
         acceleration = self.translation.acceleration(position, velocity, reference)
         force_world = prm.mass * (acceleration + np.array([0.0, 0.0, prm.gravity]))

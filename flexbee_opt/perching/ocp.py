@@ -21,7 +21,7 @@ import casadi as ca
 import numpy as np
 
 from .. import svpn
-from ..dynamics import ParameterLayout, StateLayout, rigid_body_rates
+from ..dynamics import PARAMETERS, STATE, rigid_body_rates
 from ..effectiveness import N_NOZZLES, duct_centres, nozzle_wrench
 from ..rk4 import rk4_states
 from ..rotations import quat_from_euler, rotation_from_quat
@@ -45,27 +45,25 @@ VIOLATION_TOLERANCE = 1e-6
 def tilt_dynamics(problem: PerchProblem) -> ca.Function:
     """(x[13], tilts[8], thrust[4]) -> x' with the vehicle's own mass and inertia, no wind."""
     prm = problem.params
-    x, tilt, thrust = ca.SX.sym("x", 13), ca.SX.sym("tilt", 8), ca.SX.sym("thrust", 4)
+    x, tilt, thrust = ca.SX.sym("x", STATE.size), ca.SX.sym("tilt", 8), ca.SX.sym("thrust", 4)
     wrench = nozzle_wrench(prm, arm="exact", reaction_torque=True, tilts=tilt, thrusts=thrust)
-    layout = ParameterLayout()
-    p = np.zeros(layout.size)
-    p[layout.mass], p[layout.inertia] = prm.mass, prm.inertia
+    p = np.zeros(PARAMETERS.size)
+    p[PARAMETERS.mass], p[PARAMETERS.inertia] = prm.mass, prm.inertia
     return ca.Function("perch_dynamics", [x, tilt, thrust], [rigid_body_rates(x, wrench, ca.DM(p), prm.gravity)])
 
 
 def rk4_interval(problem: PerchProblem) -> ca.Function:
     """(x, tilt, thrust, dt) -> (x after dt, the 13 x substeps states at the sub-step ends), in SX."""
     f = tilt_dynamics(problem)
-    x, tilt, thrust, dt = ca.SX.sym("x", 13), ca.SX.sym("tilt", 8), ca.SX.sym("thrust", 4), ca.SX.sym("dt")
+    x, tilt, thrust, dt = ca.SX.sym("x", STATE.size), ca.SX.sym("tilt", 8), ca.SX.sym("thrust", 4), ca.SX.sym("dt")
     states = rk4_states(f, x, (tilt, thrust), dt / problem.substeps, problem.substeps)
     return ca.Function("perch_interval", [x, tilt, thrust, dt], [states[-1], ca.horzcat(*states)])
 
 
 def clearance_points(problem: PerchProblem, x, tilt) -> list:
     """World positions of the body centre, the four duct centres and the four nozzle tips."""
-    layout = StateLayout()
-    rotation = rotation_from_quat(x[layout.quaternion])
-    position = x[layout.position]
+    rotation = rotation_from_quat(x[STATE.quaternion])
+    position = x[STATE.position]
     centres = duct_centres(problem.params)
     body = [ca.DM.zeros(3)] + [ca.DM(c) for c in centres]
     tips = [svpn.tip_position(tilt[2 * i:2 * i + 2], problem.nozzle_length, ca.DM(centres[i])) for i in range(N_NOZZLES)]
@@ -76,11 +74,11 @@ def path_constraints(problem: PerchProblem) -> tuple[ca.Function, np.ndarray, np
     """(x[13], tilt[8]) -> g with bounds lb <= g <= ub: attitude, rates, speed, clearance (tightened)."""
     prm, lim = problem.params, problem.limits
     shrink = 1.0 - lim.backoff
-    x, tilt = ca.SX.sym("x", 13), ca.SX.sym("tilt", 8)
-    rotation = rotation_from_quat(x[StateLayout().quaternion])
+    x, tilt = ca.SX.sym("x", STATE.size), ca.SX.sym("tilt", 8)
+    rotation = rotation_from_quat(x[STATE.quaternion])
     r31, r32, r33 = rotation[2, 0], rotation[2, 1], rotation[2, 2]  # world z of the body axes
     tan_roll = math.tan(shrink * prm.roll_max)
-    g = [r31, r33, r32 - tan_roll * r33, r32 + tan_roll * r33, x[10:13], ca.sumsqr(x[3:6])]
+    g = [r31, r33, r32 - tan_roll * r33, r32 + tan_roll * r33, x[STATE.angular_velocity], ca.sumsqr(x[STATE.velocity])]
     lb = [-math.sin(shrink * prm.pitch_max), math.cos(shrink * max(prm.roll_max, prm.pitch_max)), -np.inf, 0.0,
           *[-shrink * lim.rate_max] * 3, -np.inf]
     ub = [math.sin(shrink * prm.pitch_max), np.inf, 0.0, np.inf, *[shrink * lim.rate_max] * 3,
@@ -101,10 +99,10 @@ def _initial_guess(problem: PerchProblem, duration: float):
     positions = np.outer(1 - fractions, problem.start_position) + np.outer(fractions, problem.target_position)
     velocity = (problem.target_position - problem.start_position) / duration
     yaws = (1 - fractions) * problem.start_yaw + fractions * problem.target_yaw
-    states = np.zeros((13, n + 1))
-    states[0:3] = positions.T
-    states[3:6] = velocity[:, None]
-    states[6:10] = np.array([quat_from_euler(0.0, 0.0, yaw) for yaw in yaws]).T
+    states = np.zeros((STATE.size, n + 1))
+    states[STATE.position] = positions.T
+    states[STATE.velocity] = velocity[:, None]
+    states[STATE.quaternion] = np.array([quat_from_euler(0.0, 0.0, yaw) for yaw in yaws]).T
     tilts = np.outer(problem.target_tilts.reshape(-1), fractions[1:])
     thrusts = np.tile(problem.params.mass * problem.params.gravity / 4, (4, n))
     return states, tilts, thrusts
@@ -117,8 +115,8 @@ def _check_request(problem: PerchProblem) -> None:
     for name, position, yaw, tilt in (("start_position", problem.start_position, problem.start_yaw, straight),
                                       ("target_position", problem.target_position, problem.target_yaw,
                                        problem.target_tilts.reshape(-1))):
-        x = np.zeros(13)
-        x[0:3], x[6:10] = position, quat_from_euler(0.0, 0.0, yaw)
+        x = np.zeros(STATE.size)
+        x[STATE.position], x[STATE.quaternion] = position, quat_from_euler(0.0, 0.0, yaw)
         points = np.array([np.array(ca.DM(ca.evalf(p))).ravel()
                            for p in clearance_points(problem, ca.DM(x), ca.DM(tilt))])
         nearest = float(np.min(problem.pipe.distance_to_axis(points)))
@@ -151,7 +149,7 @@ def solve_perch(problem: PerchProblem) -> PerchPlan:
 def _solve(problem: PerchProblem, guess_duration: float, start: PerchPlan | None) -> PerchPlan:
     prm, lim, n = problem.params, problem.limits, problem.nodes
     opti = ca.Opti()
-    X, TILT, THRUST = opti.variable(13, n + 1), opti.variable(8, n), opti.variable(4, n)
+    X, TILT, THRUST = opti.variable(STATE.size, n + 1), opti.variable(8, n), opti.variable(4, n)
     if problem.objective == "time":
         duration = opti.variable()
         opti.subject_to(opti.bounded(problem.duration_min, duration, problem.duration_max))
@@ -162,8 +160,8 @@ def _solve(problem: PerchProblem, guess_duration: float, start: PerchPlan | None
     interval = rk4_interval(problem)
     path, path_lb, path_ub = path_constraints(problem)
 
-    x0 = np.zeros(13)
-    x0[0:3], x0[6:10] = problem.start_position, quat_from_euler(0.0, 0.0, problem.start_yaw)
+    x0 = np.zeros(STATE.size)
+    x0[STATE.position], x0[STATE.quaternion] = problem.start_position, quat_from_euler(0.0, 0.0, problem.start_yaw)
     opti.subject_to(X[:, 0] == x0)
     thrust_rate = lim.thrust_rate_max or (prm.thrust_max - prm.thrust_min) / prm.motor_time_constant
     rope_rate = prm.servo_rope_rate_max / prm.rope_radius  # |rope direction . tilt'| bound [rad/s]
@@ -188,8 +186,9 @@ def _solve(problem: PerchProblem, guess_duration: float, start: PerchPlan | None
     opti.subject_to(opti.bounded(-thrust_rate * dt, ca.vec(thrust_change), thrust_rate * dt))
     smoothing = ca.sumsqr(tilt_change) + ca.sumsqr(thrust_change) / 100
 
-    target = np.zeros(13)
-    target[0:3], target[6:10] = problem.target_position, quat_from_euler(0.0, 0.0, problem.target_yaw)
+    target = np.zeros(STATE.size)
+    target[STATE.position] = problem.target_position
+    target[STATE.quaternion] = quat_from_euler(0.0, 0.0, problem.target_yaw)
     opti.subject_to(X[:, n] == target)
     opti.subject_to(TILT[:, n - 1] == problem.target_tilts.reshape(-1))
     opti.subject_to(tilt_dynamics(problem)(X[:, n], TILT[:, n - 1], THRUST[:, n - 1]) == 0)

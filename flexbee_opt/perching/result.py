@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from ..control.base import Mode, Reference
-from ..shapes import NozzleShape
+from ..dynamics import STATE
 from ..rotations import euler_from_quat
+from ..shapes import NozzleShape
 from .problem import PerchProblem
 
 STATE_COLUMNS = ("x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz")
@@ -69,17 +70,18 @@ class PerchPlan:
         t = float(np.clip(t, self.times[0], self.times[-1]))
         state = np.array([np.interp(t, self.times, self.states[:, j]) for j in range(self.states.shape[1])])
         k = self.interval(t)
-        acceleration = (self.states[k + 1, 3:6] - self.states[k, 3:6]) / (self.times[k + 1] - self.times[k])
+        velocity = self.states[:, STATE.velocity]
+        acceleration = (velocity[k + 1] - velocity[k]) / (self.times[k + 1] - self.times[k])
         command = commands_from_tilts(self.tilts[k], self.thrusts[k])
-        quaternion = state[6:10] / np.linalg.norm(state[6:10])
-        return Reference(position=state[0:3], velocity=state[3:6], acceleration=acceleration, attitude=quaternion,
-                         angular_velocity=state[10:13], mode=Mode.FULLY_ACTUATED,
+        quaternion = state[STATE.quaternion] / np.linalg.norm(state[STATE.quaternion])
+        return Reference(position=state[STATE.position], velocity=state[STATE.velocity], acceleration=acceleration,
+                         attitude=quaternion, angular_velocity=state[STATE.angular_velocity], mode=Mode.FULLY_ACTUATED,
                          nozzle_shape=NozzleShape(alpha=command[0:4], beta=command[4:8]))
 
     def write_csv(self, path: str | Path) -> None:
         """plan.csv: one row a node; SI units, radians; the inputs held from that node (last row repeats)."""
         commands = self.commands
-        euler = euler_from_quat(self.states[:, 6:10])
+        euler = euler_from_quat(self.states[:, STATE.quaternion])
         header = ["t", *STATE_COLUMNS, "roll", "pitch", "yaw", *[f"alpha{i}" for i in range(1, 5)],
                   *[f"beta{i}" for i in range(1, 5)], *[f"thrust{i}" for i in range(1, 5)]]
         with open(path, "w", newline="") as stream:
@@ -91,7 +93,7 @@ class PerchPlan:
                                  *(f"{v:.9g}" for v in u)])
 
     def summary(self) -> dict:
-        euler = euler_from_quat(self.states[:, 6:10])
+        euler = euler_from_quat(self.states[:, STATE.quaternion])
         return {
             "success": bool(self.success), "status": self.status, "message": self.message,
             "objective": self.problem.objective, "objective_value": float(self.objective_value),
@@ -102,8 +104,9 @@ class PerchPlan:
             "max_thrust_N": float(np.max(self.thrusts)), "min_thrust_N": float(np.min(self.thrusts)),
             "max_roll_deg": float(np.degrees(np.max(np.abs(euler[:, 0])))),
             "max_pitch_deg": float(np.degrees(np.max(np.abs(euler[:, 1])))),
-            "max_speed_m_s": float(np.max(np.linalg.norm(self.states[:, 3:6], axis=1))),
-            "max_rate_rad_s": float(np.max(np.abs(self.states[:, 10:13]))),
-            "final_position_error_m": float(np.linalg.norm(self.states[-1, 0:3] - self.problem.target_position)),
+            "max_speed_m_s": float(np.max(np.linalg.norm(self.states[:, STATE.velocity], axis=1))),
+            "max_rate_rad_s": float(np.max(np.abs(self.states[:, STATE.angular_velocity]))),
+            "final_position_error_m": float(np.linalg.norm(self.states[-1, STATE.position]
+                                                           - self.problem.target_position)),
             "yaw_change_deg": float(math.degrees(euler[-1, 2] - euler[0, 2])),
         }

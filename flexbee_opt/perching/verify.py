@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..dynamics import FlexbeeModel
+from ..dynamics import STATE, FlexbeeModel
 from ..plant import Plant
 from ..rotations import euler_from_quat
 from .ocp import clearance_points
@@ -52,7 +52,7 @@ def verify_plan(plan: PerchPlan, fine: int = 10, method: str = "cvodes") -> Plan
     x0 = model.hover_state()
     x0[:] = plan.states[0]
     plant.reset(x0)
-    x_sym, tilt_sym = ca.SX.sym("x", 13), ca.SX.sym("tilt", 8)
+    x_sym, tilt_sym = ca.SX.sym("x", STATE.size), ca.SX.sym("tilt", 8)
     points = ca.Function("points", [x_sym, tilt_sym], [ca.horzcat(*clearance_points(problem, x_sym, tilt_sym))])
     commands = plan.commands
     states, tilts = [plan.states[0]], [plan.tilts[0]]
@@ -64,14 +64,15 @@ def verify_plan(plan: PerchPlan, fine: int = 10, method: str = "cvodes") -> Plan
     states, tilts = np.array(states), np.array(tilts)
     clearance = np.array([np.min(problem.pipe.distance_to_axis(np.array(points(x, t.reshape(-1))).T))
                           for x, t in zip(states, tilts)]) - problem.pipe.radius
-    euler = euler_from_quat(states[:, 6:10])
+    euler = euler_from_quat(states[:, STATE.quaternion])
     alpha, thrust = np.linalg.norm(plan.tilts, axis=2), plan.thrusts
     check = dict(
         max_tilt=float(np.max(alpha)), min_thrust=float(np.min(thrust)), max_thrust=float(np.max(thrust)),
         max_roll=float(np.max(np.abs(euler[:, 0]))), max_pitch=float(np.max(np.abs(euler[:, 1]))),
-        max_rate=float(np.max(np.abs(states[:, 10:13]))), max_speed=float(np.max(np.linalg.norm(states[:, 3:6], axis=1))),
+        max_rate=float(np.max(np.abs(states[:, STATE.angular_velocity]))),
+        max_speed=float(np.max(np.linalg.norm(states[:, STATE.velocity], axis=1))),
         min_clearance=float(np.min(clearance)),
-        final_position_error=float(np.linalg.norm(states[-1, 0:3] - problem.target_position)),
+        final_position_error=float(np.linalg.norm(states[-1, STATE.position] - problem.target_position)),
     )
     margins = {
         "tilt": prm.alpha_max - check["max_tilt"], "thrust_min": check["min_thrust"] - prm.thrust_min,

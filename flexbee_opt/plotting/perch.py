@@ -7,6 +7,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from ..effectiveness import duct_centres
+from ..dynamics import STATE
 from ..rotations import euler_from_quat, rotation_from_quat_np
 from . import save_figure
 from .vehicle import draw_vehicle, nozzle_centreline
@@ -32,22 +33,23 @@ def plot_plan_3d(plan, path, perch_position=None, grip=None, instants: int = 4) 
     problem = plan.problem
     fig = plt.figure(figsize=(8, 7))
     ax = fig.add_subplot(projection="3d")
-    ax.plot(*plan.states[:, 0:3].T, color="tab:green", lw=1.5, label="planned path")
+    ax.plot(*plan.states[:, STATE.position].T, color="tab:green", lw=1.5, label="planned path")
     _draw_pipe(ax, problem.pipe)
     colours = plt.cm.viridis(np.linspace(0.0, 0.85, instants))
     for colour, k in zip(colours, np.linspace(0, len(plan.tilts), instants).round().astype(int)):
         tilts = plan.tilts[min(k, len(plan.tilts) - 1)] if k > 0 else np.zeros((4, 2))
         alpha, beta_bend = _shape_of(tilts)
-        draw_vehicle(ax, problem.params, alpha, beta_bend, rotation=rotation_from_quat_np(plan.states[k, 6:10]),
-                     position=plan.states[k, 0:3], colour=colour)
-        ax.text(*plan.states[k, 0:3] + [0, 0, 0.08], f"t = {plan.times[k]:.2f} s", fontsize=8)
+        draw_vehicle(ax, problem.params, alpha, beta_bend,
+                     rotation=rotation_from_quat_np(plan.states[k, STATE.quaternion]),
+                     position=plan.states[k, STATE.position], colour=colour)
+        ax.text(*plan.states[k, STATE.position] + [0, 0, 0.08], f"t = {plan.times[k]:.2f} s", fontsize=8)
     if perch_position is not None and grip is not None:
-        rotation = rotation_from_quat_np(plan.states[-1, 6:10])
+        rotation = rotation_from_quat_np(plan.states[-1, STATE.quaternion])
         draw_vehicle(ax, problem.params, grip.alpha, grip.beta_bend, rotation=rotation, position=perch_position,
                      colour="tab:red")
         ax.text(*np.asarray(perch_position) + [0.1, 0, 0], "perched (grip)", fontsize=8, color="tab:red")
-    lows = np.minimum(plan.states[:, 0:3].min(axis=0), problem.pipe.centre) - 0.2
-    highs = np.maximum(plan.states[:, 0:3].max(axis=0), problem.pipe.centre) + 0.2
+    lows = np.minimum(plan.states[:, STATE.position].min(axis=0), problem.pipe.centre) - 0.2
+    highs = np.maximum(plan.states[:, STATE.position].max(axis=0), problem.pipe.centre) + 0.2
     span = float(np.max(highs - lows))
     middle = (lows + highs) / 2
     ax.set_xlim(middle[0] - span / 2, middle[0] + span / 2)
@@ -71,18 +73,18 @@ def plot_plan_timeseries(plan, path) -> None:
     def held(values):
         return np.repeat(values, 2, axis=0)
 
-    euler = np.degrees(euler_from_quat(x[:, 6:10]))
+    euler = np.degrees(euler_from_quat(x[:, STATE.quaternion]))
     fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex=True)
-    axes[0, 0].plot(t, x[:, 0:3], label=["x", "y", "z"])
+    axes[0, 0].plot(t, x[:, STATE.position], label=["x", "y", "z"])
     axes[0, 0].set_ylabel("position [m]")
-    axes[0, 1].plot(t, np.linalg.norm(x[:, 3:6], axis=1), label="speed")
+    axes[0, 1].plot(t, np.linalg.norm(x[:, STATE.velocity], axis=1), label="speed")
     axes[0, 1].axhline(limits.speed_max, color="k", ls="--", lw=0.8, label="limit")
     axes[0, 1].set_ylabel("speed [m/s]")
     axes[1, 0].plot(t, euler, label=["roll", "pitch", "yaw"])
     for sign in (-1, 1):
         axes[1, 0].axhline(sign * np.degrees(prm.roll_max), color="k", ls="--", lw=0.8)
     axes[1, 0].set_ylabel("attitude [deg]")
-    axes[1, 1].plot(t, x[:, 10:13], label=["wx", "wy", "wz"])
+    axes[1, 1].plot(t, x[:, STATE.angular_velocity], label=["wx", "wy", "wz"])
     for sign in (-1, 1):
         axes[1, 1].axhline(sign * limits.rate_max, color="k", ls="--", lw=0.8)
     axes[1, 1].set_ylabel("body rate [rad/s]")
@@ -163,9 +165,11 @@ def plot_flight_3d(log, trajectory, params, path, pipe) -> None:
         phase = next(p for p in trajectory.phases if p.name == name)
         k = min(int(np.searchsorted(log.t, phase.end - 1e-9)) - 1, len(log.t) - 1)
         u = log.commands[k]
-        draw_vehicle(close, params, u[0:4], u[4:8] + np.pi, rotation=rotation_from_quat_np(log.state[k, 6:10]),
-                     position=log.state[k, 0:3], colour=colour)
-        close.text(*log.state[k, 0:3] + [0.0, side, 0.03], f"{name}, t = {log.t[k]:.1f} s", fontsize=8, color=colour)
+        draw_vehicle(close, params, u[0:4], u[4:8] + np.pi,
+                     rotation=rotation_from_quat_np(log.state[k, STATE.quaternion]),
+                     position=log.state[k, STATE.position], colour=colour)
+        close.text(*log.state[k, STATE.position] + [0.0, side, 0.03], f"{name}, t = {log.t[k]:.1f} s", fontsize=8,
+                   color=colour)
     for ax, centre, size in ((whole, middle, span), (close, trajectory.perch, 0.4)):
         for setter, m in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre):
             setter(m - size / 2, m + size / 2)
