@@ -59,11 +59,6 @@ class ParameterLayout:
     size: int = 7
 
 
-#: The rigid-body state layout (the first entries of every model's state) and the parameter layout.
-STATE = StateLayout()
-PARAMETERS = ParameterLayout()
-
-
 class FlexbeeModel:
     """Symbolic model: ``model.f(x, u, p) -> x'`` plus the layouts and equilibrium helpers.
 
@@ -181,3 +176,7 @@ def rigid_body_rates(x, wrench, p, gravity: float):
     q_dot = 0.5 * quat_multiply(q, ca.vertcat(0, w))
     return ca.vertcat(v, acceleration, q_dot, angular_acceleration)
 
+
+#: The rigid-body state layout (the first entries of every model's state) and the parameter layout.
+STATE = StateLayout()
+PARAMETERS = ParameterLayout()

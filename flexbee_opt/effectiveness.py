@@ -86,7 +86,7 @@ def effectiveness_matrix_paper(params: FlexbeeParams) -> np.ndarray:
     """The paper's constant A (6x12) with the fixed arm a = 0.5135 s, in the d x f convention.
 
     The paper's printed matrix is this one with its three moment rows negated (it writes
-    M_i = F_i x d_i); see MODEL.md section 8. The paper's linear model has no fan reaction torque.
+    M_i = F_i x d_i); see MODEL.md section 8.
     """
     forces = ca.SX.sym("f", 3 * N_NOZZLES)
     wrench = nozzle_wrench(params, arm="paper", reaction_torque=False, forces=forces)

@@ -26,10 +26,10 @@ from .control.base import Controller, Mode
 from .control.locked import LockedNozzleController
 from .control.modes import ModeEvent, ModeManager
 from .control.pid import CascadedPid
-from .dynamics import STATE
 from .params import FlexbeeParams
 from .plant import Plant
 from .rotations import euler_from_quat, quat_from_euler
+from .dynamics import STATE  # (out of order: keeps this line apart from other branches' import edits)
 from .scenarios import Scenario, load_scenario
 
 CONTROLLER_NAMES = ("pid", "nmpc")
@@ -235,7 +235,7 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
         reference = trajectory.reference(t)
         output = controller.compute(t, x, reference)
         u, saturated = saturate_commands(output.commands, params)
-        rows.add(k, t, x[STATE.rigid_body], reference, output, u, saturated)
+        rows.add(k, t, x[0:13], reference, output, u, saturated)
         x = plant.step(u, dt)
         if bar is not None:
             bar.update(1)

@@ -1,7 +1,7 @@
 """Controllers: the paper's cascaded PID, a locked-nozzle controller, NMPC and the mode manager."""
 
-from .base import ControlOutput, Controller, Mode, Reference, Trajectory
-from .locked import LockedNozzleController, check_locked_shape
+from .base import ControlOutput, Controller, Mode, NozzleShape, Reference, Trajectory
+from .locked import LockedNozzleController, check_locked_shape, grasp_shape
 from .modes import ModeManager
 from .nmpc import NmpcController
 from .pid import CascadedPid
@@ -14,7 +14,9 @@ __all__ = [
     "Mode",
     "ModeManager",
     "NmpcController",
+    "NozzleShape",
     "Reference",
     "Trajectory",
     "check_locked_shape",
+    "grasp_shape",
 ]

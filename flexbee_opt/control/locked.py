@@ -1,9 +1,10 @@
 """Locked-nozzle (grasping/perching) control: the shapes are fixed, only the four thrusts move.
 
 With the shapes locked the vehicle is a quadrotor (MODEL.md section 6): the four thrusts reach
-(Fz, Mx, My, Mz) through a 4x4 map B (:class:`flexbee_opt.shapes.ThrustMap`), and the horizontal
-force comes from tilting the body. :func:`flexbee_opt.shapes.check_locked_shape` reports the rank of
-B and which axes it cannot move.
+(Fz, Mx, My, Mz) through a 4x4 map B (columns = thrusts), built from the effectiveness model at
+the locked shape, and the horizontal force comes from tilting the body. :func:`check_locked_shape`
+reports the rank of B and which axes it cannot move: all-radial bends lose yaw unless k_q > 0;
+skewing the bends alternately by +d, -d restores it; a uniform skew does not.
 
 The controller: the same translation loop as the PID gives a world force; its direction sets the
 roll and pitch references (clipped to roll_max, pitch_max) around the reference yaw; its projection
@@ -25,7 +26,7 @@ import numpy as np
 from ..dynamics import STATE
 from ..params import FlexbeeParams
 from ..rotations import balancing_attitude, euler_from_quat, rotation_from_quat_np
-from ..shapes import NozzleShape, ThrustMap, check_locked_shape, shape_arrays
+from ..shapes import NozzleShape, ThrustMap, check_locked_shape, grasp_shape, shape_arrays  # noqa: F401 (grasp_shape: control/__init__)
 from .base import ControlOutput, Controller, Mode, Reference
 from .pid import IntegratorState, RotationGains, RotationLoop, TranslationGains, TranslationLoop
 

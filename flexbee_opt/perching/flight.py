@@ -36,7 +36,7 @@ from ..control.base import ControlOutput, Controller, Mode, NozzleShape, Referen
 from ..control.locked import LockedNozzleController
 from ..control.modes import blend_shapes, minimum_jerk, phase_containing
 from ..control.pid import CascadedPid
-from ..dynamics import STATE, FlexbeeModel
+from ..dynamics import FlexbeeModel
 from ..plant import Plant
 from ..rotations import quat_error_angle, quat_from_euler
 from ..scenarios import Disturbance
@@ -210,7 +210,7 @@ def fly_perch(plan: PerchPlan, scenario: PerchScenario, *, timings: PerchTimings
                    Mode.PERCHED: IdleFans(params.thrust_min, dt)}
     force = pipe_contact.world_force_function(model)
     steps = int(round(trajectory.duration / dt))
-    n_state = STATE.size
+    n_state = 13
     log = dict(t=np.zeros(steps), state=np.zeros((steps, n_state)), position_ref=np.zeros((steps, 3)),
                attitude_ref=np.zeros((steps, 4)), commands=np.zeros((steps, 12)), saturated=np.zeros(steps, bool),
                solve_time=np.zeros(steps), wrench=np.zeros((steps, 6)), contact=np.zeros(steps))
@@ -233,7 +233,7 @@ def fly_perch(plan: PerchPlan, scenario: PerchScenario, *, timings: PerchTimings
         locked.hold_disturbance_estimate(trajectory.phase(t).name in GRIPPED_PHASES)
         output = controller.compute(t, x, reference)
         u, saturated = saturate_commands(output.commands, params)
-        log["t"][k], log["state"][k] = t, x[STATE.rigid_body]
+        log["t"][k], log["state"][k] = t, x[0:13]
         log["position_ref"][k], log["attitude_ref"][k] = reference.position, reference.attitude
         log["commands"][k], log["saturated"][k] = u, saturated
         log["solve_time"][k], log["wrench"][k] = output.solve_time, output.wrench
