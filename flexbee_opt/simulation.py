@@ -28,8 +28,8 @@ from .control.modes import ModeEvent, ModeManager
 from .control.pid import CascadedPid
 from .params import FlexbeeParams
 from .plant import Plant
+from .dynamics import STATE  # noqa: I001 (placed apart from other branches' import edits; sort when merged)
 from .rotations import euler_from_quat, quat_from_euler
-from .dynamics import STATE  # (out of order: keeps this line apart from other branches' import edits)
 from .scenarios import Scenario, load_scenario
 
 CONTROLLER_NAMES = ("pid", "nmpc")
@@ -265,7 +265,7 @@ class _Rows:
 
     def __init__(self, n: int):
         self.t = np.zeros(n)
-        self.state = np.zeros((n, STATE.size))
+        self.state = np.zeros((n, 13))
         self.position_ref = np.zeros((n, 3))
         self.attitude_ref = np.zeros((n, 4))
         self.commands = np.zeros((n, 12))
