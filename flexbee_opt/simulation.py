@@ -29,6 +29,7 @@ from .control.pid import CascadedPid
 from .conditions.runtime import ConditionsLog, build_conditions
 from .params import FlexbeeParams
 from .plant import Plant
+from .dynamics import STATE  # noqa: I001 (placed apart from other branches' import edits; sort when merged)
 from .rotations import euler_from_quat, quat_from_euler
 from .scenarios import Scenario, load_scenario
 
@@ -116,11 +117,11 @@ class FlightLog:
 
     @property
     def position(self) -> np.ndarray:
-        return self.state[:, 0:3]
+        return self.state[:, STATE.position]
 
     @property
     def quaternion(self) -> np.ndarray:
-        return self.state[:, 6:10]
+        return self.state[:, STATE.quaternion]
 
     @property
     def euler(self) -> np.ndarray:
@@ -154,7 +155,8 @@ def write_csv(log: FlightLog, path: Path) -> None:
         writer = csv.writer(handle)
         writer.writerow(CSV_COLUMNS)
         for k in range(len(log.t)):
-            row = ([log.t[k]] + list(s[k, 0:3]) + list(s[k, 6:10]) + list(s[k, 3:6]) + list(s[k, 10:13])
+            row = ([log.t[k]] + list(s[k, STATE.position]) + list(s[k, STATE.quaternion]) + list(s[k, STATE.velocity])
+                   + list(s[k, STATE.angular_velocity])
                    + list(log.position_ref[k]) + list(euler_ref[k]) + [log.mode[k]] + list(log.commands[k])
                    + list(euler[k]) + [log.status[k], int(log.saturated[k]), log.solve_time[k] * 1e3]
                    + list(log.wrench[k]) + list(estimate[k]) + list(wind[k]))

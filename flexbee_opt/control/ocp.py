@@ -35,12 +35,13 @@ from dataclasses import asdict, dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..dynamics import FlexbeeModel
+from ..dynamics import PARAMETERS, STATE, FlexbeeModel
 from ..effectiveness import N_NOZZLES
 from ..params import FlexbeeParams
-from ..rotations import quat_multiply
+from ..rk4 import rk4_states
+from ..rotations import quat_multiply, rotation_from_quat
 
-NX, NU = 13, 12
+NX, NU = STATE.size, 12  #: the rigid-body state, the twelve nozzle forces
 #: per nozzle: cone, |f|^2, two locked-direction rows
 PATH_ROWS_PER_NOZZLE = 4
 
@@ -105,8 +106,8 @@ class StageReference:
 class ParameterLayout:
     """The OCP's parameter vector: model parameters, last applied forces, then N + 1 stage blocks."""
 
-    model = slice(0, 7)
-    previous_force = slice(7, 19)
+    model = slice(0, PARAMETERS.size)
+    previous_force = slice(PARAMETERS.size, PARAMETERS.size + 12)
     stage = StageReference()
 
     def __init__(self, horizon: int):
@@ -114,10 +115,10 @@ class ParameterLayout:
 
     @property
     def size(self) -> int:
-        return 19 + (self.horizon + 1) * self.stage.size
+        return self.previous_force.stop + (self.horizon + 1) * self.stage.size
 
     def stage_block(self, k: int) -> slice:
-        start = 19 + k * self.stage.size
+        start = self.previous_force.stop + k * self.stage.size
         return slice(start, start + self.stage.size)
 
 
@@ -154,29 +155,23 @@ class NmpcOcp:
 
     # ------------------------------------------------------------------------------------------
     def _rk4_step(self) -> ca.Function:
-        x, u, p = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", 7)
-        h = self.dt / self.settings.rk4_steps
-        xk = x
-        for _ in range(self.settings.rk4_steps):
-            k1 = self.model.f(xk, u, p)
-            k2 = self.model.f(xk + h / 2 * k1, u, p)
-            k3 = self.model.f(xk + h / 2 * k2, u, p)
-            k4 = self.model.f(xk + h * k3, u, p)
-            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x, u, p = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", self.model.np)
+        steps = self.settings.rk4_steps
+        xk = rk4_states(self.model.f, x, (u, p), self.dt / steps, steps)[-1]
         return ca.Function("nmpc_rk4_step", [x, u, p], [xk], ["x", "u", "p"], ["x_next"])
 
     def _stage_functions(self):
         w, st = self.settings.weights, self.layout.stage
         x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
         ref, u_prev = ca.SX.sym("ref", st.size), ca.SX.sym("u_prev", NU)
-        q, q_ref = x[6:10], ref[st.attitude]
+        q, q_ref = x[STATE.quaternion], ref[st.attitude]
         q_ref_conj = ca.vertcat(q_ref[0], -q_ref[1:4])
         attitude_error = 2 * quat_multiply(q_ref_conj, q)[1:4]
         state_residual = ca.vertcat(
-            math.sqrt(w.position) * (x[0:3] - ref[st.position]),
-            math.sqrt(w.velocity) * (x[3:6] - ref[st.velocity]),
+            math.sqrt(w.position) * (x[STATE.position] - ref[st.position]),
+            math.sqrt(w.velocity) * (x[STATE.velocity] - ref[st.velocity]),
             math.sqrt(w.attitude) * attitude_error,
-            math.sqrt(w.angular_velocity) * (x[10:13] - ref[st.angular_velocity]),
+            math.sqrt(w.angular_velocity) * (x[STATE.angular_velocity] - ref[st.angular_velocity]),
         )
         force_residual = math.sqrt(w.force) * (u - ref[st.force])
         stage = ca.Function("nmpc_stage_residual", [x, u, ref], [ca.vertcat(state_residual, force_residual)])
@@ -190,20 +185,20 @@ class NmpcOcp:
             tan_sq = math.tan(self.params.alpha_max) ** 2
             rows += [tan_sq * f[2] ** 2 - f[0] ** 2 - f[1] ** 2, ca.sumsqr(f),
                      ca.dot(ref[st.lock_e1][3 * i:3 * i + 3], f), ca.dot(ref[st.lock_e2][3 * i:3 * i + 3], f)]
-        body_z_up = 1 - 2 * (x[7] ** 2 + x[8] ** 2)
+        body_z_up = rotation_from_quat(q)[2, 2]  # R33 = 1 - 2 (q_x^2 + q_y^2)
         path = ca.Function("nmpc_path", [x, u, ref], [ca.vertcat(*rows, body_z_up)])
         terminal_path = ca.Function("nmpc_terminal_path", [x], [body_z_up])
         # The convex part of each path row's curvature, weighted by |multiplier|: for an active cone
         # (lower bound) -lam d2(cone) = |lam| diag(2, 2, -2 tan^2): keep the horizontal 2 |lam|;
         # thrust cap: 2 |lam| I; attitude: 4 |lam| on q_x, q_y. The lock rows are linear.
         weights = ca.SX.sym("abs_lam", PATH_ROWS_PER_NOZZLE * N_NOZZLES + 1)
-        curvature = weights[-1] * 2 * (x[7] ** 2 + x[8] ** 2)
+        curvature = weights[-1] * 2 * (q[1] ** 2 + q[2] ** 2)
         for i in range(N_NOZZLES):
             f, row = u[3 * i:3 * i + 3], PATH_ROWS_PER_NOZZLE * i
             curvature += weights[row] * (f[0] ** 2 + f[1] ** 2) + weights[row + 1] * ca.sumsqr(f)
         path_curvature = ca.Function("nmpc_path_curvature", [x, u, weights], [curvature])
         terminal_curvature = ca.Function("nmpc_terminal_curvature", [x, weights[-1]],
-                                         [weights[-1] * 2 * (x[7] ** 2 + x[8] ** 2)])
+                                         [weights[-1] * 2 * (q[1] ** 2 + q[2] ** 2)])
         return stage, first, terminal, path, terminal_path, path_curvature, terminal_curvature
 
     def _build(self):
