@@ -3,7 +3,7 @@
 A shape is data every layer speaks: scenarios schedule shapes, the grasp planner chooses them, the
 controllers lock to them. It lives here, below ``control/``, so none of them imports upward.
 
-With the shapes locked the vehicle is a quadrotor (MODEL.md section 6): the four thrusts reach
+With the shapes locked the vehicle is a quadrotor (docs/conventions.md section 6): the four thrusts reach
 (Fz, Mx, My, Mz) through a 4x4 map B (columns = thrusts), built from the effectiveness model at
 the locked shape (:class:`ThrustMap`). :func:`check_locked_shape` reports the rank of B and which
 axes it cannot move: all-radial bends lose yaw unless k_q > 0; skewing the bends alternately by +d,

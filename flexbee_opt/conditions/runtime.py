@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
-from ..dynamics import FlexbeeModel
+from ..dynamics import STATE, FlexbeeModel
 from ..params import FlexbeeParams
 from ..rotations import quat_multiply_np as quat_multiply
 from .estimator import ErrorStateEkf, rotation, rotation_log
@@ -135,23 +135,23 @@ class FlightConditions:
         x = np.asarray(x, dtype=float)
         wind = self._wind_at(t)
         if self._ekf is None:
-            seen = x[0:13].copy()
+            seen = x[STATE.rigid_body].copy()
             self._rows.append((seen, wind, None, None))
             return x.copy()
         ekf, imu = self._ekf, self._imu
         if self._previous is not None:
             gyro, accel = imu.measure(*self._imu_truth(self._previous, x, self.dt), self.dt)
             ekf.predict(gyro, accel, self.dt)
-        self._previous = x[0:13].copy()
+        self._previous = x[STATE.rigid_body].copy()
         yaw = math.atan2(2 * (x[6] * x[9] + x[7] * x[8]), 1 - 2 * (x[8] ** 2 + x[9] ** 2))
         for sensor in self._aiding:
-            measurement = sensor.sample(t, x[0:3], x[6:10], yaw)
+            measurement = sensor.sample(t, x[STATE.position], x[STATE.quaternion], yaw)
             if measurement is not None:
                 self._pending.append(measurement)
         arrived = [m for m in self._pending if m.arrival <= t + 1e-9]
         self._pending = [m for m in self._pending if m.arrival > t + 1e-9]
         ekf.fuse(arrived)
-        truth = (x[0:3], x[3:6], x[6:10], imu.gyro_bias, imu.accel_bias)
+        truth = (x[STATE.position], x[STATE.velocity], x[STATE.quaternion], imu.gyro_bias, imu.accel_bias)
         seen = ekf.estimate_vector()
         self._rows.append((seen, wind, ekf.error(*truth), ekf.nees(*truth)))
         out = x.copy()
@@ -163,9 +163,9 @@ class FlightConditions:
         and the velocity increment seen through the mid-period attitude (what a delta-angle / delta-velocity
         IMU integrates, in the form the EKF's prediction uses)."""
         q0 = previous[6:10]
-        rate = rotation_log(quat_multiply(np.array([q0[0], *-q0[1:]]), x[6:10])) / dt
+        rate = rotation_log(quat_multiply(np.array([q0[0], *-q0[1:]]), x[STATE.quaternion])) / dt
         R_mid = rotation(quat_multiply(q0, small_rotation(0.5 * rate * dt)))
-        acceleration = (x[3:6] - previous[3:6]) / dt + np.array([0.0, 0.0, self.params.gravity])
+        acceleration = (x[STATE.velocity] - previous[STATE.velocity]) / dt + np.array([0.0, 0.0, self.params.gravity])
         return rate, R_mid.T @ acceleration
 
     def _wind_at(self, t: float) -> np.ndarray:
