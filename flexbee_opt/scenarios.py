@@ -15,6 +15,7 @@ import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +25,9 @@ from .control.modes import ModeRequest, ModeSchedule
 from .dynamics import FlexbeeModel
 from .params import FlexbeeParams
 from .rotations import quat_from_euler
+
+if TYPE_CHECKING:
+    from .contact import PipeContact
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -135,9 +139,22 @@ class ScenarioTrajectory:
 
 @dataclass(frozen=True)
 class PlantOptions:
+    """How the plant is built: integrator (and cvodes' abs/rel ``tolerance``), actuator dynamics, and a
+    contact with the world (e.g. a :class:`~flexbee_opt.contact.PipeContact` for a perch; None: free flight)."""
+
     method: str = "cvodes"
     thrust_lag: bool = True
     servo_dynamics: bool = True
+    contact: PipeContact | None = None
+    tolerance: float = 1e-10
+
+    def __post_init__(self):
+        if not (math.isfinite(self.tolerance) and self.tolerance > 0):
+            raise ValueError(f"plant tolerance must be a positive number, got {self.tolerance!r}")
+
+    def model(self, params: FlexbeeParams) -> FlexbeeModel:
+        return FlexbeeModel(params, inputs="commands", thrust_lag=self.thrust_lag,
+                            servo_dynamics=self.servo_dynamics, contact=self.contact)
 
 
 @dataclass(frozen=True)
@@ -151,6 +168,12 @@ class Disturbance:
     @property
     def any(self) -> bool:
         return bool(np.any(self.wind_force != 0) or self.mass_scale != 1.0 or self.inertia_scale != 1.0)
+
+    def plant_parameters(self, model: FlexbeeModel) -> np.ndarray:
+        """The plant's p: the vehicle's mass and inertia times the scales, and the wind."""
+        prm = model.params
+        return model.default_parameters(mass=prm.mass * self.mass_scale,
+                                        inertia=np.asarray(prm.inertia) * self.inertia_scale, wind=self.wind_force)
 
 
 @dataclass(frozen=True)
@@ -213,14 +236,11 @@ class Scenario:
         return ScenarioTrajectory(self.path, quat_from_euler(*self.attitude), self.schedule(params))
 
     def plant_model(self, params: FlexbeeParams) -> FlexbeeModel:
-        return FlexbeeModel(params, inputs="commands", thrust_lag=self.plant.thrust_lag,
-                            servo_dynamics=self.plant.servo_dynamics)
+        return self.plant.model(params)
 
     def plant_parameters(self, model: FlexbeeModel) -> np.ndarray:
         """The plant's p: the vehicle's mass and inertia times the mismatch scales, and the wind."""
-        prm, d = model.params, self.disturbance
-        return model.default_parameters(mass=prm.mass * d.mass_scale,
-                                        inertia=np.asarray(prm.inertia) * d.inertia_scale, wind=d.wind_force)
+        return self.disturbance.plant_parameters(model)
 
     def initial_state(self, model: FlexbeeModel) -> np.ndarray:
         """At rest at the path's start, level at the reference yaw, actuators at hover."""

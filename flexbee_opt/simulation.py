@@ -25,6 +25,7 @@ import numpy as np
 from .control.base import Controller, Mode
 from .control.locked import LockedNozzleController
 from .control.modes import ModeEvent, ModeManager
+from .control.perched import IdleFans
 from .control.pid import CascadedPid
 from .params import FlexbeeParams
 from .plant import Plant
@@ -52,7 +53,8 @@ def nmpc_available() -> tuple[bool, str]:
 
 def build_pid(scenario: Scenario, params: FlexbeeParams, allocator: str = DEFAULT_ALLOCATOR, *,
               acceleration_feedforward: bool = True) -> ModeManager:
-    """The paper's stack: cascaded PID when fully actuated, the locked-nozzle controller otherwise."""
+    """The paper's stack: cascaded PID when fully actuated, the locked-nozzle controller otherwise, and
+    the idle fans while perched."""
     dt = scenario.control_period
     feedforward = acceleration_feedforward
     controllers: dict[Mode, Controller] = {
@@ -62,6 +64,7 @@ def build_pid(scenario: Scenario, params: FlexbeeParams, allocator: str = DEFAUL
         locked = LockedNozzleController(params, shape, dt=dt, acceleration_feedforward=feedforward)
         controllers[Mode.TRANSITION] = locked
         controllers[Mode.LOCKED] = locked
+        controllers[Mode.PERCHED] = IdleFans(params, dt=dt)
     manager = ModeManager(controllers, dt=dt)
     manager.name = "pid"
     return manager
@@ -93,7 +96,8 @@ class FlightLog:
     """One run, a row per control step (the state at t and the command held over [t, t + dt)).
 
     SI units, world ENU positions, body-to-world quaternions; ``euler``/``euler_ref`` (roll, pitch,
-    yaw) [rad] are for reports. ``wrench``: what the controller demanded (body, 6).
+    yaw) [rad] are for reports. ``wrench``: what the controller demanded (body, 6). ``contact_force``:
+    |force| of the plant's contact (e.g. the perch's pipe) on the vehicle [N], None when it has none.
     """
 
     scenario: str
@@ -112,6 +116,7 @@ class FlightLog:
     wrench: np.ndarray  # (n, 6)
     events: list[ModeEvent] = field(default_factory=list)
     wall_time: float = 0.0
+    contact_force: np.ndarray | None = None  # (n,) [N]
 
     @property
     def position(self) -> np.ndarray:
@@ -183,6 +188,14 @@ def read_csv(path: Path, *, scenario: str = "", controller: str = "", allocator:
                      wrench=cols(["Fx", "Fy", "Fz", "Mx", "My", "Mz"]))
 
 
+class PlantFailure(RuntimeError):
+    """The plant's integrator gave up (a tumbling, crashing vehicle); ``log`` holds the run up to there."""
+
+    def __init__(self, message: str, log: FlightLog | None = None):
+        super().__init__(message)
+        self.log = log
+
+
 def saturate_commands(commands: np.ndarray, params: FlexbeeParams) -> tuple[np.ndarray, bool]:
     """The command the actuators can follow: tilt in [0, alpha_max], thrust in [T_min, T_max]."""
     u = np.array(commands, dtype=float)
@@ -195,6 +208,10 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
              duration: float | None = None, params: FlexbeeParams | None = None, progress: bool = False,
              initial_state: np.ndarray | None = None) -> FlightLog:
     """Fly ``scenario`` with ``controller`` (a name or a ready :class:`Controller`) and return the log.
+
+    ``scenario``: a name or :class:`Scenario`, or anything with its flight interface (e.g. the perch's
+    :class:`~flexbee_opt.perching.flight.PerchFlightScenario`). A plant failure raises :class:`PlantFailure`
+    carrying the log up to it.
 
     ``initial_state``: the plant's x0 instead of the scenario's (a hover at the path's start), e.g. for a step.
 
@@ -216,11 +233,13 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
         raise ValueError(f"controller period dt = {controller_dt} s differs from the scenario's control_period = {dt} s")
     trajectory = scenario.trajectory(params)
     model = scenario.plant_model(params)
-    plant = Plant(model, scenario.plant_parameters(model), method=scenario.plant.method)
+    plant = Plant(model, scenario.plant_parameters(model), method=scenario.plant.method,
+                  abstol=scenario.plant.tolerance, reltol=scenario.plant.tolerance)
+    contact = model.contact.world_force_function(model) if model.contact is not None else None
     x = plant.reset(scenario.initial_state(model) if initial_state is None else initial_state)
     controller.reset(x, 0.0)
     steps = int(round(duration / dt))
-    rows = _Rows(steps)
+    rows, failure = _Rows(steps, contact=contact is not None), None
     bar = None
     if progress:
         from tqdm import tqdm
@@ -234,17 +253,30 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
         output = controller.compute(t, x, reference)
         u, saturated = saturate_commands(output.commands, params)
         rows.add(k, t, x[0:13], reference, output, u, saturated)
-        x = plant.step(u, dt)
+        if contact is not None:
+            rows.contact_force[k] = float(np.linalg.norm(np.array(contact(x, u))))
+        try:
+            x = plant.step(u, dt)
+        except (RuntimeError, FloatingPointError) as error:
+            failure = PlantFailure(f"plant integration failed at t = {t + dt:.2f} s ({type(error).__name__})")
+            failure.__cause__ = error
+            rows.truncate(k + 1)
+            break
         if bar is not None:
             bar.update(1)
     wall = time.perf_counter() - start
     if bar is not None:
         bar.close()
     events = list(getattr(controller, "events", [])) or mode_events_from_log(rows.t, rows.mode, controller_name)
-    return FlightLog(scenario=scenario.name, controller=controller_name, allocator=allocator, dt=dt, t=rows.t,
-                     state=rows.state, position_ref=rows.position_ref, attitude_ref=rows.attitude_ref,
-                     mode=rows.mode, commands=rows.commands, saturated=rows.saturated, status=rows.status,
-                     solve_time=rows.solve_time, wrench=rows.wrench, events=events, wall_time=wall)
+    log = FlightLog(scenario=scenario.name, controller=controller_name, allocator=allocator, dt=dt, t=rows.t,
+                    state=rows.state, position_ref=rows.position_ref, attitude_ref=rows.attitude_ref,
+                    mode=rows.mode, commands=rows.commands, saturated=rows.saturated, status=rows.status,
+                    solve_time=rows.solve_time, wrench=rows.wrench, events=events, wall_time=wall,
+                    contact_force=rows.contact_force)
+    if failure is not None:
+        failure.log = log  # the run up to the failure, for the caller to report (a perch counts it failed)
+        raise failure
+    return log
 
 
 def mode_events_from_log(t: np.ndarray, modes: list[str], controller: str) -> list[ModeEvent]:
@@ -261,7 +293,7 @@ def mode_events_from_log(t: np.ndarray, modes: list[str], controller: str) -> li
 class _Rows:
     """Preallocated log arrays filled step by step."""
 
-    def __init__(self, n: int):
+    def __init__(self, n: int, *, contact: bool = False):
         self.t = np.zeros(n)
         self.state = np.zeros((n, 13))
         self.position_ref = np.zeros((n, 3))
@@ -272,6 +304,13 @@ class _Rows:
         self.wrench = np.zeros((n, 6))
         self.mode: list[str] = []
         self.status: list[str] = []
+        self.contact_force = np.zeros(n) if contact else None
+
+    def truncate(self, n: int) -> None:
+        """Keep the first ``n`` rows (a run that ended early)."""
+        for name, values in vars(self).items():
+            if values is not None:
+                setattr(self, name, values[:n])
 
     def add(self, k, t, state, reference, output, u, saturated) -> None:
         self.t[k], self.state[k] = t, state

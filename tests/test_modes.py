@@ -9,6 +9,7 @@ from flexbee_opt.control.base import Mode, NozzleShape, Reference
 from flexbee_opt.control.locked import LockedNozzleController, grasp_shape
 from flexbee_opt.control.modes import (
     ModeManager,
+    ModePhase,
     ModeRequest,
     ModeSchedule,
     ModeSwitchError,
@@ -16,6 +17,7 @@ from flexbee_opt.control.modes import (
     check_switch,
     minimum_jerk,
 )
+from flexbee_opt.control.perched import IdleFans
 from flexbee_opt.control.pid import CascadedPid
 from flexbee_opt.dynamics import FlexbeeModel
 from flexbee_opt.scenarios import load_scenario
@@ -102,3 +104,81 @@ def test_manager_walks_through_transition_when_asked_late(params, grasp):
     assert manager.active is locked
     # bumpless transfer: the locked controller starts from the PID's integrator (then integrates one step)
     assert np.allclose(locked.translation.integral, [0.1, -0.2, 0.3], atol=0.02)
+
+
+@pytest.fixture(scope="module")
+def grip(params):
+    return grasp_shape(params, math.radians(60))
+
+
+def test_perched_is_entered_and_left_through_a_transition_only(grasp, grip):
+    check_switch(Mode.TRANSITION, Mode.PERCHED)
+    check_switch(Mode.PERCHED, Mode.TRANSITION)
+    for previous, mode in ((Mode.LOCKED, Mode.PERCHED), (Mode.PERCHED, Mode.LOCKED),
+                           (Mode.FULLY_ACTUATED, Mode.PERCHED), (Mode.PERCHED, Mode.FULLY_ACTUATED)):
+        with pytest.raises(ModeSwitchError, match=f"{previous.value} -> {mode.value} is not allowed"):
+            check_switch(previous, mode)
+    with pytest.raises(ValueError, match="going to perched needs a shape"):
+        ModeSchedule.from_requests([ModeRequest(1.0, Mode.PERCHED, 1.0)])
+    # a perch as events: lock the open shape, grip (to perched), release (back to locked), straighten
+    schedule = ModeSchedule.from_requests([ModeRequest(1.0, Mode.LOCKED, 1.0, grasp),
+                                           ModeRequest(3.0, Mode.PERCHED, 0.5, grip),
+                                           ModeRequest(5.0, Mode.LOCKED, 0.5, grasp),
+                                           ModeRequest(7.0, Mode.FULLY_ACTUATED, 1.0)])
+    assert [p.mode for p in schedule.phases] == [Mode.FULLY_ACTUATED, Mode.TRANSITION, Mode.LOCKED,
+                                                 Mode.TRANSITION, Mode.PERCHED, Mode.TRANSITION, Mode.LOCKED,
+                                                 Mode.TRANSITION, Mode.FULLY_ACTUATED]
+    assert schedule.switch_times() == (1.0, 2.0, 3.0, 3.5, 5.0, 5.5, 7.0, 8.0)
+    np.testing.assert_allclose(schedule.shape_at(4.0).alpha, grip.alpha)  # the grip held while perched
+    # the release blends the grip's tilt vectors back into the open shape's, half way at half time
+    middle, tilt = schedule.shape_at(5.25), lambda s: s.alpha[:, None] * np.column_stack([np.cos(s.beta), np.sin(s.beta)])
+    np.testing.assert_allclose(tilt(middle), 0.5 * (tilt(grip) + tilt(grasp)), atol=1e-12)
+    assert ModePhase(3.5, 5.0, Mode.PERCHED, grip, grip).shape_at(4.0) is grip
+
+
+def test_idle_fans_hold_the_grip_at_idle_thrust(params, grip):
+    idle = IdleFans(params, dt=0.01)
+    output = idle.compute(0.0, FlexbeeModel(params).hover_state(), Reference(np.zeros(3), mode=Mode.PERCHED,
+                                                                               nozzle_shape=grip))
+    np.testing.assert_allclose(output.commands, np.concatenate([grip.alpha, grip.beta, np.full(4, params.thrust_min)]))
+    assert output.mode is Mode.PERCHED and not np.any(output.wrench)
+    with pytest.raises(ValueError, match="nozzle_shape"):
+        idle.compute(0.0, FlexbeeModel(params).hover_state(), Reference(np.zeros(3), mode=Mode.PERCHED))
+
+
+def test_release_takes_the_integrators_from_before_the_perch(params, grasp):
+    """The idle fans keep no integrators: the manager hands the release those the grip ended with."""
+    pid, locked = CascadedPid(params), LockedNozzleController(params, grasp)
+    manager = ModeManager({Mode.FULLY_ACTUATED: pid, Mode.TRANSITION: locked, Mode.LOCKED: locked,
+                           Mode.PERCHED: IdleFans(params, dt=0.02)}, dt=0.02)
+    x = FlexbeeModel(params).hover_state(position=(0, 0, 1))
+    manager.reset(x)
+    manager.switch(1.0, x, Mode.TRANSITION)
+    wind = np.array([0.05, -0.03, 0.2])
+    locked.translation.integral = wind.copy()
+    manager.switch(2.0, x, Mode.PERCHED)
+    np.testing.assert_allclose(manager.integrators().translation, wind)  # kept while perched
+    manager.switch(4.0, x, Mode.TRANSITION)  # the release: reset, then seeded
+    np.testing.assert_allclose(locked.translation.integral, wind)
+    np.testing.assert_allclose(locked.disturbance_estimate, -wind)
+    assert [e.mode for e in manager.events][-3:] == [Mode.TRANSITION, Mode.PERCHED, Mode.TRANSITION]
+
+
+def test_a_contact_reference_freezes_the_disturbance_observer(params, grasp):
+    """Held by a pipe, an unexplained acceleration is the pipe's force, not wind: the estimate must not move."""
+    model = FlexbeeModel(params)
+    estimates = {}
+    for contact in (False, True):
+        locked = LockedNozzleController(params, grasp, dt=0.02)
+        manager = ModeManager({Mode.FULLY_ACTUATED: CascadedPid(params), Mode.LOCKED: locked,
+                               Mode.TRANSITION: locked}, dt=0.02)
+        x = model.hover_state(position=(0, 0, 1))
+        manager.reset(x)
+        reference = Reference(np.array([0, 0, 1.0]), mode=Mode.LOCKED, nozzle_shape=grasp, contact=contact)
+        manager.compute(0.0, x, reference)
+        pushed = x.copy()
+        pushed[3:6] = [0.02, 0.0, 0.01]  # the body sped up over the period with no force to explain it
+        manager.compute(0.02, pushed, reference)
+        estimates[contact] = locked.disturbance_estimate.copy()
+    assert np.linalg.norm(estimates[False]) > 1e-3
+    np.testing.assert_allclose(estimates[True], 0.0, atol=1e-12)

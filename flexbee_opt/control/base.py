@@ -24,7 +24,7 @@ class Mode(str, Enum):
     FULLY_ACTUATED = "fully_actuated"
     TRANSITION = "transition"  #: nozzles moving between free and locked shapes
     LOCKED = "locked"  #: nozzle shapes fixed, only the fan thrusts move (grasping, under-actuated flight)
-    PERCHED = "perched"  #: on an object, fans at idle
+    PERCHED = "perched"  #: gripping an object, fans at idle (the grip shape held)
 
     def __str__(self) -> str:
         return self.value
@@ -49,6 +49,7 @@ class Reference:
     angular_velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
     mode: Mode = Mode.FULLY_ACTUATED
     nozzle_shape: NozzleShape | None = None  #: the locked or scheduled shape, where the mode has one
+    contact: bool = False  #: an object may be holding the vehicle (gripping, perched, releasing)
 
 
 class Trajectory(Protocol):

@@ -1,6 +1,7 @@
 """Flight modes as an explicit state machine, and the nozzle-shape schedule that drives it.
 
     fully_actuated --> transition --> locked --> transition --> fully_actuated
+                           transition --> perched --> transition   (grip an object, fans idle, release)
 
 :class:`ModeSchedule` is data: phases with start/end times, each transition with the shape it
 leaves and the shape it reaches (a minimum-jerk blend of the tilt vectors). It is built from
@@ -10,7 +11,9 @@ predictive controller sees the switch coming.
 
 :class:`ModeManager` is the controller the simulation runs: it holds one controller per mode, follows
 the reference's mode, and at a switch resets the incoming controller, hands over the integrators
-(bumpless transfer) and logs a :class:`ModeEvent`. The controllers carry their own allocator and
+(bumpless transfer; a controller that keeps none, such as the perched mode's idle fans, passes on
+those it was handed) and logs a :class:`ModeEvent`. A reference flagged ``contact`` (an object may be
+holding the vehicle) freezes the active controller's disturbance observer: the contact force is not wind. The controllers carry their own allocator and
 limits (the PID: an allocator by name, the tilt cone, the reference attitude; the locked controller:
 the thrust-only solve and the roll/pitch limits), so swapping the controller swaps those too.
 """
@@ -28,9 +31,13 @@ from .base import ControlOutput, Controller, Mode, NozzleShape, Reference
 #: The switches the state machine allows.
 ALLOWED_SWITCHES: Mapping[Mode, tuple[Mode, ...]] = {
     Mode.FULLY_ACTUATED: (Mode.TRANSITION,),
-    Mode.TRANSITION: (Mode.LOCKED, Mode.FULLY_ACTUATED),
+    Mode.TRANSITION: (Mode.LOCKED, Mode.FULLY_ACTUATED, Mode.PERCHED),
     Mode.LOCKED: (Mode.TRANSITION,),
+    Mode.PERCHED: (Mode.TRANSITION,),
 }
+
+#: Modes that hold one nozzle shape (the locked shape, the grip); the others fly free or blend.
+SHAPE_HOLDING_MODES = (Mode.LOCKED, Mode.PERCHED)
 
 
 class ModeSwitchError(ValueError):
@@ -94,9 +101,11 @@ def switch_path(start: Mode, goal: Mode) -> list[Mode]:
 
 @dataclass(frozen=True)
 class ModeRequest:
-    """An event of a scenario: at ``t`` start going to ``mode`` (locked or fully actuated) over ``transition_time``.
+    """An event of a scenario: at ``t`` start going to ``mode`` (locked, perched or fully actuated) over
+    ``transition_time``.
 
-    ``shape``: the locked shape (needed for ``locked``; a return to ``fully_actuated`` straightens the nozzles).
+    ``shape``: the shape held there (needed for ``locked`` and ``perched``, where it is the grip; a return
+    to ``fully_actuated`` straightens the nozzles).
     """
 
     t: float
@@ -118,7 +127,7 @@ class ModePhase:
     def shape_at(self, t: float) -> NozzleShape | None:
         if self.mode is Mode.TRANSITION:
             return blend_shapes(self.shape_from, self.shape_to, (t - self.start) / (self.end - self.start))
-        if self.mode is Mode.LOCKED:
+        if self.mode in SHAPE_HOLDING_MODES:
             return self.shape_to
         return None
 
@@ -150,23 +159,25 @@ class ModeSchedule:
         mode, start, shape = Mode.FULLY_ACTUATED, 0.0, None
         for number, request in enumerate(sorted(requests, key=lambda r: r.t), start=1):
             where = f"mode event {number} (t = {request.t} s)"
-            if request.mode not in (Mode.LOCKED, Mode.FULLY_ACTUATED):
-                raise ValueError(f"{where}: mode must be 'locked' or 'fully_actuated', got {request.mode.value!r}")
+            if request.mode not in (*SHAPE_HOLDING_MODES, Mode.FULLY_ACTUATED):
+                raise ValueError(f"{where}: mode must be 'locked', 'perched' or 'fully_actuated', "
+                                 f"got {request.mode.value!r}")
             if request.mode is mode:
                 raise ValueError(f"{where}: already {mode.value}")
             if not (math.isfinite(request.transition_time) and request.transition_time > 0):
                 raise ValueError(f"{where}: transition_time must be > 0, got {request.transition_time!r}")
             if request.t < start:
                 raise ValueError(f"{where}: starts before the previous transition ends (at {start} s)")
-            if request.mode is Mode.LOCKED and request.shape is None:
-                raise ValueError(f"{where}: going to locked needs a shape")
-            target = request.shape if request.mode is Mode.LOCKED else NozzleShape(np.zeros(4), np.asarray(shape.beta))
-            phases.append(ModePhase(start, request.t, mode, shape, shape if mode is Mode.LOCKED else None))
+            holds = request.mode in SHAPE_HOLDING_MODES
+            if holds and request.shape is None:
+                raise ValueError(f"{where}: going to {request.mode.value} needs a shape")
+            target = request.shape if holds else NozzleShape(np.zeros(4), np.asarray(shape.beta))
+            phases.append(ModePhase(start, request.t, mode, shape, shape if mode in SHAPE_HOLDING_MODES else None))
             end = request.t + request.transition_time
             phases.append(ModePhase(request.t, end, Mode.TRANSITION, shape or NozzleShape(np.zeros(4), target.beta),
                                     target))
-            mode, start, shape = request.mode, end, (target if request.mode is Mode.LOCKED else None)
-        phases.append(ModePhase(start, math.inf, mode, shape, shape if mode is Mode.LOCKED else None))
+            mode, start, shape = request.mode, end, (target if holds else None)
+        phases.append(ModePhase(start, math.inf, mode, shape, shape if mode in SHAPE_HOLDING_MODES else None))
         return cls(tuple(p for p in phases if p.end > p.start))
 
     def phase_at(self, t: float) -> ModePhase:
@@ -208,6 +219,7 @@ class ModeManager(Controller):
         self.dt, self.handover = dt, handover
         self.mode = Mode.FULLY_ACTUATED
         self.events: list[ModeEvent] = []
+        self._handed = None  # the integrators last handed over, kept across a controller that has none
 
     @property
     def active(self) -> Controller:
@@ -218,6 +230,7 @@ class ModeManager(Controller):
             controller.reset(x0, t0)
         self.mode = Mode.FULLY_ACTUATED
         self.events = [ModeEvent(t0, None, self.mode, _name(self.active))]
+        self._handed = None
 
     def switch(self, t: float, x: np.ndarray, mode: Mode) -> None:
         """Go to ``mode``: directly if allowed, else through the shortest allowed path (each step logged).
@@ -236,24 +249,35 @@ class ModeManager(Controller):
         outgoing, incoming = self.active, self.controllers[mode]
         if incoming is not outgoing:
             incoming.reset(x, t)
-            if self.handover and hasattr(outgoing, "integrators") and hasattr(incoming, "load_integrators"):
-                incoming.load_integrators(outgoing.integrators())
+            if hasattr(outgoing, "integrators"):
+                self._handed = outgoing.integrators()
+            # after the idle fans of a perch the release takes the integrators from before it (same wind)
+            if self.handover and self._handed is not None and hasattr(incoming, "load_integrators"):
+                incoming.load_integrators(self._handed)
         self.events.append(ModeEvent(t, self.mode, mode, _name(incoming)))
         self.mode = mode
 
     def integrators(self):
-        """The active controller's integrators (None if it keeps none), for a handover to another stack."""
+        """The active controller's integrators (if it keeps none: those it was handed, or None), for a
+        handover to another stack."""
         active = self.active
-        return active.integrators() if hasattr(active, "integrators") else None
+        return active.integrators() if hasattr(active, "integrators") else self._handed
 
     def load_integrators(self, state) -> None:
         """Seed the active controller's integrators (e.g. an NMPC's fallback taking over mid-flight)."""
-        if state is not None and hasattr(self.active, "load_integrators"):
+        if state is None:
+            return
+        if hasattr(self.active, "load_integrators"):
             self.active.load_integrators(state)
+        else:
+            self._handed = state
 
     def compute(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
         if reference.mode is not self.mode:
             self.switch(t, x, reference.mode)
+        if hasattr(self.active, "hold_disturbance_estimate"):
+            # a contact that holds the vehicle (grip, perch, release) is no disturbance to learn
+            self.active.hold_disturbance_estimate(reference.contact)
         output = self.active.compute(t, x, reference)
         return replace(output, mode=self.mode)
 
