@@ -114,7 +114,7 @@ def test_plan_csv_and_reference(tmp_path, energy_plan):
     assert math.isfinite(energy_plan.energy) and energy_plan.energy > 0
 
 
-def test_a_short_perch_run_succeeds(scenario, energy_plan):
+def test_a_short_perch_run_succeeds(scenario, energy_plan, tmp_path):
     """Approach, open, descend, grip, idle on the pipe, release, climb, hover: in the plant with contact."""
     from flexbee_opt.perching.flight import PerchTimings, fly_perch
 
@@ -131,6 +131,20 @@ def test_a_short_perch_run_succeeds(scenario, energy_plan):
     assert carried == pytest.approx(params.mass * params.gravity - 4 * params.thrust_min * math.cos(
         scenario.grasp.grip.alpha[0]), rel=0.02)
     assert m.max_contact_force_in_flight_N == 0.0
+    # simulate() flew it: the mode manager's events are the phases' switches, the log is any scenario's log
+    switches = [(e.t, e.mode.value) for e in flight.log.events[1:]]
+    phase_modes = [(p.start, p.mode.value) for p in flight.trajectory.phases]
+    expected = [pm for before, pm in zip(phase_modes, phase_modes[1:]) if pm[1] != before[1]]
+    assert [mode for _, mode in switches] == [mode for _, mode in expected]
+    np.testing.assert_allclose([t for t, _ in switches], [t for t, _ in expected], atol=0.011)
+    from flexbee_opt.metrics import compute_metrics
+    from flexbee_opt.simulation import CSV_COLUMNS, read_csv, write_csv
+
+    write_csv(flight.log, tmp_path / "log.csv")
+    assert next(csv.reader(open(tmp_path / "log.csv"))) == CSV_COLUMNS
+    back = read_csv(tmp_path / "log.csv")
+    assert list(back.mode) == list(flight.log.mode)
+    assert compute_metrics(flight.log).steps == len(flight.phases)
 
 
 def test_a_perch_without_the_grip_falls(scenario, energy_plan):

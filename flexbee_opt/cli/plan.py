@@ -30,6 +30,7 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..metrics import compute_metrics
     from ..params import FlexbeeParams
     from ..perching import load_perch_scenario, solve_perch, verify_plan
 
@@ -56,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         from ..perching.flight import fly_perch
         from ..simulation import write_csv
 
-        flight = fly_perch(plan, scenario, allocator=args.allocator)
+        flight = fly_perch(plan, scenario, allocator=args.allocator, name=Path(args.scenario).stem)
         write_csv(flight.log, args.out / "log.csv")
     planned = plan.success and check is not None and check.ok
     flown = flight.metrics if flight else None
@@ -68,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
         "final_position_error_m": flown.final_hover_error_m if flown else None,
         "max_attitude_error_deg": flown.max_attitude_error_deg if flown else None,
         "flight": flown.as_dict() if flown else None,
+        # the figures `flexbee simulate` gives every scenario, from the same log
+        "log_metrics": compute_metrics(flight.log).to_dict() if flight else None,
         "plan": plan.summary(),
         "plant_check": check.as_dict() if check else None,
         "grasp": {"alpha_deg": [math.degrees(a) for a in grasp.grip.alpha],

@@ -1,7 +1,10 @@
-"""The whole perch flown in closed loop: approach (the plan), open, descend, grip, idle, release, climb.
+"""The whole perch as a scenario: approach (the plan), open, descend, grip, idle, release, climb.
 
-The paper's grasping-perching-flight experiment, in the shared plant with fan lag, rope servos and
-the pipe contact (:class:`~flexbee_opt.contact.PipeContact`). Phases and who flies them:
+The paper's grasping-perching-flight experiment, flown by :func:`~flexbee_opt.simulation.simulate` like
+every other scenario: the plant has fan lag, rope servos and the pipe contact
+(:class:`~flexbee_opt.contact.PipeContact`, a plant option); the controller is the ``pid`` stack's mode
+manager. What is perch-specific is the trajectory (:class:`PerchTrajectory`): the plan, then the phases
+below, whose mode switches are mode-manager events (a :class:`~flexbee_opt.control.modes.ModeSchedule`).
 
 =========  ==============  =========================================================================
 phase      logged mode     controller and reference
@@ -11,43 +14,42 @@ open       transition      locked-nozzle controller, nozzles blend straight -> p
 descend    locked          locked-nozzle controller, pre-grasp shape, minimum-jerk descent to the perch
 align      locked          the same, holding the perch pose so the lateral error settles before the grip
 grip       transition      locked-nozzle controller, nozzles blend pre-grasp -> grip (tips on the pipe)
-perched    perched         none: the grip shape is held and the fans idle at T_min
+perched    perched         idle fans (:class:`~flexbee_opt.control.perched.IdleFans`): grip held, T_min
 release    transition      locked-nozzle controller, nozzles blend grip -> pre-grasp, throttle up
 climb      locked          locked-nozzle controller, pre-grasp shape, minimum-jerk climb to the target
 restore    transition      locked-nozzle controller, nozzles blend pre-grasp -> straight
 hover      fully_actuated  cascaded PID holding the target
 =========  ==============  =========================================================================
 
-At each change of controller the incoming one is reset and takes the outgoing one's integrators
-(bumpless transfer, as :class:`~flexbee_opt.control.modes.ModeManager` does); the release takes those
-from before the perch (the idle fans keep none). The locked controller's disturbance observer is
-frozen while gripped (:data:`GRIPPED_PHASES`): the pipe's force is not wind.
+At each change of controller the mode manager resets the incoming one and hands it the outgoing one's
+integrators (bumpless transfer); the release takes those from before the perch (the idle fans keep
+none). The references of :data:`GRIPPED_PHASES` are flagged ``contact``, which freezes the locked
+controller's disturbance observer: the pipe's force is not wind.
 """
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..contact import ContactParams, PipeContact
-from ..control.base import ControlOutput, Controller, Mode, NozzleShape, Reference
-from ..control.locked import LockedNozzleController
-from ..control.modes import blend_shapes, minimum_jerk, phase_containing
-from ..control.pid import CascadedPid
+from ..control.base import Mode, NozzleShape, Reference
+from ..control.modes import ModeRequest, ModeSchedule, minimum_jerk, phase_containing
 from ..dynamics import FlexbeeModel
-from ..plant import Plant
-from ..rotations import quat_error_angle, quat_from_euler
-from ..scenarios import Disturbance
-from ..simulation import FlightLog, saturate_commands
+from ..params import FlexbeeParams
+from ..rotations import quat_from_euler
+from ..scenarios import Disturbance, PlantOptions
+from ..simulation import FlightLog, PlantFailure, simulate
+from .flight_metrics import PerchFlightMetrics, perch_metrics
 from .problem import PerchScenario
 from .result import PerchPlan
-
 
 #: Phases in which the pipe's contact force may hold the vehicle (the locked controller's disturbance
 #: observer is frozen in them, else it would learn the pipe's support as wind and wind up against it).
 GRIPPED_PHASES = ("grip", "perched", "release")
+#: The plant's cvodes tolerance (abs and rel) in a perch: the stiff contact does not need 1e-10.
+PERCH_PLANT_TOLERANCE = 1e-8
 
 
 @dataclass(frozen=True)
@@ -79,93 +81,102 @@ class Phase:
 
 
 class PerchTrajectory:
-    """The reference of the whole perch: the plan, then the shape and position schedule of the phases."""
+    """The reference of the whole perch: the plan, then the phases' positions, and the mode schedule
+    (open: to locked in the pre-grasp shape; grip: to perched in the grip shape; release: back to locked;
+    restore: back to fully actuated) that sets each reference's mode and nozzle shape."""
 
     def __init__(self, plan: PerchPlan, scenario: PerchScenario, timings: PerchTimings):
         self.plan, self.timings = plan, timings
         self.target = plan.problem.target_position
         self.perch = np.asarray(scenario.perch_position, dtype=float)
         self.attitude = quat_from_euler(0.0, 0.0, plan.problem.target_yaw)
-        self.straight = NozzleShape(alpha=np.zeros(4), beta=scenario.grasp.pre_grasp.beta)
         self.open_shape = scenario.grasp.pre_grasp.nozzle_shape()
         self.grip_shape = scenario.grasp.grip.nozzle_shape()
-        names = [("approach", Mode.FULLY_ACTUATED, plan.duration), ("open", Mode.TRANSITION, timings.open),
-                 ("descend", Mode.LOCKED, timings.descend), ("align", Mode.LOCKED, timings.align),
-                 ("grip", Mode.TRANSITION, timings.grip),
-                 ("perched", Mode.PERCHED, timings.hold), ("release", Mode.TRANSITION, timings.release),
-                 ("climb", Mode.LOCKED, timings.climb), ("restore", Mode.TRANSITION, timings.restore),
-                 ("hover", Mode.FULLY_ACTUATED, timings.hover)]
-        self.phases, start = [], 0.0
-        for name, mode, length in names:
-            self.phases.append(Phase(name, mode, start, start + length))
+        lengths = [("approach", plan.duration), ("open", timings.open), ("descend", timings.descend),
+                   ("align", timings.align), ("grip", timings.grip), ("perched", timings.hold),
+                   ("release", timings.release), ("climb", timings.climb), ("restore", timings.restore),
+                   ("hover", timings.hover)]
+        starts, start = {}, 0.0
+        for name, length in lengths:
+            starts[name] = start
             start += length
         self.duration = start
+        self.schedule = ModeSchedule.from_requests([
+            ModeRequest(starts["open"], Mode.LOCKED, timings.open, self.open_shape),
+            ModeRequest(starts["grip"], Mode.PERCHED, timings.grip, self.grip_shape),
+            ModeRequest(starts["release"], Mode.LOCKED, timings.release, self.open_shape),
+            ModeRequest(starts["restore"], Mode.FULLY_ACTUATED, timings.restore)])
+        ends = list(starts.values())[1:] + [self.duration]
+        self.phases = [Phase(name, self.schedule.mode_at(begin), begin, end)
+                       for (name, begin), end in zip(starts.items(), ends)]
+
+    @property
+    def straight(self) -> NozzleShape:
+        """The shape before the open and after the restore: no bend, the pre-grasp's azimuths."""
+        return self.schedule.phases[1].shape_from
 
     def phase(self, t: float) -> Phase:
         return phase_containing(self.phases, t)
 
     def reference(self, t: float) -> Reference:
         phase = self.phase(t)
-        fraction = (t - phase.start) / (phase.end - phase.start)
         if phase.name == "approach":
             return self.plan.reference(t)
-        position, shape = self.target, None
-        if phase.name == "open":
-            shape = blend_shapes(self.straight, self.open_shape, fraction)
-        elif phase.name in ("descend", "climb"):
-            s = minimum_jerk(fraction)
+        position = self.target
+        if phase.name in ("descend", "climb"):
+            s = minimum_jerk((t - phase.start) / (phase.end - phase.start))
             ends = (self.target, self.perch) if phase.name == "descend" else (self.perch, self.target)
-            position, shape = (1 - s) * ends[0] + s * ends[1], self.open_shape
-        elif phase.name == "align":
-            position, shape = self.perch, self.open_shape
-        elif phase.name == "grip":
-            position, shape = self.perch, blend_shapes(self.open_shape, self.grip_shape, fraction)
-        elif phase.name == "perched":
-            position, shape = self.perch, self.grip_shape
-        elif phase.name == "release":
-            position, shape = self.perch, blend_shapes(self.grip_shape, self.open_shape, fraction)
-        elif phase.name == "restore":
-            shape = blend_shapes(self.open_shape, self.straight, fraction)
-        return Reference(position=np.array(position, dtype=float), attitude=self.attitude, mode=phase.mode,
-                         nozzle_shape=shape)
-
-
-class IdleFans(Controller):
-    """Perched: hold the reference's nozzle shape, fans at idle."""
-
-    name = "idle"
-
-    def __init__(self, thrust_min: float, dt: float):
-        self.thrust_min, self.dt = thrust_min, dt
-
-    def reset(self, x0, t0: float = 0.0) -> None:
-        pass
-
-    def compute(self, t, x, reference: Reference) -> ControlOutput:
-        shape = reference.nozzle_shape
-        commands = np.concatenate([shape.alpha, shape.beta, np.full(4, self.thrust_min)])
-        return ControlOutput(commands=commands, wrench=np.zeros(6), mode=Mode.PERCHED)
+            position = (1 - s) * ends[0] + s * ends[1]
+        elif phase.name in ("align", *GRIPPED_PHASES):
+            position = self.perch
+        return Reference(position=np.array(position, dtype=float), attitude=self.attitude,
+                         mode=self.schedule.mode_at(t), nozzle_shape=self.schedule.shape_at(t),
+                         contact=phase.name in GRIPPED_PHASES)
 
 
 @dataclass(frozen=True)
-class PerchFlightMetrics:
-    """``success``: perched within ``perch_tolerance`` of the perch pose through the whole hold (measured
-    across the pipe: the offset along its axis is free), and back
-    within ``hover_tolerance`` of the target at the end, never touching the pipe outside the perch."""
+class PerchFlightScenario:
+    """The perch in :func:`~flexbee_opt.simulation.simulate`'s scenario interface: the perch trajectory,
+    a plant with the pipe contact (``plant.contact``) and the mismatch the controllers do not know."""
 
-    success: bool
-    reason: str
-    time_to_perch_s: float | None
-    perched_position_error_m: float
-    perched_drift_m: float
-    final_hover_error_m: float
-    max_attitude_error_deg: float
-    max_attitude_error_in_flight_deg: float
-    max_contact_force_in_flight_N: float
-    wall_time_s: float
+    name: str
+    perch_trajectory: PerchTrajectory
+    plant: PlantOptions
+    disturbance: Disturbance = field(default_factory=lambda: Disturbance(wind_force=np.zeros(3)))
+    control_period: float = 0.01  #: [s]
 
-    def as_dict(self) -> dict:
-        return {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in self.__dict__.items()}
+    @property
+    def duration(self) -> float:
+        return self.perch_trajectory.duration
+
+    def trajectory(self, params: FlexbeeParams) -> PerchTrajectory:
+        return self.perch_trajectory  # planned with the plan's params already
+
+    def locked_shape(self, params: FlexbeeParams) -> NozzleShape:
+        return self.perch_trajectory.open_shape
+
+    def plant_model(self, params: FlexbeeParams) -> FlexbeeModel:
+        return self.plant.model(params)
+
+    def plant_parameters(self, model: FlexbeeModel) -> np.ndarray:
+        return self.disturbance.plant_parameters(model)
+
+    def initial_state(self, model: FlexbeeModel) -> np.ndarray:
+        """At hover at the plan's start."""
+        problem = self.perch_trajectory.plan.problem
+        return model.hover_state(position=problem.start_position, yaw=problem.start_yaw)
+
+
+def perch_flight_scenario(plan: PerchPlan, scenario: PerchScenario, *, timings: PerchTimings | None = None,
+                          dt: float = 0.01, contact: ContactParams | None = None,
+                          disturbance: Disturbance | None = None, name: str = "perch_pipe") -> PerchFlightScenario:
+    """The perch of ``plan`` (its approach) and ``scenario`` (grasp, perch pose, hold time) as a scenario."""
+    if not plan.success:
+        raise ValueError(f"the plan is not a plan ({plan.status}: {plan.message}); refusing to fly it")
+    trajectory = PerchTrajectory(plan, scenario, timings or PerchTimings(hold=scenario.hold_time))
+    plant = PlantOptions(contact=PipeContact(plan.problem.pipe, contact), tolerance=PERCH_PLANT_TOLERANCE)
+    return PerchFlightScenario(name=name, perch_trajectory=trajectory, plant=plant, control_period=dt,
+                               **({} if disturbance is None else {"disturbance": disturbance}))
 
 
 @dataclass(frozen=True)
@@ -177,130 +188,32 @@ class PerchFlight:
     metrics: PerchFlightMetrics
     trajectory: PerchTrajectory
     phases: tuple[str, ...]
-    contact_force: np.ndarray
+
+    @property
+    def contact_force(self) -> np.ndarray:
+        return self.log.contact_force
 
 
 def fly_perch(plan: PerchPlan, scenario: PerchScenario, *, timings: PerchTimings | None = None, dt: float = 0.01,
               allocator: str = "pinv", contact: ContactParams | None = None, disturbance: Disturbance | None = None,
-              perch_tolerance: float = 0.02,
-              hover_tolerance: float = 0.05) -> PerchFlight:
-    """Fly ``plan`` and the rest of the perch in the plant with the pipe contact; one result per run.
+              perch_tolerance: float = 0.02, hover_tolerance: float = 0.05, name: str = "perch_pipe") -> PerchFlight:
+    """Fly ``plan`` and the rest of the perch with :func:`simulate` (``pid`` stack); one result per run.
 
     ``disturbance``: the controller issue's plant mismatch (wind force, mass and inertia scales) that
-    the plant has and the controllers do not know.
+    the plant has and the controllers do not know. A plant failure (a crash the integrator gives up
+    on) ends the run: the metrics count it failed and say when.
     """
-    if not plan.success:
-        raise ValueError(f"the plan is not a plan ({plan.status}: {plan.message}); refusing to fly it")
-    timings = timings or PerchTimings(hold=scenario.hold_time)
-    params = plan.problem.params
-    trajectory = PerchTrajectory(plan, scenario, timings)
-    pipe_contact = PipeContact(plan.problem.pipe, contact)
-    model = FlexbeeModel(params, thrust_lag=True, servo_dynamics=True, contact=pipe_contact)
-    p = model.default_parameters()
-    if disturbance is not None:
-        p = model.default_parameters(mass=params.mass * disturbance.mass_scale,
-                                     inertia=np.asarray(params.inertia) * disturbance.inertia_scale,
-                                     wind=disturbance.wind_force)
-    plant = Plant(model, p, abstol=1e-8, reltol=1e-8)
-    x = model.hover_state(position=plan.problem.start_position, yaw=plan.problem.start_yaw)
-    plant.reset(x)
-    fully = CascadedPid(params, allocator, dt=dt)
-    locked = LockedNozzleController(params, trajectory.open_shape, dt=dt)
-    controllers = {Mode.FULLY_ACTUATED: fully, Mode.TRANSITION: locked, Mode.LOCKED: locked,
-                   Mode.PERCHED: IdleFans(params.thrust_min, dt)}
-    force = pipe_contact.world_force_function(model)
-    steps = int(round(trajectory.duration / dt))
-    n_state = 13
-    log = dict(t=np.zeros(steps), state=np.zeros((steps, n_state)), position_ref=np.zeros((steps, 3)),
-               attitude_ref=np.zeros((steps, 4)), commands=np.zeros((steps, 12)), saturated=np.zeros(steps, bool),
-               solve_time=np.zeros(steps), wrench=np.zeros((steps, 6)), contact=np.zeros(steps))
-    modes, statuses, phases = [], [], []
-    active, held = None, None
-    started = time.perf_counter()
-    for k in range(steps):
-        t = k * dt
-        reference = trajectory.reference(t)
-        controller = controllers[reference.mode]
-        if controller is not active:
-            controller.reset(x, t)
-            if active is not None and hasattr(active, "integrators"):
-                held = active.integrators()
-            # the idle fans keep no integrators: the release takes those from before the perch (same wind)
-            if held is not None and hasattr(controller, "load_integrators"):
-                controller.load_integrators(held)
-            active = controller
-        # while the tips touch the pipe its force is no disturbance to learn: freeze the locked observer
-        locked.hold_disturbance_estimate(trajectory.phase(t).name in GRIPPED_PHASES)
-        output = controller.compute(t, x, reference)
-        u, saturated = saturate_commands(output.commands, params)
-        log["t"][k], log["state"][k] = t, x[0:13]
-        log["position_ref"][k], log["attitude_ref"][k] = reference.position, reference.attitude
-        log["commands"][k], log["saturated"][k] = u, saturated
-        log["solve_time"][k], log["wrench"][k] = output.solve_time, output.wrench
-        log["contact"][k] = float(np.linalg.norm(np.array(force(x, u))))
-        modes.append(str(reference.mode))
-        statuses.append(output.status)
-        phases.append(trajectory.phase(t).name)
-        try:
-            x = plant.step(u, dt)
-        except (RuntimeError, FloatingPointError) as error:
-            # cvodes gives up on a tumbling, crashing vehicle: the run ends here, reported, not hidden.
-            failure = f"plant integration failed at t = {t + dt:.2f} s ({type(error).__name__})"
-            log = {name: values[:k + 1] for name, values in log.items()}
-            break
-    else:
-        failure = ""
-    wall = time.perf_counter() - started
-    contact_force = log.pop("contact")
-    flight_log = FlightLog(scenario="perch_pipe", controller="pid+locked", allocator=allocator, dt=dt,
-                           mode=modes, status=statuses, wall_time=wall, **log)
-    metrics = _metrics(flight_log, trajectory, np.array(phases), contact_force, perch_tolerance, hover_tolerance,
-                       failure)
-    return PerchFlight(log=flight_log, metrics=metrics, trajectory=trajectory, phases=tuple(phases),
-                       contact_force=contact_force)
+    flight = perch_flight_scenario(plan, scenario, timings=timings, dt=dt, contact=contact,
+                                   disturbance=disturbance, name=name)
+    try:
+        log, failure = simulate(flight, "pid", allocator=allocator, params=plan.problem.params), ""
+    except PlantFailure as error:
+        log, failure = error.log, str(error)
+    trajectory = flight.perch_trajectory
+    phases = np.array([trajectory.phase(t).name for t in log.t])
+    metrics = perch_metrics(log, trajectory, phases, log.contact_force, perch_tolerance, hover_tolerance, failure)
+    return PerchFlight(log=log, metrics=metrics, trajectory=trajectory, phases=tuple(phases))
 
 
-def _metrics(log: FlightLog, trajectory: PerchTrajectory, phases: np.ndarray, contact_force: np.ndarray,
-             perch_tolerance: float, hover_tolerance: float, failure: str = "") -> PerchFlightMetrics:
-    perched = phases == "perched"
-    if not perched.any():
-        attitude = np.degrees(quat_error_angle(log.quaternion, log.attitude_ref))
-        return PerchFlightMetrics(
-            success=False, reason=failure or "never perched", time_to_perch_s=None, perched_position_error_m=np.inf,
-            perched_drift_m=np.inf, final_hover_error_m=float(np.linalg.norm(log.position[-1] - trajectory.target)),
-            max_attitude_error_deg=float(np.max(attitude)), max_attitude_error_in_flight_deg=float(np.max(attitude)),
-            max_contact_force_in_flight_N=float(np.max(contact_force)), wall_time_s=log.wall_time)
-    # Relative to the pipe: where along its (endless) axis the vehicle sits does not matter.
-    axis = trajectory.plan.problem.pipe.axis
-    offset = log.position - trajectory.perch
-    error_to_perch = np.linalg.norm(offset - np.outer(offset @ axis, axis), axis=1)
-    perched_error = float(np.max(error_to_perch[perched]))
-    drift = float(np.linalg.norm(log.position[perched][-1] - log.position[perched][0]))
-    # Time to perch: the first moment from which the vehicle stays within tolerance of the perch until
-    # the end of the hold (it settles during the grip).
-    holding = np.flatnonzero((phases == "grip") | perched)
-    inside = error_to_perch[holding] < perch_tolerance
-    settled = None
-    if inside[-1]:
-        outside = np.flatnonzero(~inside)
-        settled = float(log.t[holding[outside[-1] + 1]]) if outside.size else float(log.t[holding[0]])
-    final_error = float(np.linalg.norm(log.position[-1] - trajectory.target))
-    attitude = np.degrees(quat_error_angle(log.quaternion, log.attitude_ref))
-    flying = np.isin(phases, ("approach", "open", "descend", "align", "climb", "restore", "hover"))
-    free = np.isin(phases, ("approach", "open", "restore", "hover"))
-    touching_in_flight = float(np.max(contact_force[free])) if free.any() else 0.0
-    reasons = [failure] if failure else []
-    if perched_error >= perch_tolerance:
-        reasons.append(f"left the perch by {perched_error:.3f} m during the hold")
-    if final_error >= hover_tolerance:
-        reasons.append(f"ended {final_error:.3f} m from the target after take-off")
-    if touching_in_flight > 1e-3:
-        reasons.append(f"touched the pipe in free flight ({touching_in_flight:.2f} N)")
-    return PerchFlightMetrics(
-        success=not reasons, reason="; ".join(reasons) or "ok", time_to_perch_s=settled,
-        perched_position_error_m=perched_error, perched_drift_m=drift, final_hover_error_m=final_error,
-        max_attitude_error_deg=float(np.max(attitude)), max_attitude_error_in_flight_deg=float(np.max(attitude[flying])),
-        max_contact_force_in_flight_N=touching_in_flight, wall_time_s=log.wall_time)
-
-
-__all__ = ["IdleFans", "PerchFlight", "PerchFlightMetrics", "PerchTimings", "PerchTrajectory", "fly_perch"]
+__all__ = ["GRIPPED_PHASES", "PerchFlight", "PerchFlightMetrics", "PerchFlightScenario", "PerchTimings",
+           "PerchTrajectory", "fly_perch", "perch_flight_scenario"]
