@@ -1,113 +1,24 @@
-"""Perch benchmark: seeded random starts and pipe radii, planned then flown, with and without plant mismatch.
+"""The perching benchmark (flexbee_opt.bench.perch): prints JSON and a markdown table.
 
-    python benchmarks/bench_perch.py [--runs 50] [--seed 0] [--out benchmarks/results]
+    python benchmarks/bench_perch.py [--runs 50] [--quick] [--seed 0] [--out benchmarks/results]
 
-Each run: a pipe of radius R ~ U[0.035, 0.065] m at (0, 0, 1) along x, perched from R + 0.09 m above
-its axis; a hover start ~ U([-2, 2] x [-1.5, 1.5] x [1.3, 2.0]) m (redrawn inside the pipe's clearance);
-the minimum-energy approach at 0.8 m/s average over the straight distance (at least 2 s), checked in the
-plant; then the whole perch flown (PID + locked-nozzle controller, plant with fan lag, rope servos and
-the pipe contact) nominal and with the controller issue's mismatch (wind (0.6, -0.4, 0) N, mass and
-inertia +10 %). Prints JSON and a markdown table; writes perch.json and perch.md to --out.
+Same as ``flexbee bench perch`` (which runs the default 50, or 5 with ``--quick``) plus ``--runs``;
+writes perch.json and perch.md (docs/grasping.md says what each number means).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import time
+import sys
 from pathlib import Path
 
-import numpy as np
+from flexbee_opt.bench.perch import main
 
-from flexbee_opt.contact import Pipe
-from flexbee_opt.params import FlexbeeParams
-from flexbee_opt.perching import solve_perch, verify_plan
-from flexbee_opt.perching.flight import PerchTimings, fly_perch
-from flexbee_opt.perching.problem import build_perch_scenario
-from flexbee_opt.scenarios import Disturbance
-
-MISMATCH = Disturbance(wind_force=np.array([0.6, -0.4, 0.0]), mass_scale=1.1, inertia_scale=1.1)
-
-
-def one_run(rng: np.random.Generator, params: FlexbeeParams) -> dict:
-    radius = float(rng.uniform(0.035, 0.065))
-    pipe = Pipe(centre=[0.0, 0.0, 1.0], radius=radius)
-    while True:
-        start = rng.uniform([-2.0, -1.5, 1.3], [2.0, 1.5, 2.0])
-        if np.hypot(start[1], start[2] - 1.0) > radius + 0.3:
-            break
-    target = np.array([0.0, 0.0, 1.0 + radius + 0.19])
-    duration = max(2.0, float(np.linalg.norm(target - start)) / 0.8)
-    scenario = build_perch_scenario(params, pipe, start, height=radius + 0.09, hold_time=1.5, objective="energy",
-                                    duration=duration, nodes=30, substeps=2)
-    row = {"radius_m": radius, "start": start.tolist(), "grasp": scenario.grasp.feasible}
-    if not scenario.grasp.feasible:
-        return {**row, "planned": False, "reason": scenario.grasp.reason}
-    plan = solve_perch(scenario.problem)
-    check = verify_plan(plan) if plan.success else None
-    row.update(planned=bool(plan.success and check.ok), plan_time_s=plan.solve_time, plan_status=plan.status,
-               duration_s=plan.duration)
-    if not row["planned"]:
-        return row
-    for label, disturbance in (("nominal", None), ("mismatch", MISMATCH)):
-        m = fly_perch(plan, scenario, timings=PerchTimings(hold=1.5, hover=1.0), disturbance=disturbance).metrics
-        row[label] = m.as_dict()
-    return row
-
-
-def summarise(rows: list[dict]) -> dict:
-    planned = [r for r in rows if r.get("planned")]
-    plan_times = np.array([r["plan_time_s"] for r in planned]) if planned else np.zeros(1)
-    summary = {"runs": len(rows), "planned": len(planned),
-               "plan_time_s": {"median": float(np.median(plan_times)), "max": float(np.max(plan_times))}}
-    for label in ("nominal", "mismatch"):
-        flights = [r[label] for r in planned]
-        ok = [f for f in flights if f["success"]]
-        perch_times = [f["time_to_perch_s"] for f in ok if f["time_to_perch_s"] is not None]
-        summary[label] = {
-            "success": len(ok), "success_rate": len(ok) / max(len(rows), 1),
-            "time_to_perch_s_median": float(np.median(perch_times)) if perch_times else None,
-            "perched_error_mm_max": float(max((f["perched_position_error_m"] for f in ok), default=float("nan")) * 1e3),
-            "final_error_mm_max": float(max((f["final_hover_error_m"] for f in ok), default=float("nan")) * 1e3),
-            "attitude_error_deg_max": float(max((f["max_attitude_error_deg"] for f in ok), default=float("nan"))),
-            "failures": sorted({f["reason"] for f in flights if not f["success"]}),
-        }
-    return summary
-
-
-def markdown(summary: dict) -> str:
-    lines = ["| plant | perched and back | success rate | time to perch, median [s] | worst perched error [mm] | "
-             "worst final error [mm] | worst attitude error [deg] |", "|---|---|---|---|---|---|---|"]
-    for label in ("nominal", "mismatch"):
-        s = summary[label]
-        lines.append(f"| {label} | {s['success']}/{summary['runs']} | {100 * s['success_rate']:.0f} % | "
-                     f"{s['time_to_perch_s_median']:.2f} | {s['perched_error_mm_max']:.1f} | "
-                     f"{s['final_error_mm_max']:.1f} | {s['attitude_error_deg_max']:.2f} |")
-    lines.append("")
-    lines.append(f"Planned {summary['planned']}/{summary['runs']}; planning time median "
-                 f"{summary['plan_time_s']['median']:.2f} s, max {summary['plan_time_s']['max']:.2f} s (IPOPT, 2 cores).")
-    return "\n".join(lines)
-
-
-def main() -> int:
+if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=50)
+    parser.add_argument("--runs", type=int, default=None, help="number of seeded perches (default 50)")
+    parser.add_argument("--quick", action="store_true", help="5 runs")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     args = parser.parse_args()
-    rng = np.random.default_rng(args.seed)
-    params = FlexbeeParams()
-    started = time.perf_counter()
-    rows = [one_run(rng, params) for _ in range(args.runs)]
-    summary = {**summarise(rows), "seed": args.seed, "wall_time_s": time.perf_counter() - started}
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "perch.json").write_text(json.dumps({"summary": summary, "runs": rows}, indent=2))
-    table = markdown(summary)
-    (args.out / "perch.md").write_text(table + "\n")
-    print(json.dumps(summary, indent=2))
-    print(table)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(main(quick=args.quick, out=args.out, seed=args.seed, runs=args.runs))

@@ -159,3 +159,21 @@ def test_a_perch_without_the_grip_falls(scenario, energy_plan):
     assert not flight.metrics.success and "left the perch" in flight.metrics.reason
     perched = np.array(flight.phases) == "perched"
     assert flight.log.position[perched][-1, 2] < scenario.perch_position[2] - 0.3 * 9.8 * 0.5 ** 2
+
+
+def test_bench_perch_draws_the_published_cases_clear_of_the_pipe(params):
+    """flexbee bench perch (moved into the package) draws the seeded perches benchmarks/results/perch.json
+    reports, each start clear of the pipe and each perch with a grasp."""
+    import json
+
+    from flexbee_opt.bench.perch import draw_perch
+
+    published = json.loads((Path(__file__).resolve().parents[1] / "benchmarks/results/perch.json").read_text())
+    rng = np.random.default_rng(published["summary"]["seed"])
+    for row in published["runs"][:4]:
+        drawn = draw_perch(rng, params)
+        pipe = drawn.problem.pipe
+        assert pipe.radius == pytest.approx(row["radius_m"], abs=1e-15)
+        np.testing.assert_allclose(drawn.problem.start_position, row["start"], atol=1e-15)
+        assert pipe.distance_to_axis(drawn.problem.start_position)[0] > pipe.radius + 0.3
+        assert drawn.grasp.feasible and drawn.perch_position[2] == pytest.approx(pipe.centre[2] + pipe.radius + 0.09)
