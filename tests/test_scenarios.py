@@ -104,3 +104,24 @@ def test_scenario_by_path_and_bad_keys_are_named(tmp_path):
         bad.write_text(text)
         with pytest.raises(ValueError, match=message):
             load_scenario(bad)
+
+
+def test_a_plant_failure_ends_the_run_with_the_log_up_to_it(params, monkeypatch):
+    """cvodes giving up mid-run (a crash) is raised as PlantFailure with the rows flown so far, not lost."""
+    from flexbee_opt import simulation
+    from flexbee_opt.simulation import PlantFailure, simulate
+
+    real_step, calls = simulation.Plant.step, []
+
+    def failing_step(self, u, dt):
+        calls.append(dt)
+        if len(calls) == 5:
+            raise RuntimeError("CVODES: the corrector convergence failed repeatedly")
+        return real_step(self, u, dt)
+
+    monkeypatch.setattr(simulation.Plant, "step", failing_step)
+    with pytest.raises(PlantFailure, match=r"failed at t = 0\.10 s \(RuntimeError\)") as caught:
+        simulate("circle", "pid", duration=0.5, params=params)
+    log = caught.value.log
+    assert len(log.t) == 5 and log.t[-1] == pytest.approx(0.08)  # the failing step's row is kept
+    assert isinstance(caught.value.__cause__, RuntimeError) and len(log.mode) == 5

@@ -13,9 +13,10 @@ predictive controller sees the switch coming.
 the reference's mode, and at a switch resets the incoming controller, hands over the integrators
 (bumpless transfer; a controller that keeps none, such as the perched mode's idle fans, passes on
 those it was handed) and logs a :class:`ModeEvent`. A reference flagged ``contact`` (an object may be
-holding the vehicle) freezes the active controller's disturbance observer: the contact force is not wind. The controllers carry their own allocator and
-limits (the PID: an allocator by name, the tilt cone, the reference attitude; the locked controller:
-the thrust-only solve and the roll/pitch limits), so swapping the controller swaps those too.
+holding the vehicle) freezes the active controller's disturbance observer: the contact force is not
+wind. The controllers carry their own allocator and limits (the PID: an allocator by name, the tilt
+cone, the reference attitude; the locked controller: the thrust-only solve and the roll/pitch
+limits), so swapping the controller swaps those too.
 """
 
 from __future__ import annotations
