@@ -141,7 +141,8 @@ def test_a_short_perch_run_succeeds(scenario, energy_plan, tmp_path):
     from flexbee_opt.simulation import CSV_COLUMNS, read_csv, write_csv
 
     write_csv(flight.log, tmp_path / "log.csv")
-    assert next(csv.reader(open(tmp_path / "log.csv"))) == CSV_COLUMNS
+    with open(tmp_path / "log.csv", newline="") as stream:
+        assert next(csv.reader(stream)) == CSV_COLUMNS
     back = read_csv(tmp_path / "log.csv")
     assert list(back.mode) == list(flight.log.mode)
     assert compute_metrics(flight.log).steps == len(flight.phases)

@@ -85,8 +85,8 @@ def summarise(rows: list[dict]) -> dict:
 
 
 def markdown(summary: dict) -> str:
-    lines = ["| plant | perched and back | success rate | time to perch, median [s] | worst perched error [mm] | "
-             "worst final error [mm] | worst attitude error [deg] |", "|---|---|---|---|---|---|---|"]
+    lines = [("| plant | perched and back | success rate | time to perch, median [s] | worst perched error [mm] | "
+              "worst final error [mm] | worst attitude error [deg] |"), "|---|---|---|---|---|---|---|"]
     for label in ("nominal", "mismatch"):
         s = summary[label]
         median = "-" if s["time_to_perch_s_median"] is None else f"{s['time_to_perch_s_median']:.2f}"
