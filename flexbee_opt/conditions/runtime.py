@@ -78,12 +78,13 @@ class FlightConditions:
         return self.settings.name
 
     # -- plant -----------------------------------------------------------------------------------
-    def plant_model(self, scenario, contact=None) -> FlexbeeModel:
+    def plant_model(self, scenario) -> FlexbeeModel:
         """The plant of ``scenario``: its own model under ``ideal``, else the drawn vehicle with the conditions
-        terms. ``contact``: a contact model for loops that perch (``flexbee_opt.contact``)."""
-        if self.settings.ideal and contact is None:
+        terms, with the scenario's contact with the world if it has one (a perch's pipe)."""
+        if self.settings.ideal:
             return scenario.plant_model(self.params)
-        return self.model_for(scenario.plant.thrust_lag, scenario.plant.servo_dynamics, contact)
+        return self.model_for(scenario.plant.thrust_lag, scenario.plant.servo_dynamics,
+                              getattr(scenario.plant, "contact", None))
 
     def model_for(self, thrust_lag: bool = True, servo_dynamics: bool = True, contact=None) -> FlexbeeModel:
         """The plant model for a loop without a :class:`~flexbee_opt.scenarios.Scenario` (e.g. the perch)."""
