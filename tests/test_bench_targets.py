@@ -19,10 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 WRAPPERS = sorted((ROOT / "benchmarks").glob("*.py"))
 #: Names the issues fix as contracts (issue 10: the NMPC solver comparison and the perching benchmark).
 CONTRACT_TARGETS = ("allocation", "controllers", "codegen", "codegen-routes", "nmpc-solvers", "perch")
-#: Still a script on this branch: the perch-bench branch moves it into flexbee_opt/bench/perch.py. Once that
-#: is merged these marks fail (strict), and the entries go.
-PENDING = {"perch": "flexbee bench perch comes with the perch-bench branch",
-           "bench_perch.py": "benchmarks/bench_perch.py is made thin by the perch-bench branch"}
+PENDING: dict[str, str] = {}  # targets expected to land later (strict xfail); none now
 
 
 def _pending(value: str):

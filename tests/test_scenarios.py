@@ -121,7 +121,7 @@ def test_a_plant_failure_ends_the_run_with_the_log_up_to_it(params, monkeypatch)
 
     monkeypatch.setattr(simulation.Plant, "step", failing_step)
     with pytest.raises(PlantFailure, match=r"failed at t = 0\.10 s \(RuntimeError\)") as caught:
-        simulate("circle", "pid", duration=0.5, params=params)
+        simulate("circle", "pid", duration=0.5, params=params, conditions="ideal")  # one plant step a period
     log = caught.value.log
     assert len(log.t) == 5 and log.t[-1] == pytest.approx(0.08)  # the failing step's row is kept
     assert isinstance(caught.value.__cause__, RuntimeError) and len(log.mode) == 5

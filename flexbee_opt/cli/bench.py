@@ -128,11 +128,20 @@ def _nmpc_solvers(options: BenchOptions) -> int:
                 json_path=extra.json)
 
 
-@bench_target("perch", "seeded perches planned and flown by simulate(), nominal and with plant mismatch")
+def _perch_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--runs", type=int, default=None, help="number of seeded perches (default 50; --quick: 5)")
+
+
+@bench_target("perch", "seeded perches planned and flown by simulate(), nominal and with plant mismatch",
+              arguments=_perch_arguments)
 def _perch(options: BenchOptions) -> int:
     from ..bench.perch import main
 
-    return main(quick=options.quick, out=options.out, seed=options.seed)
+    runs = options.target_args.runs
+    if runs is not None and runs < 1:
+        print(f"flexbee bench perch: --runs must be >= 1, got {runs}", file=sys.stderr)
+        return 2
+    return main(quick=options.quick, out=options.out, seed=options.seed, runs=runs)
 
 
 def register(subparsers) -> None:
