@@ -7,16 +7,14 @@ import pytest
 
 from flexbee_opt.control.base import Mode, Reference
 from flexbee_opt.control.locked import LockedNozzleController
-from flexbee_opt.shapes import NozzleShape, grasp_shape
+from flexbee_opt.shapes import NozzleShape, blend_shapes, grasp_shape, minimum_jerk
 from flexbee_opt.control.modes import (
     ModeManager,
     ModePhase,
     ModeRequest,
     ModeSchedule,
     ModeSwitchError,
-    blend_shapes,
     check_switch,
-    minimum_jerk,
 )
 from flexbee_opt.control.perched import IdleFans
 from flexbee_opt.control.pid import CascadedPid

@@ -181,7 +181,6 @@ class ErrorStateEkf:
         cfg = self.settings
         w = gyro - s.gyro_bias
         f = accel - s.accel_bias
-        R = rotation(s.quaternion)
         dq = small_rotation(w * dt)
         R_mid = rotation(quat_multiply(s.quaternion, small_rotation(0.5 * w * dt)))
         a = R_mid @ f - np.array([0.0, 0.0, cfg.gravity])

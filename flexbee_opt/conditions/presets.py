@@ -4,7 +4,6 @@ sources in docs/conditions.md), and a scenario's own tables layered on top."""
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 from ..scenarios import PROBLEMS_DIR
 from .settings import TABLES, ConditionsSettings, merge_tables, parse_conditions

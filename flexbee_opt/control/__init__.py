@@ -1,7 +1,8 @@
 """Controllers: the paper's cascaded PID, a locked-nozzle controller, NMPC and the mode manager."""
 
 from .base import ControlOutput, Controller, Mode, NozzleShape, Reference, Trajectory
-from .locked import LockedNozzleController, check_locked_shape, grasp_shape
+from ..shapes import check_locked_shape, grasp_shape
+from .locked import LockedNozzleController
 from .modes import ModeManager
 from .nmpc import NmpcController
 from .pid import CascadedPid

@@ -26,7 +26,7 @@ import numpy as np
 from ..dynamics import STATE
 from ..params import FlexbeeParams
 from ..rotations import balancing_attitude, euler_from_quat, rotation_from_quat_np
-from ..shapes import NozzleShape, ThrustMap, check_locked_shape, grasp_shape, shape_arrays  # noqa: F401 (grasp_shape: control/__init__)
+from ..shapes import NozzleShape, ThrustMap, check_locked_shape, shape_arrays
 from .base import ControlOutput, Controller, Mode, Reference
 from .pid import IntegratorState, RotationGains, RotationLoop, TranslationGains, TranslationLoop
 

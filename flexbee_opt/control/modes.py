@@ -28,6 +28,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .base import ControlOutput, Controller, Mode, NozzleShape, Reference
+from ..shapes import blend_shapes
 
 #: The switches the state machine allows.
 ALLOWED_SWITCHES: Mapping[Mode, tuple[Mode, ...]] = {
@@ -58,29 +59,6 @@ def phase_containing(phases, t: float):
         if t < phase.end:
             return phase
     return phases[-1]
-
-
-def minimum_jerk(fraction: float) -> float:
-    """10 s^3 - 15 s^4 + 6 s^5: 0 -> 1 with zero rate and acceleration at both ends."""
-    s = min(max(fraction, 0.0), 1.0)
-    return s ** 3 * (10.0 - 15.0 * s + 6.0 * s * s)
-
-
-def blend_shapes(start: NozzleShape, end: NozzleShape, fraction: float) -> NozzleShape:
-    """Shape a fraction of the way from ``start`` to ``end``, blending the tilt vectors alpha (cos beta, sin beta).
-
-    Where a nozzle passes through the straight shape its azimuth is undefined; it keeps the azimuth of
-    whichever end is bent, so the servos do not swing a straight nozzle.
-    """
-    s = minimum_jerk(fraction)
-    a0, b0 = np.asarray(start.alpha, float), np.asarray(start.beta, float)
-    a1, b1 = np.asarray(end.alpha, float), np.asarray(end.beta, float)
-    tilt = (1 - s) * a0[:, None] * np.column_stack([np.cos(b0), np.sin(b0)]) \
-        + s * a1[:, None] * np.column_stack([np.cos(b1), np.sin(b1)])
-    alpha = np.hypot(tilt[:, 0], tilt[:, 1])
-    held = np.where(a1 > 0, b1, b0)
-    beta = np.where(alpha > 1e-12, np.arctan2(tilt[:, 1], tilt[:, 0]), held)
-    return NozzleShape(alpha=alpha, beta=beta)
 
 
 def switch_path(start: Mode, goal: Mode) -> list[Mode]:

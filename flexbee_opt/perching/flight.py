@@ -35,7 +35,8 @@ import numpy as np
 
 from ..contact import ContactParams, PipeContact
 from ..control.base import Mode, NozzleShape, Reference
-from ..control.modes import ModeRequest, ModeSchedule, minimum_jerk, phase_containing
+from ..control.modes import ModeRequest, ModeSchedule, phase_containing
+from ..shapes import minimum_jerk
 from ..dynamics import FlexbeeModel
 from ..params import FlexbeeParams
 from ..rotations import quat_from_euler
