@@ -13,10 +13,17 @@ they were given and within limits, otherwise all nozzles straight with the deman
 equally and clipped into the thrust band: level, bounded and never NaN. An allocator may offer a
 better command that it knows is within the limits (``Solution.fallback_forces``; ``exact`` offers
 its warm-start QP answer); it is used only if it is finite and within the limits.
+
+Threads: :meth:`Allocator.allocate` holds a per-object lock, so one allocator shared by threads gives
+the answers of sequential calls (the solvers' warm starts and workspaces are not re-entrant: DAQP and
+CasADi crash when entered twice). Processes: an allocator pickles *by construction*
+(:meth:`Allocator.__reduce__` rebuilds it from its class and constructor arguments; solver objects
+do not pickle), which is what process-pool workers need. docs/reliability.md.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -89,6 +96,18 @@ class Allocator(ABC):
     name: ClassVar[str]
     model: ClassVar[str] = "paper"
 
+    def __new__(cls, *args, **options):
+        # Record the constructor arguments for __reduce__ (pickling by construction) and the lock,
+        # before any subclass __init__ runs.
+        self = super().__new__(cls)
+        self._constructor_args = (args, dict(options))
+        self._lock = threading.Lock()
+        return self
+
+    def __reduce__(self):
+        args, options = self._constructor_args
+        return (_rebuild, (type(self), args, options))
+
     def __init__(self, params: FlexbeeParams | None = None):
         self.params = params if params is not None else FlexbeeParams()
         self.limits = NozzleLimits.from_params(self.params)
@@ -108,8 +127,13 @@ class Allocator(ABC):
                           ).reshape(6)
 
     def allocate(self, wrench, previous=None) -> AllocationResult:
+        """The allocation of ``wrench`` (6) [N, N m], optionally from the ``previous`` command; thread-safe."""
         demand = check_vector("wrench", wrench, 6)
         prev = Previous.coerce(previous)
+        with self._lock:
+            return self._allocate(demand, prev)
+
+    def _allocate(self, demand: np.ndarray, prev: Previous | None) -> AllocationResult:
         start = time.perf_counter()
         solution = self._solve(demand, prev)
         solve_time = time.perf_counter() - start
@@ -144,6 +168,11 @@ class Allocator(ABC):
             return previous.forces.copy()
         thrust = float(np.clip(wrench[2] / 4.0, self.limits.thrust_min, self.limits.thrust_max))
         return np.tile([0.0, 0.0, thrust], 4)
+
+
+def _rebuild(cls, args, options):
+    """Unpickling: a fresh object from the recorded constructor arguments."""
+    return cls(*args, **options)
 
 
 _REGISTRY: dict[str, type[Allocator]] = {}

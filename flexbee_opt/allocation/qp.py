@@ -77,7 +77,8 @@ class QPAllocator(Allocator):
 
     def solve_forces(self, wrench: np.ndarray, previous: Previous | None = None) -> Solution:
         """The QP's forces alone (no mixer, no fallback substitution): what ``exact`` starts from."""
-        return self._solve(np.asarray(wrench, dtype=float), previous)
+        with self._lock:  # the back-end is not re-entrant (base.py)
+            return self._solve(np.asarray(wrench, dtype=float), previous)
 
     def inside(self, forces: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> bool:
         """Whether ``forces`` satisfy G f <= h and the bounds: ``problem.violation(...) == 0.0``, faster."""

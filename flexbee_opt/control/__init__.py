@@ -1,6 +1,6 @@
 """Controllers: the paper's cascaded PID, a locked-nozzle controller, NMPC and the mode manager."""
 
-from .base import ControlOutput, Controller, Mode, NozzleShape, Reference, Trajectory
+from .base import ConcurrentUseError, ControlOutput, Controller, Mode, NozzleShape, Reference, Trajectory
 from .locked import LockedNozzleController, check_locked_shape, grasp_shape
 from .modes import ModeManager
 from .nmpc import NmpcController
@@ -8,6 +8,7 @@ from .pid import CascadedPid
 
 __all__ = [
     "CascadedPid",
+    "ConcurrentUseError",
     "ControlOutput",
     "Controller",
     "LockedNozzleController",

@@ -4,10 +4,17 @@ A controller runs at a fixed period ``dt`` against the shared plant with ``input
 ``compute(t, x, reference)`` returns a :class:`ControlOutput` whose ``commands`` are the plant input
 u = [alpha(4), beta(4), thrust(4)] (rad, rad, N). Every controller reports what it did (status,
 solve time, the allocation it used) rather than hiding a failure.
+
+Threads: a controller carries state from step to step, so it refuses shared use: a second thread
+entering ``compute``/``reset`` while another is inside raises :class:`ConcurrentUseError` (one
+controller per thread). Processes: a controller pickles *by construction* (rebuilt from its class
+and constructor arguments; state set later, e.g. by ``reset``, is not carried). docs/reliability.md.
 """
 
 from __future__ import annotations
 
+import functools
+import threading
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from enum import Enum
@@ -78,10 +85,59 @@ class ControlOutput:
     iterations: int = 0
 
 
+class ConcurrentUseError(RuntimeError):
+    """A stateful object (a controller) entered by a second thread while another was inside it."""
+
+
+def _exclusive(method):
+    """Wrap a controller method so that a second thread entering while another is inside raises.
+
+    Re-entry from the same thread (a mode manager whose modes share one controller) is allowed.
+    """
+    @functools.wraps(method)
+    def guarded(self, *args, **kwargs):
+        me = threading.get_ident()
+        with self._guard:
+            owner = self._inside
+            if owner is not None and owner[0] != me:
+                raise ConcurrentUseError(
+                    f"{type(self).__name__}.{method.__name__} entered by a second thread while another is inside: "
+                    "a controller carries state from step to step; use one controller per thread")
+            self._inside = (me, 1 if owner is None else owner[1] + 1)
+        try:
+            return method(self, *args, **kwargs)
+        finally:
+            with self._guard:
+                depth = self._inside[1] - 1
+                self._inside = None if depth == 0 else (me, depth)
+    guarded._exclusive = True
+    return guarded
+
+
 class Controller(ABC):
     """A discrete-time controller at period ``dt`` [s]."""
 
     dt: float
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        for name in ("compute", "reset"):  # every subclass's own compute/reset refuses shared use
+            method = cls.__dict__.get(name)
+            if method is not None and not getattr(method, "_exclusive", False) \
+                    and not getattr(method, "__isabstractmethod__", False):
+                setattr(cls, name, _exclusive(method))
+
+    def __new__(cls, *args, **options):
+        # Constructor arguments for __reduce__ (pickling by construction), and the thread guard.
+        self = super().__new__(cls)
+        self._constructor_args = (args, dict(options))
+        self._guard = threading.Lock()
+        self._inside = None
+        return self
+
+    def __reduce__(self):
+        args, options = self._constructor_args
+        return (_rebuild, (type(self), args, options))
 
     @abstractmethod
     def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
@@ -90,3 +146,8 @@ class Controller(ABC):
     @abstractmethod
     def compute(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
         """The command to hold over [t, t + dt)."""
+
+
+def _rebuild(cls, args, options):
+    """Unpickling: a fresh controller from the recorded constructor arguments."""
+    return cls(*args, **options)
