@@ -22,6 +22,8 @@ else:  # pragma: no cover - exercised on Python 3.10 only
     import tomli as tomllib
 
 _DEG = math.pi / 180.0
+#: Relative round-off allowed in alpha_max <= reel_radius servo_travel / h (the defaults meet it with equality).
+TRAVEL_ROUND_OFF = 1e-12
 
 
 def _param(default: Any, unit: str, source: str, doc: str):
@@ -51,7 +53,11 @@ class FlexbeeParams:
     - ``thrust_coefficient`` [N/(rad/s)^2]: c_t in T = c_t omega^2, 6.2e-7.
     - ``motor_time_constant`` [s]: first-order lag of fan thrust, 0.03.
     - ``servo_rate_max`` [rad/s]: rope servo speed limit, 60 deg per 0.12 s.
-    - ``reel_radius`` [m]: rope length change per servo angle, 0.008.
+    - ``reel_radius`` [m]: rope length change per servo angle, 0.0125 (was 0.008: with it, 45 deg of
+      tilt needs h alpha_max / r = +-140 deg of servo, beyond a standard servo's travel).
+    - ``servo_travel`` [rad]: servo angle reachable either side of the straight-nozzle position,
+      90 deg (a standard 180 deg servo). Validation: alpha_max <= reel_radius servo_travel / h, the
+      largest tilt the ropes can reach at every azimuth (a tilt alpha shortens a rope by up to h alpha).
     - ``reaction_torque_coefficient`` [m]: k_q, fan reaction torque per newton of thrust, 0 (off).
     - ``nozzle_length_min`` [m]: s_min, shortest nozzle when retracted, 0.10.
     - ``servo_time_constant`` [s]: servo position loop below its slew limit, 0.02.
@@ -82,7 +88,8 @@ class FlexbeeParams:
     thrust_coefficient: float = _param(6.2e-7, "N/(rad/s)^2", "assumed", "c_t in T = c_t omega^2")
     motor_time_constant: float = _param(0.03, "s", "assumed", "first-order lag of fan thrust")
     servo_rate_max: float = _param((60 * _DEG) / 0.12, "rad/s", "assumed", "rope servo speed limit")
-    reel_radius: float = _param(0.008, "m", "assumed", "rope length change per servo radian")
+    reel_radius: float = _param(0.0125, "m", "assumed", "rope length change per servo radian")
+    servo_travel: float = _param(90 * _DEG, "rad", "assumed", "servo angle either side of the straight nozzle")
     reaction_torque_coefficient: float = _param(0.0, "m", "assumed", "k_q: reaction torque per newton")
     nozzle_length_min: float = _param(0.10, "m", "assumed", "s_min: retracted nozzle arc length")
     servo_time_constant: float = _param(0.02, "s", "assumed", "servo position loop time constant")
@@ -110,7 +117,7 @@ class FlexbeeParams:
     def _validate(self) -> None:
         positive = ("mass", "gravity", "rope_radius", "nozzle_length", "nozzle_length_max", "arm_length",
                     "thrust_max", "thrust_coefficient", "motor_time_constant", "servo_rate_max", "servo_time_constant",
-                    "reel_radius", "nozzle_length_min", "arm_ratio_paper")
+                    "reel_radius", "servo_travel", "nozzle_length_min", "arm_ratio_paper")
         for name in positive:
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
@@ -126,6 +133,13 @@ class FlexbeeParams:
         for name in ("alpha_max", "roll_max", "pitch_max"):
             if not 0.0 < getattr(self, name) < math.pi / 2:
                 raise ValueError(f"{name} must be in (0, 90 deg) as radians, got {getattr(self, name)!r}")
+        if self.servo_travel > math.pi:
+            raise ValueError(f"servo_travel must be <= pi (180 deg either side), got {self.servo_travel!r}")
+        if self.alpha_max > self.alpha_reachable * (1.0 + TRAVEL_ROUND_OFF):
+            raise ValueError(
+                f"alpha_max ({self.alpha_max:.6g} rad) is beyond what the ropes can reach: reel_radius x servo_travel "
+                f"/ rope_radius = {self.reel_radius:g} x {self.servo_travel:.6g} / {self.rope_radius:g} = "
+                f"{self.alpha_reachable:.6g} rad; lower alpha_max or raise reel_radius or servo_travel")
         if not self.nozzle_length_min <= self.nozzle_length <= self.nozzle_length_max:
             raise ValueError(
                 "nozzle_length must lie in [nozzle_length_min, nozzle_length_max], got "
@@ -146,6 +160,11 @@ class FlexbeeParams:
     def arm_paper(self) -> float:
         """The paper's fixed moment arm a = 0.5135 s [m]."""
         return self.arm_ratio_paper * self.nozzle_length
+
+    @property
+    def alpha_reachable(self) -> float:
+        """Largest tilt [rad] the servo travel reaches at every bend azimuth: reel_radius servo_travel / h."""
+        return self.reel_radius * self.servo_travel / self.rope_radius
 
     @property
     def servo_rope_rate_max(self) -> float:
@@ -182,8 +201,10 @@ class FlexbeeParams:
         return cls.from_dict(data)
 
     def to_toml(self, path: str | Path) -> None:
-        with open(path, "wb") as stream:
-            tomli_w.dump(self.as_dict(), stream)
+        """Write the TOML table atomically (a temporary name, then renamed into place)."""
+        from .io_safety import write_bytes_atomic
+
+        write_bytes_atomic(Path(path), tomli_w.dumps(self.as_dict()).encode())
 
     @classmethod
     def describe(cls) -> list[tuple[str, str, str, str]]:

@@ -59,10 +59,14 @@ def test_json_has_the_documented_keys(report):
 
 
 def test_paper_allocator_meets_every_wrench_but_breaks_limits_on_the_box(report):
-    """A A+ = I: pinv always meets the wrench; MODEL.md: it breaks limits on much of the box."""
+    """A A+ = I: pinv's forces always meet the wrench; MODEL.md: they break limits on much of the box.
+
+    The mixer commands the closest feasible force where they break a limit (mixer.py), so pinv's
+    commands meet the wrench at least where its forces are within the limits, and limit_violation
+    still reports how far the paper's forces broke them."""
     report, _ = report
     box = report.score("pinv", "box")
-    assert box.wrench_met == 1.0
+    assert box.within_limits <= box.wrench_met < 1.0
     assert box.max_violation > 0.1 and box.within_limits < 1.0
     assert report.score("pinv", "boundary").within_limits < 1.0
     clip = report.score("pinv-clip", "box")

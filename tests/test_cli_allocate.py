@@ -54,9 +54,11 @@ def test_rows_in_order_with_the_contract_columns_and_invalid_rows(tmp_path, meth
         assert np.allclose(ropes, expected.ropes.reshape(-1), atol=1e-12)
         assert record["status"] == expected.status.value
         assert float(record["thrust1"]) == pytest.approx(expected.thrust[0])
-    # 30 N sideways: the paper's pinv "meets" it by breaking the tilt cone; the constrained ones cannot
-    assert records[3]["status"] == ("ok" if method == "pinv" else "degraded")
+    # 30 N sideways: the paper's pinv forces "meet" it by breaking the tilt cone (reported in
+    # limit_violation); its commands, like the constrained allocators', stay within the cone and miss it
+    assert records[3]["status"] == "degraded"
     assert (float(records[3]["limit_violation"]) > 1.0) == (method == "pinv")
+    assert max(float(records[3][f"alpha{i}"]) for i in range(1, 5)) <= FlexbeeParams().alpha_max
 
 
 def test_unreadable_input_exits_non_zero(tmp_path, capsys):

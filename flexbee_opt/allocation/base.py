@@ -141,25 +141,34 @@ class Allocator(ABC):
         status, message = None, solution.message
         violation = solution.limit_violation
         if not solution.solved or not np.isfinite(forces).all():
+            # A solver that failed: fallback. A closed form that overflowed (pinv of a 1e308 demand): the
+            # demand is unusable, invalid. Either way the documented safe command, never inf/NaN.
+            overflow = solution.solved
             violation = None
             usable = (solution.fallback_forces is not None and np.all(np.isfinite(solution.fallback_forces))
                       and limit_violation(solution.fallback_forces, self.limits) <= 1e-9)
             forces = (np.asarray(solution.fallback_forces, dtype=float).reshape(12) if usable
                       else self.safe_forces(demand, prev))
-            status = Status.FALLBACK
-            message = message or "solver returned non-finite forces"
-        achieved = self.achieved_wrench(forces)
-        if status is None:
-            status = Status.OK if relative_error(demand, achieved) <= ATTAINED_TOLERANCE else Status.DEGRADED
+            status = Status.INVALID if overflow else Status.FALLBACK
+            message = message or ("non-finite intermediate values (the demand overflows): safe command" if overflow
+                                  else "solver returned non-finite forces")
         if violation is None:  # computed once: the solver's own figure when it has one
             violation = limit_violation(forces, self.limits)
         mixed = self.mixer.mix(forces, previous_beta=None if prev is None else prev.beta)
+        extras = dict(solution.extras) if solution.extras else {}
+        if mixed.saturated:  # the mixer commanded the closest feasible forces: report those (mixer.py)
+            extras["requested_forces"] = forces.reshape(4, 3)
+            forces = mixed.forces.reshape(12)
+            violation = max(violation, limit_violation(forces, self.limits))
+        achieved = self.achieved_wrench(forces)
+        if status is None:
+            status = Status.OK if relative_error(demand, achieved) <= ATTAINED_TOLERANCE else Status.DEGRADED
         return AllocationResult(
             method=self.name, status=status, forces=forces.reshape(4, 3), alpha=mixed.alpha, beta=mixed.beta,
             thrust=mixed.thrust, omega=mixed.omega, ropes=mixed.ropes, servo_angles=mixed.servo_angles,
             wrench_demand=demand, wrench_achieved=achieved, limit_violation=violation,
             solve_time=solve_time, iterations=int(solution.iterations), message=message,
-            extras=dict(solution.extras) if solution.extras else {},
+            extras=extras,
         )
 
     def safe_forces(self, wrench: np.ndarray, previous: Previous | None) -> np.ndarray:

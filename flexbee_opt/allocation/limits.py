@@ -63,8 +63,7 @@ def limit_violation(forces, limits: NozzleLimits) -> float:
     # On the hot path of every allocate(): few NumPy calls on the tiny arrays (each costs ~1 us).
     # max(T_min - norm) = T_min - min(norm) exactly, as rounded subtraction is monotone.
     f = np.asarray(forces, dtype=float).reshape(4, 3)
-    squares = f * f
-    horizontal_sq = squares[:, 0] + squares[:, 1]
-    norm = np.sqrt(horizontal_sq + squares[:, 2])
-    cone = float((np.sqrt(horizontal_sq) - limits.tan_alpha_max * f[:, 2]).max())
+    horizontal = np.hypot(f[:, 0], f[:, 1])  # hypot: finite for any finite forces (no overflow)
+    norm = np.hypot(horizontal, f[:, 2])
+    cone = float((horizontal - limits.tan_alpha_max * f[:, 2]).max())
     return max(0.0, cone, limits.thrust_min - float(norm.min()), float(norm.max()) - limits.thrust_max)

@@ -6,7 +6,20 @@ alpha (cos beta_bend, sin beta_bend) with beta_bend = beta + pi, through the lin
 :func:`flexbee_opt.svpn.ropes_from_tilt`, evaluated once at construction.
 
 At alpha = 0 the azimuth is undefined: the mixer holds the previous beta there instead of letting
-it jump to atan2(0, 0) = 0, so the servos do not swing the (straight) nozzle for nothing.
+it jump to atan2(0, 0) = 0, so the servos do not swing the (straight) nozzle for nothing. A nozzle
+with (next to) no thrust (|f| <= NO_THRUST x T_max, possible with thrust_min = 0) has no direction
+either: it is commanded straight, beta held, instead of the tilt of round-off residue.
+
+Saturation: the mixer is the hardware boundary and never commands what the nozzle cannot do. A
+force outside the tilt cone (a downward one included) becomes the closest force the cone holds,
+|f| cos(alpha - alpha_max) along the cone's edge at the same azimuth (none past a right angle:
+straight at idle), and the thrust is clipped into [T_min, T_max]. The servo angles then lie within
++-servo_travel by construction (a tilt alpha moves a rope by at most h alpha, and validation keeps
+h alpha_max <= reel_radius servo_travel), clipped for round-off. ``MixerOutput.saturated`` says
+whether the commands differ from the forces asked for; ``MixerOutput.forces`` are the commands' own
+forces (allocators report those, and the breach of what they asked for, in their result).
+Servo angles are measured from the straight nozzle of nominal length; other ``lengths`` add
+(s - s_i) / reel_radius to all three servos of a nozzle and are not within the travel guarantee.
 """
 
 from __future__ import annotations
@@ -22,6 +35,8 @@ from ..params import FlexbeeParams
 
 #: A nozzle is straight for the mixer when |f_xy| <= STRAIGHT_TOLERANCE * |f|.
 STRAIGHT_TOLERANCE = 1e-9
+#: A nozzle has no thrust (and so no direction) when |f| <= NO_THRUST * T_max.
+NO_THRUST = 1e-9
 
 
 @dataclass(frozen=True)
@@ -32,6 +47,8 @@ class MixerOutput:
     omega: np.ndarray
     ropes: np.ndarray
     servo_angles: np.ndarray
+    forces: np.ndarray | None = None  #: (4x3) forces of the commands (alpha, beta, thrust)
+    saturated: bool = False  #: the commands differ from the forces asked for (see the module docstring)
 
 
 class SoftMixer:
@@ -48,6 +65,7 @@ class SoftMixer:
             self._rope_map[3 * i:3 * i + 3, 2 * i:2 * i + 2] = block
         self._default_ropes = np.full(12, params.nozzle_length)  # s per rope, all nozzles at the default length
         self._sqrt_ct = math.sqrt(params.thrust_coefficient)
+        self._no_thrust = NO_THRUST * params.thrust_max
 
     def mix(self, forces, previous_beta=None, lengths=None) -> MixerOutput:
         # Called on every allocate(): the same arithmetic as written out in the module docstring, in
@@ -55,16 +73,32 @@ class SoftMixer:
         f = np.asarray(forces, dtype=float).reshape(4, 3)
         base = self._default_ropes if lengths is None else np.repeat(np.asarray(lengths, dtype=float), 3)
         fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
-        squares = f * f
-        horizontal = np.sqrt(squares[:, 0] + squares[:, 1])
-        thrust = np.sqrt(horizontal * horizontal + squares[:, 2])
+        horizontal = np.hypot(fx, fy)  # hypot: no overflow for forces up to 1e308 (a 1e308 N demand)
+        thrust = np.hypot(horizontal, fz)
         alpha = np.arctan2(horizontal, fz)
         beta = np.arctan2(fy, fx)
-        straight = horizontal <= STRAIGHT_TOLERANCE * thrust
+        prm = self.params
+        # Straight: no horizontal part (alpha = 0 upward, pi downward) or no thrust at all.
+        straight = (horizontal <= STRAIGHT_TOLERANCE * thrust) | (thrust <= self._no_thrust)
         if straight.any():
             held = 0.0 if previous_beta is None else np.asarray(previous_beta, dtype=float)
             beta = np.where(straight, held, beta)
-            alpha = np.where(straight, 0.0, alpha)
+            alpha = np.where(straight & ((fz >= 0.0) | (thrust <= self._no_thrust)), 0.0,
+                             np.where(straight, math.pi, alpha))
+        saturated = False
+        over = alpha > prm.alpha_max
+        if over.any():  # outside the cone: its closest point, |f| cos(alpha - alpha_max) on the edge
+            saturated = True
+            thrust = np.where(over, thrust * np.maximum(np.cos(alpha - prm.alpha_max), 0.0), thrust)
+            # projected onto the apex (a downward force): no direction left, straight
+            alpha = np.where(over, np.where(thrust <= self._no_thrust, 0.0, prm.alpha_max), alpha)
+        if thrust.min() < prm.thrust_min or thrust.max() > prm.thrust_max:
+            saturated = True
+            thrust = np.minimum(np.maximum(thrust, prm.thrust_min), prm.thrust_max)
+        if saturated:
+            forces_out = forces_from_commands(alpha, beta, thrust)
+        else:
+            forces_out = f
         omega = np.sqrt(thrust) / self._sqrt_ct
         # bend tilt vector: alpha (cos(beta + pi), sin(beta + pi)) = -alpha (cos beta, sin beta)
         tilt = np.empty((4, 2))
@@ -72,8 +106,11 @@ class SoftMixer:
         np.multiply(minus_alpha, np.cos(beta), out=tilt[:, 0])
         np.multiply(minus_alpha, np.sin(beta), out=tilt[:, 1])
         ropes = (base + self._rope_map @ tilt.reshape(8)).reshape(4, 3)
-        servo = svpn.servo_angles_from_ropes(ropes, self.params.nozzle_length, self.params.reel_radius)
-        return MixerOutput(alpha=alpha, beta=beta, thrust=thrust, omega=omega, ropes=ropes, servo_angles=servo)
+        servo = svpn.servo_angles_from_ropes(ropes, prm.nozzle_length, prm.reel_radius)
+        if lengths is None and np.abs(servo).max() > prm.servo_travel:  # round-off only (module docstring)
+            servo = np.minimum(np.maximum(servo, -prm.servo_travel), prm.servo_travel)
+        return MixerOutput(alpha=alpha, beta=beta, thrust=thrust, omega=omega, ropes=ropes, servo_angles=servo,
+                           forces=forces_out, saturated=saturated)
 
 
 def forces_from_commands(alpha, beta, thrust) -> np.ndarray:

@@ -4,6 +4,13 @@
 ``saturate="clip"`` clips each nozzle into its limits afterwards (tilt to alpha_max keeping the
 azimuth, then thrust into [T_min, T_max]), as PX4 and Voliro do after their pseudo-inverse: the
 limits then hold, but the wrench is no longer met and the error lands on whatever axis it lands on.
+
+With ``"off"`` the forces may ask for what no nozzle can do (a downward force, a tilt past alpha_max):
+the mixer then commands the closest feasible force (mixer.py), the result's ``forces`` and
+``wrench_achieved`` are those of the commands, ``limit_violation`` reports how far the paper's
+forces broke the limits (``extras["requested_forces"]`` holds them) and the status is ``degraded``
+when the commands miss the demand. A demand so large that A+ w overflows gives status ``invalid``
+with the documented safe command (base.py), never ``ok`` with inf.
 """
 
 from __future__ import annotations
@@ -30,7 +37,8 @@ class PseudoInverseAllocator(Allocator):
         self.pseudo_inverse = A.T @ np.linalg.inv(A @ A.T)
 
     def _solve(self, wrench: np.ndarray, previous: Previous | None) -> Solution:
-        forces = self.pseudo_inverse @ wrench
+        with np.errstate(over="ignore", invalid="ignore"):  # an overflow is reported (status invalid, base.py)
+            forces = self.pseudo_inverse @ wrench
         if self.saturate == "clip":
             forces = clip_to_limits(forces, self.limits)
         return Solution(forces=forces)
