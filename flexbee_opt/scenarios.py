@@ -253,9 +253,11 @@ def _resolve_table(name_or_path, seen: tuple) -> dict:
     if path.resolve() in seen:
         raise ValueError(f"scenario {path}: 'extends' loops back to itself")
     try:
-        table = tomllib.loads(path.read_text())
+        table = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as error:
         raise ValueError(f"scenario {path}: not valid TOML: {error}") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise ValueError(f"scenario {path}: cannot read: {error}") from None
     base = table.pop("extends", None)
     if base is None:
         return table
@@ -286,6 +288,37 @@ def _check_keys(where: str, table, schema: str) -> dict:
     if missing:
         raise ValueError(f"{where}: missing key(s) {', '.join(missing)}")
     return table
+
+
+#: Accepted durations [s]: longer runs belong to a campaign of shorter ones (the log is kept in memory).
+DURATION_RANGE = (0.0, 3600.0)
+#: Accepted control periods [s]: the fans' lag is 30 ms and the servos' 20 ms; beyond 0.1 s no loop
+#: holds the vehicle, below 0.1 ms the plant integration dominates for nothing.
+CONTROL_PERIOD_RANGE = (1e-4, 0.1)
+#: Most control steps of one run (duration / control_period): 3600 s at 20 ms is 180 000.
+MAX_STEPS = 200_000
+
+
+def check_timing(where: str, duration: float, control_period: float) -> None:
+    """Refuse a duration or control period outside the documented ranges, or shorter than one period."""
+    low, high = CONTROL_PERIOD_RANGE
+    if not (isinstance(control_period, (int, float)) and low <= control_period <= high):
+        raise ValueError(f"{where}control_period must lie in [{low:g}, {high:g}] s, got {control_period!r}")
+    if not (isinstance(duration, (int, float)) and DURATION_RANGE[0] < duration <= DURATION_RANGE[1]):
+        raise ValueError(f"{where}duration must lie in ({DURATION_RANGE[0]:g}, {DURATION_RANGE[1]:g}] s, "
+                         f"got {duration!r}")
+    if duration < control_period:
+        raise ValueError(f"{where}duration ({duration:g} s) is shorter than one control period ({control_period:g} s)")
+    if duration / control_period > MAX_STEPS:
+        raise ValueError(f"{where}duration / control_period = {duration / control_period:.0f} steps, more than "
+                         f"{MAX_STEPS}: shorten the run or lengthen the period")
+
+
+def _boolean(where: str, value) -> bool:
+    """TOML booleans only: ``thrust_lag = "false"`` is a string, not False."""
+    if not isinstance(value, bool):
+        raise ValueError(f"{where} must be true or false (a TOML boolean), got {value!r}")
+    return value
 
 
 def _number(where: str, value, *, positive=False, non_negative=False) -> float:
@@ -333,8 +366,9 @@ def _build(table: dict, source: Path) -> Scenario:
     plant_table = _check_keys(f"{where} [plant]", table.get("plant", {}), "plant")
     method = _choice(f"{where} [plant] method", plant_table.get("method", "cvodes"), ("cvodes", "rk4"))
     plant = PlantOptions(method=method,
-                         thrust_lag=bool(plant_table.get("thrust_lag", True)),
-                         servo_dynamics=bool(plant_table.get("servo_dynamics", True)))
+                         thrust_lag=_boolean(f"{where} [plant] thrust_lag", plant_table.get("thrust_lag", True)),
+                         servo_dynamics=_boolean(f"{where} [plant] servo_dynamics",
+                                                 plant_table.get("servo_dynamics", True)))
     dist_table = _check_keys(f"{where} [disturbance]", table.get("disturbance", {}), "disturbance")
     disturbance = Disturbance(
         wind_force=_vector3(f"{where} [disturbance] wind_force", dist_table.get("wind_force", [0.0, 0.0, 0.0])),
@@ -370,6 +404,8 @@ def _build(table: dict, source: Path) -> Scenario:
         modes.append(ModeEventSpec(t=_number(f"{at} t", event["t"], non_negative=True), mode=mode,
                                    transition_time=_number(f"{at} transition_time", event["transition_time"],
                                                            positive=True), shape=shape))
+    check_timing(f"{where} ", _number(f"{where} duration", table["duration"], positive=True),
+                 _number(f"{where} control_period", table.get("control_period", 0.02), positive=True))
     name = table["name"]
     if not isinstance(name, str) or not name:
         raise ValueError(f"{where} name must be a non-empty string, got {name!r}")

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import importlib
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +30,7 @@ from .control.pid import CascadedPid
 from .params import FlexbeeParams
 from .plant import Plant
 from .rotations import euler_from_quat, quat_from_euler
-from .scenarios import Scenario, load_scenario
+from .scenarios import Scenario, check_timing, load_scenario
 
 CONTROLLER_NAMES = ("pid", "nmpc")
 DEFAULT_ALLOCATOR = "pinv"  # the paper's
@@ -144,10 +145,12 @@ CSV_COLUMNS = (["t", "x", "y", "z", "qw", "qx", "qy", "qz", "vx", "vy", "vz", "w
 
 
 def write_csv(log: FlightLog, path: Path) -> None:
-    """log.csv: angles in radians, SI units (see :data:`CSV_COLUMNS`)."""
+    """log.csv: angles in radians, SI units (see :data:`CSV_COLUMNS`); written atomically (io_safety)."""
+    from .io_safety import AtomicFile
+
     euler, euler_ref = log.euler, log.euler_ref
     s = log.state
-    with open(path, "w", newline="") as handle:
+    with AtomicFile(path, newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(CSV_COLUMNS)
         for k in range(len(log.t)):
@@ -206,6 +209,7 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
     if not (np.isfinite(duration) and duration > 0):
         raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
     dt = scenario.control_period
+    check_timing("", duration, dt)  # documented ranges, before anything is built
     if isinstance(controller, str):
         controller_name = controller
         controller = build_controller(controller, scenario, params, allocator)
@@ -258,25 +262,53 @@ def mode_events_from_log(t: np.ndarray, modes: list[str], controller: str) -> li
     return events
 
 
-class _Rows:
-    """Preallocated log arrays filled step by step."""
+#: The rows of the run in progress in this thread, for :func:`interrupted_log` after a Ctrl-C.
+_CURRENT = threading.local()
 
-    def __init__(self, n: int):
-        self.t = np.zeros(n)
-        self.state = np.zeros((n, 13))
-        self.position_ref = np.zeros((n, 3))
-        self.attitude_ref = np.zeros((n, 4))
-        self.commands = np.zeros((n, 12))
-        self.saturated = np.zeros(n, dtype=bool)
-        self.solve_time = np.zeros(n)
-        self.wrench = np.zeros((n, 6))
+
+def interrupted_log(dt: float, scenario: str = "", controller: str = "", allocator: str = "") -> FlightLog | None:
+    """The log of the steps computed so far by the last :func:`simulate` of this thread that was
+    interrupted (KeyboardInterrupt), or None when it recorded no step."""
+    rows = getattr(_CURRENT, "rows", None)
+    if rows is None or not rows.mode:
+        return None
+    return FlightLog(scenario=scenario, controller=controller, allocator=allocator, dt=dt, t=rows.t,
+                     state=rows.state, position_ref=rows.position_ref, attitude_ref=rows.attitude_ref,
+                     mode=list(rows.mode), commands=rows.commands, saturated=rows.saturated,
+                     status=list(rows.status), solve_time=rows.solve_time, wrench=rows.wrench)
+
+
+class _Rows:
+    """Log rows appended step by step: memory grows with the steps computed, never preallocated
+    from the requested duration (``n`` is only a hint). Columns come out as arrays."""
+
+    _WIDTHS = (("t", 1), ("state", 13), ("position_ref", 3), ("attitude_ref", 4), ("commands", 12),
+               ("saturated", 1), ("solve_time", 1), ("wrench", 6))
+
+    def __init__(self, n: int = 0):
+        self._data: list[np.ndarray] = []
         self.mode: list[str] = []
         self.status: list[str] = []
+        _CURRENT.rows = self
 
     def add(self, k, t, state, reference, output, u, saturated) -> None:
-        self.t[k], self.state[k] = t, state
-        self.position_ref[k], self.attitude_ref[k] = reference.position, reference.attitude
-        self.commands[k], self.saturated[k] = u, saturated
-        self.solve_time[k], self.wrench[k] = output.solve_time, output.wrench
+        self._data.append(np.concatenate([[t], state, reference.position, reference.attitude, u,
+                                          [float(saturated)], [output.solve_time], output.wrench]))
         self.mode.append(str(Mode(output.mode)))
         self.status.append(output.status)
+
+    def _column(self, name: str) -> np.ndarray:
+        start = 0
+        for field_name, width in self._WIDTHS:
+            if field_name == name:
+                break
+            start += width
+        table = np.array(self._data).reshape(len(self._data), -1)
+        block = table[:, start:start + width]
+        return block[:, 0] if width == 1 else block
+
+    def __getattr__(self, name):
+        if name in dict(self._WIDTHS):
+            column = self._column(name)
+            return column.astype(bool) if name == "saturated" else column
+        raise AttributeError(name)

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
+from ..io_safety import EXIT_USAGE, OutputError, check_output_file
 from ..params import FlexbeeParams
 
 
@@ -16,7 +18,16 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    params = FlexbeeParams.from_toml(args.params) if args.params else FlexbeeParams()
+    try:
+        if args.write:
+            check_output_file(args.write, inputs=(args.params,))
+        params = FlexbeeParams.from_toml(args.params) if args.params else FlexbeeParams()
+    except OutputError as error:
+        print(f"flexbee params: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    except (OSError, ValueError) as error:  # unreadable file, not TOML, invalid or unknown fields
+        print(f"flexbee params: cannot use parameters {args.params}: {error}", file=sys.stderr)
+        return EXIT_USAGE
     values = params.as_dict()
     print(f"{'field':30s} {'value':>40s}  {'unit':12s} {'source':10s} meaning")
     for name, unit, source, doc in FlexbeeParams.describe():

@@ -4,6 +4,11 @@ Writes DIR/log.csv (one row per control step; columns in ``simulation.CSV_COLUMN
 radians), DIR/metrics.json (``metrics.compute_metrics`` of that log) and DIR/*.png (3D path,
 position errors, attitude, nozzle commands). A progress bar shows on runs longer than
 :data:`PROGRESS_AFTER_S` simulated seconds.
+
+DIR is checked before the flight is computed (an existing file, a missing parent folder or an
+input are refused: exit 2); the durations and control periods of scenarios.DURATION_RANGE and
+CONTROL_PERIOD_RANGE are enforced up front. log.csv and metrics.json are written atomically; on
+Ctrl-C the steps computed so far are written with ``"complete": false`` in metrics.json, exit 130.
 """
 
 from __future__ import annotations
@@ -38,13 +43,22 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..allocation import available_allocators
+    from ..io_safety import EXIT_INTERRUPTED, OutputError, check_output_dir
     from ..params import FlexbeeParams
-    from ..scenarios import load_scenario
-    from ..simulation import DEFAULT_ALLOCATOR, ControllerUnavailable, build_controller, simulate
+    from ..scenarios import check_timing, load_scenario
+    from ..simulation import (
+        DEFAULT_ALLOCATOR,
+        ControllerUnavailable,
+        build_controller,
+        simulate,
+    )
 
     try:
         scenario = load_scenario(args.scenario)
-    except ValueError as error:
+        scenario_file = Path(args.scenario) if Path(args.scenario).suffix == ".toml" else None
+        check_output_dir(args.out, inputs=(scenario_file,))
+        check_timing("--", scenario.duration if args.duration is None else args.duration, scenario.control_period)
+    except (ValueError, OutputError) as error:
         print(f"flexbee simulate: {error}", file=sys.stderr)
         return 2
     allocator = args.allocator or DEFAULT_ALLOCATOR
@@ -70,8 +84,21 @@ def run(args: argparse.Namespace) -> int:
         print(f"flexbee simulate: {error}", file=sys.stderr)
         return 2
     duration = scenario.duration if args.duration is None else args.duration
-    log = simulate(scenario, controller, allocator=allocator, duration=duration, params=params,
-                   progress=duration > PROGRESS_AFTER_S and not args.no_progress)
+    args.out.mkdir(exist_ok=True)  # checked above: its parent exists
+    try:
+        log = simulate(scenario, controller, allocator=allocator, duration=duration, params=params,
+                       progress=duration > PROGRESS_AFTER_S and not args.no_progress)
+    except KeyboardInterrupt:
+        from ..simulation import interrupted_log
+
+        partial = interrupted_log(scenario.control_period, scenario.name, args.controller, allocator)
+        if partial is not None:
+            write_run(partial, args.out, params, figures=False, complete=False)
+        steps = 0 if partial is None else len(partial.t)
+        print(f"flexbee simulate: interrupted after {steps} steps; "
+              + (f"{args.out / 'log.csv'} and metrics.json written, marked incomplete" if steps else "nothing written"),
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
     log.controller = args.controller
     metrics, figures = write_run(log, args.out, params, figures=not args.no_figures)
     print(f"{scenario.name} with {args.controller}" + (f" ({allocator})" if args.controller == "pid" else "")
@@ -87,15 +114,21 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def write_run(log, out: Path, params, *, figures: bool = True):
-    """Write a flight's log.csv, metrics.json and (optionally) figures to ``out``; return (metrics, figure paths)."""
+def write_run(log, out: Path, params, *, figures: bool = True, complete: bool = True):
+    """Write a flight's log.csv, metrics.json and (optionally) figures to ``out``; return (metrics, figure paths).
+
+    ``out`` is created if needed (``flexbee simulate`` checked its parent exists before flying; the
+    demo writes into its own subfolders); log.csv and metrics.json are written atomically;
+    metrics.json says whether the run is ``complete``.
+    """
+    from ..io_safety import write_text_atomic
     from ..metrics import compute_metrics
     from ..simulation import write_csv
 
     out.mkdir(parents=True, exist_ok=True)
     write_csv(log, out / "log.csv")
     metrics = compute_metrics(log)
-    (out / "metrics.json").write_text(json.dumps(metrics.to_dict(), indent=2) + "\n")
+    write_text_atomic(out / "metrics.json", json.dumps({**metrics.to_dict(), "complete": complete}, indent=2) + "\n")
     written = []
     if figures:
         from ..plotting.flight import plot_flight
