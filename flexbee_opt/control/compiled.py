@@ -4,6 +4,11 @@ CasADi's ``jit`` option recompiles at every construction (minutes at -O3 for an 
 generated C source itself is hashed (with the compiler command and the CasADi version), so an
 unchanged problem loads its library from the cache in milliseconds and any change to the problem
 gives a new file. Cache directory: ``$FLEXBEE_OPT_CACHE`` or ``~/.cache/flexbee-opt``.
+
+Loading a shared library runs its code, so the cache is trusted only as far as it is checked: the
+folder must be the user's own and not writable by group or others (created 0700; else
+:class:`UnsafeCache` names it), and a library is loaded only if the SHA-256 recorded beside it
+(``NAME.so.sha256``) when it was built matches; a truncated, replaced or foreign file is rebuilt.
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ import hashlib
 import logging
 import os
 import shutil
+import stat
 import subprocess
 import tempfile
 import time
@@ -25,6 +31,41 @@ COMPILER = "gcc"
 COMPILER_FLAGS = ("-O2", "-shared", "-fPIC")
 
 
+class UnsafeCache(RuntimeError):
+    """A cache folder someone else owns or may write: its libraries cannot be trusted."""
+
+
+def check_cache_dir(cache: Path) -> Path:
+    """Create ``cache`` (0700) if missing; refuse it unless the user owns it and only the user may write it."""
+    cache.mkdir(mode=0o700, parents=True, exist_ok=True)
+    info = cache.stat()
+    if info.st_uid != os.getuid():
+        raise UnsafeCache(f"compile cache {cache} belongs to uid {info.st_uid}, not to this user ({os.getuid()})")
+    if info.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        raise UnsafeCache(f"compile cache {cache} is writable by group or others (mode {stat.filemode(info.st_mode)}); "
+                          f"chmod go-w it or choose another FLEXBEE_OPT_CACHE")
+    return cache
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _trusted(library: Path) -> bool:
+    """The library exists, is the user's, and matches the checksum recorded when it was built."""
+    record = library.with_name(library.name + ".sha256")
+    try:
+        if library.stat().st_uid != os.getuid() or library.stat().st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+            return False
+        return record.read_text().strip() == _sha256(library)
+    except OSError:
+        return False
+
+
 def default_cache_dir() -> Path:
     return Path(os.environ.get("FLEXBEE_OPT_CACHE", Path.home() / ".cache" / "flexbee-opt"))
 
@@ -33,12 +74,13 @@ def _compile_source(source: str, stem: str, cache_dir: Path | None) -> Path:
     """The shared library of C ``source``, from the cache when this exact source was built before."""
     if shutil.which(COMPILER) is None:
         raise RuntimeError(f"compiling the NMPC needs the C compiler {COMPILER!r} on PATH")
-    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    cache.mkdir(parents=True, exist_ok=True)
+    cache = check_cache_dir(Path(cache_dir) if cache_dir is not None else default_cache_dir())
     digest = hashlib.sha256("\n".join([source, COMPILER, *COMPILER_FLAGS, ca.__version__]).encode()).hexdigest()[:20]
     library = cache / f"{stem}_{digest}.so"
-    if library.exists():
+    if _trusted(library):
         return library
+    if library.exists():
+        log.warning("rebuilding %s: its checksum does not match the one recorded at build", library)
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=cache) as build:
         c_file = Path(build) / f"{stem}.c"
@@ -46,7 +88,10 @@ def _compile_source(source: str, stem: str, cache_dir: Path | None) -> Path:
         partial = Path(build) / library.name
         subprocess.run([COMPILER, *COMPILER_FLAGS, str(c_file), "-o", str(partial), "-lm"], check=True,
                        capture_output=True, text=True)
+        checksum = Path(build) / f"{library.name}.sha256"
+        checksum.write_text(_sha256(partial) + "\n")
         os.replace(partial, library)  # atomic: a concurrent run never loads a half-written library
+        os.replace(checksum, library.with_name(library.name + ".sha256"))
     log.info("compiled %s in %.1f s -> %s", stem, time.perf_counter() - started, library)
     return library
 
