@@ -130,7 +130,8 @@ class Allocator(ABC):
         """The allocation of ``wrench`` (6) [N, N m], optionally from the ``previous`` command; thread-safe."""
         demand = check_vector("wrench", wrench, 6)
         prev = Previous.coerce(previous)
-        with self._lock:
+        # errstate: overflow of a huge demand is detected and reported (status invalid), not warned about
+        with self._lock, np.errstate(over="ignore", invalid="ignore"):
             return self._allocate(demand, prev)
 
     def _allocate(self, demand: np.ndarray, prev: Previous | None) -> AllocationResult:
@@ -155,6 +156,12 @@ class Allocator(ABC):
         if violation is None:  # computed once: the solver's own figure when it has one
             violation = limit_violation(forces, self.limits)
         mixed = self.mixer.mix(forces, previous_beta=None if prev is None else prev.beta)
+        if not (np.isfinite(mixed.forces).all() and np.isfinite(mixed.thrust).all()):
+            # forces so large their norm overflows (|f| > 1.8e308 N): unusable, the safe command
+            forces = self.safe_forces(demand, prev)
+            violation, status = limit_violation(forces, self.limits), Status.INVALID
+            message = "non-finite intermediate values (the demand overflows): safe command"
+            mixed = self.mixer.mix(forces, previous_beta=None if prev is None else prev.beta)
         extras = dict(solution.extras) if solution.extras else {}
         if mixed.saturated:  # the mixer commanded the closest feasible forces: report those (mixer.py)
             extras["requested_forces"] = forces.reshape(4, 3)

@@ -8,11 +8,16 @@ fan lag bounds the thrust change, the servo slew bounds the change of the tilt v
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..params import FlexbeeParams
+
+
+#: limit_violation of forces whose breach overflows a float [N].
+BREACH_OVERFLOW = sys.float_info.max
 
 
 @dataclass(frozen=True)
@@ -63,7 +68,10 @@ def limit_violation(forces, limits: NozzleLimits) -> float:
     # On the hot path of every allocate(): few NumPy calls on the tiny arrays (each costs ~1 us).
     # max(T_min - norm) = T_min - min(norm) exactly, as rounded subtraction is monotone.
     f = np.asarray(forces, dtype=float).reshape(4, 3)
-    horizontal = np.hypot(f[:, 0], f[:, 1])  # hypot: finite for any finite forces (no overflow)
+    horizontal = np.hypot(f[:, 0], f[:, 1])  # hypot: the squares of 1e200 N do not overflow
     norm = np.hypot(horizontal, f[:, 2])
     cone = float((horizontal - limits.tan_alpha_max * f[:, 2]).max())
-    return max(0.0, cone, limits.thrust_min - float(norm.min()), float(norm.max()) - limits.thrust_max)
+    breach = max(0.0, cone, limits.thrust_min - float(norm.min()), float(norm.max()) - limits.thrust_max)
+    if not math.isfinite(breach) or not (math.isfinite(cone) and math.isfinite(float(norm.max()))):
+        return BREACH_OVERFLOW  # forces near the float range (a 1e308 demand): a finite "beyond anything"
+    return breach

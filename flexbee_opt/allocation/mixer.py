@@ -73,7 +73,7 @@ class SoftMixer:
         f = np.asarray(forces, dtype=float).reshape(4, 3)
         base = self._default_ropes if lengths is None else np.repeat(np.asarray(lengths, dtype=float), 3)
         fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
-        horizontal = np.hypot(fx, fy)  # hypot: no overflow for forces up to 1e308 (a 1e308 N demand)
+        horizontal = np.hypot(fx, fy)  # hypot: the squares of 1e200 N do not overflow (base.py handles the rest)
         thrust = np.hypot(horizontal, fz)
         alpha = np.arctan2(horizontal, fz)
         beta = np.arctan2(fy, fx)

@@ -37,8 +37,7 @@ class PseudoInverseAllocator(Allocator):
         self.pseudo_inverse = A.T @ np.linalg.inv(A @ A.T)
 
     def _solve(self, wrench: np.ndarray, previous: Previous | None) -> Solution:
-        with np.errstate(over="ignore", invalid="ignore"):  # an overflow is reported (status invalid, base.py)
-            forces = self.pseudo_inverse @ wrench
+        forces = self.pseudo_inverse @ wrench  # an overflow is reported (status invalid, base.py)
         if self.saturate == "clip":
             forces = clip_to_limits(forces, self.limits)
         return Solution(forces=forces)
