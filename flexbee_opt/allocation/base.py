@@ -39,6 +39,9 @@ from .result import AllocationResult, Status, relative_error
 
 #: Demands met to this relative wrench error count as attained (``ok``).
 ATTAINED_TOLERANCE = 1e-3
+#: Demands with every component below this [N, N m] cannot overflow a float on the way (np.errstate,
+#: a few microseconds a call, is entered only above it).
+QUIET_BELOW = 1e100
 
 
 class AllocatorNotFound(ValueError):
@@ -130,9 +133,12 @@ class Allocator(ABC):
         """The allocation of ``wrench`` (6) [N, N m], optionally from the ``previous`` command; thread-safe."""
         demand = check_vector("wrench", wrench, 6)
         prev = Previous.coerce(previous)
-        # errstate: overflow of a huge demand is detected and reported (status invalid), not warned about
-        with self._lock, np.errstate(over="ignore", invalid="ignore"):
-            return self._allocate(demand, prev)
+        with self._lock:
+            if float(np.abs(demand).max()) < QUIET_BELOW:
+                return self._allocate(demand, prev)
+            # a huge demand may overflow: detected and reported (status invalid), not warned about
+            with np.errstate(over="ignore", invalid="ignore"):
+                return self._allocate(demand, prev)
 
     def _allocate(self, demand: np.ndarray, prev: Previous | None) -> AllocationResult:
         start = time.perf_counter()
