@@ -18,6 +18,7 @@ import csv
 import importlib
 import threading
 import time
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -262,14 +263,16 @@ def mode_events_from_log(t: np.ndarray, modes: list[str], controller: str) -> li
     return events
 
 
-#: The rows of the run in progress in this thread, for :func:`interrupted_log` after a Ctrl-C.
+#: A weak reference to the rows of the run in progress in this thread, for :func:`interrupted_log`
+#: after a Ctrl-C (the interrupted frame keeps them alive while the exception is handled).
 _CURRENT = threading.local()
 
 
 def interrupted_log(dt: float, scenario: str = "", controller: str = "", allocator: str = "") -> FlightLog | None:
     """The log of the steps computed so far by the last :func:`simulate` of this thread that was
     interrupted (KeyboardInterrupt), or None when it recorded no step."""
-    rows = getattr(_CURRENT, "rows", None)
+    reference = getattr(_CURRENT, "rows", None)
+    rows = None if reference is None else reference()
     if rows is None or not rows.mode:
         return None
     return FlightLog(scenario=scenario, controller=controller, allocator=allocator, dt=dt, t=rows.t,
@@ -287,11 +290,13 @@ class _Rows:
 
     def __init__(self, n: int = 0):
         self._data: list[np.ndarray] = []
+        self._table: np.ndarray | None = None
         self.mode: list[str] = []
         self.status: list[str] = []
-        _CURRENT.rows = self
+        _CURRENT.rows = weakref.ref(self)
 
     def add(self, k, t, state, reference, output, u, saturated) -> None:
+        self._table = None
         self._data.append(np.concatenate([[t], state, reference.position, reference.attitude, u,
                                           [float(saturated)], [output.solve_time], output.wrench]))
         self.mode.append(str(Mode(output.mode)))
@@ -303,8 +308,9 @@ class _Rows:
             if field_name == name:
                 break
             start += width
-        table = np.array(self._data).reshape(len(self._data), -1)
-        block = table[:, start:start + width]
+        if self._table is None:
+            self._table = np.array(self._data).reshape(len(self._data), -1)
+        block = self._table[:, start:start + width]
         return block[:, 0] if width == 1 else block
 
     def __getattr__(self, name):

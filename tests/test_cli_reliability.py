@@ -196,10 +196,11 @@ def test_ctrl_c_during_simulate_writes_the_steps_so_far_marked_incomplete(tmp_pa
 
 def test_a_complete_simulate_says_so(tmp_path):
     out = tmp_path / "run"
-    assert main(["simulate", "circle", "--duration", "0.2", "--out", str(out), "--no-progress", "--no-figures"]) == 0
+    assert main(["simulate", "circle", "--duration", "0.2", "--out", str(out), "--no-progress"]) == 0
     assert json.loads((out / "metrics.json").read_text())["complete"] is True
     assert len(rows(out / "log.csv")) == 10
-    assert not list(out.glob(".*.part"))
+    assert len(list(out.glob("*.png"))) >= 4
+    assert not list(out.glob(".*"))  # no temporary file or scratch folder left behind
 
 
 # ---- params ---------------------------------------------------------------------------------------

@@ -132,7 +132,11 @@ def test_pinv_baseline_matches_python_pinv(double_project, reference):
     wrenches, _ = reference
     pinv = make_allocator("pinv")
     c = tc.run_harness(double_project.path, wrenches, pinv=True)
-    assert np.abs(c.forces - np.array([pinv.allocate(w).forces_flat for w in wrenches])).max() <= 1e-9
+    # the C baseline is the paper's A+ w; Python's result carries the mixer-saturated commands' forces
+    # and what pinv asked for in extras["requested_forces"] where they differ (docs/reliability.md)
+    asked = [pinv.allocate(w) for w in wrenches]
+    asked = np.array([r.extras.get("requested_forces", r.forces).reshape(12) for r in asked])
+    assert np.abs(c.forces - asked).max() <= 1e-9
 
 
 @needs_cc

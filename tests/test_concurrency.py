@@ -137,3 +137,20 @@ def test_controller_refuses_a_second_thread():
     controller.allocator.allocate = allocate
     # once the first thread has left, another thread may use it (handing over is not sharing)
     assert np.isfinite(controller.compute(0.01, x, Reference(position=np.zeros(3))).commands).all()
+
+
+def _allocate_in_worker(allocator, wrenches):
+    return np.array([allocator.allocate(w).forces_flat for w in wrenches])
+
+
+def test_allocator_is_rebuilt_in_a_spawned_worker_process():
+    """What campaign workers do: the allocator travels by pickle into a fresh interpreter."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    allocator = make_allocator("qp", PARAMS.with_(thrust_min=0.3), dt=0.02)
+    wrenches = demands(30, 11)
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        remote = pool.submit(_allocate_in_worker, allocator, wrenches).result(timeout=120)
+    local = _allocate_in_worker(make_allocator("qp", PARAMS.with_(thrust_min=0.3), dt=0.02), wrenches)
+    assert np.abs(remote - local).max() <= TOLERANCE

@@ -131,7 +131,16 @@ def write_run(log, out: Path, params, *, figures: bool = True, complete: bool = 
     write_text_atomic(out / "metrics.json", json.dumps({**metrics.to_dict(), "complete": complete}, indent=2) + "\n")
     written = []
     if figures:
+        import os
+        import tempfile
+
         from ..plotting.flight import plot_flight
 
-        written = plot_flight(log, out, thrust_limits=(params.thrust_min, params.thrust_max), alpha_max=params.alpha_max)
+        # drawn into a scratch folder beside the results, then each figure renamed into place (atomic)
+        with tempfile.TemporaryDirectory(dir=out, prefix=".figures-") as scratch:
+            drawn = plot_flight(log, Path(scratch), thrust_limits=(params.thrust_min, params.thrust_max),
+                                alpha_max=params.alpha_max)
+            for figure in drawn:
+                os.replace(figure, out / Path(figure).name)
+                written.append(out / Path(figure).name)
     return metrics, written
