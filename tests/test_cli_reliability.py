@@ -216,3 +216,20 @@ def test_params_command_refuses_bad_files_in_one_line(tmp_path, capsys):
     assert main(["params", "--write", str(good)]) == 0
     assert FlexbeeParams.from_toml(good) == PARAMS
     refused(capsys, ["params", "--params", str(good), "--write", str(good)], "is the input")
+
+
+def test_ctrl_c_before_any_output_exits_130_in_one_line(tmp_path, monkeypatch, capsys):
+    import flexbee_opt.allocation as allocation
+    from flexbee_opt.cli import allocate as allocate_cmd
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(allocate_cmd, "make_allocator", interrupted)  # Ctrl-C while the solver is built
+    demands = tmp_path / "d.csv"
+    demands.write_text(HEADER + "0,0,12,0,0,0\n")
+    assert main(["allocate", "--method", "exact", "--input", str(demands), "--output", str(tmp_path / "o.csv")]) == 130
+    err = capsys.readouterr().err.strip()
+    assert err == "flexbee allocate: interrupted"
+    assert not list(tmp_path.glob("*o.csv*"))
+    assert allocation.make_allocator is not interrupted
