@@ -173,7 +173,7 @@ def test_toml_booleans_must_be_booleans(tmp_path, capsys):
 
 
 def test_ctrl_c_during_simulate_writes_the_steps_so_far_marked_incomplete(tmp_path, monkeypatch, capsys):
-    import flexbee_opt.simulation as simulation
+    from flexbee_opt import simulation
 
     calls = {"n": 0}
     saturate = simulation.saturate_commands
@@ -219,7 +219,7 @@ def test_params_command_refuses_bad_files_in_one_line(tmp_path, capsys):
 
 
 def test_ctrl_c_before_any_output_exits_130_in_one_line(tmp_path, monkeypatch, capsys):
-    import flexbee_opt.allocation as allocation
+    from flexbee_opt import allocation
     from flexbee_opt.cli import allocate as allocate_cmd
 
     def interrupted(*args, **kwargs):

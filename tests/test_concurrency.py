@@ -14,7 +14,13 @@ import pytest
 
 from flexbee_opt import FlexbeeParams
 from flexbee_opt.allocation import make_allocator
-from flexbee_opt.control import CascadedPid, ConcurrentUseError, LockedNozzleController, Reference, grasp_shape
+from flexbee_opt.control import (
+    CascadedPid,
+    ConcurrentUseError,
+    LockedNozzleController,
+    Reference,
+    grasp_shape,
+)
 
 PARAMS = FlexbeeParams()
 MG = PARAMS.mass * PARAMS.gravity

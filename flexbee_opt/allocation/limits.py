@@ -15,7 +15,6 @@ import numpy as np
 
 from ..params import FlexbeeParams
 
-
 #: limit_violation of forces whose breach overflows a float [N].
 BREACH_OVERFLOW = sys.float_info.max
 
