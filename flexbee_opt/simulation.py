@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import csv
 import importlib
+import threading
 import time
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,11 +30,11 @@ from .control.modes import ModeEvent, ModeManager
 from .control.perched import IdleFans
 from .control.pid import CascadedPid
 from .conditions.runtime import ConditionsLog, build_conditions
+from .dynamics import STATE
 from .params import FlexbeeParams
 from .plant import Plant
-from .dynamics import STATE  # noqa: I001 (placed apart from other branches' import edits; sort when merged)
 from .rotations import euler_from_quat, quat_from_euler
-from .scenarios import Scenario, load_scenario
+from .scenarios import Scenario, check_timing, load_scenario
 
 CONTROLLER_NAMES = ("pid", "nmpc")
 DEFAULT_ALLOCATOR = "pinv"  # the paper's
@@ -152,11 +154,13 @@ CSV_COLUMNS = (["t", "x", "y", "z", "qw", "qx", "qy", "qz", "vx", "vy", "vz", "w
 
 
 def write_csv(log: FlightLog, path: Path) -> None:
-    """log.csv: angles in radians, SI units (see :data:`CSV_COLUMNS`)."""
+    """log.csv: angles in radians, SI units (see :data:`CSV_COLUMNS`); written atomically (io_safety)."""
+    from .io_safety import AtomicFile
+
     euler, euler_ref = log.euler, log.euler_ref
     s = log.state
     estimate, wind = _estimate_columns(log)
-    with open(path, "w", newline="") as handle:
+    with AtomicFile(path, newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(CSV_COLUMNS)
         for k in range(len(log.t)):
@@ -172,8 +176,8 @@ def _estimate_columns(log: FlightLog) -> tuple[np.ndarray, np.ndarray]:
     """(n, 6) estimated position and roll/pitch/yaw (the truth when the controller read the truth), (n, 3) wind."""
     c = log.conditions_log
     if c is None or len(c.estimate) != len(log.t):
-        return np.hstack([log.state[:, 0:3], log.euler]), np.zeros((len(log.t), 3))
-    return np.hstack([c.estimate[:, 0:3], euler_from_quat(c.estimate[:, 6:10])]), c.wind
+        return np.hstack([log.state[:, STATE.position], log.euler]), np.zeros((len(log.t), 3))
+    return np.hstack([c.estimate[:, STATE.position], euler_from_quat(c.estimate[:, STATE.quaternion])]), c.wind
 
 
 def read_csv(path: Path, *, scenario: str = "", controller: str = "", allocator: str = "") -> FlightLog:
@@ -240,6 +244,7 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
     if not (np.isfinite(duration) and duration > 0):
         raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
     dt = scenario.control_period
+    check_timing("", duration, dt)  # documented ranges, before anything is built
     if isinstance(controller, str):
         controller_name = controller
         controller = build_controller(controller, scenario, params, allocator)
@@ -270,9 +275,9 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
         reference = trajectory.reference(t)
         output = controller.compute(t, flight.observe(t, x), reference)
         u, saturated = saturate_commands(output.commands, params)
-        rows.add(k, t, x[0:13], reference, output, u, saturated)
+        rows.add(k, t, x[STATE.rigid_body], reference, output, u, saturated)
         if contact is not None:
-            rows.contact_force[k] = float(np.linalg.norm(np.array(contact(x, u))))
+            rows.add_contact(float(np.linalg.norm(np.array(contact(x, u)))))
         try:
             x = flight.advance(plant, t, dt, u, output.solve_time)
         except (RuntimeError, FloatingPointError) as error:
@@ -309,32 +314,73 @@ def mode_events_from_log(t: np.ndarray, modes: list[str], controller: str) -> li
     return events
 
 
-class _Rows:
-    """Preallocated log arrays filled step by step."""
+#: A weak reference to the rows of the run in progress in this thread, for :func:`interrupted_log`
+#: after a Ctrl-C (the interrupted frame keeps them alive while the exception is handled).
+_CURRENT = threading.local()
 
-    def __init__(self, n: int, *, contact: bool = False):
-        self.t = np.zeros(n)
-        self.state = np.zeros((n, 13))
-        self.position_ref = np.zeros((n, 3))
-        self.attitude_ref = np.zeros((n, 4))
-        self.commands = np.zeros((n, 12))
-        self.saturated = np.zeros(n, dtype=bool)
-        self.solve_time = np.zeros(n)
-        self.wrench = np.zeros((n, 6))
+
+def interrupted_log(dt: float, scenario: str = "", controller: str = "", allocator: str = "") -> FlightLog | None:
+    """The log of the steps computed so far by the last :func:`simulate` of this thread that was
+    interrupted (KeyboardInterrupt), or None when it recorded no step."""
+    reference = getattr(_CURRENT, "rows", None)
+    rows = None if reference is None else reference()
+    if rows is None or not rows.mode:
+        return None
+    return FlightLog(scenario=scenario, controller=controller, allocator=allocator, dt=dt, t=rows.t,
+                     state=rows.state, position_ref=rows.position_ref, attitude_ref=rows.attitude_ref,
+                     mode=list(rows.mode), commands=rows.commands, saturated=rows.saturated,
+                     status=list(rows.status), solve_time=rows.solve_time, wrench=rows.wrench)
+
+
+class _Rows:
+    """Log rows appended step by step: memory grows with the steps computed, never preallocated
+    from the requested duration (``n`` is only a hint). Columns come out as arrays."""
+
+    _WIDTHS = (("t", 1), ("state", STATE.rigid_body.stop), ("position_ref", 3), ("attitude_ref", 4), ("commands", 12),
+               ("saturated", 1), ("solve_time", 1), ("wrench", 6))
+
+    def __init__(self, n: int = 0, *, contact: bool = False):
+        self._data: list[np.ndarray] = []
+        self._contact: list[float] | None = [] if contact else None
+        self._table: np.ndarray | None = None
         self.mode: list[str] = []
         self.status: list[str] = []
-        self.contact_force = np.zeros(n) if contact else None
+        _CURRENT.rows = weakref.ref(self)
+
+    def add(self, k, t, state, reference, output, u, saturated) -> None:
+        self._table = None
+        self._data.append(np.concatenate([[t], state, reference.position, reference.attitude, u,
+                                          [float(saturated)], [output.solve_time], output.wrench]))
+        self.mode.append(str(Mode(output.mode)))
+        self.status.append(output.status)
+
+    def add_contact(self, force: float) -> None:
+        """The contact force [N] of the row just added (runs whose plant has a contact)."""
+        self._contact.append(force)
+
+    @property
+    def contact_force(self) -> np.ndarray | None:
+        return None if self._contact is None else np.array(self._contact)
 
     def truncate(self, n: int) -> None:
         """Keep the first ``n`` rows (a run that ended early)."""
-        for name, values in vars(self).items():
-            if values is not None:
-                setattr(self, name, values[:n])
+        self._data, self.mode, self.status, self._table = self._data[:n], self.mode[:n], self.status[:n], None
+        if self._contact is not None:
+            self._contact = self._contact[:n]
 
-    def add(self, k, t, state, reference, output, u, saturated) -> None:
-        self.t[k], self.state[k] = t, state
-        self.position_ref[k], self.attitude_ref[k] = reference.position, reference.attitude
-        self.commands[k], self.saturated[k] = u, saturated
-        self.solve_time[k], self.wrench[k] = output.solve_time, output.wrench
-        self.mode.append(str(Mode(output.mode)))
-        self.status.append(output.status)
+    def _column(self, name: str) -> np.ndarray:
+        start = 0
+        for field_name, width in self._WIDTHS:
+            if field_name == name:
+                break
+            start += width
+        if self._table is None:
+            self._table = np.array(self._data).reshape(len(self._data), -1)
+        block = self._table[:, start:start + width]
+        return block[:, 0] if width == 1 else block
+
+    def __getattr__(self, name):
+        if name in dict(self._WIDTHS):
+            column = self._column(name)
+            return column.astype(bool) if name == "saturated" else column
+        raise AttributeError(name)

@@ -13,10 +13,17 @@ they were given and within limits, otherwise all nozzles straight with the deman
 equally and clipped into the thrust band: level, bounded and never NaN. An allocator may offer a
 better command that it knows is within the limits (``Solution.fallback_forces``; ``exact`` offers
 its warm-start QP answer); it is used only if it is finite and within the limits.
+
+Threads: :meth:`Allocator.allocate` holds a per-object lock, so one allocator shared by threads gives
+the answers of sequential calls (the solvers' warm starts and workspaces are not re-entrant: DAQP and
+CasADi crash when entered twice). Processes: an allocator pickles *by construction*
+(:meth:`Allocator.__reduce__` rebuilds it from its class and constructor arguments; solver objects
+do not pickle), which is what process-pool workers need. docs/reliability.md.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -32,6 +39,9 @@ from .result import AllocationResult, Status, relative_error
 
 #: Demands met to this relative wrench error count as attained (``ok``).
 ATTAINED_TOLERANCE = 1e-3
+#: Demands with every component below this [N, N m] cannot overflow a float on the way (np.errstate,
+#: a few microseconds a call, is entered only above it).
+QUIET_BELOW = 1e100
 
 
 class AllocatorNotFound(ValueError):
@@ -89,6 +99,18 @@ class Allocator(ABC):
     name: ClassVar[str]
     model: ClassVar[str] = "paper"
 
+    def __new__(cls, *args, **options):
+        # Record the constructor arguments for __reduce__ (pickling by construction) and the lock,
+        # before any subclass __init__ runs.
+        self = super().__new__(cls)
+        self._constructor_args = (args, dict(options))
+        self._lock = threading.Lock()
+        return self
+
+    def __reduce__(self):
+        args, options = self._constructor_args
+        return (_rebuild, (type(self), args, options))
+
     def __init__(self, params: FlexbeeParams | None = None):
         self.params = params if params is not None else FlexbeeParams()
         self.limits = NozzleLimits.from_params(self.params)
@@ -108,8 +130,17 @@ class Allocator(ABC):
                           ).reshape(6)
 
     def allocate(self, wrench, previous=None) -> AllocationResult:
+        """The allocation of ``wrench`` (6) [N, N m], optionally from the ``previous`` command; thread-safe."""
         demand = check_vector("wrench", wrench, 6)
         prev = Previous.coerce(previous)
+        with self._lock:
+            if float(np.abs(demand).max()) < QUIET_BELOW:
+                return self._allocate(demand, prev)
+            # a huge demand may overflow: detected and reported (status invalid), not warned about
+            with np.errstate(over="ignore", invalid="ignore"):
+                return self._allocate(demand, prev)
+
+    def _allocate(self, demand: np.ndarray, prev: Previous | None) -> AllocationResult:
         start = time.perf_counter()
         solution = self._solve(demand, prev)
         solve_time = time.perf_counter() - start
@@ -117,25 +148,40 @@ class Allocator(ABC):
         status, message = None, solution.message
         violation = solution.limit_violation
         if not solution.solved or not np.isfinite(forces).all():
+            # A solver that failed: fallback. A closed form that overflowed (pinv of a 1e308 demand): the
+            # demand is unusable, invalid. Either way the documented safe command, never inf/NaN.
+            overflow = solution.solved
             violation = None
             usable = (solution.fallback_forces is not None and np.all(np.isfinite(solution.fallback_forces))
                       and limit_violation(solution.fallback_forces, self.limits) <= 1e-9)
             forces = (np.asarray(solution.fallback_forces, dtype=float).reshape(12) if usable
                       else self.safe_forces(demand, prev))
-            status = Status.FALLBACK
-            message = message or "solver returned non-finite forces"
-        achieved = self.achieved_wrench(forces)
-        if status is None:
-            status = Status.OK if relative_error(demand, achieved) <= ATTAINED_TOLERANCE else Status.DEGRADED
+            status = Status.INVALID if overflow else Status.FALLBACK
+            message = message or ("non-finite intermediate values (the demand overflows): safe command" if overflow
+                                  else "solver returned non-finite forces")
         if violation is None:  # computed once: the solver's own figure when it has one
             violation = limit_violation(forces, self.limits)
         mixed = self.mixer.mix(forces, previous_beta=None if prev is None else prev.beta)
+        if not (np.isfinite(mixed.forces).all() and np.isfinite(mixed.thrust).all()):
+            # forces so large their norm overflows (|f| > 1.8e308 N): unusable, the safe command
+            forces = self.safe_forces(demand, prev)
+            violation, status = limit_violation(forces, self.limits), Status.INVALID
+            message = "non-finite intermediate values (the demand overflows): safe command"
+            mixed = self.mixer.mix(forces, previous_beta=None if prev is None else prev.beta)
+        extras = dict(solution.extras) if solution.extras else {}
+        if mixed.saturated:  # the mixer commanded the closest feasible forces: report those (mixer.py)
+            extras["requested_forces"] = forces.reshape(4, 3)
+            forces = mixed.forces.reshape(12)
+            violation = max(violation, limit_violation(forces, self.limits))
+        achieved = self.achieved_wrench(forces)
+        if status is None:
+            status = Status.OK if relative_error(demand, achieved) <= ATTAINED_TOLERANCE else Status.DEGRADED
         return AllocationResult(
             method=self.name, status=status, forces=forces.reshape(4, 3), alpha=mixed.alpha, beta=mixed.beta,
             thrust=mixed.thrust, omega=mixed.omega, ropes=mixed.ropes, servo_angles=mixed.servo_angles,
             wrench_demand=demand, wrench_achieved=achieved, limit_violation=violation,
             solve_time=solve_time, iterations=int(solution.iterations), message=message,
-            extras=dict(solution.extras) if solution.extras else {},
+            extras=extras,
         )
 
     def safe_forces(self, wrench: np.ndarray, previous: Previous | None) -> np.ndarray:
@@ -144,6 +190,11 @@ class Allocator(ABC):
             return previous.forces.copy()
         thrust = float(np.clip(wrench[2] / 4.0, self.limits.thrust_min, self.limits.thrust_max))
         return np.tile([0.0, 0.0, thrust], 4)
+
+
+def _rebuild(cls, args, options):
+    """Unpickling: a fresh object from the recorded constructor arguments."""
+    return cls(*args, **options)
 
 
 _REGISTRY: dict[str, type[Allocator]] = {}

@@ -1,6 +1,6 @@
 """Controllers: the paper's cascaded PID, a locked-nozzle controller, NMPC and the mode manager."""
 
-from .base import ControlOutput, Controller, Mode, NozzleShape, Reference, Trajectory
+from .base import ConcurrentUseError, ControlOutput, Controller, Mode, NozzleShape, Reference, Trajectory
 from ..shapes import check_locked_shape, grasp_shape
 from .locked import LockedNozzleController
 from .modes import ModeManager
@@ -9,6 +9,7 @@ from .pid import CascadedPid
 
 __all__ = [
     "CascadedPid",
+    "ConcurrentUseError",
     "ControlOutput",
     "Controller",
     "LockedNozzleController",
