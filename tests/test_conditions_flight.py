@@ -1,7 +1,6 @@
 """Closed-loop flights under the condition presets: ideal is the truth, lab is seeded and consistent."""
 
 import dataclasses
-import math
 
 import numpy as np
 import pytest

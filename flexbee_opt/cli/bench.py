@@ -144,6 +144,23 @@ def _perch(options: BenchOptions) -> int:
     return main(quick=options.quick, out=options.out, seed=options.seed, runs=runs)
 
 
+def _fuzz_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scale", type=float, default=None,
+                        help="multiply every property's example count (default 1: 11 000 in all; --quick: 0.1)")
+
+
+@bench_target("fuzz", "hypothesis properties of the CSV reader, TOML loaders and allocators (needs the dev extras)",
+              arguments=_fuzz_arguments)
+def _fuzz(options: BenchOptions) -> int:
+    from ..bench.fuzz import main
+
+    scale = options.target_args.scale
+    if scale is not None and not scale > 0:
+        print(f"flexbee bench fuzz: --scale must be > 0, got {scale}", file=sys.stderr)
+        return 2
+    return main(quick=options.quick, out=options.out, seed=options.seed, scale=scale)
+
+
 def register(subparsers) -> None:
     parser = subparsers.add_parser("bench", help="run a benchmark (JSON, markdown table and figures)")
     targets = parser.add_subparsers(dest="target", required=True, metavar="TARGET")

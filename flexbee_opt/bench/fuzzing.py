@@ -22,9 +22,9 @@ import tomli_w
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from .allocation import make_allocator
-from .params import FlexbeeParams
-from .scenarios import PROBLEMS_DIR, load_scenario
+from ..allocation import make_allocator
+from ..params import FlexbeeParams
+from ..scenarios import PROBLEMS_DIR, load_scenario
 
 #: A constrained allocator "breaks no limit" to this [N] (solver tolerances, clipping round-off).
 LIMIT_TOLERANCE = 1e-6
@@ -113,7 +113,7 @@ def demands_csv(draw) -> bytes:
 
 
 def csv_property(data: bytes, folder: Path) -> None:
-    from .cli.allocate import UnreadableInput, read_demands
+    from ..cli.allocate import UnreadableInput, read_demands
 
     path = folder / "demands.csv"
     path.write_bytes(data)
