@@ -136,6 +136,35 @@ def test_pinv_baseline_matches_python_pinv(double_project, reference):
 
 
 @needs_cc
+@pytest.mark.parametrize("float32", [False, True], ids=["double", "float32"])
+def test_method_pinv_generates_the_papers_allocator_behind_the_same_contract(tmp_path, reference, float32):
+    # flexbee_alloc() of a --method pinv project is the Python pinv: forces A+ w (the wrench met exactly,
+    # limits ignored) and its mixer; the qp project's answers differ wherever a limit is active
+    wrenches, qp_results = reference
+    project = generate_allocator(tmp_path / "pinv", method="pinv", float32=float32)
+    assert project.method == "pinv"
+    assert "#define FB_METHOD_PINV 1" in (project.path / "flexbee_alloc_data.h").read_text()
+    tc.make(project.path)
+    c = tc.run_harness(project.path, wrenches)
+    pinv = make_allocator("pinv")
+    py = [pinv.allocate(w) for w in wrenches]
+    tolerance = 2e-6 if float32 else 1e-9
+    assert relative_error(c.forces, stack(py, "forces")).max() <= tolerance
+    assert relative_error(c.omega, stack(py, "omega")).max() <= 10 * tolerance
+    assert np.abs(c.alpha - stack(py, "alpha")).max() <= 10 * tolerance
+    assert np.all(c.iterations == 0)
+    achieved = c.forces @ pinv._A.T  # A f = w: the paper's allocator meets every demand in its model
+    assert relative_error(achieved, wrenches).max() <= 10 * tolerance
+    assert np.abs(c.forces - stack(qp_results, "forces")).max() > 1.0
+    if float32 and tc.have_m4_tools():  # and the same commands on the Cortex-M4F
+        tc.make(project.path, "m4")
+        m4 = tc.run_m4(project.path)
+        host = tc.run_harness(project.path, np.array(DEFAULT_DEMO_WRENCHES))
+        np.testing.assert_array_equal(m4.status, host.status)
+        assert relative_error(m4.forces, host.forces).max() <= 1e-5
+
+
+@needs_cc
 def test_non_finite_inputs_give_negative_status_and_the_safe_command(double_project):
     allocator = make_allocator("qp", **REFERENCE_OPTIONS)
     previous = allocator.allocate([1.0, 0.5, 12.0, 0.02, 0.0, 0.01]).forces_flat
@@ -242,6 +271,9 @@ def test_huge_demands_are_capped_as_in_python(double_project):
 
 
 def test_cli_facets_and_cap_rings_override_the_profile(tmp_path, capsys):
+    assert cli_main(["codegen", "allocator", "--method", "pinv", "--out", str(tmp_path / "pinv")]) == 0
+    assert "make_allocator('pinv')" in capsys.readouterr().out
+    assert "Method: pinv" in (tmp_path / "pinv" / "flexbee_alloc.h").read_text()
     assert cli_main(["codegen", "allocator", "--profile", "embedded", "--facets", "8", "--out", str(tmp_path / "p")]) == 0
     data = (tmp_path / "p" / "flexbee_alloc_data.h").read_text()
     rows = 8 * (1 + EMBEDDED_PROFILE["cap_rings"])

@@ -10,12 +10,14 @@ from pathlib import Path
 
 def register(subparsers) -> None:
     from ..codegen import PROFILES
-    from ..codegen.generator import DEFAULT_WARM_RADIUS
+    from ..codegen.generator import DEFAULT_WARM_RADIUS, METHODS
 
     parser = subparsers.add_parser("codegen", help="generate embedded C code")
     targets = parser.add_subparsers(dest="codegen_target", required=True, metavar="TARGET")
     alloc = targets.add_parser("allocator", help="self-contained C99 project of the allocation chain (see docs/codegen.md)")
-    alloc.add_argument("--method", default="qp", choices=["qp"], help="allocator to generate (default qp)")
+    alloc.add_argument("--method", default="qp", choices=list(METHODS),
+                       help="allocator behind flexbee_alloc(): qp (default, the constrained QP) or pinv (the paper's "
+                            "pseudo-inverse, limits ignored; same header, status codes and safe command)")
     alloc.add_argument("--params", type=Path, default=None, help="FlexbeeParams TOML file (default: built-in values)")
     alloc.add_argument("--float32", action="store_true", help="float interface and mixer (solver core stays double)")
     start = alloc.add_mutually_exclusive_group()
@@ -55,5 +57,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {len(project.files)} files to {project.path} ({'float32' if project.float32 else 'double'}, "
           f"{facets} facets, {cap_rings} cap rings, {project.tables.n_constraints} constraints); "
           f"build with: make -C {project.path}; the matching Python allocator is "
-          f"make_allocator('qp', facets={facets}, cap_rings={cap_rings})")
+          + (f"make_allocator('qp', facets={facets}, cap_rings={cap_rings})" if args.method == "qp"
+             else "make_allocator('pinv')"))
     return 0

@@ -22,7 +22,9 @@ from .tables import DEFAULT_ITERATION_LIMIT, AllocatorTables
 PACKAGE_DIR = Path(__file__).resolve().parent
 TEMPLATES = PACKAGE_DIR / "templates"
 VENDOR_DAQP = PACKAGE_DIR / "vendor" / "daqp"
-METHODS = ("qp",)
+#: ``qp``: the constrained QP allocator (qp.py); ``pinv``: the paper's pseudo-inverse (pinv.py) behind the
+#: same header contract, so both can be compared on the target.
+METHODS = ("qp", "pinv")
 #: Rows per nozzle of the pinv start (the most violated ones).
 PINV_START_ROWS = 1
 #: The warm start keeps the last working set when no nozzle's unconstrained force A+ w moved more than
@@ -140,7 +142,7 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
             shutil.copyfile(source, daqp_dir / source.name)
             files.append(f"daqp/{source.name}")
     (out / "flexbee_alloc_data.h").write_text(data_header(tables, warm_start and not pinv_start, pinv_start,
-                                                         float(warm_radius)))
+                                                         float(warm_radius), method))
     (out / "flexbee_alloc_data.c").write_text(data_source(tables))
     files += ["flexbee_alloc_data.h", "flexbee_alloc_data.c"]
     write_demo_demands(out, DEFAULT_DEMO_WRENCHES)
@@ -187,9 +189,10 @@ ARRAYS = (
 
 
 def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = False,
-                warm_radius: float = DEFAULT_WARM_RADIUS) -> str:
+                warm_radius: float = DEFAULT_WARM_RADIUS, method: str = "qp") -> str:
     s = tables.settings
     scalars = {
+        "FB_METHOD_PINV": str(int(method == "pinv")),
         "FB_WARM_START": str(int(warm_start)), "FB_PINV_START": str(int(pinv_start)),
         "FB_PINV_START_ROWS": str(PINV_START_ROWS),
         "FB_N": str(tables.M.shape[1]), "FB_NC": str(tables.n_constraints),

@@ -7,6 +7,8 @@
  *      at most FLEXBEE_ALLOC_MAX_ITERATIONS iterations;
  *   3. the answer clipped into the true nozzle limits if round-off left it outside (pinv.clip_to_limits);
  *   4. status from the relative wrench error; the soft mixer down to ropes.
+ * Generated with --method pinv (FB_METHOD_PINV 1), flexbee_alloc() is flexbee_alloc_pinv(): the paper's
+ * allocator with the same contract (the QP code is still compiled; a linker with --gc-sections drops it).
  */
 #include "flexbee_alloc.h"
 #include "flexbee_alloc_data.h"
@@ -327,8 +329,11 @@ static int fb_check_inputs(const flexbee_real wrench[6], const flexbee_real *pre
 int flexbee_alloc(const flexbee_real wrench[6], const flexbee_real previous[12], flexbee_real forces[12],
                   flexbee_real alpha[4], flexbee_real beta[4], flexbee_real omega[4], flexbee_real ropes[12]) {
     const flexbee_real *prev;
-    int status = fb_check_inputs(wrench, previous, &prev);
+    int status;
     fb_last_iterations = 0;
+    if (FB_METHOD_PINV) /* generated with --method pinv: the paper's allocator behind the same contract */
+        return flexbee_alloc_pinv(wrench, previous, forces, alpha, beta, omega, ropes);
+    status = fb_check_inputs(wrench, previous, &prev);
     if (status < 0) {
         /* wrench non-finite: previous may still serve; previous non-finite: the straight command */
         fb_safe_forces(wrench[2], prev, forces);

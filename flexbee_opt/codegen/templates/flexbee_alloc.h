@@ -5,6 +5,8 @@
  *
  * wrench (body FLU, [Fx Fy Fz Mx My Mz], N and N m) -> nozzle forces -> (alpha, beta, omega)
  * -> rope lengths; flexbee_alloc_servo() turns rope lengths into servo angles.
+ * Method qp: the constrained QP allocator; method pinv: flexbee_alloc() is the paper's pseudo-inverse
+ * allocator (flexbee_alloc_pinv(), limits ignored), same contract, for comparing both on the target.
  * No heap; all memory is static (the functions are not reentrant: call them from one thread).
  */
 #ifndef FLEXBEE_ALLOC_H
