@@ -3,10 +3,13 @@ sanitizers, and gives the same commands on a Cortex-M4F (QEMU mps2-an386) as on 
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import re
 import shutil
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +19,9 @@ from flexbee_opt.allocation.qp_problem import polytope_vertices
 from flexbee_opt.cli import main as cli_main
 from flexbee_opt.codegen import EMBEDDED_PROFILE, AllocatorTables, generate_allocator
 from flexbee_opt.codegen import toolchain as tc
-from flexbee_opt.codegen.generator import DEFAULT_DEMO_WRENCHES
+from flexbee_opt.codegen import output as codegen_output
+from flexbee_opt.codegen.generator import DEFAULT_DEMO_WRENCHES, project_file_names
+from flexbee_opt.codegen.output import MANIFEST_NAME, OutputLocationError
 
 STATUS_CODE = {"ok": 0, "degraded": 1, "fallback": 2}
 HOVER = np.array([0.0, 0.0, 11.76, 0.0, 0.0, 0.0])
@@ -416,3 +421,118 @@ def test_instruction_counts_on_cortex_m4f_and_m7(float_project):
     assert np.all(np.abs(counts["m4"].pinv - counts["m7"].pinv) <= 0.5 * counts["m4"].pinv)
     with pytest.raises(ValueError, match="core"):
         tc.count_instructions(float_project.path, "m3")
+
+
+def test_codegen_writes_a_manifest_and_refuses_a_folder_it_did_not_generate(tmp_path, capsys):
+    user = tmp_path / "user"
+    user.mkdir()
+    (user / "Makefile").write_text("my own Makefile\n")
+    (user / "README.md").write_text("my notes\n")
+    with pytest.raises(OutputLocationError, match="not empty"):
+        generate_allocator(user)
+    capsys.readouterr()
+    assert cli_main(["codegen", "allocator", "--out", str(user)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--force" in err and "Traceback" not in err
+    assert (user / "Makefile").read_text() == "my own Makefile\n" and sorted(p.name for p in user.iterdir()) == [
+        "Makefile", "README.md"]  # nothing written
+    # a folder it generated: regenerated in place, the manifest lists every file with its hash, others untouched
+    project = generate_allocator(tmp_path / "gen")
+    manifest = json.loads((project.path / MANIFEST_NAME).read_text())
+    assert set(manifest["files"]) == set(project_file_names()) == set(project.files)
+    for name, digest in manifest["files"].items():
+        assert hashlib.sha256((project.path / name).read_bytes()).hexdigest() == digest, name
+    (project.path / "notes.txt").write_text("mine\n")
+    generate_allocator(project.path, float32=True)
+    assert (project.path / "notes.txt").read_text() == "mine\n"
+    assert json.loads((project.path / MANIFEST_NAME).read_text())["precision"] == "float32"
+    # --force writes the generated files into the user's folder and leaves its other files alone
+    (user / "data.csv").write_text("1,2\n")
+    assert cli_main(["codegen", "allocator", "--force", "--out", str(user)]) == 0
+    assert (user / "data.csv").read_text() == "1,2\n" and (user / MANIFEST_NAME).is_file()
+    assert not list(user.rglob("*.tmp"))
+
+
+def test_codegen_never_writes_into_the_root_or_a_home_folder(tmp_path, monkeypatch):
+    home = tmp_path / "home"
+    home.mkdir()
+    monkeypatch.setenv("HOME", str(home))
+    for folder in ("/", home, "~"):
+        with pytest.raises(OutputLocationError, match="root folder|home folder"):
+            generate_allocator(folder, force=True)
+    assert not any(home.iterdir())
+    with pytest.raises(OutputLocationError, match="parent folder"):
+        generate_allocator(tmp_path / "missing" / "project")
+    assert not (tmp_path / "missing").exists()
+
+
+def test_generated_files_are_written_atomically(tmp_path, monkeypatch):
+    # a rename that fails (disk full, killed) leaves the file as it was and no temporary file behind
+    project = generate_allocator(tmp_path / "p")
+    before = {name: (project.path / name).read_bytes() for name in project.files}
+    calls = []
+
+    def failing_replace(source, target):
+        calls.append(target)
+        if len(calls) == 3:
+            raise OSError(28, "No space left on device")
+        return real_replace(source, target)
+
+    real_replace = codegen_output.os.replace
+    monkeypatch.setattr(codegen_output.os, "replace", failing_replace)
+    with pytest.raises(OSError, match="No space"):
+        generate_allocator(project.path, float32=True)
+    monkeypatch.undo()
+    for name, data in before.items():
+        current = (project.path / name).read_bytes()
+        assert current == data or name in {Path(c).relative_to(project.path).as_posix() for c in calls[:2]}, name
+    assert not [p for p in project.path.rglob("*") if p.name.endswith(".tmp")]
+
+
+def test_cli_missing_params_file_exits_2_with_one_line(tmp_path, capsys):
+    assert cli_main(["codegen", "allocator", "--params", str(tmp_path / "missing.toml"), "--out",
+                     str(tmp_path / "p")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "missing.toml" in err and "Traceback" not in err
+    assert not (tmp_path / "p").exists()  # checked before anything is written
+
+
+def thrust_direction_forces(c, params):
+    """Forces rebuilt from the commands: T (sin a cos b, sin a sin b, cos a) with T = k omega^2."""
+    thrust = params.thrust_coefficient * c.omega ** 2
+    return np.stack([thrust * np.sin(c.alpha) * np.cos(c.beta), thrust * np.sin(c.alpha) * np.sin(c.beta),
+                     thrust * np.cos(c.alpha)], axis=2).reshape(len(c), 12)
+
+
+@needs_cc
+@pytest.mark.parametrize("precision", ["double", "float32"])
+def test_pinv_overflowing_demand_is_invalid_with_the_safe_command(precision, double_project, float_project):
+    # finite demands whose pseudo-inverse forces or thrusts overflow: |f|^2 is inf at 1e308 (double) and
+    # 1e38 (float); never ok with inf: invalid (-1) and the documented safe command (Fz / 4, straight)
+    project, huge = (double_project, 1e308) if precision == "double" else (float_project, 1e38)
+    demands = np.array([[huge, 0, 12.0, 0, 0, 0], [0, -huge, 12.0, 0, 0, 0], [0, 0, 12.0, 0, 0, huge]])
+    c = tc.run_harness(project.path, demands, pinv=True)
+    np.testing.assert_array_equal(c.status, [-1, -1, -1])
+    for array in (c.forces, c.alpha, c.beta, c.omega, c.ropes, c.servo):
+        assert np.all(np.isfinite(array))
+    np.testing.assert_allclose(c.forces, np.tile([0, 0, 3.0], (3, 4)))
+    qp = tc.run_harness(project.path, demands)  # the qp clips such demands before solving: degraded, finite
+    np.testing.assert_array_equal(qp.status, [1, 1, 1])
+
+
+@needs_cc
+def test_pinv_downward_force_is_a_broken_limit_with_consistent_outputs(double_project, reference):
+    params = make_allocator("pinv").params
+    wrenches, _ = reference
+    demands = np.vstack([[0, 0, -12.0, 0, 0, 0], [1.0, 0, -12.0, 0, 0, 0], [0, 0, 11.76, 0, 0, 0], wrenches])
+    c = tc.run_harness(double_project.path, demands, pinv=True)
+    assert c.status[0] == c.status[1] == 3  # FLEXBEE_ALLOC_LIMIT: a force no nozzle produces
+    assert c.status[2] == 0
+    np.testing.assert_allclose(c.forces[0], np.tile([0, 0, -3.0], 4), atol=1e-12)
+    np.testing.assert_allclose(c.alpha[0], np.pi)  # pointing down, not straight up with positive thrust
+    assert np.all(c.alpha[1] > np.pi / 2)
+    # every output agrees with the forces it reports, downward or not
+    np.testing.assert_allclose(thrust_direction_forces(c, params), c.forces, atol=1e-9)
+    # the status says limit exactly where the forces break the tilt cone or thrust band
+    breach = np.array([make_allocator("pinv").allocate(w).limit_violation for w in demands])
+    np.testing.assert_array_equal(c.status == 3, breach > 1e-9)

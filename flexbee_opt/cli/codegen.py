@@ -1,5 +1,5 @@
-"""``flexbee codegen allocator [--method qp] [--params file.toml] [--float32] [--cold-start | --pinv-start]
-[--warm-radius N] [--profile NAME | --facets N --cap-rings N] --out DIR``: the embedded C allocator (docs/codegen.md)."""
+"""``flexbee codegen allocator [--method qp|pinv] [--params file.toml] [--float32] [--cold-start | --pinv-start]
+[--warm-radius N] [--profile NAME | --facets N --cap-rings N] [--force] --out DIR``: the embedded C allocator (docs/codegen.md)."""
 
 from __future__ import annotations
 
@@ -35,7 +35,12 @@ def register(subparsers) -> None:
                        help="tilt-cone polygon facets (multiple of 4; overrides the profile; the Python qp "
                             "needs the same facets= to give the same answers)")
     alloc.add_argument("--cap-rings", type=int, default=None, help="thrust-cap rings (>= 1; overrides the profile)")
-    alloc.add_argument("--out", type=Path, required=True, help="output folder (created)")
+    alloc.add_argument("--out", type=Path, required=True,
+                       help="output folder (created; its parent must exist): new, empty, or generated before "
+                            "(it holds flexbee_codegen_manifest.json); never / or a home folder")
+    alloc.add_argument("--force", action="store_true",
+                       help="write into a non-empty folder that was not generated (files of the same names are "
+                            "overwritten, others left alone)")
     alloc.set_defaults(func=run)
 
 
@@ -48,11 +53,22 @@ def run(args: argparse.Namespace) -> int:
     cap_rings = profile.cap_rings if args.cap_rings is None else args.cap_rings
     try:
         params = FlexbeeParams.from_toml(args.params) if args.params is not None else FlexbeeParams()
+    except OSError as error:  # missing or unreadable file: one line, no traceback
+        print(f"flexbee codegen allocator: --params {args.params}: {error.strerror or error}", file=sys.stderr)
+        return 2
+    except ValueError as error:  # bad TOML or a bad field: the message names it
+        print(f"flexbee codegen allocator: --params {args.params}: {str(error).splitlines()[0]}", file=sys.stderr)
+        return 2
+    try:
         project = generate_allocator(args.out, params, method=args.method, float32=args.float32,
                                      warm_start=not args.cold_start, pinv_start=args.pinv_start,
-                                     warm_radius=args.warm_radius, facets=facets, cap_rings=cap_rings)
-    except ValueError as error:  # bad parameters or options: the message names the field
-        print(f"flexbee codegen allocator: {error}", file=sys.stderr)
+                                     warm_radius=args.warm_radius, force=args.force, facets=facets,
+                                     cap_rings=cap_rings)
+    except ValueError as error:  # bad options or output folder: the message names the field or the reason
+        print(f"flexbee codegen allocator: {str(error).splitlines()[0]}", file=sys.stderr)
+        return 2
+    except OSError as error:  # the output folder could not be written
+        print(f"flexbee codegen allocator: {error.filename or args.out}: {error.strerror or error}", file=sys.stderr)
         return 2
     print(f"wrote {len(project.files)} files to {project.path} ({'float32' if project.float32 else 'double'}, "
           f"{facets} facets, {cap_rings} cap rings, {project.tables.n_constraints} constraints); "

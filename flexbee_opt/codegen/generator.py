@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import math
 import operator
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..params import FlexbeeParams
+from .output import MANIFEST_NAME, OutputLocationError, check_output_folder, read_manifest, write_files
 from .tables import DEFAULT_ITERATION_LIMIT, AllocatorTables
 
 PACKAGE_DIR = Path(__file__).resolve().parent
@@ -88,9 +88,13 @@ class GeneratedProject:
 
 def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: str = "qp", float32: bool = False,
                        iter_limit: int = DEFAULT_ITERATION_LIMIT, warm_start: bool = True,
-                       pinv_start: bool = False, warm_radius: float = DEFAULT_WARM_RADIUS,
+                       pinv_start: bool = False, warm_radius: float = DEFAULT_WARM_RADIUS, force: bool = False,
                        **qp_options) -> GeneratedProject:
-    """Write the project into ``out_dir`` (created; existing generated files are overwritten).
+    """Write the project into ``out_dir`` (created if its parent exists; see :mod:`.output`).
+
+    The folder must be empty, new, or generated before (it holds our manifest): the generated files
+    are then overwritten and nothing else is touched. ``force``: also write into a non-empty folder
+    we did not generate (overwriting files of the same names). ``/`` and home folders are refused.
 
     ``qp_options`` are the problem options of the Python ``qp`` allocator (``weights``,
     ``regularisation``, ``facets``, ``cap_rings``): pass the same ones to compare with it.
@@ -108,10 +112,10 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
         raise ValueError(f"warm_radius must be a positive number of newtons (math.inf: always warm), got {warm_radius!r}")
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    names = project_file_names()
+    out = check_output_folder(out_dir, names, force=force)  # before anything is computed
     params = params if params is not None else FlexbeeParams()
     tables = AllocatorTables.from_params(params, float32=float32, iter_limit=iter_limit, **qp_options)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     replacements = {
         "@REAL@": "float" if float32 else "double",
         "@FLOAT32_DEFINE@": "#define FLEXBEE_ALLOC_FLOAT32 1" if float32 else "/* double precision build */",
@@ -126,29 +130,32 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
                        f"weights={tuple(float(w) for w in tables.problem.weights)}, "
                        f"regularisation={tables.problem.regularisation:g}"),
     }
-    files = []
+    contents: dict[str, bytes] = {}
     for name in TEMPLATE_FILES:
         text = (TEMPLATES / name).read_text()
         for key, value in replacements.items():
             text = text.replace(key, value)
-        target = out / name
-        target.parent.mkdir(parents=True, exist_ok=True)
-        target.write_text(text)
-        files.append(name)
-    daqp_dir = out / "daqp"
-    daqp_dir.mkdir(exist_ok=True)
+        contents[name] = text.encode()
     for source in sorted(VENDOR_DAQP.iterdir()):
         if source.is_file():
-            shutil.copyfile(source, daqp_dir / source.name)
-            files.append(f"daqp/{source.name}")
-    (out / "flexbee_alloc_data.h").write_text(data_header(tables, warm_start and not pinv_start, pinv_start,
-                                                         float(warm_radius), method))
-    (out / "flexbee_alloc_data.c").write_text(data_source(tables))
-    files += ["flexbee_alloc_data.h", "flexbee_alloc_data.c"]
-    write_demo_demands(out, DEFAULT_DEMO_WRENCHES)
-    files += ["m4/demands.h", "m4/demands.c"]
+            contents[f"daqp/{source.name}"] = source.read_bytes()
+    contents["flexbee_alloc_data.h"] = data_header(tables, warm_start and not pinv_start, pinv_start,
+                                                   float(warm_radius), method).encode()
+    contents["flexbee_alloc_data.c"] = data_source(tables).encode()
+    contents.update(demo_demand_files(DEFAULT_DEMO_WRENCHES))
+    if set(contents) != set(names):  # a template added without project_file_names(): a bug here, not bad input
+        raise RuntimeError(f"project_file_names() is out of date: {sorted(set(contents) ^ set(names))}")
+    write_files(out, contents, {"method": method, "precision": "float32" if float32 else "double",
+                                "parameters": params_summary(params), "polytope": replacements["@POLYTOPE@"]})
+    files = list(contents)
     return GeneratedProject(path=out, tables=tables, method=method, warm_start=warm_start and not pinv_start,
                             pinv_start=pinv_start, warm_radius=float(warm_radius), files=tuple(files))
+
+
+def project_file_names() -> tuple[str, ...]:
+    """Relative paths of every file of a generated project (checked against the folder before generating)."""
+    daqp = tuple(f"daqp/{p.name}" for p in sorted(VENDOR_DAQP.iterdir()) if p.is_file())
+    return TEMPLATE_FILES + daqp + ("flexbee_alloc_data.h", "flexbee_alloc_data.c", "m4/demands.h", "m4/demands.c")
 
 
 def params_summary(params: FlexbeeParams) -> str:
@@ -262,7 +269,18 @@ def rinv_function(rinv: np.ndarray) -> str:
 
 
 def write_demo_demands(project_dir, wrenches, previous=None) -> None:
-    """Write the demands (n x 6) and optional previous forces (n x 12, NaN rows for none) of the M4F harness."""
+    """Write the demands (n x 6) and optional previous forces (n x 12, NaN rows for none) of the M4F harness
+    into a generated project (atomically; the manifest records them)."""
+    folder = Path(project_dir).resolve()
+    manifest = read_manifest(folder)
+    if manifest is None:
+        raise OutputLocationError(f"{folder} is not a project generated by flexbee codegen (no {MANIFEST_NAME})")
+    write_files(folder, demo_demand_files(wrenches, previous),
+                {key: value for key, value in manifest.items() if key not in ("generator", "format", "files")})
+
+
+def demo_demand_files(wrenches, previous=None) -> dict[str, bytes]:
+    """m4/demands.h and m4/demands.c of the M4F harness (see write_demo_demands)."""
     w = np.atleast_2d(np.asarray(wrenches, dtype=float))
     if w.ndim != 2 or w.shape[1] != 6 or len(w) == 0:
         raise ValueError(f"wrenches must have shape (n, 6) with n >= 1, got {w.shape}")
@@ -273,8 +291,6 @@ def write_demo_demands(project_dir, wrenches, previous=None) -> None:
             if row is not None:
                 prev[i] = np.asarray(row, dtype=float).reshape(12)
                 has_previous[i] = True
-    out = Path(project_dir) / "m4"
-    out.mkdir(parents=True, exist_ok=True)
     header = ("/* demands.h: demands of the M4F harness (generated). */\n#ifndef FLEXBEE_DEMANDS_H\n"
               "#define FLEXBEE_DEMANDS_H\n#include \"flexbee_alloc.h\"\n"
               f"#define FLEXBEE_DEMO_COUNT {len(w)}\n"
@@ -288,5 +304,4 @@ def write_demo_demands(project_dir, wrenches, previous=None) -> None:
               f"const flexbee_real flexbee_demo_wrenches[FLEXBEE_DEMO_COUNT][6] = {{\n{rows_w}\n}};\n"
               f"const flexbee_real flexbee_demo_previous[FLEXBEE_DEMO_COUNT][12] = {{\n{rows_p}\n}};\n"
               f"const int flexbee_demo_has_previous[FLEXBEE_DEMO_COUNT] = {{{flags}}};\n")
-    (out / "demands.h").write_text(header)
-    (out / "demands.c").write_text(source)
+    return {"m4/demands.h": header.encode(), "m4/demands.c": source.encode()}

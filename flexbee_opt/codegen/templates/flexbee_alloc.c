@@ -66,8 +66,11 @@ static DAQPWorkspace fb_work = {
 };
 
 static int fb_last_iterations = 0;
+static flexbee_real fb_last_limit_violation = 0;
 
 int flexbee_alloc_iterations(void) { return fb_last_iterations; }
+
+flexbee_real flexbee_alloc_limit_violation(void) { return fb_last_limit_violation; }
 
 /* ---- small helpers ---- */
 static int fb_all_finite(const flexbee_real *x, int n) {
@@ -145,7 +148,8 @@ static void fb_safe_forces(flexbee_real fz, const flexbee_real *previous, flexbe
     }
 }
 
-/* Soft mixer (mixer.SoftMixer.mix at the nominal length): a straight nozzle keeps the previous azimuth. */
+/* Soft mixer (mixer.SoftMixer.mix at the nominal length): a straight nozzle keeps the previous azimuth.
+ * f = thrust (sin a cos b, sin a sin b, cos a) holds for every output, a in [0, pi]. */
 static void fb_mix(const flexbee_real f[12], const flexbee_real *previous, flexbee_real alpha[4], flexbee_real beta[4],
                    flexbee_real omega[4], flexbee_real ropes[12]) {
     int i, k;
@@ -157,7 +161,9 @@ static void fb_mix(const flexbee_real f[12], const flexbee_real *previous, flexb
         flexbee_real b = FB_ATAN2(fi[1], fi[0]);
         flexbee_real tilt_x, tilt_y;
         if (horizontal <= FB_STRAIGHT_TOLERANCE * thrust) {
-            a = 0;
+            /* straight along the axis: up (a = 0), or down (a = pi: only the pinv gives such a force, which
+             * no nozzle produces; the status says a limit is broken, the angles still describe the force) */
+            a = fi[2] < 0 ? (flexbee_real)3.14159265358979323846 : 0;
             b = previous != NULL ? FB_ATAN2(previous[3 * i + 1], previous[3 * i]) : 0;
         }
         alpha[i] = a;
@@ -306,15 +312,29 @@ static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_for
 }
 
 static int fb_status_of(const flexbee_real w[6], const flexbee_real f[12]) {
-    flexbee_real achieved[6], error_sq = 0, demand_sq = 0, scale;
+    /* |w - A f| / max(|w|, 1) as result.relative_error: scaled by max |w_i| first, so that squares of a
+     * huge demand (1e38 in float) do not overflow */
+    flexbee_real achieved[6], error_sq = 0, demand_sq = 0, scale = 1, demand_norm;
     int i;
     flexbee_alloc_achieved(f, achieved);
     for (i = 0; i < 6; i++) {
-        error_sq += (w[i] - achieved[i]) * (w[i] - achieved[i]);
-        demand_sq += w[i] * w[i];
+        const flexbee_real magnitude = w[i] < 0 ? -w[i] : w[i];
+        if (magnitude > scale) scale = magnitude;
     }
-    scale = demand_sq > 1 ? FB_SQRT(demand_sq) : 1;
-    return FB_SQRT(error_sq) / scale <= FB_ATTAINED_TOLERANCE ? FLEXBEE_ALLOC_OK : FLEXBEE_ALLOC_DEGRADED;
+    for (i = 0; i < 6; i++) {
+        const flexbee_real error = (w[i] - achieved[i]) / scale, demand = w[i] / scale;
+        error_sq += error * error;
+        demand_sq += demand * demand;
+    }
+    demand_norm = FB_SQRT(demand_sq);
+    if (demand_norm < 1 / scale) demand_norm = 1 / scale;
+    return FB_SQRT(error_sq) <= FB_ATTAINED_TOLERANCE * demand_norm ? FLEXBEE_ALLOC_OK : FLEXBEE_ALLOC_DEGRADED;
+}
+
+static int fb_outputs_finite(const flexbee_real f[12], const flexbee_real alpha[4], const flexbee_real beta[4],
+                             const flexbee_real omega[4], const flexbee_real ropes[12]) {
+    return fb_all_finite(f, FB_N) && fb_all_finite(alpha, 4) && fb_all_finite(beta, 4) && fb_all_finite(omega, 4)
+           && fb_all_finite(ropes, 12);
 }
 
 /* Input checks shared by both allocators: a negative code, or 0 with *usable_previous set. */
@@ -355,6 +375,7 @@ int flexbee_alloc(const flexbee_real wrench[6], const flexbee_real previous[12],
         if (status != FLEXBEE_ALLOC_FALLBACK) status = fb_status_of(wrench, forces);
     }
     fb_mix(forces, prev, alpha, beta, omega, ropes);
+    fb_last_limit_violation = fb_limit_violation(forces);
     return status;
 }
 
@@ -362,12 +383,20 @@ int flexbee_alloc_pinv(const flexbee_real wrench[6], const flexbee_real previous
                        flexbee_real alpha[4], flexbee_real beta[4], flexbee_real omega[4], flexbee_real ropes[12]) {
     const flexbee_real *prev;
     int status = fb_check_inputs(wrench, previous, &prev);
-    if (status < 0) {
-        fb_safe_forces(wrench[2], prev, forces);
-    } else {
+    if (status == 0) {
         fb_pseudo_inverse(wrench, forces);
-        status = fb_status_of(wrench, forces);
+        fb_mix(forces, prev, alpha, beta, omega, ropes);
+        if (!fb_outputs_finite(forces, alpha, beta, omega, ropes)) {
+            /* a finite demand so large that its forces or commands overflow flexbee_real (fx = 1e38 in
+             * float: |f|^2 is inf): unusable in this precision, so invalid with the safe command */
+            status = FLEXBEE_ALLOC_INVALID_WRENCH;
+        } else {
+            fb_last_limit_violation = fb_limit_violation(forces);
+            return fb_last_limit_violation > FB_PREVIOUS_TOLERANCE ? FLEXBEE_ALLOC_LIMIT : fb_status_of(wrench, forces);
+        }
     }
+    fb_safe_forces(wrench[2], prev, forces);
     fb_mix(forces, prev, alpha, beta, omega, ropes);
+    fb_last_limit_violation = fb_limit_violation(forces);
     return status;
 }

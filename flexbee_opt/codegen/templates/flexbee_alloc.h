@@ -26,7 +26,12 @@ typedef @REAL@ flexbee_real;
 #define FLEXBEE_ALLOC_OK 0               /* demand met to relative wrench error <= 1e-3 */
 #define FLEXBEE_ALLOC_DEGRADED 1         /* demand unattainable: met as far as the priorities allow */
 #define FLEXBEE_ALLOC_FALLBACK 2         /* solver did not converge: the safe command was written */
-#define FLEXBEE_ALLOC_INVALID_WRENCH (-1)   /* a non-finite wrench entry: the safe command was written */
+#define FLEXBEE_ALLOC_LIMIT 3            /* (pinv only) the forces break a nozzle limit by more than round-off,
+                                            e.g. a downward force no nozzle produces; the outputs still agree
+                                            with each other (f = T (sin a cos b, sin a sin b, cos a), a in [0, pi]);
+                                            see flexbee_alloc_limit_violation() */
+#define FLEXBEE_ALLOC_INVALID_WRENCH (-1)   /* a non-finite wrench entry, or (pinv) a demand whose forces or commands
+                                               are not finite in flexbee_real: the safe command was written */
 #define FLEXBEE_ALLOC_INVALID_PREVIOUS (-2) /* a non-finite previous entry: the safe command was written */
 
 /* Allocate the wrench demand. previous: the last commanded forces (12, nozzle-major) or NULL; it
@@ -45,6 +50,9 @@ void flexbee_alloc_servo(const flexbee_real ropes[12], flexbee_real servo[12]);
 
 /* The wrench (6) the forces (12) give in the allocator's model (the paper's constant A). */
 void flexbee_alloc_achieved(const flexbee_real forces[12], flexbee_real wrench[6]);
+
+/* Largest breach [N] of the tilt cone or thrust band by the last call's output forces (limits.limit_violation). */
+flexbee_real flexbee_alloc_limit_violation(void);
 
 /* Solver iterations of the last flexbee_alloc() call (0: the unconstrained optimum was feasible). */
 int flexbee_alloc_iterations(void);
