@@ -421,6 +421,18 @@ def test_instruction_counts_on_cortex_m4f_and_m7(float_project):
     assert np.all(np.abs(counts["m4"].pinv - counts["m7"].pinv) <= 0.5 * counts["m4"].pinv)
     with pytest.raises(ValueError, match="core"):
         tc.count_instructions(float_project.path, "m3")
+    # the output ends with one JSON line per seeded set (issue 15 contract: exactly these keys)
+    for core, target in (("m4", "m4f"), ("m7", "m7")):
+        sets = counts[core].sets
+        assert [line["set"] for line in sets] == ["box", "walk"]
+        for line in sets:
+            assert list(line) == ["target", "precision", "set", "calls", "median", "p99", "max"]
+            assert line["target"] == target and line["precision"] == "float32" and line["calls"] == 300
+            assert all(isinstance(line[k], int) for k in ("calls", "median", "p99", "max"))
+            assert 0 < line["median"] <= line["p99"] <= line["max"]
+        box, walk = sets
+        assert walk["median"] < box["median"]  # consecutive demands: the warm start saves iterations
+    assert counts["m4"].sets[0]["median"] > 5 * counts["m7"].sets[0]["median"]  # soft vs hardware double
 
 
 def test_codegen_writes_a_manifest_and_refuses_a_folder_it_did_not_generate(tmp_path, capsys):

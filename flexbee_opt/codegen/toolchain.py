@@ -6,6 +6,7 @@ ropes(12) servo(12)``; :func:`parse_harness_output` turns that into :class:`Harn
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import shutil
@@ -178,6 +179,7 @@ class InstructionCounts:
     iterations: np.ndarray  # (n,)
     qp: np.ndarray  # (n,) instructions of flexbee_alloc (tick resolution: instructions_per_tick)
     pinv: np.ndarray  # (n,) instructions of flexbee_alloc_pinv
+    sets: tuple = ()  # the JSON lines of the seeded sets (m4/count_sets.c), as dicts, in order
 
 
 def count_instructions(project_dir, core: str = "m4", timeout: float = 600.0) -> InstructionCounts:
@@ -187,14 +189,18 @@ def count_instructions(project_dir, core: str = "m4", timeout: float = 600.0) ->
     image, machine = COUNT_TARGETS[core]
     make(project_dir, f"{core}-count", timeout=timeout)
     printed = run_qemu(Path(project_dir) / image, machine, icount=True, timeout=timeout)
-    lines = [line.split() for line in printed.splitlines() if line.strip()]
+    printed_lines = [line for line in printed.splitlines() if line.strip()]
+    sets = tuple(json.loads(line) for line in printed_lines if line.startswith("{"))
+    if sets and not all(line.startswith("{") for line in printed_lines[-len(sets):]):
+        raise ValueError("the instruction counter's JSON lines are not the last lines of its output")
+    lines = [line.split() for line in printed.splitlines() if line.strip() and not line.startswith("{")]
     if not lines or lines[0][0] != "calibrate" or len(lines[0]) != 4 or int(lines[0][3]) <= 0:
         raise ValueError(f"instruction counter printed no calibration line: {printed[:200]!r}")
     loops, per_loop, ticks = (int(v) for v in lines[0][1:])
     per_tick = loops * per_loop / ticks
     table = np.array([[int(v) for v in line] for line in lines[1:]])
     return InstructionCounts(core=core, instructions_per_tick=per_tick, status=table[:, 0], iterations=table[:, 1],
-                             qp=table[:, 2] * per_tick, pinv=table[:, 3] * per_tick)
+                             qp=table[:, 2] * per_tick, pinv=table[:, 3] * per_tick, sets=sets)
 
 
 def time_host(project_dir, wrenches, repeats: int = 1, timeout: float = 300.0, *,

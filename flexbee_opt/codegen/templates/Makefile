@@ -8,7 +8,9 @@
 #   make m4         Cortex-M4F images (build/m4/): the semihosting harness and the size probe
 #   make run-m4     run the M4F harness under qemu-system-arm -M mps2-an386
 #   make size-m4    text/data/bss of the size probe, of the empty probe (start-up only) and the worst stack frames
-#   make run-m4-count  instructions per call on the M4F (QEMU -icount: an instruction count, not cycles)
+#   make run-m4-count  instructions per call on the M4F (QEMU -icount: an instruction count, not cycles); the
+#                   output ends with one JSON line per seeded set (box, walk: m4/count_sets.c):
+#                   {"target", "precision", "set", "calls", "median", "p99", "max"}
 #   make run-m7-count  the same on a Cortex-M7 with a double-precision FPU (fpv5-d16, QEMU mps2-an500)
 CC ?= cc
 CFLAGS ?= -std=c99 -Wall -Wextra -Werror -O2
@@ -36,7 +38,7 @@ QEMU_RUN = $(QEMU) -nographic -monitor none -serial none -semihosting-config ena
 # Cortex-M7 with FPv5-D16: the double-precision solver core in hardware (the M4F emulates it in software)
 M7_FLAGS = -mcpu=cortex-m7 -mthumb -mfpu=fpv5-d16 -mfloat-abi=hard
 M7_CFLAGS = -std=c99 -Wall -Wextra -Werror $(M4_OPT) $(M7_FLAGS) -ffunction-sections -fdata-sections -ffp-contract=off
-M7_OBJ = $(patsubst %.c,build/m7/%.o,$(LIB_SRC) m4/count_m4.c m4/demands.c m4/startup.c)
+M7_OBJ = $(patsubst %.c,build/m7/%.o,$(LIB_SRC) m4/count_m4.c m4/demands.c m4/count_sets.c m4/startup.c)
 
 .PHONY: all host shared bench daqp-scan sanitize m4 run-m4 size-m4 m4-count run-m4-count m7-count run-m7-count clean
 
@@ -86,7 +88,7 @@ build/asan/flexbee_alloc_host: harness/main_host.c harness/print_result.h $(LIB_
 
 m4: build/m4/flexbee_alloc_m4.elf build/m4/size_probe.elf build/m4/empty_probe.elf
 
-build/m4/%.o: %.c $(LIB_HDR) m4/demands.h harness/print_result.h
+build/m4/%.o: %.c $(LIB_HDR) m4/demands.h m4/count_sets.h harness/print_result.h
 	@mkdir -p $(dir $@)
 	$(ARM_CC) $(M4_CFLAGS) $(CPPFLAGS_ALL) -c $< -o $@
 
@@ -105,13 +107,13 @@ build/m4/empty_probe.elf: build/m4/m4/empty_probe.o build/m4/m4/startup_bare.o m
 	$(ARM_CC) $(M4_LDFLAGS) --specs=nosys.specs $(filter %.o,$^) -lm -o $@
 
 m4-count: build/m4/flexbee_alloc_count.elf
-build/m4/flexbee_alloc_count.elf: $(M4_LIB_OBJ) build/m4/m4/count_m4.o build/m4/m4/demands.o build/m4/m4/startup.o m4/mps2_an386.ld
+build/m4/flexbee_alloc_count.elf: $(M4_LIB_OBJ) build/m4/m4/count_m4.o build/m4/m4/demands.o build/m4/m4/count_sets.o build/m4/m4/startup.o m4/mps2_an386.ld
 	$(ARM_CC) $(M4_LDFLAGS) --specs=nano.specs --specs=rdimon.specs $(filter %.o,$^) -lm -lc -lrdimon -o $@
 
 run-m4-count: build/m4/flexbee_alloc_count.elf
 	$(QEMU_RUN) -M mps2-an386 -icount shift=0 -kernel $<
 
-build/m7/%.o: %.c $(LIB_HDR) m4/demands.h
+build/m7/%.o: %.c $(LIB_HDR) m4/demands.h m4/count_sets.h
 	@mkdir -p $(dir $@)
 	$(ARM_CC) $(M7_CFLAGS) $(CPPFLAGS_ALL) -c $< -o $@
 

@@ -241,17 +241,24 @@ static void fb_pinv_working_set(const flexbee_real f[12]) {
  * is within FB_WARM_RADIUS [N] of the last solve's, i.e. the demand moved less than about a facet of the
  * polytope. Farther, most of that working set is wrong and dropping it row by row costs more than
  * starting cold (docs/codegen.md: the box and walk iterations). Records this solve's A+ w. */
+static flexbee_real fb_last_pinv_forces[FB_N];
+static int fb_have_last = 0;
+
 static int fb_near_last_solve(const flexbee_real pinv_forces[12]) {
-    static flexbee_real last[FB_N];
-    static int have_last = 0;
-    int i, near = have_last;
+    int i, near = fb_have_last;
     for (i = 0; i < FB_N; i++) {
-        const flexbee_real change = pinv_forces[i] - last[i];
+        const flexbee_real change = pinv_forces[i] - fb_last_pinv_forces[i];
         if (change > FB_WARM_RADIUS || change < -FB_WARM_RADIUS) near = 0;
-        last[i] = pinv_forces[i];
+        fb_last_pinv_forces[i] = pinv_forces[i];
     }
-    have_last = 1;
+    fb_have_last = 1;
     return near;
+}
+
+void flexbee_alloc_reset(void) {
+    int row;
+    fb_have_last = 0;
+    for (row = 0; row < FB_NC; row++) ws_sense[row] = 0;
 }
 
 /* The QP by DAQP. Cold start (FB_WARM_START 0): the same answer for the same demand whatever came

@@ -54,6 +54,9 @@ void flexbee_alloc_achieved(const flexbee_real forces[12], flexbee_real wrench[6
 /* Largest breach [N] of the tilt cone or thrust band by the last call's output forces (limits.limit_violation). */
 flexbee_real flexbee_alloc_limit_violation(void);
 
+/* Forget the solver history (the warm start's working set): the next flexbee_alloc() starts cold. */
+void flexbee_alloc_reset(void);
+
 /* Solver iterations of the last flexbee_alloc() call (0: the unconstrained optimum was feasible). */
 int flexbee_alloc_iterations(void);
 
