@@ -548,3 +548,32 @@ def test_pinv_downward_force_is_a_broken_limit_with_consistent_outputs(double_pr
     # the status says limit exactly where the forces break the tilt cone or thrust band
     breach = np.array([make_allocator("pinv").allocate(w).limit_violation for w in demands])
     np.testing.assert_array_equal(c.status == 3, breach > 1e-9)
+
+
+@needs_cc
+def test_priority_hierarchy_c_equals_its_python_twin_and_keeps_moments_first(tmp_path, reference):
+    # --priorities hierarchy: the levels of qp_hierarchy (moments, then Fz, then Fx/Fy, identity
+    # Hessian) in the generated C (double core) equal the Python qp(priorities="hierarchy")
+    wrenches, weighted = reference
+    project = generate_allocator(tmp_path / "hierarchy", priorities="hierarchy")
+    tc.make(project.path)
+    c = tc.run_harness(project.path, wrenches)
+    python = make_allocator("qp", priorities="hierarchy")
+    py = [python.allocate(w) for w in wrenches]
+    np.testing.assert_array_equal(c.status, [STATUS_CODE[r.status.value] for r in py])
+    assert np.abs(c.forces - stack(py, "forces")).max() <= 1e-5
+    # strict priorities: where the weighted QP gives up moment to save Fz (its moments weigh only ~10x
+    # Fz per newton at the nozzle), the hierarchy keeps the moments whenever the polytope allows them
+    # (level 1 minimises the moment rows' least squares, so no allocation within the polytope does better)
+    scale = python.hierarchy.wrench_scale[:3]
+    moment_error = np.linalg.norm(stack(py, "wrench_unallocated")[:, 3:] * scale, axis=1)
+    weighted_error = np.linalg.norm(stack(weighted, "wrench_unallocated")[:, 3:] * scale, axis=1)
+    assert np.all(moment_error <= weighted_error + 2e-3)  # soft rows: met to ~rho |lambda| (qp_hierarchy)
+    assert np.sum(moment_error < weighted_error - 1e-2) >= 10
+    # where the weighted QP meets the demand, so does the hierarchy (the levels do not conflict)
+    met = np.array([r.status.value == "ok" for r in weighted])
+    assert np.all(c.status[met] == 0)
+    assert max(r.limit_violation for r in py) <= 1e-9
+    for bad in ({"priorities": "strict"}, {"priorities": "hierarchy", "dt": 0.02}):
+        with pytest.raises(ValueError, match="priorities|dt"):
+            make_allocator("qp", **bad)

@@ -6,7 +6,8 @@ When no limit is active the answer is the paper's pseudo-inverse allocation itse
 is unattainable the wrench error goes where the weights put it (moments are kept first).
 
 Options: ``backend`` (default ``"daqp"``; docs/allocation.md says why not OSQP), ``backend_settings`` (passed to the solver), ``weights``,
-``regularisation``, ``facets``, ``cap_rings`` (see qp_problem), ``dt``: control period [s] for rate
+``regularisation``, ``facets``, ``cap_rings`` (see qp_problem), ``priorities`` (``"weighted"``, the default,
+or ``"hierarchy"``: strict levels, see qp_hierarchy), ``dt``: control period [s] for rate
 limits relative to ``previous`` (``None``: off), ``presolve`` (default on): when the unconstrained
 minimiser A+ w satisfies every constraint it is the QP's optimum, so it is returned without calling
 the solver (``extras["backend"] == "presolve"``). Rate limits apply when ``previous`` lies inside the
@@ -29,6 +30,7 @@ from .base import Allocator, Previous, Solution, register_allocator
 from .limits import RateLimits, limit_violation
 from .pinv import clip_to_limits
 from .qp_backends import DEFAULT_BACKEND, make_backend
+from .qp_hierarchy import PriorityHierarchy
 from .qp_problem import DEFAULT_CAP_RINGS, DEFAULT_FACETS, DEFAULT_REGULARISATION, DEFAULT_WEIGHTS, AllocationQP
 
 #: Demands are clipped to this many times the largest attainable force / moment before solving.
@@ -37,6 +39,9 @@ DEMAND_CAP_FACTOR = 100.0
 ROUND_OFF = 1e-12
 #: A previous command counts as inside the polytope (so rate limits can be applied) within this [N].
 INSIDE_TOLERANCE = 1e-7
+#: ``weighted``: one QP, the wrench errors weighted (``weights``); ``hierarchy``: strict levels, moments,
+#: then Fz, then Fx/Fy (qp_hierarchy.py: well conditioned, what the single-precision C solves).
+PRIORITIES = ("weighted", "hierarchy")
 
 
 @register_allocator
@@ -47,12 +52,19 @@ class QPAllocator(Allocator):
     def __init__(self, params: FlexbeeParams | None = None, *, backend: str = DEFAULT_BACKEND,
                  backend_settings: dict | None = None, weights=DEFAULT_WEIGHTS,
                  regularisation: float = DEFAULT_REGULARISATION, facets: int = DEFAULT_FACETS,
-                 cap_rings: int = DEFAULT_CAP_RINGS, dt: float | None = None, presolve: bool = True):
+                 cap_rings: int = DEFAULT_CAP_RINGS, dt: float | None = None, presolve: bool = True,
+                 priorities: str = "weighted"):
         super().__init__(params)
+        if priorities not in PRIORITIES:
+            raise ValueError(f"priorities must be one of {PRIORITIES}, got {priorities!r}")
+        if priorities == "hierarchy" and dt is not None:
+            raise ValueError("rate limits (dt) are not available with priorities='hierarchy' yet")
         self.problem = AllocationQP.from_params(self.params, weights=weights, regularisation=regularisation,
                                                 facets=facets, cap_rings=cap_rings)
         self.rate_limits = None if dt is None else RateLimits.from_params(self.params, dt)
         self.backend = make_backend(backend, self.problem, **(backend_settings or {}))
+        self.hierarchy = (PriorityHierarchy.of(self.problem, self.params.thrust_min) if priorities == "hierarchy"
+                          else None)
         if not isinstance(presolve, bool):
             raise ValueError(f"presolve must be True or False, got {presolve!r}")
         self.presolve = presolve
@@ -93,7 +105,8 @@ class QPAllocator(Allocator):
         if self.presolve and self.inside(unconstrained, lower, upper):
             return Solution(forces=unconstrained, iterations=0, message=note,
                             extras={"backend": "presolve", "clipped": 0.0})
-        qp = self.backend.solve(self._cost_map @ wrench, lower, upper, x0)
+        qp = (self.backend.solve(self._cost_map @ wrench, lower, upper, x0) if self.hierarchy is None
+              else self.hierarchy.solve(wrench))
         if not qp.solved:
             message = "; ".join(m for m in (qp.message, note) if m)
             return Solution(forces=qp.x, iterations=qp.iterations, solved=False, message=message)
@@ -103,7 +116,8 @@ class QPAllocator(Allocator):
             forces = clip_to_limits(forces, self.limits)
             clipped, breach = breach, limit_violation(forces, self.limits)
         return Solution(forces=forces, iterations=qp.iterations, message=note, limit_violation=breach,
-                        extras={"backend": self.backend.name, "clipped": clipped})
+                        extras={"backend": self.backend.name if self.hierarchy is None else "daqp-hierarchy",
+                                "clipped": clipped})
 
 
 def demand_cap(params: FlexbeeParams) -> np.ndarray:

@@ -85,6 +85,7 @@ class GeneratedProject:
     path: Path
     tables: AllocatorTables
     method: str
+    priorities: str
     warm_start: bool
     pinv_start: bool
     warm_radius: float
@@ -98,7 +99,7 @@ class GeneratedProject:
 def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: str = "qp", float32: bool = False,
                        iter_limit: int = DEFAULT_ITERATION_LIMIT, warm_start: bool = True,
                        pinv_start: bool = False, warm_radius: float = DEFAULT_WARM_RADIUS, force: bool = False,
-                       count_seed: int = 0, **qp_options) -> GeneratedProject:
+                       count_seed: int = 0, priorities: str = "weighted", **qp_options) -> GeneratedProject:
     """Write the project into ``out_dir`` (created if its parent exists; see :mod:`.output`).
 
     The folder must be empty, new, or generated before (it holds our manifest): the generated files
@@ -124,20 +125,24 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
     names = project_file_names()
     out = check_output_folder(out_dir, names, force=force)  # before anything is computed
     params = params if params is not None else FlexbeeParams()
-    tables = AllocatorTables.from_params(params, float32=float32, iter_limit=iter_limit, **qp_options)
+    tables = AllocatorTables.from_params(params, float32=float32, iter_limit=iter_limit, priorities=priorities,
+                                         **qp_options)
+    single_core = float32 and tables.hierarchy is not None
     replacements = {
         "@REAL@": "float" if float32 else "double",
         "@FLOAT32_DEFINE@": "#define FLEXBEE_ALLOC_FLOAT32 1" if float32 else "/* double precision build */",
         "@PRINT_DIGITS@": "9" if float32 else "17",
         "@PRECISION@": "float32" if float32 else "double",
-        "@PRECISION_FLAGS@": "",  # the solver core is double in both builds (docs/codegen.md, float32)
+        # the solver core is single precision for the float32 hierarchy, else double (docs/codegen.md, float32)
+        "@PRECISION_FLAGS@": "-DDAQP_SINGLE_PRECISION" if single_core else "",
         "@METHOD@": method,
         "@ITER_LIMIT@": str(tables.settings.iter_limit),
         "@PARAMS_SUMMARY@": params_summary(params),
         "@N_CONSTRAINTS@": str(tables.n_constraints),
         "@POLYTOPE@": (f"facets={tables.problem.facets}, cap_rings={tables.problem.cap_rings}, "
-                       f"weights={tuple(float(w) for w in tables.problem.weights)}, "
-                       f"regularisation={tables.problem.regularisation:g}"),
+                       + (f"weights={tuple(float(w) for w in tables.problem.weights)}, "
+                          f"regularisation={tables.problem.regularisation:g}" if tables.hierarchy is None
+                          else "priorities=hierarchy (moments, Fz, Fx/Fy)")),
     }
     contents: dict[str, bytes] = {}
     for name in TEMPLATE_FILES:
@@ -156,9 +161,10 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
     if set(contents) != set(names):  # a template added without project_file_names(): a bug here, not bad input
         raise RuntimeError(f"project_file_names() is out of date: {sorted(set(contents) ^ set(names))}")
     write_files(out, contents, {"method": method, "precision": "float32" if float32 else "double",
+                                "priorities": priorities, "solver_core": "float" if single_core else "double",
                                 "parameters": params_summary(params), "polytope": replacements["@POLYTOPE@"]})
     files = list(contents)
-    return GeneratedProject(path=out, tables=tables, method=method, warm_start=warm_start and not pinv_start,
+    return GeneratedProject(path=out, tables=tables, method=method, priorities=priorities, warm_start=warm_start and not pinv_start,
                             pinv_start=pinv_start, warm_radius=float(warm_radius), files=tuple(files))
 
 
@@ -211,6 +217,8 @@ def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = Fa
     s = tables.settings
     scalars = {
         "FB_METHOD_PINV": str(int(method == "pinv")),
+        "FB_HIERARCHY": str(int(tables.hierarchy is not None)),
+        "FB_NC_HARD": str(4 * tables.nozzle_rows.shape[0] + 4),
         "FB_WARM_START": str(int(warm_start)), "FB_PINV_START": str(int(pinv_start)),
         "FB_PINV_START_ROWS": str(PINV_START_ROWS),
         "FB_N": str(tables.M.shape[1]), "FB_NC": str(tables.n_constraints),
@@ -236,6 +244,14 @@ def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = Fa
     lines += [f"#define {key} ((flexbee_real){c_number(value)})" for key, value in reals.items()]
     # the thrust floors' right-hand side -T_min of -f_z <= -T_min, in the solver's type
     lines.append(f"#define FB_FLOOR_RHS ((c_float){c_number(float(tables.ldp_rhs[-1]))})")
+    if tables.hierarchy is not None:
+        h = tables.hierarchy
+        lines += [f"#define FB_LEVELS {len(h.level_sizes)}", f"#define FB_SOFT_RHO ((c_float){c_number(h.soft_rho)})",
+                  f"#define FB_SLAB ((c_float){c_number(h.slab)})",
+                  "extern const c_float fb_wrench_scale[6]; /* 1 / |A_r|, rows in level order */",
+                  "extern const int fb_level_order[6]; /* wrench component of each level row */",
+                  "extern const int fb_level_sizes[FB_LEVELS];",
+                  "extern const c_float fb_hard_upper[FB_NC_HARD]; /* polytope rhs, then -T_min x 4 */"]
     lines.append("")
     for name, attribute, c_type in ARRAYS:
         lines.append(f"extern const {c_type} {name}[{np.asarray(operator.attrgetter(attribute)(tables)).size}];")
@@ -254,6 +270,12 @@ def data_source(tables: AllocatorTables) -> str:
     parts.append(f"const c_float fb_no_lower[FB_NC] = {{\n" + "\n".join(
         "    " + "-DAQP_INF, " * min(8, tables.n_constraints - start) for start in range(0, tables.n_constraints, 8))
         + "\n};\n")
+    if tables.hierarchy is not None:
+        h = tables.hierarchy
+        parts.append(c_array("fb_wrench_scale", h.wrench_scale, "c_float"))
+        parts.append("const int fb_level_order[6] = {" + ", ".join(str(r) for r in h.order) + "};\n")
+        parts.append("const int fb_level_sizes[FB_LEVELS] = {" + ", ".join(str(k) for k in h.level_sizes) + "};\n")
+        parts.append(c_array("fb_hard_upper", h.hard_upper, "c_float"))
     parts.append(rinv_function(tables.Rinv))
     return "\n".join(parts)
 
@@ -267,6 +289,9 @@ def rinv_function(rinv: np.ndarray) -> str:
     so the unrolled form costs ~3 KB of flash). Both sum in the same order: the same numbers.
     """
     n = rinv.shape[0]
+    if np.array_equal(rinv, np.eye(n)):  # the hierarchy's identity Hessian: x = u
+        return ("void fb_rinv_times(const c_float u[FB_N], c_float x[FB_N]) {\n    int i;\n"
+                "    for (i = 0; i < FB_N; i++) x[i] = u[i];\n}\n")
     lines = ["void fb_rinv_times(const c_float u[FB_N], c_float x[FB_N]) {", "#ifdef __OPTIMIZE_SIZE__",
              "    int i, j, k;", "    for (i = 0, k = 0; i < FB_N; i++) {", "        c_float sum = 0;",
              "        for (j = i; j < FB_N; j++) sum += fb_Rinv[k++] * u[j];", "        x[i] = sum;", "    }",

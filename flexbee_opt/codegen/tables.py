@@ -45,7 +45,8 @@ import numpy as np
 from .. import svpn
 from ..allocation.base import ATTAINED_TOLERANCE
 from ..allocation.mixer import STRAIGHT_TOLERANCE
-from ..allocation.qp import demand_cap
+from ..allocation.qp import PRIORITIES, demand_cap
+from ..allocation.qp_hierarchy import PriorityHierarchy
 from ..allocation.qp_problem import (
     DEFAULT_CAP_RINGS,
     DEFAULT_FACETS,
@@ -65,6 +66,9 @@ DAQP_INF = 1e30
 #: demand beyond the thrust limit and 56 on the walk's worst demand, 1e-8 takes 59 and 16 (box unchanged;
 #: docs/codegen.md). Answers move by far less than the 1e-6 N the C is checked to.
 PRIMAL_TOLERANCE = 1e-8
+#: primal_tol of the single-precision core [N]: round-off of a product of a unit row and forces of
+#: ~20 N is ~1e-6 in float.
+SINGLE_PRIMAL_TOLERANCE = 1e-5
 #: Default worst-case number of DAQP iterations (each adds or drops one constraint); see docs/codegen.md.
 DEFAULT_ITERATION_LIMIT = 400
 #: The previous command is reused by the safe command when it breaks no limit by more than this [N]
@@ -95,9 +99,13 @@ class SolverSettings:
     refactor_tol: float
 
     @classmethod
-    def for_precision(cls, float32: bool, iter_limit: int = DEFAULT_ITERATION_LIMIT) -> SolverSettings:
+    def for_precision(cls, float32: bool, iter_limit: int = DEFAULT_ITERATION_LIMIT,
+                      single_precision_core: bool = False) -> SolverSettings:
         if isinstance(iter_limit, bool) or not isinstance(iter_limit, int) or iter_limit < 2:
             raise ValueError(f"iter_limit must be an integer >= 2, got {iter_limit!r}")
+        if single_precision_core:  # DAQP_SINGLE_PRECISION (the hierarchy's unit rows, identity Hessian)
+            return cls(primal_tol=SINGLE_PRIMAL_TOLERANCE, dual_tol=1e-6, zero_tol=1e-6, pivot_tol=1e-4,
+                       progress_tol=1e-6, cycle_tol=10, iter_limit=iter_limit, sing_tol=1e-5, refactor_tol=1e-4)
         return cls(primal_tol=PRIMAL_TOLERANCE, dual_tol=1e-12, zero_tol=1e-11, pivot_tol=1e-8, progress_tol=1e-14,
                    cycle_tol=10, iter_limit=iter_limit, sing_tol=3.7e-11, refactor_tol=1e-9)
 
@@ -168,6 +176,7 @@ class AllocatorTables:
     float32: bool
     problem: AllocationQP
     settings: SolverSettings
+    hierarchy: PriorityHierarchy | None  # priorities="hierarchy": the level LDPs (qp_hierarchy.py), else None
     # LDP of DAQP (m = rows of G + 4 thrust floors, all upper bounds)
     M: np.ndarray  # (m, 12) unit rows
     scaling: np.ndarray  # (m,)
@@ -206,23 +215,31 @@ class AllocatorTables:
     @classmethod
     def from_params(cls, params: FlexbeeParams | None = None, *, float32: bool = False, weights=DEFAULT_WEIGHTS,
                     regularisation: float = DEFAULT_REGULARISATION, facets: int = DEFAULT_FACETS,
-                    cap_rings: int = DEFAULT_CAP_RINGS, iter_limit: int = DEFAULT_ITERATION_LIMIT) -> AllocatorTables:
+                    cap_rings: int = DEFAULT_CAP_RINGS, iter_limit: int = DEFAULT_ITERATION_LIMIT,
+                    priorities: str = "weighted") -> AllocatorTables:
         params = params if params is not None else FlexbeeParams()
         if not isinstance(float32, bool):
             raise ValueError(f"float32 must be True or False, got {float32!r}")
+        if priorities not in PRIORITIES:
+            raise ValueError(f"priorities must be one of {PRIORITIES}, got {priorities!r}")
         problem = AllocationQP.from_params(params, weights=weights, regularisation=regularisation, facets=facets,
                                            cap_rings=cap_rings)
-        settings = SolverSettings.for_precision(float32, iter_limit)
-        R = np.linalg.cholesky(problem.P).T  # P = R' R
-        Rinv = np.linalg.solve(R, np.eye(N_FORCES))
-        Rinv = np.triu(Rinv)
+        hierarchy = PriorityHierarchy.of(problem, params.thrust_min) if priorities == "hierarchy" else None
+        settings = SolverSettings.for_precision(float32, iter_limit, single_precision_core=float32 and hierarchy is not None)
         floors = np.zeros((N_NOZZLES, N_FORCES))
         floors[np.arange(N_NOZZLES), 3 * np.arange(N_NOZZLES) + 2] = -1.0  # -f_z <= -T_min
-        C = np.vstack([problem.G, floors])
+        if hierarchy is None:
+            R = np.linalg.cholesky(problem.P).T  # P = R' R
+            Rinv = np.triu(np.linalg.solve(R, np.eye(N_FORCES)))
+            C = np.vstack([problem.G, floors])
+            V = Rinv.T @ problem.linear_cost_map
+        else:  # identity Hessian (LDP = the problem itself), q = 0; the wrench rows are the levels' soft rows
+            Rinv = np.eye(N_FORCES)
+            C = np.vstack([hierarchy.hard_rows, hierarchy.wrench_rows])
+            V = np.zeros((N_FORCES, 6))
         M_raw = C @ Rinv
         scaling = 1.0 / np.linalg.norm(M_raw, axis=1)
         M = scaling[:, None] * M_raw
-        V = Rinv.T @ problem.linear_cost_map
         rows_per_nozzle = problem.rows_per_nozzle
         nozzle_rows = problem.G[:rows_per_nozzle, 0:3]
         tilt = ca.SX.sym("tilt", 2)
@@ -230,7 +247,7 @@ class AllocatorTables:
             svpn.ropes_from_tilt(tilt, 0.0, gamma, params.rope_radius), tilt)))) for gamma in params.mount_offsets])
         A = problem.A
         return cls(
-            float32=float32, problem=problem, settings=settings, M=M, scaling=scaling,
+            float32=float32, problem=problem, settings=settings, M=M, scaling=scaling, hierarchy=hierarchy,
             ldp_rhs=np.append(problem.h[:rows_per_nozzle], -params.thrust_min),
             Rinv_packed=np.concatenate([Rinv[i, i:] for i in range(N_FORCES)]), Rinv=Rinv, V=V,
             pseudo_inverse=A.T @ np.linalg.inv(A @ A.T), A=A, nozzle_rows=nozzle_rows,

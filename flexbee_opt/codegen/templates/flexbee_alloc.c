@@ -32,22 +32,43 @@
 /* The solver core runs in double (c_float) in both builds: the QP's Hessian has condition number
  * ~4e8 (wrench weights 1e6 against the 1e-4 null-space regulariser), beyond what a single-precision
  * active-set factorisation resolves (docs/codegen.md, float32). flexbee_real is the interface and mixer type. */
+#if !FB_HIERARCHY
 typedef char fb_solver_is_double[(sizeof(c_float) == sizeof(double)) ? 1 : -1];
+#endif
+/* --priorities hierarchy: the levels of qp_hierarchy.py (identity Hessian, unit rows), which single
+ * precision carries: with --float32 the core is built with DAQP_SINGLE_PRECISION (c_float = float). */
 
 /* ---- DAQP workspace: static arrays, the constant ones are the generated tables ---- */
-static c_float ws_dupper[FB_NC]; /* all constraints are upper bounds: dlower is the constant fb_no_lower */
+static c_float ws_dupper[FB_NC]; /* weighted: all constraints are upper bounds, dlower is the constant fb_no_lower */
+#if FB_HIERARCHY
+static c_float ws_dlower[FB_NC]; /* hierarchy: the wrench rows are two-sided */
+#define FB_DLOWER ws_dlower
+#else
+#define FB_DLOWER ((c_float *)fb_no_lower)
+#endif
 c_float fb_scan_y[FB_N]; /* Rinv v of the current solve (structured_m.h) */
 static int ws_sense[FB_NC];
 static c_float ws_v[FB_N], ws_u[FB_N], ws_xold[FB_N];
-static c_float ws_lam[FB_N + 1], ws_lam_star[FB_N + 1], ws_D[FB_N + 1], ws_xldl[FB_N + 1], ws_zldl[FB_N + 1];
-static c_float ws_L[(FB_N + 1) * (FB_N + 2) / 2];
-static int ws_WS[FB_N + 1];
+/* working-set capacity: n + 1, and one more per soft row (a soft row adds rho to its pivot, so it
+ * does not use up a degree of freedom: DAQP sizes these n + ns + 1) */
+#if FB_HIERARCHY
+#define FB_WS_MAX (FB_N + 1 + 6)
+#else
+#define FB_WS_MAX (FB_N + 1)
+#endif
+static c_float ws_lam[FB_WS_MAX], ws_lam_star[FB_WS_MAX], ws_D[FB_WS_MAX], ws_xldl[FB_WS_MAX], ws_zldl[FB_WS_MAX];
+static c_float ws_L[FB_WS_MAX * (FB_WS_MAX + 1) / 2];
+static int ws_WS[FB_WS_MAX];
 static int ws_prox_mask[FB_N];
 
 static DAQPSettings fb_settings = {
     .primal_tol = FB_PRIMAL_TOL, .dual_tol = FB_DUAL_TOL, .zero_tol = FB_ZERO_TOL, .pivot_tol = FB_PIVOT_TOL,
     .progress_tol = FB_PROGRESS_TOL, .cycle_tol = FB_CYCLE_TOL, .iter_limit = FLEXBEE_ALLOC_MAX_ITERATIONS,
+#if FB_HIERARCHY
+    .fval_bound = DAQP_INF, .eps_prox = 0, .eta_prox = DAQP_DEFAULT_ETA, .rho_soft = FB_SOFT_RHO,
+#else
     .fval_bound = DAQP_INF, .eps_prox = 0, .eta_prox = DAQP_DEFAULT_ETA, .rho_soft = DAQP_DEFAULT_RHO_SOFT,
+#endif
     .rel_subopt = 0, .abs_subopt = 0, .sing_tol = FB_SING_TOL, .refactor_tol = FB_REFACTOR_TOL,
     .time_limit = 0, .w_soft = 0, .eq_reduction = DAQP_EQ_REDUCTION_OFF, .presolve = 0,
 };
@@ -55,7 +76,7 @@ static DAQPSettings fb_settings = {
 /* DAQP only reads M, dlower, Rinv and scaling after set-up; the casts drop const for its struct's sake. */
 static DAQPWorkspace fb_work = {
     .qp = NULL, .n = FB_N, .m = FB_NC, .ms = 0,
-    .M = (c_float *)fb_M, .dupper = ws_dupper, .dlower = (c_float *)fb_no_lower, .Rinv = (c_float *)fb_Rinv, .v = ws_v,
+    .M = (c_float *)fb_M, .dupper = ws_dupper, .dlower = FB_DLOWER, .Rinv = (c_float *)fb_Rinv, .v = ws_v,
     .sense = ws_sense, .scaling = (c_float *)fb_scaling, .RinvD = NULL,
     .x = ws_u, .xold = ws_xold, .lam = ws_lam, .lam_star = ws_lam_star, .u = ws_u, .fval = 0,
     .L = ws_L, .D = ws_D, .xldl = ws_xldl, .zldl = ws_zldl, .reuse_ind = 0,
@@ -200,6 +221,7 @@ static int fb_inside_qp(const flexbee_real f[12]) {
     return 1;
 }
 
+#if !FB_HIERARCHY
 /* Pinv start (FB_PINV_START 1): the working set is, per nozzle, the LDP row the presolve's f = A+ w
  * violates most (FB_PINV_START_ROWS of them, scaled as DAQP scales it), and the thrust floor if f
  * breaches it. Rows of different nozzles act on different forces (Rinv keeps independence), so the set
@@ -237,6 +259,8 @@ static void fb_pinv_working_set(const flexbee_real f[12]) {
     }
 }
 
+#endif
+
 /* Warm start: the last solve's working set is kept only when every nozzle's unconstrained force A+ w
  * is within FB_WARM_RADIUS [N] of the last solve's, i.e. the demand moved less than about a facet of the
  * polytope. Farther, most of that working set is wrong and dropping it row by row costs more than
@@ -261,6 +285,7 @@ void flexbee_alloc_reset(void) {
     for (row = 0; row < FB_NC; row++) ws_sense[row] = 0;
 }
 
+#if !FB_HIERARCHY
 /* The QP by DAQP. Cold start (FB_WARM_START 0): the same answer for the same demand whatever came
  * before. Warm start (1): from the last solve's working set when the demand is near it (above), fewer
  * iterations for a controller's consecutive demands; the optimum is unique (P is positive definite),
@@ -318,6 +343,74 @@ static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_for
     return fb_all_finite(f, FB_N);
 }
 
+#define FB_SOLVE fb_solve_qp
+#endif
+
+#if FB_HIERARCHY
+/* The levels of qp_hierarchy.PriorityHierarchy.solve on the static workspace: level k's wrench rows
+ * (moments, then Fz, then Fx/Fy; unit rows, targets fb_wrench_scale * w) soft, the polytope and the
+ * thrust floors hard, the earlier levels held within FB_SLAB of what they achieved. H = I and q = 0,
+ * so the LDP's u is f itself. Each level starts from the last one's working set (and the first from
+ * the last call's when the demand is near it, as the weighted solve). */
+static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real pinv_forces[12], flexbee_real f[12]) {
+    static int bounds_ready = 0;
+    int i, row, level, start, end = FB_NC_HARD, exitflag = DAQP_EXIT_OPTIMAL, iterations = 0;
+    if (!bounds_ready) { /* the hard rows' bounds do not depend on the demand */
+        for (row = 0; row < FB_NC_HARD; row++) {
+            ws_dupper[row] = fb_hard_upper[row];
+            ws_dlower[row] = -DAQP_INF;
+        }
+        for (i = 0; i < FB_N; i++) ws_v[i] = fb_scan_y[i] = 0;
+        bounds_ready = 1;
+    }
+    for (i = 0; i < 6; i++) {
+        row = FB_NC_HARD + i;
+        ws_dupper[row] = ws_dlower[row] = fb_wrench_scale[i] * (c_float)wrench[fb_level_order[i]];
+    }
+    if (!(FB_WARM_START && fb_near_last_solve(pinv_forces)))
+        for (row = 0; row < FB_NC; row++) ws_sense[row] = 0;
+    for (row = FB_NC_HARD; row < FB_NC; row++) ws_sense[row] = 0; /* the wrench rows start inactive */
+    for (level = 0; level < FB_LEVELS; level++) {
+        start = end;
+        end += fb_level_sizes[level];
+        for (row = start; row < end; row++) ws_sense[row] |= DAQP_SOFT;
+        fb_work.m = end;
+        for (i = 0; i < FB_N; i++) {
+            ws_u[i] = 0;
+            ws_prox_mask[i] = 0;
+        }
+        reset_daqp_workspace(&fb_work);
+        fb_work.state = 0;
+        fb_work.n_prox = 0;
+        fb_work.soft_slack = 0;
+        if (daqp_activate_constraints(&fb_work) != 1) {
+            for (row = 0; row < end; row++) ws_sense[row] &= DAQP_SOFT;
+            reset_daqp_workspace(&fb_work);
+        }
+        exitflag = daqp_ldp(&fb_work);
+        iterations += fb_work.iterations;
+        if (exitflag != DAQP_EXIT_OPTIMAL && exitflag != DAQP_EXIT_SOFT_OPTIMAL) break;
+        for (row = start; row < end; row++) { /* hold this level where it got to */
+            const c_float *m = fb_M + FB_N * row;
+            c_float achieved = 0;
+            for (i = 0; i < FB_N; i++) achieved += m[i] * ws_u[i];
+            ws_dupper[row] = achieved + FB_SLAB;
+            ws_dlower[row] = achieved - FB_SLAB;
+            ws_sense[row] &= ~DAQP_SOFT;
+        }
+    }
+    fb_work.m = FB_NC;
+    fb_last_iterations = iterations;
+    if (exitflag != DAQP_EXIT_OPTIMAL && exitflag != DAQP_EXIT_SOFT_OPTIMAL) {
+        for (row = 0; row < FB_NC; row++) ws_sense[row] = 0; /* start the next solve cold */
+        return 0;
+    }
+    for (i = 0; i < FB_N; i++) f[i] = (flexbee_real)ws_u[i]; /* f = Rinv (u - v) = u */
+    return fb_all_finite(f, FB_N);
+}
+#define FB_SOLVE fb_solve_hierarchy
+#endif
+
 static int fb_status_of(const flexbee_real w[6], const flexbee_real f[12]) {
     /* |w - A f| / max(|w|, 1) as result.relative_error: scaled by max |w_i| first, so that squares of a
      * huge demand (1e38 in float) do not overflow */
@@ -372,7 +465,7 @@ int flexbee_alloc(const flexbee_real wrench[6], const flexbee_real previous[12],
         for (j = 0; j < 6; j++) capped[j] = fb_clip(wrench[j], -fb_demand_cap[j], fb_demand_cap[j]);
         fb_pseudo_inverse(capped, forces);
         if (!fb_inside_qp(forces)) {
-            if (!fb_solve_qp(capped, forces, forces)) {
+            if (!FB_SOLVE(capped, forces, forces)) {
                 fb_safe_forces(wrench[2], prev, forces);
                 status = FLEXBEE_ALLOC_FALLBACK;
             } else if (fb_limit_violation(forces) > 0) {

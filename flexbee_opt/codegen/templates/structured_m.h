@@ -29,7 +29,7 @@
 extern c_float fb_scan_y[FB_N]; /* Rinv v of the current solve (flexbee_alloc.c) */
 
 static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const c_float ep, const c_float noise,
-                                                c_float *min_val) {
+                                                c_float *min_val, int *isupper) {
     c_float f[FB_N];
     int i, j, g, add_ind = DAQP_EMPTY_IND;
     c_float best = -*min_val; /* largest scaled violation so far (DAQP passes min_val = 0) */
@@ -65,6 +65,27 @@ static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const
                 best = scaled;
                 add_ind = row;
             }
+        }
+    }
+    *isupper = 1;
+    /* rows after the polytope and the floors (the hierarchy's wrench rows of the levels so far,
+     * work->m): two-sided, scanned as DAQP does */
+    for (i = FB_NC_HARD; i < work->m; i++) {
+        const c_float *m = work->M + FB_N * i;
+        c_float mu = 0, raw, scaled;
+        int upper;
+        if (work->sense[i] & (DAQP_ACTIVE + DAQP_IMMUTABLE)) continue;
+        for (j = 0; j < FB_N; j++) mu += m[j] * work->u[j];
+        /* DAQP's slacks d_upper - M u and M u - d_lower, as raw violations (divided by the scaling) */
+        upper = mu - work->dupper[i] >= work->dlower[i] - mu;
+        raw = (upper ? mu - work->dupper[i] : work->dlower[i] - mu) / work->scaling[i];
+        if (raw <= tolerance) continue;
+        scaled = work->scaling[i] * raw;
+        if (noise < 0 && -scaled >= noise) continue;
+        if (scaled > best) {
+            best = scaled;
+            add_ind = i;
+            *isupper = upper;
         }
     }
     if (add_ind != DAQP_EMPTY_IND) *min_val = -best;

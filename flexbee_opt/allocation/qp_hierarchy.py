@@ -1,0 +1,103 @@
+"""Strict priorities as a hierarchy: moments, then Fz, then Fx/Fy, then the smallest forces.
+
+The weighted QP (qp_problem.py) ranks the wrench errors by weights, and its Hessian's condition
+number (~4e8) is beyond single precision. Here the priorities are levels instead (lexicographic
+least squares, as QCAT's sequential least squares and DAQP's hierarchical QPs), each an LDP with
+the identity Hessian, i.e. perfectly conditioned::
+
+    level k:  minimize  1/2 |f|^2 + 1/(2 rho) |s_k|^2
+              subject to  G f <= h, f_z >= T_min              (the QP's polytope, hard)
+                          |a_j f - c_j| <= SLAB  for the rows j of earlier levels (c_j: what they achieved)
+                          a_k f - s_k = w_k / |a_k|           (this level's wrench rows, soft)
+
+with the wrench rows a = A / |A| (unit rows: Mx, My, Mz; Fz; Fx, Fy). A level meets its rows if it
+can (s_k = 0 up to rho |lambda|); otherwise it misses them by the least squares it must, and the
+levels below cannot trade it back. When the demand is attainable the answer is min |f|^2 subject to
+A f = w in the polytope: the weighted ``qp``'s answer (its regulariser |N f|^2 is |f|^2 - |A+ w|^2 on
+A f = w) up to its rho / weight trade-off; when it is not, the levels decide instead of the weights
+(docs/allocation.md says where the two differ).
+
+``SOFT_RHO`` is the soft penalty's reciprocal weight in the normalised rows: large enough that a
+single-precision factorisation resolves the soft pivot (rho against round-off of 1e-7 on unit rows),
+small enough that a level that can be met is met to ~rho |lambda| (well below the 1e-3 relative
+tolerance of ``ok``). ``SLAB``: how far an earlier level's rows may move from what it achieved
+(hard equalities at a degenerate vertex made the next level's LDP infeasible in round-off).
+The generated C (``flexbee codegen allocator --priorities hierarchy``) runs the same levels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import daqp
+import numpy as np
+
+from .qp_backends import DAQP_INF, QPSolution
+from .qp_problem import N_FORCES, N_NOZZLES, AllocationQP
+
+#: Wrench rows [Fx, Fy, Fz, Mx, My, Mz] of each level, highest priority first.
+PRIORITY_LEVELS = ((3, 4, 5), (2,), (0, 1))
+SOFT_RHO = 1e-4
+SLAB = 1e-5
+#: DAQP's soft-constraint flag (sense bit 3).
+DAQP_SOFT = 8
+
+
+@dataclass(frozen=True)
+class PriorityHierarchy:
+    """The level LDPs of an :class:`AllocationQP` (module docstring), apart from any solver.
+
+    ``hard_rows`` (k x 12) / ``hard_upper``: the polytope rows and the thrust floors -f_z <= -T_min;
+    ``wrench_rows`` (6 x 12): the unit rows A_r / |A_r| in level order (``level_sizes``), and
+    ``wrench_scale`` (6): 1 / |A_r|, so a row's target is ``wrench_scale * w[order]``.
+    """
+
+    hard_rows: np.ndarray
+    hard_upper: np.ndarray
+    wrench_rows: np.ndarray
+    wrench_scale: np.ndarray
+    order: tuple[int, ...]
+    level_sizes: tuple[int, ...]
+    soft_rho: float = SOFT_RHO
+    slab: float = SLAB
+
+    @classmethod
+    def of(cls, problem: AllocationQP, thrust_min: float) -> PriorityHierarchy:
+        floors = np.zeros((N_NOZZLES, N_FORCES))
+        floors[np.arange(N_NOZZLES), 3 * np.arange(N_NOZZLES) + 2] = -1.0
+        order = tuple(r for level in PRIORITY_LEVELS for r in level)
+        rows = problem.A[list(order)]
+        norms = np.linalg.norm(rows, axis=1)
+        return cls(hard_rows=np.vstack([problem.G, floors]),
+                   hard_upper=np.concatenate([problem.h, np.full(N_NOZZLES, -thrust_min)]),
+                   wrench_rows=rows / norms[:, None], wrench_scale=1.0 / norms, order=order,
+                   level_sizes=tuple(len(level) for level in PRIORITY_LEVELS))
+
+    def targets(self, wrench) -> np.ndarray:
+        """The wrench rows' right-hand sides (6) for the demand, in level order."""
+        return self.wrench_scale * np.asarray(wrench, dtype=float)[list(self.order)]
+
+    def solve(self, wrench, primal_tol: float = 1e-9) -> QPSolution:
+        """The levels one after the other with DAQP (double), each from scratch."""
+        targets = self.targets(wrench)
+        n_hard = len(self.hard_upper)
+        rows = np.vstack([self.hard_rows, self.wrench_rows])
+        upper = np.concatenate([self.hard_upper, targets])
+        lower = np.concatenate([np.full(n_hard, -DAQP_INF), targets])
+        sense = np.zeros(len(upper), dtype=np.int32)
+        identity, zeros = np.eye(N_FORCES), np.zeros(N_FORCES)
+        x, iterations, end = zeros, 0, n_hard
+        for level, size in enumerate(self.level_sizes):
+            start, end = end, end + size
+            sense[start:end] = DAQP_SOFT
+            x, _, exitflag, info = daqp.solve(identity, zeros, rows[:end], upper[:end], lower[:end], sense[:end],
+                                              rho_soft=self.soft_rho, primal_tol=primal_tol)
+            iterations += int(info["iterations"])
+            x = np.asarray(x, dtype=float)
+            if exitflag not in (1, 2) or not np.isfinite(x).all():
+                return QPSolution(x=x, solved=False, iterations=iterations,
+                                  message=f"daqp (priority level {level + 1}): exit flag {exitflag}")
+            achieved = rows[start:end] @ x  # this level is held where it got to, within the slab
+            upper[start:end], lower[start:end] = achieved + self.slab, achieved - self.slab
+            sense[start:end] = 0
+        return QPSolution(x=x, solved=True, iterations=iterations)
