@@ -574,6 +574,12 @@ def test_priority_hierarchy_c_equals_its_python_twin_and_keeps_moments_first(tmp
     met = np.array([r.status.value == "ok" for r in weighted])
     assert np.all(c.status[met] == 0)
     assert max(r.limit_violation for r in py) <= 1e-9
+    tc.make(project.path, "sanitize")  # the level loop keeps within the static workspace
+    sanitized = tc.run_harness(project.path, wrenches, harness=tc.ASAN_HARNESS)
+    np.testing.assert_array_equal(sanitized.status, c.status)
+    assert cli_main(["codegen", "allocator", "--priorities", "hierarchy", "--float32", "--out",
+                     str(tmp_path / "cli_hierarchy")]) == 0
+    assert "#define FB_HIERARCHY 1" in (tmp_path / "cli_hierarchy" / "flexbee_alloc_data.h").read_text()
     for bad in ({"priorities": "strict"}, {"priorities": "hierarchy", "dt": 0.02}):
         with pytest.raises(ValueError, match="priorities|dt"):
             make_allocator("qp", **bad)

@@ -18,6 +18,9 @@ def register(subparsers) -> None:
     alloc.add_argument("--method", default="qp", choices=list(METHODS),
                        help="allocator behind flexbee_alloc(): qp (default, the constrained QP) or pinv (the paper's "
                             "pseudo-inverse, limits ignored; same header, status codes and safe command)")
+    alloc.add_argument("--priorities", default="weighted", choices=["weighted", "hierarchy"],
+                       help="weighted (default): the qp's weighted wrench errors; hierarchy: strict levels moments > "
+                            "Fz > Fx/Fy (the Python qp with priorities='hierarchy'); the solver core is double in both")
     alloc.add_argument("--params", type=Path, default=None, help="FlexbeeParams TOML file (default: built-in values)")
     alloc.add_argument("--float32", action="store_true", help="float interface and mixer (solver core stays double)")
     start = alloc.add_mutually_exclusive_group()
@@ -62,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         project = generate_allocator(args.out, params, method=args.method, float32=args.float32,
                                      warm_start=not args.cold_start, pinv_start=args.pinv_start,
-                                     warm_radius=args.warm_radius, force=args.force, facets=facets,
+                                     warm_radius=args.warm_radius, force=args.force, priorities=args.priorities,
+                                     facets=facets,
                                      cap_rings=cap_rings)
     except ValueError as error:  # bad options or output folder: the message names the field or the reason
         print(f"flexbee codegen allocator: {str(error).splitlines()[0]}", file=sys.stderr)
@@ -73,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {len(project.files)} files to {project.path} ({'float32' if project.float32 else 'double'}, "
           f"{facets} facets, {cap_rings} cap rings, {project.tables.n_constraints} constraints); "
           f"build with: make -C {project.path}; the matching Python allocator is "
-          + (f"make_allocator('qp', facets={facets}, cap_rings={cap_rings})" if args.method == "qp"
+          + (f"make_allocator('qp', facets={facets}, cap_rings={cap_rings}"
+             + (", priorities='hierarchy')" if args.priorities == "hierarchy" else ")") if args.method == "qp"
              else "make_allocator('pinv')"))
     return 0

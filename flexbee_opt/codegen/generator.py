@@ -127,14 +127,14 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
     params = params if params is not None else FlexbeeParams()
     tables = AllocatorTables.from_params(params, float32=float32, iter_limit=iter_limit, priorities=priorities,
                                          **qp_options)
-    single_core = float32 and tables.hierarchy is not None
     replacements = {
         "@REAL@": "float" if float32 else "double",
         "@FLOAT32_DEFINE@": "#define FLEXBEE_ALLOC_FLOAT32 1" if float32 else "/* double precision build */",
         "@PRINT_DIGITS@": "9" if float32 else "17",
         "@PRECISION@": "float32" if float32 else "double",
-        # the solver core is single precision for the float32 hierarchy, else double (docs/codegen.md, float32)
-        "@PRECISION_FLAGS@": "-DDAQP_SINGLE_PRECISION" if single_core else "",
+        # the solver core is double in every build: DAQP_SINGLE_PRECISION failed on both formulations
+        # (docs/codegen.md, float32)
+        "@PRECISION_FLAGS@": "",
         "@METHOD@": method,
         "@ITER_LIMIT@": str(tables.settings.iter_limit),
         "@PARAMS_SUMMARY@": params_summary(params),
@@ -161,7 +161,7 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
     if set(contents) != set(names):  # a template added without project_file_names(): a bug here, not bad input
         raise RuntimeError(f"project_file_names() is out of date: {sorted(set(contents) ^ set(names))}")
     write_files(out, contents, {"method": method, "precision": "float32" if float32 else "double",
-                                "priorities": priorities, "solver_core": "float" if single_core else "double",
+                                "priorities": priorities, "solver_core": "double",
                                 "parameters": params_summary(params), "polytope": replacements["@POLYTOPE@"]})
     files = list(contents)
     return GeneratedProject(path=out, tables=tables, method=method, priorities=priorities, warm_start=warm_start and not pinv_start,

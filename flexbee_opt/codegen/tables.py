@@ -66,9 +66,6 @@ DAQP_INF = 1e30
 #: demand beyond the thrust limit and 56 on the walk's worst demand, 1e-8 takes 59 and 16 (box unchanged;
 #: docs/codegen.md). Answers move by far less than the 1e-6 N the C is checked to.
 PRIMAL_TOLERANCE = 1e-8
-#: primal_tol of the single-precision core [N]: round-off of a product of a unit row and forces of
-#: ~20 N is ~1e-6 in float.
-SINGLE_PRIMAL_TOLERANCE = 1e-5
 #: Default worst-case number of DAQP iterations (each adds or drops one constraint); see docs/codegen.md.
 DEFAULT_ITERATION_LIMIT = 400
 #: The previous command is reused by the safe command when it breaks no limit by more than this [N]
@@ -99,13 +96,9 @@ class SolverSettings:
     refactor_tol: float
 
     @classmethod
-    def for_precision(cls, float32: bool, iter_limit: int = DEFAULT_ITERATION_LIMIT,
-                      single_precision_core: bool = False) -> SolverSettings:
+    def for_precision(cls, float32: bool, iter_limit: int = DEFAULT_ITERATION_LIMIT) -> SolverSettings:
         if isinstance(iter_limit, bool) or not isinstance(iter_limit, int) or iter_limit < 2:
             raise ValueError(f"iter_limit must be an integer >= 2, got {iter_limit!r}")
-        if single_precision_core:  # DAQP_SINGLE_PRECISION (the hierarchy's unit rows, identity Hessian)
-            return cls(primal_tol=SINGLE_PRIMAL_TOLERANCE, dual_tol=1e-6, zero_tol=1e-6, pivot_tol=1e-4,
-                       progress_tol=1e-6, cycle_tol=10, iter_limit=iter_limit, sing_tol=1e-5, refactor_tol=1e-4)
         return cls(primal_tol=PRIMAL_TOLERANCE, dual_tol=1e-12, zero_tol=1e-11, pivot_tol=1e-8, progress_tol=1e-14,
                    cycle_tol=10, iter_limit=iter_limit, sing_tol=3.7e-11, refactor_tol=1e-9)
 
@@ -225,7 +218,7 @@ class AllocatorTables:
         problem = AllocationQP.from_params(params, weights=weights, regularisation=regularisation, facets=facets,
                                            cap_rings=cap_rings)
         hierarchy = PriorityHierarchy.of(problem, params.thrust_min) if priorities == "hierarchy" else None
-        settings = SolverSettings.for_precision(float32, iter_limit, single_precision_core=float32 and hierarchy is not None)
+        settings = SolverSettings.for_precision(float32, iter_limit)
         floors = np.zeros((N_NOZZLES, N_FORCES))
         floors[np.arange(N_NOZZLES), 3 * np.arange(N_NOZZLES) + 2] = -1.0  # -f_z <= -T_min
         if hierarchy is None:

@@ -35,8 +35,8 @@
 #if !FB_HIERARCHY
 typedef char fb_solver_is_double[(sizeof(c_float) == sizeof(double)) ? 1 : -1];
 #endif
-/* --priorities hierarchy: the levels of qp_hierarchy.py (identity Hessian, unit rows), which single
- * precision carries: with --float32 the core is built with DAQP_SINGLE_PRECISION (c_float = float). */
+/* --priorities hierarchy: the levels of qp_hierarchy.py (identity Hessian, unit rows). A build of it with
+ * DAQP_SINGLE_PRECISION was tried and is not offered (docs/codegen.md, float32). */
 
 /* ---- DAQP workspace: static arrays, the constant ones are the generated tables ---- */
 static c_float ws_dupper[FB_NC]; /* weighted: all constraints are upper bounds, dlower is the constant fb_no_lower */
