@@ -1,6 +1,9 @@
 """The embedded allocator benchmark: generated C (qp and the paper's pinv) against the Python ``qp``,
 and the trade-off of the QP's polytope size (facets, cap rings) against speed, size and coverage.
 
+- double vs float32 builds of both formulations (weighted, hierarchy) side by side on the instruction
+  counters' seeded sets: agreement with the Python twin, host time, coverage, M4F size and the
+  ``make run-m4-count`` / ``run-m7-count`` JSON lines (issue 15);
 - host time per call of ``flexbee_alloc`` and ``flexbee_alloc_pinv`` (double build, -O2), timed
   inside C with clock_gettime around each call, over seeded demands in two orders: independent
   draws from the box around hover (every call starts far from the last) and a random walk from
@@ -30,6 +33,7 @@ from ..allocation import ATTAINED_TOLERANCE, make_allocator
 from ..allocation.polytope_cost import AttainabilitySOCP, demand_box
 from . import write_report
 from ..codegen import EMBEDDED_PROFILE, generate_allocator, write_demo_demands
+from ..codegen.generator import count_sets
 from ..codegen import toolchain as tc
 from ..params import FlexbeeParams
 
@@ -215,6 +219,52 @@ def sweep_rows(tmp: Path, orders, attainable, m4_tools: bool) -> list[SweepRow]:
     return rows
 
 
+#: Issue 15's targets for the single-precision allocator (the builds below are measured against them).
+FLOAT32_TARGETS = {"m4_box_median": 100_000, "m4_box_max": 400_000, "m4_walk_median": 30_000,
+                   "status_share": 0.995, "coverage": 0.99, "flash_bytes": 40 * 1024, "ram_bytes": 8 * 1024,
+                   "host_median_us": 5.0}
+#: (priorities, float32) of the precision comparison, default profile 16/5.
+PRECISION_VARIANTS = (("weighted", False), ("weighted", True), ("hierarchy", False), ("hierarchy", True))
+
+
+def forces_agree(c_forces, py_forces) -> np.ndarray:
+    """Per demand: every force within max(1e-3 x the largest force, 5 mN) of Python (issue 15)."""
+    tolerance = np.maximum(1e-3 * np.abs(py_forces).max(axis=1, keepdims=True), 5e-3)
+    return (np.abs(c_forces - py_forces) <= tolerance).all(axis=1)
+
+
+def precision_rows(tmp: Path, attainable: np.ndarray, m4_tools: bool) -> list[dict]:
+    """Double vs float32 builds of both formulations, side by side, on the counters' seeded sets."""
+    params = FlexbeeParams()
+    sets = count_sets(params)
+    codes = {"ok": 0, "degraded": 1, "fallback": 2}
+    rows = []
+    for priorities, float32 in PRECISION_VARIANTS:
+        project = generate_allocator(tmp / f"precision_{priorities}_{int(float32)}", float32=float32,
+                                     priorities=priorities)
+        tc.make(project.path, "bench", "host")
+        options = {"priorities": priorities} if priorities == "hierarchy" else {
+            "backend": "daqp", "backend_settings": {"primal_tol": 1e-9}}
+        python = make_allocator("qp", **options)
+        row = {"priorities": priorities, "precision": "float32" if float32 else "double", "solver_core": "double"}
+        for name, wrenches in sets.items():
+            results = [python.allocate(w) for w in wrenches]
+            c = tc.run_harness(project.path, wrenches)
+            row[f"{name}_status_share"] = float(np.mean(c.status == [codes[r.status.value] for r in results]))
+            row[f"{name}_forces_share"] = float(np.mean(forces_agree(c.forces, np.array([r.forces_flat for r in results]))))
+            compute, _, _ = tc.time_host(project.path, wrenches, repeats=REPEATS)
+            row[f"{name}_host"] = asdict(TimeStats.of(f"{priorities} {row['precision']} {name}", compute))
+        errors = np.array([python.allocate(w).relative_wrench_error() for w in attainable])
+        row["coverage"] = float(np.mean(errors <= ATTAINED_TOLERANCE))
+        if m4_tools:
+            tc.make(project.path, "m4")
+            size = tc.m4_size(project.path)
+            row["m4_allocator_flash"], row["m4_allocator_ram"] = size.allocator_flash, size.allocator_ram
+            row["counts"] = [line for core in ("m4", "m7") for line in tc.count_instructions(project.path, core).sets]
+        rows.append(row)
+    return rows
+
+
 def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int = 0) -> int:
     n = 1000 if quick else 10000
     n_python = 50 if quick else 200
@@ -269,6 +319,7 @@ def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int 
             rows.append(TimeStats.of(f"Python qp 16/5 [daqp], {order} (first {n_python}), single", seconds))
         sweep = sweep_rows(tmp, orders, attainable, m4_tools)
         counts = instruction_rows(tmp, orders) if m4_tools else []
+        precision = precision_rows(tmp, attainable, m4_tools)
     default_row = next(r for r in sweep if (r.facets, r.cap_rings) == DEFAULT_CONFIG)
     report = {
         "demands": n, "seed": seed, "repeats": REPEATS, "rounds": ROUNDS, "targets": TARGETS,
@@ -278,6 +329,7 @@ def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int 
         "iterations": {order: {name: asdict(s) for name, s in by.items()} for order, by in iterations.items()},
         "sweep": [{**asdict(r), "meets": r.meets()} for r in sweep],
         "instructions": [asdict(r) for r in counts],
+        "precision": precision, "float32_targets": FLOAT32_TARGETS,
         "worst_stack_bytes": None if default_row.m4 is None else max(r.m4["stack_worst_path"] for r in sweep),
     }
     write_report(out, "codegen", report, markdown(report))
@@ -331,6 +383,34 @@ def markdown(report: dict) -> str:
             lines.append(f"| {r['core']} | {r['order']} | {r['qp_calls']} | {r['median']:.0f} | {r['p99']:.0f} | "
                          f"{r['max']:.0f} | {r['pinv_median']:.0f} | {mhz:.0f} MHz | {r['median'] / mhz:.0f} | "
                          f"{r['max'] / mhz:.0f} |")
+    lines += ["", "Double vs float32 builds (default profile 16/5; the solver core is double in every build), "
+              "weighted (today's qp) and hierarchy (priorities='hierarchy') formulations, on the instruction "
+              "counters' seeded sets (m4/count_sets.c: 300 box demands, 300 of a walk): statuses and forces "
+              "(within max(1e-3 rel, 5 mN)) equal to the Python qp of the same formulation; host compute time; "
+              "coverage of the attainable demands; M4F allocator flash/RAM; instructions per call from "
+              "`make run-m4-count` / `make run-m7-count` (their JSON lines)", "",
+              "| formulation | build | box statuses = | box forces = | walk statuses = | host box median / max us "
+              "| host walk median us | coverage | M4F flash / RAM B | M4F box median / p99 / max | M4F walk median "
+              "| M7 box median / max | M7 walk median |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in report.get("precision", []):
+        counts = {(c["target"], c["set"]): c for c in r.get("counts", [])}
+
+        def count(target, name, keys=("median",)):
+            line = counts.get((target, name))
+            return " / ".join(f"{line[k]}" for k in keys) if line else "-"
+
+        lines.append(f"| {r['priorities']} | {r['precision']} | {r['box_status_share']:.3f} | {r['box_forces_share']:.3f} | "
+                     f"{r['walk_status_share']:.3f} | {r['box_host']['median_us']:.2f} / {r['box_host']['max_us']:.1f} | "
+                     f"{r['walk_host']['median_us']:.2f} | {r['coverage']:.3f} | "
+                     f"{r.get('m4_allocator_flash', '-')} / {r.get('m4_allocator_ram', '-')} | "
+                     f"{count('m4f', 'box', ('median', 'p99', 'max'))} | {count('m4f', 'walk')} | "
+                     f"{count('m7', 'box', ('median', 'max'))} | {count('m7', 'walk')} |")
+    ft = report.get("float32_targets", FLOAT32_TARGETS)
+    lines += ["", f"Issue 15 targets (float32): M4F box median <= {ft['m4_box_median']}, max <= {ft['m4_box_max']}, "
+              f"walk median <= {ft['m4_walk_median']} instructions; statuses equal on >= {ft['status_share']}; "
+              f"coverage >= {ft['coverage']}; flash <= {ft['flash_bytes']} B, RAM <= {ft['ram_bytes']} B; host median "
+              f"<= {ft['host_median_us']} us."]
     t = report["targets"]
     lines += ["", f"Targets: host median <= {t['host_median_us']} us, max <= {t['host_max_us']} us; M4F flash <= "
               f"{t['m4_flash_bytes']} B, RAM <= {t['m4_ram_bytes']} B (the allocator). Embedded profile: "
