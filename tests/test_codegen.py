@@ -20,7 +20,8 @@ from flexbee_opt.cli import main as cli_main
 from flexbee_opt.codegen import EMBEDDED_PROFILE, AllocatorTables, generate_allocator
 from flexbee_opt.codegen import toolchain as tc
 from flexbee_opt.codegen import output as codegen_output
-from flexbee_opt.codegen.generator import DEFAULT_DEMO_WRENCHES, project_file_names
+from flexbee_opt.codegen import write_demo_demands
+from flexbee_opt.codegen.generator import DEFAULT_DEMO_WRENCHES, count_sets, project_file_names
 from flexbee_opt.codegen.output import MANIFEST_NAME, OutputLocationError
 
 STATUS_CODE = {"ok": 0, "degraded": 1, "fallback": 2}
@@ -223,6 +224,18 @@ def test_cortex_m4f_under_qemu_prints_the_host_float32_commands(float_project):
         assert relative_error(getattr(m4, name), getattr(host, name)).max() <= 1e-5, name
     size = tc.m4_size(float_project.path)
     assert size.flash > 0 and size.stack_worst_path > 0
+    # and a seeded set: the first 40 box demands of the instruction counters (m4/count_sets.c)
+    seeded = count_sets(make_allocator("qp").params)["box"][:40]
+    write_demo_demands(float_project.path, seeded)
+    try:
+        tc.make(float_project.path, "m4")
+        m4 = tc.run_m4(float_project.path)
+        host = tc.run_harness(float_project.path, seeded)
+        np.testing.assert_array_equal(m4.status, host.status)
+        assert len(set(host.status)) >= 2  # ok and degraded demands among them
+        assert relative_error(m4.forces, host.forces).max() <= 1e-4
+    finally:  # the module's project is shared: back to the demo demands
+        write_demo_demands(float_project.path, DEFAULT_DEMO_WRENCHES)
 
 
 #: Far beyond anything attainable (qp.demand_cap clips these before solving; the status still sees them).

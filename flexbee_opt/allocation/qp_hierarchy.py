@@ -15,7 +15,7 @@ can (s_k = 0 up to rho |lambda|); otherwise it misses them by the least squares 
 levels below cannot trade it back. When the demand is attainable the answer is min |f|^2 subject to
 A f = w in the polytope: the weighted ``qp``'s answer (its regulariser |N f|^2 is |f|^2 - |A+ w|^2 on
 A f = w) up to its rho / weight trade-off; when it is not, the levels decide instead of the weights
-(docs/allocation.md says where the two differ).
+(docs/codegen.md, "Strict priorities", says where the two differ).
 
 ``SOFT_RHO`` is the soft penalty's reciprocal weight in the normalised rows: large enough that a
 single-precision factorisation resolves the soft pivot (rho against round-off of 1e-7 on unit rows),
