@@ -596,3 +596,31 @@ def test_priority_hierarchy_c_equals_its_python_twin_and_keeps_moments_first(tmp
     for bad in ({"priorities": "strict"}, {"priorities": "hierarchy", "dt": 0.02}):
         with pytest.raises(ValueError, match="priorities|dt"):
             make_allocator("qp", **bad)
+
+
+def test_rate_box_keeps_fan_lag_and_servo_slew_apart():
+    # (issue 15 item 3; the Python qp's rate box, qp_problem.nozzle_rate_half_widths: belongs with
+    # tests/test_allocation_qp.py.) A pure thrust step is limited by the fans' lag, not the servos':
+    # hover to Fz = 20 N at dt = 0.02 s took 19 periods with the old cube sized by the servo rate
+    from flexbee_opt.allocation.limits import RateLimits
+    from flexbee_opt.analysis.demand_sets import box_demands
+
+    dt = 0.02
+    allocator = make_allocator("qp", dt=dt)
+    rate = RateLimits.from_params(allocator.params, dt)
+    previous = allocator.allocate(HOVER)
+    for period in range(1, 20):
+        previous = allocator.allocate([0, 0, 20.0, 0, 0, 0], previous=previous)
+        if previous.status.value == "ok":
+            break
+    assert period <= 2
+    # on independent box demands, every step keeps both limits and the QP stays feasible
+    previous = allocator.allocate(HOVER)
+    for w in box_demands(np.random.default_rng(3), 150):
+        r = allocator.allocate(w, previous=previous)
+        assert r.status.value in ("ok", "degraded"), r.message
+        tilt = -r.alpha[:, None] * np.column_stack([np.cos(r.beta), np.sin(r.beta)])
+        tilt_prev = -previous.alpha[:, None] * np.column_stack([np.cos(previous.beta), np.sin(previous.beta)])
+        assert np.all(np.abs(r.thrust - previous.thrust) <= rate.thrust_step + 1e-9)
+        assert np.all(np.linalg.norm(tilt - tilt_prev, axis=1) <= rate.tilt_step + 1e-9)
+        previous = r

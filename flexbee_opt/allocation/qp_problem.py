@@ -129,17 +129,18 @@ class AllocationQP:
     def rate_box(self, previous_forces, rate: RateLimits) -> tuple[np.ndarray, np.ndarray]:
         """Bounds (lower, upper) that keep each nozzle within one control period of ``previous_forces``.
 
-        A box |f_i - f_i,prev|_inf <= delta_i, i.e. |df_i| <= sqrt(3) delta_i, keeps both rate limits:
-        the thrust change is at most |df_i|, and the direction turns by at most asin(|df_i| / |f_i,prev|);
-        the tilt vector moves by at most alpha_max / sin(alpha_max) times that angle on the cone (the
-        largest stretch of the map from directions to tilt vectors). Valid while ``previous_forces``
-        lies inside the polytope (check with :meth:`violation`); otherwise use :attr:`lower`/:attr:`upper`.
+        Per nozzle a box |f_k - p_k| <= delta_k around the previous force p (thrust T, direction d)
+        that keeps the fan lag and the servo slew apart (:func:`nozzle_rate_half_widths`): it is long
+        along d (the thrust may change by up to ``rate.thrust_step`` in one period, what the fans
+        allow) and narrow across it (the direction turns by at most the servo's step). The tilt vector
+        moves by at most alpha_max / sin(alpha_max) times that angle on the cone (the largest stretch of
+        the map from directions to tilt vectors). Valid while ``previous_forces`` lies inside the
+        polytope (check with :meth:`violation`); otherwise use :attr:`lower`/:attr:`upper`.
         """
         prev = np.asarray(previous_forces, dtype=float).reshape(N_NOZZLES, 3)
         stretch = self.alpha_max / math.sin(self.alpha_max)
-        turn = min(rate.tilt_step / stretch, math.pi / 2)
-        step = np.minimum(rate.thrust_step, np.linalg.norm(prev, axis=1) * math.sin(turn)) / math.sqrt(3.0)
-        delta = np.repeat(step, 3)
+        turn = min(rate.tilt_step / stretch, MAX_TURN)
+        delta = nozzle_rate_half_widths(prev, rate.thrust_step, turn).reshape(N_FORCES)
         flat = prev.reshape(N_FORCES)
         return np.maximum(self.lower, flat - delta), np.minimum(self.upper, flat + delta)
 
@@ -151,6 +152,63 @@ class AllocationQP:
         rows = self.rows_per_nozzle  # G is block diagonal: one (rows x 3) block, the same for every nozzle
         polytope = (f.reshape(N_NOZZLES, 3) @ self.G[:rows, :3].T - self.h[:rows]).max()
         return float(max(0.0, polytope, (lo - f).max(), (f - hi).max()))
+
+
+#: Largest direction change per period the rate box allows [rad] (keeps the tangent bound finite).
+MAX_TURN = 1.2
+#: Share of the thrust step given to the change along the previous direction; the rest covers the
+#: thrust change that a sideways move adds (|e_perp|^2 / (2 T)).
+RADIAL_SHARE = 0.8
+#: The change along the previous direction is at most this share of the previous thrust (the turn bound
+#: uses T - R: what is left keeps room for the servos' share).
+ALONG_SHARE_OF_THRUST = 0.5
+BISECTION_STEPS = 24
+#: The 8 sign patterns of a box's corners.
+_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+
+
+def nozzle_rate_half_widths(previous: np.ndarray, thrust_step: float, turn: float) -> np.ndarray:
+    """Half-widths (n x 3) of per-nozzle boxes p + e, |e_k| <= delta_k, in which every force keeps
+    | |f| - |p| | <= thrust_step and angle(f, p) <= turn (issue 15: fan lag and servo slew apart).
+
+    delta_k = r |d_k| + t sqrt(1 - d_k^2) for the previous direction d: r along it, t across it. With
+    R = max e.d = sum delta_k |d_k| and Q = max |e_perp| over the box's corners, the conditions
+    R <= thrust_step - Q^2 / (2 (T - R))  (|f| - T lies in [e.d, e.d + |e_perp|^2 / (2 (T + e.d))]) and
+    Q <= (T - R) tan(turn)  (tan angle = |e_perp| / (T + e.d)) are sufficient; r = min(RADIAL_SHARE x
+    thrust_step, ALONG_SHARE_OF_THRUST x T) (halved until t = 0 passes), t the largest passing by bisection. A straight nozzle
+    (d = z) gets delta_z = r, i.e. a pure thrust step of ~thrust_step in one period.
+    """
+    p = np.asarray(previous, dtype=float).reshape(-1, 3)
+    thrust = np.linalg.norm(p, axis=1)
+    direction = np.divide(p, thrust[:, None], out=np.zeros_like(p), where=thrust[:, None] > 0)
+    across = np.sqrt(np.maximum(0.0, 1.0 - direction ** 2))
+    along = np.abs(direction)
+    tan_turn = math.tan(turn)
+
+    def passes(r, t):
+        delta = r[:, None] * along + t[:, None] * across
+        radial = (delta * along).sum(axis=1)
+        corners = _CORNERS[None, :, :] * delta[:, None, :]  # (n, 8, 3)
+        e_dot_d = (corners * direction[:, None, :]).sum(axis=2)
+        perp = np.sqrt(np.maximum(0.0, (corners ** 2).sum(axis=2) - e_dot_d ** 2)).max(axis=1)
+        room = thrust - radial
+        return ((room > 0) & (perp <= room * tan_turn)
+                & (radial + perp ** 2 / (2 * np.maximum(room, 1e-300)) <= thrust_step))
+
+    r = np.minimum(RADIAL_SHARE * thrust_step, ALONG_SHARE_OF_THRUST * thrust)
+    zero = np.zeros_like(thrust)
+    for _ in range(60):  # halve r until the box with t = 0 passes (a few halvings at most)
+        ok = passes(r, zero)
+        if ok.all():
+            break
+        r = np.where(ok, r, 0.5 * r)
+    low, high = zero.copy(), thrust * tan_turn
+    for _ in range(BISECTION_STEPS):
+        mid = 0.5 * (low + high)
+        ok = passes(r, mid)
+        low, high = np.where(ok, mid, low), np.where(ok, high, mid)
+    delta = r[:, None] * along + low[:, None] * across
+    return np.where(thrust[:, None] > 0, delta, 0.0)
 
 
 def nozzle_polytope(alpha_max: float, thrust_max: float, facets: int, cap_rings: int) -> tuple[np.ndarray, np.ndarray]:
