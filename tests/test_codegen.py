@@ -624,3 +624,35 @@ def test_rate_box_keeps_fan_lag_and_servo_slew_apart():
         assert np.all(np.abs(r.thrust - previous.thrust) <= rate.thrust_step + 1e-9)
         assert np.all(np.linalg.norm(tilt - tilt_prev, axis=1) <= rate.tilt_step + 1e-9)
         previous = r
+
+
+@needs_cc
+@pytest.mark.parametrize("float32", [False, True], ids=["double", "float32"])
+def test_rate_limits_generated_with_dt_equal_the_python_qp(tmp_path, float32):
+    # --dt fixes the control period at generation time; flexbee_alloc's signature is unchanged and
+    # `previous` is what the rate box is taken around (qp_problem.AllocationQP.rate_box), as in Python
+    from flexbee_opt.allocation.limits import RateLimits
+    from flexbee_opt.analysis.demand_sets import box_demands
+
+    dt = 0.02
+    project = generate_allocator(tmp_path / "rate", dt=dt, float32=float32)
+    tc.make(project.path)
+    assert (project.path / "build" / "host" / "libflexbee_alloc.a").is_file()
+    python = make_allocator("qp", dt=dt, **REFERENCE_OPTIONS)
+    wrenches = np.vstack([HOVER, np.tile([0, 0, 20.0, 0, 0, 0], (3, 1)), box_demands(np.random.default_rng(2), 80)])
+    results, previous = [], [None]
+    for w in wrenches:
+        results.append(python.allocate(w, previous=results[-1] if results else None))
+        previous.append(results[-1].forces_flat)
+    c = tc.run_harness(project.path, wrenches, previous[:-1])
+    np.testing.assert_array_equal(c.status, [STATUS_CODE[r.status.value] for r in results])
+    assert np.abs(c.forces - stack(results, "forces")).max() <= (2e-5 if float32 else 1e-6)
+    rate = RateLimits.from_params(python.params, dt)
+    thrust = np.linalg.norm(c.forces.reshape(-1, 4, 3), axis=2)
+    prev_thrust = np.linalg.norm(np.array(previous[1:-1]).reshape(-1, 4, 3), axis=2)
+    assert np.all(np.abs(thrust[1:] - prev_thrust) <= rate.thrust_step + 1e-5)
+    assert list(c.status[:3]) == [0, 1, 0]  # hover to Fz = 20 N in two periods (the fans' lag)
+    # without previous no rate box: the unconstrained project's answer
+    free = tc.run_harness(project.path, wrenches[1:2])
+    assert free.status[0] == 0
+    assert cli_main(["codegen", "allocator", "--dt", "0", "--out", str(tmp_path / "bad_dt")]) == 2

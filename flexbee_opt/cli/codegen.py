@@ -21,6 +21,9 @@ def register(subparsers) -> None:
     alloc.add_argument("--priorities", default="weighted", choices=["weighted", "hierarchy"],
                        help="weighted (default): the qp's weighted wrench errors; hierarchy: strict levels moments > "
                             "Fz > Fx/Fy (the Python qp with priorities='hierarchy'); the solver core is double in both")
+    alloc.add_argument("--dt", type=float, default=None, metavar="SECONDS",
+                       help="control period for rate limits relative to previous (the Python qp's dt), fixed in "
+                            "the generated code (default: none)")
     alloc.add_argument("--params", type=Path, default=None, help="FlexbeeParams TOML file (default: built-in values)")
     alloc.add_argument("--float32", action="store_true", help="float interface and mixer (solver core stays double)")
     start = alloc.add_mutually_exclusive_group()
@@ -66,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
         project = generate_allocator(args.out, params, method=args.method, float32=args.float32,
                                      warm_start=not args.cold_start, pinv_start=args.pinv_start,
                                      warm_radius=args.warm_radius, force=args.force, priorities=args.priorities,
-                                     facets=facets,
+                                     dt=args.dt, facets=facets,
                                      cap_rings=cap_rings)
     except ValueError as error:  # bad options or output folder: the message names the field or the reason
         print(f"flexbee codegen allocator: {str(error).splitlines()[0]}", file=sys.stderr)

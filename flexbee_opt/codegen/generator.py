@@ -17,6 +17,8 @@ import numpy as np
 
 from ..analysis.attainable import hover_wrench
 from ..analysis.demand_sets import BOX_HALF_WIDTH, box_demands
+from ..allocation.qp import INSIDE_TOLERANCE as QP_INSIDE_TOLERANCE
+from ..allocation.qp_problem import ALONG_SHARE_OF_THRUST, BISECTION_STEPS, RADIAL_SHARE
 from ..params import FlexbeeParams
 from .output import MANIFEST_NAME, OutputLocationError, check_output_folder, read_manifest, write_files
 from .tables import DEFAULT_ITERATION_LIMIT, AllocatorTables
@@ -60,6 +62,9 @@ EMBEDDED_PROFILE = PROFILES["embedded"].options()
 TEMPLATE_FILES = ("flexbee_alloc.h", "flexbee_alloc.c", "structured_m.h", "Makefile", "README.md",
                   "harness/main_host.c", "harness/bench_host.c", "harness/print_result.h", "m4/startup.c",
                   "m4/mps2_an386.ld", "m4/main_m4.c", "m4/count_m4.c", "m4/size_probe.c", "m4/empty_probe.c")
+#: A previous command counts as inside the QP's polytope (so the rate box applies) within this [N]:
+#: the Python qp's in double, the float round-off of |f| in float32.
+INSIDE_TOLERANCE = {False: QP_INSIDE_TOLERANCE, True: 1e-5}
 #: Calls per seeded set of the instruction counters (make run-m4-count / run-m7-count, issue 15 contract).
 COUNT_CALLS = 300
 #: Length of the controller-like walk whose last COUNT_CALLS demands are counted (its start, near hover,
@@ -99,7 +104,8 @@ class GeneratedProject:
 def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: str = "qp", float32: bool = False,
                        iter_limit: int = DEFAULT_ITERATION_LIMIT, warm_start: bool = True,
                        pinv_start: bool = False, warm_radius: float = DEFAULT_WARM_RADIUS, force: bool = False,
-                       count_seed: int = 0, priorities: str = "weighted", **qp_options) -> GeneratedProject:
+                       count_seed: int = 0, priorities: str = "weighted", dt: float | None = None,
+                       **qp_options) -> GeneratedProject:
     """Write the project into ``out_dir`` (created if its parent exists; see :mod:`.output`).
 
     The folder must be empty, new, or generated before (it holds our manifest): the generated files
@@ -126,7 +132,7 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
     out = check_output_folder(out_dir, names, force=force)  # before anything is computed
     params = params if params is not None else FlexbeeParams()
     tables = AllocatorTables.from_params(params, float32=float32, iter_limit=iter_limit, priorities=priorities,
-                                         **qp_options)
+                                         dt=dt, **qp_options)
     replacements = {
         "@REAL@": "float" if float32 else "double",
         "@FLOAT32_DEFINE@": "#define FLEXBEE_ALLOC_FLOAT32 1" if float32 else "/* double precision build */",
@@ -161,7 +167,7 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
     if set(contents) != set(names):  # a template added without project_file_names(): a bug here, not bad input
         raise RuntimeError(f"project_file_names() is out of date: {sorted(set(contents) ^ set(names))}")
     write_files(out, contents, {"method": method, "precision": "float32" if float32 else "double",
-                                "priorities": priorities, "solver_core": "double",
+                                "priorities": priorities, "solver_core": "double", "dt": dt,
                                 "parameters": params_summary(params), "polytope": replacements["@POLYTOPE@"]})
     files = list(contents)
     return GeneratedProject(path=out, tables=tables, method=method, priorities=priorities, warm_start=warm_start and not pinv_start,
@@ -218,6 +224,8 @@ def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = Fa
     scalars = {
         "FB_METHOD_PINV": str(int(method == "pinv")),
         "FB_HIERARCHY": str(int(tables.hierarchy is not None)),
+        "FB_RATE_LIMITS": str(int(tables.rate_limits is not None)),
+        "FB_BISECTION_STEPS": str(BISECTION_STEPS),
         "FB_NC_HARD": str(4 * tables.nozzle_rows.shape[0] + 4),
         "FB_WARM_START": str(int(warm_start)), "FB_PINV_START": str(int(pinv_start)),
         "FB_PINV_START_ROWS": str(PINV_START_ROWS),
@@ -236,6 +244,10 @@ def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = Fa
         "FB_THRUST_MAX": tables.thrust_max, "FB_HOVER_THRUST": tables.hover_thrust_per_nozzle,
         "FB_STRAIGHT_TOLERANCE": tables.straight_tolerance, "FB_ATTAINED_TOLERANCE": tables.attained_tolerance,
         "FB_PREVIOUS_TOLERANCE": tables.previous_tolerance, "FB_WARM_RADIUS": warm_radius,
+        # rate box (qp_problem.nozzle_rate_half_widths), when generated with dt
+        "FB_THRUST_STEP": 0.0 if tables.rate_limits is None else tables.rate_limits.thrust_step,
+        "FB_TAN_TURN": math.tan(tables.rate_turn), "FB_RADIAL_SHARE": RADIAL_SHARE,
+        "FB_ALONG_SHARE": ALONG_SHARE_OF_THRUST, "FB_INSIDE_TOLERANCE": INSIDE_TOLERANCE[tables.float32],
     }
     lines = ["/* flexbee_alloc_data.h: generated numbers (do not edit; regenerate with flexbee codegen). */",
              "#ifndef FLEXBEE_ALLOC_DATA_H", "#define FLEXBEE_ALLOC_DATA_H", "", '#include "flexbee_alloc.h"',

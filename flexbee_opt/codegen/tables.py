@@ -46,8 +46,10 @@ from .. import svpn
 from ..allocation.base import ATTAINED_TOLERANCE
 from ..allocation.mixer import STRAIGHT_TOLERANCE
 from ..allocation.qp import PRIORITIES, demand_cap
+from ..allocation.limits import RateLimits
 from ..allocation.qp_hierarchy import PriorityHierarchy
 from ..allocation.qp_problem import (
+    MAX_TURN,
     DEFAULT_CAP_RINGS,
     DEFAULT_FACETS,
     DEFAULT_REGULARISATION,
@@ -170,6 +172,8 @@ class AllocatorTables:
     problem: AllocationQP
     settings: SolverSettings
     hierarchy: PriorityHierarchy | None  # priorities="hierarchy": the level LDPs (qp_hierarchy.py), else None
+    rate_limits: RateLimits | None  # dt given: the rate box of AllocationQP.rate_box, else None
+    rate_turn: float  # its largest direction change a period [rad] (AllocationQP.rate_box)
     # LDP of DAQP (m = rows of G + 4 thrust floors, all upper bounds)
     M: np.ndarray  # (m, 12) unit rows
     scaling: np.ndarray  # (m,)
@@ -209,7 +213,7 @@ class AllocatorTables:
     def from_params(cls, params: FlexbeeParams | None = None, *, float32: bool = False, weights=DEFAULT_WEIGHTS,
                     regularisation: float = DEFAULT_REGULARISATION, facets: int = DEFAULT_FACETS,
                     cap_rings: int = DEFAULT_CAP_RINGS, iter_limit: int = DEFAULT_ITERATION_LIMIT,
-                    priorities: str = "weighted") -> AllocatorTables:
+                    priorities: str = "weighted", dt: float | None = None) -> AllocatorTables:
         params = params if params is not None else FlexbeeParams()
         if not isinstance(float32, bool):
             raise ValueError(f"float32 must be True or False, got {float32!r}")
@@ -218,13 +222,17 @@ class AllocatorTables:
         problem = AllocationQP.from_params(params, weights=weights, regularisation=regularisation, facets=facets,
                                            cap_rings=cap_rings)
         hierarchy = PriorityHierarchy.of(problem, params.thrust_min) if priorities == "hierarchy" else None
+        if dt is not None and hierarchy is not None:
+            raise ValueError("rate limits (dt) are not available with priorities='hierarchy' yet")
+        rate = None if dt is None else RateLimits.from_params(params, dt)
         settings = SolverSettings.for_precision(float32, iter_limit)
         floors = np.zeros((N_NOZZLES, N_FORCES))
         floors[np.arange(N_NOZZLES), 3 * np.arange(N_NOZZLES) + 2] = -1.0  # -f_z <= -T_min
         if hierarchy is None:
             R = np.linalg.cholesky(problem.P).T  # P = R' R
             Rinv = np.triu(np.linalg.solve(R, np.eye(N_FORCES)))
-            C = np.vstack([problem.G, floors])
+            # with dt: twelve rows e_k after the hard rows, two-sided, bounded per call by the rate box
+            C = np.vstack([problem.G, floors] + ([np.eye(N_FORCES)] if rate is not None else []))
             V = Rinv.T @ problem.linear_cost_map
         else:  # identity Hessian (LDP = the problem itself), q = 0; the wrench rows are the levels' soft rows
             Rinv = np.eye(N_FORCES)
@@ -241,6 +249,8 @@ class AllocatorTables:
         A = problem.A
         return cls(
             float32=float32, problem=problem, settings=settings, M=M, scaling=scaling, hierarchy=hierarchy,
+            rate_limits=rate, rate_turn=(0.0 if rate is None else min(
+                rate.tilt_step * math.sin(params.alpha_max) / params.alpha_max, MAX_TURN)),
             ldp_rhs=np.append(problem.h[:rows_per_nozzle], -params.thrust_min),
             Rinv_packed=np.concatenate([Rinv[i, i:] for i in range(N_FORCES)]), Rinv=Rinv, V=V,
             pseudo_inverse=A.T @ np.linalg.inv(A @ A.T), A=A, nozzle_rows=nozzle_rows,

@@ -40,8 +40,8 @@ typedef char fb_solver_is_double[(sizeof(c_float) == sizeof(double)) ? 1 : -1];
 
 /* ---- DAQP workspace: static arrays, the constant ones are the generated tables ---- */
 static c_float ws_dupper[FB_NC]; /* weighted: all constraints are upper bounds, dlower is the constant fb_no_lower */
-#if FB_HIERARCHY
-static c_float ws_dlower[FB_NC]; /* hierarchy: the wrench rows are two-sided */
+#if FB_HIERARCHY || FB_RATE_LIMITS
+static c_float ws_dlower[FB_NC]; /* the rows after the hard ones (wrench rows, rate rows) are two-sided */
 #define FB_DLOWER ws_dlower
 #else
 #define FB_DLOWER ((c_float *)fb_no_lower)
@@ -199,6 +199,92 @@ static void fb_mix(const flexbee_real f[12], const flexbee_real *previous, flexb
     }
 }
 
+#if FB_RATE_LIMITS
+/* ---- rate limits (generated with --dt): qp_problem.AllocationQP.rate_box / nozzle_rate_half_widths ---- */
+static flexbee_real fb_rate_lower[FB_N], fb_rate_upper[FB_N];
+static int fb_rate_active = 0;
+
+/* Largest breach of the QP's polytope rows and bounds (qp_problem.AllocationQP.violation). */
+static flexbee_real fb_qp_violation(const flexbee_real f[12]) {
+    flexbee_real breach = 0;
+    int i, k;
+    for (i = 0; i < FB_N; i++) {
+        if (fb_lower[i] - f[i] > breach) breach = fb_lower[i] - f[i];
+        if (f[i] - fb_upper[i] > breach) breach = f[i] - fb_upper[i];
+    }
+    for (i = 0; i < 4; i++)
+        for (k = 0; k < FB_ROWS_PER_NOZZLE; k++) {
+            const flexbee_real *row = fb_nozzle_rows + 3 * k;
+            const flexbee_real v = row[0] * f[3 * i] + row[1] * f[3 * i + 1] + row[2] * f[3 * i + 2] - fb_nozzle_rhs[k];
+            if (v > breach) breach = v;
+        }
+    return breach;
+}
+
+static flexbee_real fb_across(flexbee_real d) { return d * d < 1 ? FB_SQRT(1 - d * d) : 0; }
+
+/* Whether every force of the box p + e, |e_k| <= r |d_k| + t sqrt(1 - d_k^2), keeps the thrust step and the turn. */
+static int fb_rate_box_passes(const flexbee_real d[3], flexbee_real thrust, flexbee_real r, flexbee_real t) {
+    flexbee_real delta[3], radial = 0, perp_sq = 0, perp, room;
+    int k, c;
+    for (k = 0; k < 3; k++) {
+        const flexbee_real along = d[k] < 0 ? -d[k] : d[k];
+        delta[k] = r * along + t * fb_across(d[k]);
+        radial += delta[k] * along;
+    }
+    for (c = 0; c < 8; c++) { /* the box's corners */
+        flexbee_real e_dot_d = 0, e_sq = 0;
+        for (k = 0; k < 3; k++) {
+            const flexbee_real e = ((c >> k) & 1) ? delta[k] : -delta[k];
+            e_dot_d += e * d[k];
+            e_sq += e * e;
+        }
+        if (e_sq - e_dot_d * e_dot_d > perp_sq) perp_sq = e_sq - e_dot_d * e_dot_d;
+    }
+    perp = FB_SQRT(perp_sq);
+    room = thrust - radial;
+    return room > 0 && perp <= room * FB_TAN_TURN && radial + perp * perp / (2 * room) <= FB_THRUST_STEP;
+}
+
+static void fb_rate_half_widths(const flexbee_real p[3], flexbee_real delta[3]) {
+    const flexbee_real thrust = FB_SQRT(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]);
+    flexbee_real d[3], r, low = 0, high;
+    int k, i;
+    if (!(thrust > 0)) {
+        delta[0] = delta[1] = delta[2] = 0;
+        return;
+    }
+    for (k = 0; k < 3; k++) d[k] = p[k] / thrust;
+    r = FB_RADIAL_SHARE * FB_THRUST_STEP < FB_ALONG_SHARE * thrust ? FB_RADIAL_SHARE * FB_THRUST_STEP
+                                                                   : FB_ALONG_SHARE * thrust;
+    for (i = 0; i < 60 && !fb_rate_box_passes(d, thrust, r, 0); i++) r *= (flexbee_real)0.5;
+    high = thrust * FB_TAN_TURN;
+    for (i = 0; i < FB_BISECTION_STEPS; i++) {
+        const flexbee_real mid = (flexbee_real)0.5 * (low + high);
+        if (fb_rate_box_passes(d, thrust, r, mid)) low = mid;
+        else high = mid;
+    }
+    for (k = 0; k < 3; k++) delta[k] = r * (d[k] < 0 ? -d[k] : d[k]) + low * fb_across(d[k]);
+}
+
+/* This call's rate box: around previous when it is given and inside the QP's polytope, else none. */
+static void fb_set_rate_box(const flexbee_real *previous) {
+    int i, k;
+    fb_rate_active = previous != NULL && fb_qp_violation(previous) <= FB_INSIDE_TOLERANCE;
+    for (i = 0; i < 4; i++) {
+        flexbee_real delta[3] = {0, 0, 0};
+        if (fb_rate_active) fb_rate_half_widths(previous + 3 * i, delta);
+        for (k = 0; k < 3; k++) {
+            const int j = 3 * i + k;
+            const flexbee_real lo = fb_rate_active ? previous[j] - delta[k] : fb_lower[j];
+            const flexbee_real hi = fb_rate_active ? previous[j] + delta[k] : fb_upper[j];
+            fb_rate_lower[j] = lo > fb_lower[j] ? lo : fb_lower[j];
+            fb_rate_upper[j] = hi < fb_upper[j] ? hi : fb_upper[j];
+        }
+    }
+}
+#endif
+
 static void fb_pseudo_inverse(const flexbee_real w[6], flexbee_real f[12]) {
     int i, j;
     for (i = 0; i < FB_N; i++) {
@@ -213,6 +299,10 @@ static int fb_inside_qp(const flexbee_real f[12]) {
     int i, k;
     for (i = 0; i < FB_N; i++)
         if (f[i] < fb_lower[i] || f[i] > fb_upper[i]) return 0;
+#if FB_RATE_LIMITS
+    for (i = 0; i < FB_N; i++)
+        if (f[i] < fb_rate_lower[i] || f[i] > fb_rate_upper[i]) return 0;
+#endif
     for (i = 0; i < 4; i++)
         for (k = 0; k < FB_ROWS_PER_NOZZLE; k++) {
             const flexbee_real *row = fb_nozzle_rows + 3 * k;
@@ -316,6 +406,19 @@ static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_for
     }
     for (i = 0; i < 4; i++, row++)
         ws_dupper[row] = fb_scaling[row] * (FB_FLOOR_RHS - fb_scan_y[3 * i + 2]);
+#if FB_RATE_LIMITS
+    { /* the rate rows e_k after the hard rows: lower <= f_k <= upper, i.e. s (bound + y_k) on M u */
+        static int lower_ready = 0;
+        if (!lower_ready) {
+            for (i = 0; i < FB_NC_HARD; i++) ws_dlower[i] = -DAQP_INF;
+            lower_ready = 1;
+        }
+        for (i = 0; i < FB_N; i++, row++) {
+            ws_dupper[row] = fb_rate_active ? fb_scaling[row] * ((c_float)fb_rate_upper[i] + fb_scan_y[i]) : DAQP_INF;
+            ws_dlower[row] = fb_rate_active ? fb_scaling[row] * ((c_float)fb_rate_lower[i] + fb_scan_y[i]) : -DAQP_INF;
+        }
+    }
+#endif
     if (!(FB_WARM_START && fb_near_last_solve(pinv_forces)))
         for (row = 0; row < FB_NC; row++) ws_sense[row] = 0;
     if (FB_PINV_START) fb_pinv_working_set(pinv_forces);
@@ -463,6 +566,9 @@ int flexbee_alloc(const flexbee_real wrench[6], const flexbee_real previous[12],
         /* as qp.py: far beyond anything attainable the demand is clipped before solving (q would
          * overflow the solver's accuracy); the status below still judges the demand as given */
         for (j = 0; j < 6; j++) capped[j] = fb_clip(wrench[j], -fb_demand_cap[j], fb_demand_cap[j]);
+#if FB_RATE_LIMITS
+        fb_set_rate_box(prev);
+#endif
         fb_pseudo_inverse(capped, forces);
         if (!fb_inside_qp(forces)) {
             if (!FB_SOLVE(capped, forces, forces)) {
