@@ -131,6 +131,10 @@ def test_float32_matches_python_qp(float_project, reference):
     assert relative_error(c.forces, stack(results, "forces")).max() <= 1e-3
     assert relative_error(c.ropes, stack(results, "ropes")).max() <= 1e-3
     assert relative_error(c.omega, stack(results, "omega")).max() <= 1e-3
+    # issue 15: float outputs stay within the limits to 1e-6 N when checked in double precision
+    from flexbee_opt.allocation.limits import NozzleLimits, limit_violation
+    limits = NozzleLimits.from_params(make_allocator("qp").params)
+    assert max(limit_violation(f, limits) for f in c.forces) <= 1e-6
 
 
 @needs_cc
