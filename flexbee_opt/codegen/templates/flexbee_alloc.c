@@ -453,11 +453,14 @@ static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_for
 /* The levels of qp_hierarchy.PriorityHierarchy.solve on the static workspace: level k's wrench rows
  * (moments, then Fz, then Fx/Fy; unit rows, targets fb_wrench_scale * w) soft, the polytope and the
  * thrust floors hard, the earlier levels held within FB_SLAB of what they achieved. H = I and q = 0,
- * so the LDP's u is f itself. Each level starts from the last one's working set (and the first from
- * the last call's when the demand is near it, as the weighted solve). */
+ * so the LDP's u is f itself. Each level starts from the last one's working set or, when the demand
+ * is near the last call's (as the weighted solve's warm start), from the hard rows the same level
+ * ended with in the last call. */
+static int fb_level_rows[FB_LEVELS][FB_WS_MAX], fb_level_count[FB_LEVELS], fb_level_memory = 0;
+
 static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real pinv_forces[12], flexbee_real f[12]) {
     static int bounds_ready = 0;
-    int i, row, level, start, end = FB_NC_HARD, exitflag = DAQP_EXIT_OPTIMAL, iterations = 0;
+    int i, row, level, start, end = FB_NC_HARD, exitflag = DAQP_EXIT_OPTIMAL, iterations = 0, near;
     if (!bounds_ready) { /* the hard rows' bounds do not depend on the demand */
         for (row = 0; row < FB_NC_HARD; row++) {
             ws_dupper[row] = fb_hard_upper[row];
@@ -470,13 +473,16 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
         row = FB_NC_HARD + i;
         ws_dupper[row] = ws_dlower[row] = fb_wrench_scale[i] * (c_float)wrench[fb_level_order[i]];
     }
-    if (!(FB_WARM_START && fb_near_last_solve(pinv_forces)))
-        for (row = 0; row < FB_NC; row++) ws_sense[row] = 0;
-    for (row = FB_NC_HARD; row < FB_NC; row++) ws_sense[row] = 0; /* the wrench rows start inactive */
+    near = FB_WARM_START && fb_near_last_solve(pinv_forces) && fb_level_memory;
+    for (row = 0; row < FB_NC; row++) ws_sense[row] = 0; /* the wrench rows start inactive */
     for (level = 0; level < FB_LEVELS; level++) {
         start = end;
         end += fb_level_sizes[level];
         for (row = start; row < end; row++) ws_sense[row] |= DAQP_SOFT;
+        if (near) { /* this level's hard rows as the last call's same level ended (a controller's demands) */
+            for (row = 0; row < FB_NC_HARD; row++) ws_sense[row] = 0;
+            for (i = 0; i < fb_level_count[level]; i++) ws_sense[fb_level_rows[level][i]] = DAQP_ACTIVE;
+        }
         fb_work.m = end;
         for (i = 0; i < FB_N; i++) {
             ws_u[i] = 0;
@@ -493,6 +499,9 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
         exitflag = daqp_ldp(&fb_work);
         iterations += fb_work.iterations;
         if (exitflag != DAQP_EXIT_OPTIMAL && exitflag != DAQP_EXIT_SOFT_OPTIMAL) break;
+        fb_level_count[level] = 0; /* remember this level's hard rows for the next call */
+        for (i = 0; i < fb_work.n_active; i++)
+            if (ws_WS[i] < FB_NC_HARD) fb_level_rows[level][fb_level_count[level]++] = ws_WS[i];
         for (row = start; row < end; row++) { /* hold this level where it got to */
             const c_float *m = fb_M + FB_N * row;
             c_float achieved = 0;
@@ -504,7 +513,8 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
     }
     fb_work.m = FB_NC;
     fb_last_iterations = iterations;
-    if (exitflag != DAQP_EXIT_OPTIMAL && exitflag != DAQP_EXIT_SOFT_OPTIMAL) {
+    fb_level_memory = exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL;
+    if (!fb_level_memory) {
         for (row = 0; row < FB_NC; row++) ws_sense[row] = 0; /* start the next solve cold */
         return 0;
     }
