@@ -4,6 +4,7 @@
   description (:class:`~flexbee_opt.allocation.qp_problem.AllocationQP`) and the same ``FlexbeeParams``.
 - :mod:`.generator`: writes the self-contained C99 project (header contract ``flexbee_alloc.h``,
   sources, the vendored DAQP solver core, Makefile, README).
+- :mod:`.output`: where a project may be written (manifest, refusals) and atomic writes.
 - :mod:`.toolchain`: builds it (host, sanitizers, Cortex-M4F) and runs its harnesses and the
   Cortex-M4F/M7 instruction counters.
 

@@ -18,7 +18,9 @@
  * Among the violated candidates (and the thrust floors f_z >= T_min) the choice is DAQP's, the
  * largest scaled violation. That may be another violated row than the unpatched scan picks (it ranks a
  * group's rows by scaled violation, and the scaling differs from row to row); any violated row is a
- * valid step of the dual active-set method, and the optimum is unique (P positive definite). */
+ * valid step of the dual active-set method, and the optimum is unique (P positive definite).
+ * Rows from FB_NC_HARD up to work->m (the hierarchy's wrench rows of the levels so far, the rate rows
+ * of --dt) are two-sided and few: scanned as DAQP does, upper and lower side (isupper). */
 #ifndef FLEXBEE_STRUCTURED_M_H
 #define FLEXBEE_STRUCTURED_M_H
 
