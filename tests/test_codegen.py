@@ -3,10 +3,13 @@ sanitizers, and gives the same commands on a Cortex-M4F (QEMU mps2-an386) as on 
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import re
 import shutil
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +19,10 @@ from flexbee_opt.allocation.qp_problem import polytope_vertices
 from flexbee_opt.cli import main as cli_main
 from flexbee_opt.codegen import EMBEDDED_PROFILE, AllocatorTables, generate_allocator
 from flexbee_opt.codegen import toolchain as tc
-from flexbee_opt.codegen.generator import DEFAULT_DEMO_WRENCHES
+from flexbee_opt.codegen import output as codegen_output
+from flexbee_opt.codegen import write_demo_demands
+from flexbee_opt.codegen.generator import DEFAULT_DEMO_WRENCHES, count_sets, project_file_names
+from flexbee_opt.codegen.output import MANIFEST_NAME, OutputLocationError
 
 STATUS_CODE = {"ok": 0, "degraded": 1, "fallback": 2}
 HOVER = np.array([0.0, 0.0, 11.76, 0.0, 0.0, 0.0])
@@ -125,6 +131,10 @@ def test_float32_matches_python_qp(float_project, reference):
     assert relative_error(c.forces, stack(results, "forces")).max() <= 1e-3
     assert relative_error(c.ropes, stack(results, "ropes")).max() <= 1e-3
     assert relative_error(c.omega, stack(results, "omega")).max() <= 1e-3
+    # issue 15: float outputs stay within the limits to 1e-6 N when checked in double precision
+    from flexbee_opt.allocation.limits import NozzleLimits, limit_violation
+    limits = NozzleLimits.from_params(make_allocator("qp").params)
+    assert max(limit_violation(f, limits) for f in c.forces) <= 1e-6
 
 
 @needs_cc
@@ -137,6 +147,35 @@ def test_pinv_baseline_matches_python_pinv(double_project, reference):
     asked = [pinv.allocate(w) for w in wrenches]
     asked = np.array([r.extras.get("requested_forces", r.forces).reshape(12) for r in asked])
     assert np.abs(c.forces - asked).max() <= 1e-9
+
+
+@needs_cc
+@pytest.mark.parametrize("float32", [False, True], ids=["double", "float32"])
+def test_method_pinv_generates_the_papers_allocator_behind_the_same_contract(tmp_path, reference, float32):
+    # flexbee_alloc() of a --method pinv project is the Python pinv: forces A+ w (the wrench met exactly,
+    # limits ignored) and its mixer; the qp project's answers differ wherever a limit is active
+    wrenches, qp_results = reference
+    project = generate_allocator(tmp_path / "pinv", method="pinv", float32=float32)
+    assert project.method == "pinv"
+    assert "#define FB_METHOD_PINV 1" in (project.path / "flexbee_alloc_data.h").read_text()
+    tc.make(project.path)
+    c = tc.run_harness(project.path, wrenches)
+    pinv = make_allocator("pinv")
+    py = [pinv.allocate(w) for w in wrenches]
+    tolerance = 2e-6 if float32 else 1e-9
+    assert relative_error(c.forces, stack(py, "forces")).max() <= tolerance
+    assert relative_error(c.omega, stack(py, "omega")).max() <= 10 * tolerance
+    assert np.abs(c.alpha - stack(py, "alpha")).max() <= 10 * tolerance
+    assert np.all(c.iterations == 0)
+    achieved = c.forces @ pinv._A.T  # A f = w: the paper's allocator meets every demand in its model
+    assert relative_error(achieved, wrenches).max() <= 10 * tolerance
+    assert np.abs(c.forces - stack(qp_results, "forces")).max() > 1.0
+    if float32 and tc.have_m4_tools():  # and the same commands on the Cortex-M4F
+        tc.make(project.path, "m4")
+        m4 = tc.run_m4(project.path)
+        host = tc.run_harness(project.path, np.array(DEFAULT_DEMO_WRENCHES))
+        np.testing.assert_array_equal(m4.status, host.status)
+        assert relative_error(m4.forces, host.forces).max() <= 1e-5
 
 
 @needs_cc
@@ -193,6 +232,18 @@ def test_cortex_m4f_under_qemu_prints_the_host_float32_commands(float_project):
         assert relative_error(getattr(m4, name), getattr(host, name)).max() <= 1e-5, name
     size = tc.m4_size(float_project.path)
     assert size.flash > 0 and size.stack_worst_path > 0
+    # and a seeded set: the first 40 box demands of the instruction counters (m4/count_sets.c)
+    seeded = count_sets(make_allocator("qp").params)["box"][:40]
+    write_demo_demands(float_project.path, seeded)
+    try:
+        tc.make(float_project.path, "m4")
+        m4 = tc.run_m4(float_project.path)
+        host = tc.run_harness(float_project.path, seeded)
+        np.testing.assert_array_equal(m4.status, host.status)
+        assert len(set(host.status)) >= 2  # ok and degraded demands among them
+        assert relative_error(m4.forces, host.forces).max() <= 1e-4
+    finally:  # the module's project is shared: back to the demo demands
+        write_demo_demands(float_project.path, DEFAULT_DEMO_WRENCHES)
 
 
 #: Far beyond anything attainable (qp.demand_cap clips these before solving; the status still sees them).
@@ -246,6 +297,9 @@ def test_huge_demands_are_capped_as_in_python(double_project):
 
 
 def test_cli_facets_and_cap_rings_override_the_profile(tmp_path, capsys):
+    assert cli_main(["codegen", "allocator", "--method", "pinv", "--out", str(tmp_path / "pinv")]) == 0
+    assert "make_allocator('pinv')" in capsys.readouterr().out
+    assert "Method: pinv" in (tmp_path / "pinv" / "flexbee_alloc.h").read_text()
     assert cli_main(["codegen", "allocator", "--profile", "embedded", "--facets", "8", "--out", str(tmp_path / "p")]) == 0
     data = (tmp_path / "p" / "flexbee_alloc_data.h").read_text()
     rows = 8 * (1 + EMBEDDED_PROFILE["cap_rings"])
@@ -388,3 +442,225 @@ def test_instruction_counts_on_cortex_m4f_and_m7(float_project):
     assert np.all(np.abs(counts["m4"].pinv - counts["m7"].pinv) <= 0.5 * counts["m4"].pinv)
     with pytest.raises(ValueError, match="core"):
         tc.count_instructions(float_project.path, "m3")
+    # the output ends with one JSON line per seeded set (issue 15 contract: exactly these keys)
+    for core, target in (("m4", "m4f"), ("m7", "m7")):
+        sets = counts[core].sets
+        assert [line["set"] for line in sets] == ["box", "walk"]
+        for line in sets:
+            assert list(line) == ["target", "precision", "set", "calls", "median", "p99", "max"]
+            assert line["target"] == target and line["precision"] == "float32" and line["calls"] == 300
+            assert all(isinstance(line[k], int) for k in ("calls", "median", "p99", "max"))
+            assert 0 < line["median"] <= line["p99"] <= line["max"]
+        box, walk = sets
+        assert walk["median"] < box["median"]  # consecutive demands: the warm start saves iterations
+    assert counts["m4"].sets[0]["median"] > 5 * counts["m7"].sets[0]["median"]  # soft vs hardware double
+
+
+def test_codegen_writes_a_manifest_and_refuses_a_folder_it_did_not_generate(tmp_path, capsys):
+    user = tmp_path / "user"
+    user.mkdir()
+    (user / "Makefile").write_text("my own Makefile\n")
+    (user / "README.md").write_text("my notes\n")
+    with pytest.raises(OutputLocationError, match="not empty"):
+        generate_allocator(user)
+    capsys.readouterr()
+    assert cli_main(["codegen", "allocator", "--out", str(user)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--force" in err and "Traceback" not in err
+    assert (user / "Makefile").read_text() == "my own Makefile\n" and sorted(p.name for p in user.iterdir()) == [
+        "Makefile", "README.md"]  # nothing written
+    # a folder it generated: regenerated in place, the manifest lists every file with its hash, others untouched
+    project = generate_allocator(tmp_path / "gen")
+    manifest = json.loads((project.path / MANIFEST_NAME).read_text())
+    assert set(manifest["files"]) == set(project_file_names()) == set(project.files)
+    for name, digest in manifest["files"].items():
+        assert hashlib.sha256((project.path / name).read_bytes()).hexdigest() == digest, name
+    (project.path / "notes.txt").write_text("mine\n")
+    generate_allocator(project.path, float32=True)
+    assert (project.path / "notes.txt").read_text() == "mine\n"
+    assert json.loads((project.path / MANIFEST_NAME).read_text())["precision"] == "float32"
+    # --force writes the generated files into the user's folder and leaves its other files alone
+    (user / "data.csv").write_text("1,2\n")
+    assert cli_main(["codegen", "allocator", "--force", "--out", str(user)]) == 0
+    assert (user / "data.csv").read_text() == "1,2\n" and (user / MANIFEST_NAME).is_file()
+    assert not list(user.rglob("*.tmp"))
+
+
+def test_codegen_never_writes_into_the_root_or_a_home_folder(tmp_path, monkeypatch):
+    home = tmp_path / "home"
+    home.mkdir()
+    monkeypatch.setenv("HOME", str(home))
+    for folder in ("/", home, "~"):
+        with pytest.raises(OutputLocationError, match="root folder|home folder"):
+            generate_allocator(folder, force=True)
+    assert not any(home.iterdir())
+    with pytest.raises(OutputLocationError, match="parent folder"):
+        generate_allocator(tmp_path / "missing" / "project")
+    assert not (tmp_path / "missing").exists()
+
+
+def test_generated_files_are_written_atomically(tmp_path, monkeypatch):
+    # a rename that fails (disk full, killed) leaves the file as it was and no temporary file behind
+    project = generate_allocator(tmp_path / "p")
+    before = {name: (project.path / name).read_bytes() for name in project.files}
+    calls = []
+
+    def failing_replace(source, target):
+        calls.append(target)
+        if len(calls) == 3:
+            raise OSError(28, "No space left on device")
+        return real_replace(source, target)
+
+    real_replace = codegen_output.os.replace
+    monkeypatch.setattr(codegen_output.os, "replace", failing_replace)
+    with pytest.raises(OSError, match="No space"):
+        generate_allocator(project.path, float32=True)
+    monkeypatch.undo()
+    for name, data in before.items():
+        current = (project.path / name).read_bytes()
+        assert current == data or name in {Path(c).relative_to(project.path).as_posix() for c in calls[:2]}, name
+    assert not [p for p in project.path.rglob("*") if p.name.endswith(".tmp")]
+
+
+def test_cli_missing_params_file_exits_2_with_one_line(tmp_path, capsys):
+    assert cli_main(["codegen", "allocator", "--params", str(tmp_path / "missing.toml"), "--out",
+                     str(tmp_path / "p")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "missing.toml" in err and "Traceback" not in err
+    assert not (tmp_path / "p").exists()  # checked before anything is written
+
+
+def thrust_direction_forces(c, params):
+    """Forces rebuilt from the commands: T (sin a cos b, sin a sin b, cos a) with T = k omega^2."""
+    thrust = params.thrust_coefficient * c.omega ** 2
+    return np.stack([thrust * np.sin(c.alpha) * np.cos(c.beta), thrust * np.sin(c.alpha) * np.sin(c.beta),
+                     thrust * np.cos(c.alpha)], axis=2).reshape(len(c), 12)
+
+
+@needs_cc
+@pytest.mark.parametrize("precision", ["double", "float32"])
+def test_pinv_overflowing_demand_is_invalid_with_the_safe_command(precision, double_project, float_project):
+    # finite demands whose pseudo-inverse forces or thrusts overflow: |f|^2 is inf at 1e308 (double) and
+    # 1e38 (float); never ok with inf: invalid (-1) and the documented safe command (Fz / 4, straight)
+    project, huge = (double_project, 1e308) if precision == "double" else (float_project, 1e38)
+    demands = np.array([[huge, 0, 12.0, 0, 0, 0], [0, -huge, 12.0, 0, 0, 0], [0, 0, 12.0, 0, 0, huge]])
+    c = tc.run_harness(project.path, demands, pinv=True)
+    np.testing.assert_array_equal(c.status, [-1, -1, -1])
+    for array in (c.forces, c.alpha, c.beta, c.omega, c.ropes, c.servo):
+        assert np.all(np.isfinite(array))
+    np.testing.assert_allclose(c.forces, np.tile([0, 0, 3.0], (3, 4)))
+    qp = tc.run_harness(project.path, demands)  # the qp clips such demands before solving: degraded, finite
+    np.testing.assert_array_equal(qp.status, [1, 1, 1])
+
+
+@needs_cc
+def test_pinv_downward_force_is_a_broken_limit_with_consistent_outputs(double_project, reference):
+    params = make_allocator("pinv").params
+    wrenches, _ = reference
+    demands = np.vstack([[0, 0, -12.0, 0, 0, 0], [1.0, 0, -12.0, 0, 0, 0], [0, 0, 11.76, 0, 0, 0], wrenches])
+    c = tc.run_harness(double_project.path, demands, pinv=True)
+    assert c.status[0] == c.status[1] == 3  # FLEXBEE_ALLOC_LIMIT: a force no nozzle produces
+    assert c.status[2] == 0
+    np.testing.assert_allclose(c.forces[0], np.tile([0, 0, -3.0], 4), atol=1e-12)
+    np.testing.assert_allclose(c.alpha[0], np.pi)  # pointing down, not straight up with positive thrust
+    assert np.all(c.alpha[1] > np.pi / 2)
+    # every output agrees with the forces it reports, downward or not
+    np.testing.assert_allclose(thrust_direction_forces(c, params), c.forces, atol=1e-9)
+    # the status says limit exactly where the forces break the tilt cone or thrust band
+    breach = np.array([make_allocator("pinv").allocate(w).limit_violation for w in demands])
+    np.testing.assert_array_equal(c.status == 3, breach > 1e-9)
+
+
+@needs_cc
+def test_priority_hierarchy_c_equals_its_python_twin_and_keeps_moments_first(tmp_path, reference):
+    # --priorities hierarchy: the levels of qp_hierarchy (moments, then Fz, then Fx/Fy, identity
+    # Hessian) in the generated C (double core) equal the Python qp(priorities="hierarchy")
+    wrenches, weighted = reference
+    project = generate_allocator(tmp_path / "hierarchy", priorities="hierarchy")
+    tc.make(project.path)
+    c = tc.run_harness(project.path, wrenches)
+    python = make_allocator("qp", priorities="hierarchy")
+    py = [python.allocate(w) for w in wrenches]
+    np.testing.assert_array_equal(c.status, [STATUS_CODE[r.status.value] for r in py])
+    assert np.abs(c.forces - stack(py, "forces")).max() <= 1e-5
+    # strict priorities: where the weighted QP gives up moment to save Fz (its moments weigh only ~10x
+    # Fz per newton at the nozzle), the hierarchy keeps the moments whenever the polytope allows them
+    # (level 1 minimises the moment rows' least squares, so no allocation within the polytope does better)
+    scale = python.hierarchy.wrench_scale[:3]
+    moment_error = np.linalg.norm(stack(py, "wrench_unallocated")[:, 3:] * scale, axis=1)
+    weighted_error = np.linalg.norm(stack(weighted, "wrench_unallocated")[:, 3:] * scale, axis=1)
+    assert np.all(moment_error <= weighted_error + 2e-3)  # soft rows: met to ~rho |lambda| (qp_hierarchy)
+    assert np.sum(moment_error < weighted_error - 1e-2) >= 10
+    # where the weighted QP meets the demand, so does the hierarchy (the levels do not conflict)
+    met = np.array([r.status.value == "ok" for r in weighted])
+    assert np.all(c.status[met] == 0)
+    assert max(r.limit_violation for r in py) <= 1e-9
+    tc.make(project.path, "sanitize")  # the level loop keeps within the static workspace
+    sanitized = tc.run_harness(project.path, wrenches, harness=tc.ASAN_HARNESS)
+    np.testing.assert_array_equal(sanitized.status, c.status)
+    assert cli_main(["codegen", "allocator", "--priorities", "hierarchy", "--float32", "--out",
+                     str(tmp_path / "cli_hierarchy")]) == 0
+    assert "#define FB_HIERARCHY 1" in (tmp_path / "cli_hierarchy" / "flexbee_alloc_data.h").read_text()
+    for bad in ({"priorities": "strict"}, {"priorities": "hierarchy", "dt": 0.02}):
+        with pytest.raises(ValueError, match="priorities|dt"):
+            make_allocator("qp", **bad)
+
+
+def test_rate_box_keeps_fan_lag_and_servo_slew_apart():
+    # (issue 15 item 3; the Python qp's rate box, qp_problem.nozzle_rate_half_widths: belongs with
+    # tests/test_allocation_qp.py.) A pure thrust step is limited by the fans' lag, not the servos':
+    # hover to Fz = 20 N at dt = 0.02 s took 19 periods with the old cube sized by the servo rate
+    from flexbee_opt.allocation.limits import RateLimits
+    from flexbee_opt.analysis.demand_sets import box_demands
+
+    dt = 0.02
+    allocator = make_allocator("qp", dt=dt)
+    rate = RateLimits.from_params(allocator.params, dt)
+    previous = allocator.allocate(HOVER)
+    for period in range(1, 20):
+        previous = allocator.allocate([0, 0, 20.0, 0, 0, 0], previous=previous)
+        if previous.status.value == "ok":
+            break
+    assert period <= 2
+    # on independent box demands, every step keeps both limits and the QP stays feasible
+    previous = allocator.allocate(HOVER)
+    for w in box_demands(np.random.default_rng(3), 150):
+        r = allocator.allocate(w, previous=previous)
+        assert r.status.value in ("ok", "degraded"), r.message
+        tilt = -r.alpha[:, None] * np.column_stack([np.cos(r.beta), np.sin(r.beta)])
+        tilt_prev = -previous.alpha[:, None] * np.column_stack([np.cos(previous.beta), np.sin(previous.beta)])
+        assert np.all(np.abs(r.thrust - previous.thrust) <= rate.thrust_step + 1e-9)
+        assert np.all(np.linalg.norm(tilt - tilt_prev, axis=1) <= rate.tilt_step + 1e-9)
+        previous = r
+
+
+@needs_cc
+@pytest.mark.parametrize("float32", [False, True], ids=["double", "float32"])
+def test_rate_limits_generated_with_dt_equal_the_python_qp(tmp_path, float32):
+    # --dt fixes the control period at generation time; flexbee_alloc's signature is unchanged and
+    # `previous` is what the rate box is taken around (qp_problem.AllocationQP.rate_box), as in Python
+    from flexbee_opt.allocation.limits import RateLimits
+    from flexbee_opt.analysis.demand_sets import box_demands
+
+    dt = 0.02
+    project = generate_allocator(tmp_path / "rate", dt=dt, float32=float32)
+    tc.make(project.path)
+    assert (project.path / "build" / "host" / "libflexbee_alloc.a").is_file()
+    python = make_allocator("qp", dt=dt, **REFERENCE_OPTIONS)
+    wrenches = np.vstack([HOVER, np.tile([0, 0, 20.0, 0, 0, 0], (3, 1)), box_demands(np.random.default_rng(2), 80)])
+    results, previous = [], [None]
+    for w in wrenches:
+        results.append(python.allocate(w, previous=results[-1] if results else None))
+        previous.append(results[-1].forces_flat)
+    c = tc.run_harness(project.path, wrenches, previous[:-1])
+    np.testing.assert_array_equal(c.status, [STATUS_CODE[r.status.value] for r in results])
+    assert np.abs(c.forces - stack(results, "forces")).max() <= (2e-5 if float32 else 1e-6)
+    rate = RateLimits.from_params(python.params, dt)
+    thrust = np.linalg.norm(c.forces.reshape(-1, 4, 3), axis=2)
+    prev_thrust = np.linalg.norm(np.array(previous[1:-1]).reshape(-1, 4, 3), axis=2)
+    assert np.all(np.abs(thrust[1:] - prev_thrust) <= rate.thrust_step + 1e-5)
+    assert list(c.status[:3]) == [0, 1, 0]  # hover to Fz = 20 N in two periods (the fans' lag)
+    # without previous no rate box: the unconstrained project's answer
+    free = tc.run_harness(project.path, wrenches[1:2])
+    assert free.status[0] == 0
+    assert cli_main(["codegen", "allocator", "--dt", "0", "--out", str(tmp_path / "bad_dt")]) == 2

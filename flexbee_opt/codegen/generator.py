@@ -10,19 +10,25 @@ from __future__ import annotations
 
 import math
 import operator
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ..analysis.attainable import hover_wrench
+from ..analysis.demand_sets import BOX_HALF_WIDTH, box_demands
+from ..allocation.qp import INSIDE_TOLERANCE as QP_INSIDE_TOLERANCE
+from ..allocation.qp_problem import ALONG_SHARE_OF_THRUST, BISECTION_STEPS, RADIAL_SHARE
 from ..params import FlexbeeParams
+from .output import MANIFEST_NAME, OutputLocationError, check_output_folder, read_manifest, write_files
 from .tables import DEFAULT_ITERATION_LIMIT, AllocatorTables
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 TEMPLATES = PACKAGE_DIR / "templates"
 VENDOR_DAQP = PACKAGE_DIR / "vendor" / "daqp"
-METHODS = ("qp",)
+#: ``qp``: the constrained QP allocator (qp.py); ``pinv``: the paper's pseudo-inverse (pinv.py) behind the
+#: same header contract, so both can be compared on the target.
+METHODS = ("qp", "pinv")
 #: Rows per nozzle of the pinv start (the most violated ones).
 PINV_START_ROWS = 1
 #: The warm start keeps the last working set when no nozzle's unconstrained force A+ w moved more than
@@ -56,6 +62,16 @@ EMBEDDED_PROFILE = PROFILES["embedded"].options()
 TEMPLATE_FILES = ("flexbee_alloc.h", "flexbee_alloc.c", "structured_m.h", "Makefile", "README.md",
                   "harness/main_host.c", "harness/bench_host.c", "harness/print_result.h", "m4/startup.c",
                   "m4/mps2_an386.ld", "m4/main_m4.c", "m4/count_m4.c", "m4/size_probe.c", "m4/empty_probe.c")
+#: A previous command counts as inside the QP's polytope (so the rate box applies) within this [N]:
+#: the Python qp's in double, the float round-off of |f| in float32.
+INSIDE_TOLERANCE = {False: QP_INSIDE_TOLERANCE, True: 1e-5}
+#: Calls per seeded set of the instruction counters (make run-m4-count / run-m7-count, issue 15 contract).
+COUNT_CALLS = 300
+#: Length of the controller-like walk whose last COUNT_CALLS demands are counted (its start, near hover,
+#: is answered by the presolve; the last stretch has wandered to where limits are active).
+COUNT_WALK_LENGTH = 10_000
+#: Step of that walk per call, relative to the demand box's half-widths (as flexbee bench codegen's walk).
+COUNT_WALK_STEP = 0.01
 #: Demands of the M4F harness unless the caller writes others (write_demo_demands).
 DEFAULT_DEMO_WRENCHES = (
     (0.0, 0.0, 11.76, 0.0, 0.0, 0.0),  # hover
@@ -74,6 +90,7 @@ class GeneratedProject:
     path: Path
     tables: AllocatorTables
     method: str
+    priorities: str
     warm_start: bool
     pinv_start: bool
     warm_radius: float
@@ -86,9 +103,14 @@ class GeneratedProject:
 
 def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: str = "qp", float32: bool = False,
                        iter_limit: int = DEFAULT_ITERATION_LIMIT, warm_start: bool = True,
-                       pinv_start: bool = False, warm_radius: float = DEFAULT_WARM_RADIUS,
+                       pinv_start: bool = False, warm_radius: float = DEFAULT_WARM_RADIUS, force: bool = False,
+                       count_seed: int = 0, priorities: str = "weighted", dt: float | None = None,
                        **qp_options) -> GeneratedProject:
-    """Write the project into ``out_dir`` (created; existing generated files are overwritten).
+    """Write the project into ``out_dir`` (created if its parent exists; see :mod:`.output`).
+
+    The folder must be empty, new, or generated before (it holds our manifest): the generated files
+    are then overwritten and nothing else is touched. ``force``: also write into a non-empty folder
+    we did not generate (overwriting files of the same names). ``/`` and home folders are refused.
 
     ``qp_options`` are the problem options of the Python ``qp`` allocator (``weights``,
     ``regularisation``, ``facets``, ``cap_rings``): pass the same ones to compare with it.
@@ -106,47 +128,57 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
         raise ValueError(f"warm_radius must be a positive number of newtons (math.inf: always warm), got {warm_radius!r}")
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    names = project_file_names()
+    out = check_output_folder(out_dir, names, force=force)  # before anything is computed
     params = params if params is not None else FlexbeeParams()
-    tables = AllocatorTables.from_params(params, float32=float32, iter_limit=iter_limit, **qp_options)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    tables = AllocatorTables.from_params(params, float32=float32, iter_limit=iter_limit, priorities=priorities,
+                                         dt=dt, **qp_options)
     replacements = {
         "@REAL@": "float" if float32 else "double",
         "@FLOAT32_DEFINE@": "#define FLEXBEE_ALLOC_FLOAT32 1" if float32 else "/* double precision build */",
         "@PRINT_DIGITS@": "9" if float32 else "17",
         "@PRECISION@": "float32" if float32 else "double",
-        "@PRECISION_FLAGS@": "",  # the solver core is double in both builds (docs/codegen.md, float32)
+        # the solver core is double in every build: DAQP_SINGLE_PRECISION failed on both formulations
+        # (docs/codegen.md, float32)
+        "@PRECISION_FLAGS@": "",
         "@METHOD@": method,
         "@ITER_LIMIT@": str(tables.settings.iter_limit),
         "@PARAMS_SUMMARY@": params_summary(params),
         "@N_CONSTRAINTS@": str(tables.n_constraints),
         "@POLYTOPE@": (f"facets={tables.problem.facets}, cap_rings={tables.problem.cap_rings}, "
-                       f"weights={tuple(float(w) for w in tables.problem.weights)}, "
-                       f"regularisation={tables.problem.regularisation:g}"),
+                       + (f"weights={tuple(float(w) for w in tables.problem.weights)}, "
+                          f"regularisation={tables.problem.regularisation:g}" if tables.hierarchy is None
+                          else "priorities=hierarchy (moments, Fz, Fx/Fy)")),
     }
-    files = []
+    contents: dict[str, bytes] = {}
     for name in TEMPLATE_FILES:
         text = (TEMPLATES / name).read_text()
         for key, value in replacements.items():
             text = text.replace(key, value)
-        target = out / name
-        target.parent.mkdir(parents=True, exist_ok=True)
-        target.write_text(text)
-        files.append(name)
-    daqp_dir = out / "daqp"
-    daqp_dir.mkdir(exist_ok=True)
+        contents[name] = text.encode()
     for source in sorted(VENDOR_DAQP.iterdir()):
         if source.is_file():
-            shutil.copyfile(source, daqp_dir / source.name)
-            files.append(f"daqp/{source.name}")
-    (out / "flexbee_alloc_data.h").write_text(data_header(tables, warm_start and not pinv_start, pinv_start,
-                                                         float(warm_radius)))
-    (out / "flexbee_alloc_data.c").write_text(data_source(tables))
-    files += ["flexbee_alloc_data.h", "flexbee_alloc_data.c"]
-    write_demo_demands(out, DEFAULT_DEMO_WRENCHES)
-    files += ["m4/demands.h", "m4/demands.c"]
-    return GeneratedProject(path=out, tables=tables, method=method, warm_start=warm_start and not pinv_start,
+            contents[f"daqp/{source.name}"] = source.read_bytes()
+    contents["flexbee_alloc_data.h"] = data_header(tables, warm_start and not pinv_start, pinv_start,
+                                                   float(warm_radius), method).encode()
+    contents["flexbee_alloc_data.c"] = data_source(tables).encode()
+    contents.update(demo_demand_files(DEFAULT_DEMO_WRENCHES))
+    contents.update(count_set_files(params, count_seed))
+    if set(contents) != set(names):  # a template added without project_file_names(): a bug here, not bad input
+        raise RuntimeError(f"project_file_names() is out of date: {sorted(set(contents) ^ set(names))}")
+    write_files(out, contents, {"method": method, "precision": "float32" if float32 else "double",
+                                "priorities": priorities, "solver_core": "double", "dt": dt,
+                                "parameters": params_summary(params), "polytope": replacements["@POLYTOPE@"]})
+    files = list(contents)
+    return GeneratedProject(path=out, tables=tables, method=method, priorities=priorities, warm_start=warm_start and not pinv_start,
                             pinv_start=pinv_start, warm_radius=float(warm_radius), files=tuple(files))
+
+
+def project_file_names() -> tuple[str, ...]:
+    """Relative paths of every file of a generated project (checked against the folder before generating)."""
+    daqp = tuple(f"daqp/{p.name}" for p in sorted(VENDOR_DAQP.iterdir()) if p.is_file())
+    return TEMPLATE_FILES + daqp + ("flexbee_alloc_data.h", "flexbee_alloc_data.c", "m4/demands.h", "m4/demands.c",
+                                    "m4/count_sets.h", "m4/count_sets.c")
 
 
 def params_summary(params: FlexbeeParams) -> str:
@@ -187,9 +219,14 @@ ARRAYS = (
 
 
 def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = False,
-                warm_radius: float = DEFAULT_WARM_RADIUS) -> str:
+                warm_radius: float = DEFAULT_WARM_RADIUS, method: str = "qp") -> str:
     s = tables.settings
     scalars = {
+        "FB_METHOD_PINV": str(int(method == "pinv")),
+        "FB_HIERARCHY": str(int(tables.hierarchy is not None)),
+        "FB_RATE_LIMITS": str(int(tables.rate_limits is not None)),
+        "FB_BISECTION_STEPS": str(BISECTION_STEPS),
+        "FB_NC_HARD": str(4 * tables.nozzle_rows.shape[0] + 4),
         "FB_WARM_START": str(int(warm_start)), "FB_PINV_START": str(int(pinv_start)),
         "FB_PINV_START_ROWS": str(PINV_START_ROWS),
         "FB_N": str(tables.M.shape[1]), "FB_NC": str(tables.n_constraints),
@@ -207,6 +244,10 @@ def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = Fa
         "FB_THRUST_MAX": tables.thrust_max, "FB_HOVER_THRUST": tables.hover_thrust_per_nozzle,
         "FB_STRAIGHT_TOLERANCE": tables.straight_tolerance, "FB_ATTAINED_TOLERANCE": tables.attained_tolerance,
         "FB_PREVIOUS_TOLERANCE": tables.previous_tolerance, "FB_WARM_RADIUS": warm_radius,
+        # rate box (qp_problem.nozzle_rate_half_widths), when generated with dt
+        "FB_THRUST_STEP": 0.0 if tables.rate_limits is None else tables.rate_limits.thrust_step,
+        "FB_TAN_TURN": math.tan(tables.rate_turn), "FB_RADIAL_SHARE": RADIAL_SHARE,
+        "FB_ALONG_SHARE": ALONG_SHARE_OF_THRUST, "FB_INSIDE_TOLERANCE": INSIDE_TOLERANCE[tables.float32],
     }
     lines = ["/* flexbee_alloc_data.h: generated numbers (do not edit; regenerate with flexbee codegen). */",
              "#ifndef FLEXBEE_ALLOC_DATA_H", "#define FLEXBEE_ALLOC_DATA_H", "", '#include "flexbee_alloc.h"',
@@ -215,6 +256,14 @@ def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = Fa
     lines += [f"#define {key} ((flexbee_real){c_number(value)})" for key, value in reals.items()]
     # the thrust floors' right-hand side -T_min of -f_z <= -T_min, in the solver's type
     lines.append(f"#define FB_FLOOR_RHS ((c_float){c_number(float(tables.ldp_rhs[-1]))})")
+    if tables.hierarchy is not None:
+        h = tables.hierarchy
+        lines += [f"#define FB_LEVELS {len(h.level_sizes)}", f"#define FB_SOFT_RHO ((c_float){c_number(h.soft_rho)})",
+                  f"#define FB_SLAB ((c_float){c_number(h.slab)})",
+                  "extern const c_float fb_wrench_scale[6]; /* 1 / |A_r|, rows in level order */",
+                  "extern const int fb_level_order[6]; /* wrench component of each level row */",
+                  "extern const int fb_level_sizes[FB_LEVELS];",
+                  "extern const c_float fb_hard_upper[FB_NC_HARD]; /* polytope rhs, then -T_min x 4 */"]
     lines.append("")
     for name, attribute, c_type in ARRAYS:
         lines.append(f"extern const {c_type} {name}[{np.asarray(operator.attrgetter(attribute)(tables)).size}];")
@@ -233,6 +282,12 @@ def data_source(tables: AllocatorTables) -> str:
     parts.append(f"const c_float fb_no_lower[FB_NC] = {{\n" + "\n".join(
         "    " + "-DAQP_INF, " * min(8, tables.n_constraints - start) for start in range(0, tables.n_constraints, 8))
         + "\n};\n")
+    if tables.hierarchy is not None:
+        h = tables.hierarchy
+        parts.append(c_array("fb_wrench_scale", h.wrench_scale, "c_float"))
+        parts.append("const int fb_level_order[6] = {" + ", ".join(str(r) for r in h.order) + "};\n")
+        parts.append("const int fb_level_sizes[FB_LEVELS] = {" + ", ".join(str(k) for k in h.level_sizes) + "};\n")
+        parts.append(c_array("fb_hard_upper", h.hard_upper, "c_float"))
     parts.append(rinv_function(tables.Rinv))
     return "\n".join(parts)
 
@@ -246,6 +301,9 @@ def rinv_function(rinv: np.ndarray) -> str:
     so the unrolled form costs ~3 KB of flash). Both sum in the same order: the same numbers.
     """
     n = rinv.shape[0]
+    if np.array_equal(rinv, np.eye(n)):  # the hierarchy's identity Hessian: x = u
+        return ("void fb_rinv_times(const c_float u[FB_N], c_float x[FB_N]) {\n    int i;\n"
+                "    for (i = 0; i < FB_N; i++) x[i] = u[i];\n}\n")
     lines = ["void fb_rinv_times(const c_float u[FB_N], c_float x[FB_N]) {", "#ifdef __OPTIMIZE_SIZE__",
              "    int i, j, k;", "    for (i = 0, k = 0; i < FB_N; i++) {", "        c_float sum = 0;",
              "        for (j = i; j < FB_N; j++) sum += fb_Rinv[k++] * u[j];", "        x[i] = sum;", "    }",
@@ -259,7 +317,53 @@ def rinv_function(rinv: np.ndarray) -> str:
 
 
 def write_demo_demands(project_dir, wrenches, previous=None) -> None:
-    """Write the demands (n x 6) and optional previous forces (n x 12, NaN rows for none) of the M4F harness."""
+    """Write the demands (n x 6) and optional previous forces (n x 12, NaN rows for none) of the M4F harness
+    into a generated project (atomically; the manifest records them)."""
+    folder = Path(project_dir).resolve()
+    manifest = read_manifest(folder)
+    if manifest is None:
+        raise OutputLocationError(f"{folder} is not a project generated by flexbee codegen (no {MANIFEST_NAME})")
+    write_files(folder, demo_demand_files(wrenches, previous),
+                {key: value for key, value in manifest.items() if key not in ("generator", "format", "files")})
+
+
+def count_sets(params: FlexbeeParams, seed: int = 0) -> dict[str, np.ndarray]:
+    """The seeded demand sets (COUNT_CALLS x 6) of the instruction counters: ``box``, independent demands
+    uniform in the benchmark box (analysis.demand_sets.box_demands), and ``walk``, the last COUNT_CALLS
+    demands of a random walk from hover with steps of COUNT_WALK_STEP box half-widths (a controller's
+    consecutive demands)."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"count_seed must be a non-negative integer, got {seed!r}")
+    box_rng, walk_rng = (np.random.default_rng([seed, k]) for k in range(2))
+    hover = hover_wrench(params)
+    steps = walk_rng.normal(0.0, COUNT_WALK_STEP, (COUNT_WALK_LENGTH, 6)) * BOX_HALF_WIDTH
+    walk = hover + np.cumsum(steps, axis=0)
+    return {"box": box_demands(box_rng, COUNT_CALLS), "walk": walk[-COUNT_CALLS:]}
+
+
+def count_set_files(params: FlexbeeParams, seed: int = 0) -> dict[str, bytes]:
+    """m4/count_sets.{h,c}: the demands of :func:`count_sets` for m4/count_m4.c."""
+    sets = count_sets(params, seed)
+    header = ("/* count_sets.h: seeded demand sets of the instruction counters (generated). */\n"
+              "#ifndef FLEXBEE_COUNT_SETS_H\n#define FLEXBEE_COUNT_SETS_H\n#include \"flexbee_alloc.h\"\n"
+              f"#define FLEXBEE_COUNT_CALLS {COUNT_CALLS}\n#define FLEXBEE_COUNT_SETS {len(sets)}\n"
+              "extern const char *const flexbee_count_set_names[FLEXBEE_COUNT_SETS];\n"
+              "extern const flexbee_real flexbee_count_wrenches[FLEXBEE_COUNT_SETS][FLEXBEE_COUNT_CALLS][6];\n#endif\n")
+    blocks = []
+    for wrenches in sets.values():
+        blocks.append("  {\n" + ",\n".join("    {" + ", ".join(c_number(v) for v in row) + "}" for row in wrenches)
+                      + "\n  }")
+    source = (f"/* count_sets.c: seed {seed}; see flexbee_opt/codegen/generator.py count_sets(). */\n"
+              '#include "count_sets.h"\n'
+              "const char *const flexbee_count_set_names[FLEXBEE_COUNT_SETS] = {"
+              + ", ".join(f'"{name}"' for name in sets) + "};\n"
+              "const flexbee_real flexbee_count_wrenches[FLEXBEE_COUNT_SETS][FLEXBEE_COUNT_CALLS][6] = {\n"
+              + ",\n".join(blocks) + "\n};\n")
+    return {"m4/count_sets.h": header.encode(), "m4/count_sets.c": source.encode()}
+
+
+def demo_demand_files(wrenches, previous=None) -> dict[str, bytes]:
+    """m4/demands.h and m4/demands.c of the M4F harness (see write_demo_demands)."""
     w = np.atleast_2d(np.asarray(wrenches, dtype=float))
     if w.ndim != 2 or w.shape[1] != 6 or len(w) == 0:
         raise ValueError(f"wrenches must have shape (n, 6) with n >= 1, got {w.shape}")
@@ -270,8 +374,6 @@ def write_demo_demands(project_dir, wrenches, previous=None) -> None:
             if row is not None:
                 prev[i] = np.asarray(row, dtype=float).reshape(12)
                 has_previous[i] = True
-    out = Path(project_dir) / "m4"
-    out.mkdir(parents=True, exist_ok=True)
     header = ("/* demands.h: demands of the M4F harness (generated). */\n#ifndef FLEXBEE_DEMANDS_H\n"
               "#define FLEXBEE_DEMANDS_H\n#include \"flexbee_alloc.h\"\n"
               f"#define FLEXBEE_DEMO_COUNT {len(w)}\n"
@@ -285,5 +387,4 @@ def write_demo_demands(project_dir, wrenches, previous=None) -> None:
               f"const flexbee_real flexbee_demo_wrenches[FLEXBEE_DEMO_COUNT][6] = {{\n{rows_w}\n}};\n"
               f"const flexbee_real flexbee_demo_previous[FLEXBEE_DEMO_COUNT][12] = {{\n{rows_p}\n}};\n"
               f"const int flexbee_demo_has_previous[FLEXBEE_DEMO_COUNT] = {{{flags}}};\n")
-    (out / "demands.h").write_text(header)
-    (out / "demands.c").write_text(source)
+    return {"m4/demands.h": header.encode(), "m4/demands.c": source.encode()}

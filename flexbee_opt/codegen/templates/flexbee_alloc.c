@@ -7,6 +7,8 @@
  *      at most FLEXBEE_ALLOC_MAX_ITERATIONS iterations;
  *   3. the answer clipped into the true nozzle limits if round-off left it outside (pinv.clip_to_limits);
  *   4. status from the relative wrench error; the soft mixer down to ropes.
+ * Generated with --method pinv (FB_METHOD_PINV 1), flexbee_alloc() is flexbee_alloc_pinv(): the paper's
+ * allocator with the same contract (the QP code is still compiled; a linker with --gc-sections drops it).
  */
 #include "flexbee_alloc.h"
 #include "flexbee_alloc_data.h"
@@ -30,22 +32,43 @@
 /* The solver core runs in double (c_float) in both builds: the QP's Hessian has condition number
  * ~4e8 (wrench weights 1e6 against the 1e-4 null-space regulariser), beyond what a single-precision
  * active-set factorisation resolves (docs/codegen.md, float32). flexbee_real is the interface and mixer type. */
+#if !FB_HIERARCHY
 typedef char fb_solver_is_double[(sizeof(c_float) == sizeof(double)) ? 1 : -1];
+#endif
+/* --priorities hierarchy: the levels of qp_hierarchy.py (identity Hessian, unit rows). A build of it with
+ * DAQP_SINGLE_PRECISION was tried and is not offered (docs/codegen.md, float32). */
 
 /* ---- DAQP workspace: static arrays, the constant ones are the generated tables ---- */
-static c_float ws_dupper[FB_NC]; /* all constraints are upper bounds: dlower is the constant fb_no_lower */
+static c_float ws_dupper[FB_NC]; /* weighted: all constraints are upper bounds, dlower is the constant fb_no_lower */
+#if FB_HIERARCHY || FB_RATE_LIMITS
+static c_float ws_dlower[FB_NC]; /* the rows after the hard ones (wrench rows, rate rows) are two-sided */
+#define FB_DLOWER ws_dlower
+#else
+#define FB_DLOWER ((c_float *)fb_no_lower)
+#endif
 c_float fb_scan_y[FB_N]; /* Rinv v of the current solve (structured_m.h) */
 static int ws_sense[FB_NC];
 static c_float ws_v[FB_N], ws_u[FB_N], ws_xold[FB_N];
-static c_float ws_lam[FB_N + 1], ws_lam_star[FB_N + 1], ws_D[FB_N + 1], ws_xldl[FB_N + 1], ws_zldl[FB_N + 1];
-static c_float ws_L[(FB_N + 1) * (FB_N + 2) / 2];
-static int ws_WS[FB_N + 1];
+/* working-set capacity: n + 1, and one more per soft row (a soft row adds rho to its pivot, so it
+ * does not use up a degree of freedom: DAQP sizes these n + ns + 1) */
+#if FB_HIERARCHY
+#define FB_WS_MAX (FB_N + 1 + 6)
+#else
+#define FB_WS_MAX (FB_N + 1)
+#endif
+static c_float ws_lam[FB_WS_MAX], ws_lam_star[FB_WS_MAX], ws_D[FB_WS_MAX], ws_xldl[FB_WS_MAX], ws_zldl[FB_WS_MAX];
+static c_float ws_L[FB_WS_MAX * (FB_WS_MAX + 1) / 2];
+static int ws_WS[FB_WS_MAX];
 static int ws_prox_mask[FB_N];
 
 static DAQPSettings fb_settings = {
     .primal_tol = FB_PRIMAL_TOL, .dual_tol = FB_DUAL_TOL, .zero_tol = FB_ZERO_TOL, .pivot_tol = FB_PIVOT_TOL,
     .progress_tol = FB_PROGRESS_TOL, .cycle_tol = FB_CYCLE_TOL, .iter_limit = FLEXBEE_ALLOC_MAX_ITERATIONS,
+#if FB_HIERARCHY
+    .fval_bound = DAQP_INF, .eps_prox = 0, .eta_prox = DAQP_DEFAULT_ETA, .rho_soft = FB_SOFT_RHO,
+#else
     .fval_bound = DAQP_INF, .eps_prox = 0, .eta_prox = DAQP_DEFAULT_ETA, .rho_soft = DAQP_DEFAULT_RHO_SOFT,
+#endif
     .rel_subopt = 0, .abs_subopt = 0, .sing_tol = FB_SING_TOL, .refactor_tol = FB_REFACTOR_TOL,
     .time_limit = 0, .w_soft = 0, .eq_reduction = DAQP_EQ_REDUCTION_OFF, .presolve = 0,
 };
@@ -53,7 +76,7 @@ static DAQPSettings fb_settings = {
 /* DAQP only reads M, dlower, Rinv and scaling after set-up; the casts drop const for its struct's sake. */
 static DAQPWorkspace fb_work = {
     .qp = NULL, .n = FB_N, .m = FB_NC, .ms = 0,
-    .M = (c_float *)fb_M, .dupper = ws_dupper, .dlower = (c_float *)fb_no_lower, .Rinv = (c_float *)fb_Rinv, .v = ws_v,
+    .M = (c_float *)fb_M, .dupper = ws_dupper, .dlower = FB_DLOWER, .Rinv = (c_float *)fb_Rinv, .v = ws_v,
     .sense = ws_sense, .scaling = (c_float *)fb_scaling, .RinvD = NULL,
     .x = ws_u, .xold = ws_xold, .lam = ws_lam, .lam_star = ws_lam_star, .u = ws_u, .fval = 0,
     .L = ws_L, .D = ws_D, .xldl = ws_xldl, .zldl = ws_zldl, .reuse_ind = 0,
@@ -64,8 +87,11 @@ static DAQPWorkspace fb_work = {
 };
 
 static int fb_last_iterations = 0;
+static flexbee_real fb_last_limit_violation = 0;
 
 int flexbee_alloc_iterations(void) { return fb_last_iterations; }
+
+flexbee_real flexbee_alloc_limit_violation(void) { return fb_last_limit_violation; }
 
 /* ---- small helpers ---- */
 static int fb_all_finite(const flexbee_real *x, int n) {
@@ -143,7 +169,8 @@ static void fb_safe_forces(flexbee_real fz, const flexbee_real *previous, flexbe
     }
 }
 
-/* Soft mixer (mixer.SoftMixer.mix at the nominal length): a straight nozzle keeps the previous azimuth. */
+/* Soft mixer (mixer.SoftMixer.mix at the nominal length): a straight nozzle keeps the previous azimuth.
+ * f = thrust (sin a cos b, sin a sin b, cos a) holds for every output, a in [0, pi]. */
 static void fb_mix(const flexbee_real f[12], const flexbee_real *previous, flexbee_real alpha[4], flexbee_real beta[4],
                    flexbee_real omega[4], flexbee_real ropes[12]) {
     int i, k;
@@ -155,7 +182,9 @@ static void fb_mix(const flexbee_real f[12], const flexbee_real *previous, flexb
         flexbee_real b = FB_ATAN2(fi[1], fi[0]);
         flexbee_real tilt_x, tilt_y;
         if (horizontal <= FB_STRAIGHT_TOLERANCE * thrust) {
-            a = 0;
+            /* straight along the axis: up (a = 0), or down (a = pi: only the pinv gives such a force, which
+             * no nozzle produces; the status says a limit is broken, the angles still describe the force) */
+            a = fi[2] < 0 ? (flexbee_real)3.14159265358979323846 : 0;
             b = previous != NULL ? FB_ATAN2(previous[3 * i + 1], previous[3 * i]) : 0;
         }
         alpha[i] = a;
@@ -169,6 +198,92 @@ static void fb_mix(const flexbee_real f[12], const flexbee_real *previous, flexb
                                + fb_rope_blocks[6 * i + 2 * k + 1] * tilt_y;
     }
 }
+
+#if FB_RATE_LIMITS
+/* ---- rate limits (generated with --dt): qp_problem.AllocationQP.rate_box / nozzle_rate_half_widths ---- */
+static flexbee_real fb_rate_lower[FB_N], fb_rate_upper[FB_N];
+static int fb_rate_active = 0;
+
+/* Largest breach of the QP's polytope rows and bounds (qp_problem.AllocationQP.violation). */
+static flexbee_real fb_qp_violation(const flexbee_real f[12]) {
+    flexbee_real breach = 0;
+    int i, k;
+    for (i = 0; i < FB_N; i++) {
+        if (fb_lower[i] - f[i] > breach) breach = fb_lower[i] - f[i];
+        if (f[i] - fb_upper[i] > breach) breach = f[i] - fb_upper[i];
+    }
+    for (i = 0; i < 4; i++)
+        for (k = 0; k < FB_ROWS_PER_NOZZLE; k++) {
+            const flexbee_real *row = fb_nozzle_rows + 3 * k;
+            const flexbee_real v = row[0] * f[3 * i] + row[1] * f[3 * i + 1] + row[2] * f[3 * i + 2] - fb_nozzle_rhs[k];
+            if (v > breach) breach = v;
+        }
+    return breach;
+}
+
+static flexbee_real fb_across(flexbee_real d) { return d * d < 1 ? FB_SQRT(1 - d * d) : 0; }
+
+/* Whether every force of the box p + e, |e_k| <= r |d_k| + t sqrt(1 - d_k^2), keeps the thrust step and the turn. */
+static int fb_rate_box_passes(const flexbee_real d[3], flexbee_real thrust, flexbee_real r, flexbee_real t) {
+    flexbee_real delta[3], radial = 0, perp_sq = 0, perp, room;
+    int k, c;
+    for (k = 0; k < 3; k++) {
+        const flexbee_real along = d[k] < 0 ? -d[k] : d[k];
+        delta[k] = r * along + t * fb_across(d[k]);
+        radial += delta[k] * along;
+    }
+    for (c = 0; c < 8; c++) { /* the box's corners */
+        flexbee_real e_dot_d = 0, e_sq = 0;
+        for (k = 0; k < 3; k++) {
+            const flexbee_real e = ((c >> k) & 1) ? delta[k] : -delta[k];
+            e_dot_d += e * d[k];
+            e_sq += e * e;
+        }
+        if (e_sq - e_dot_d * e_dot_d > perp_sq) perp_sq = e_sq - e_dot_d * e_dot_d;
+    }
+    perp = FB_SQRT(perp_sq);
+    room = thrust - radial;
+    return room > 0 && perp <= room * FB_TAN_TURN && radial + perp * perp / (2 * room) <= FB_THRUST_STEP;
+}
+
+static void fb_rate_half_widths(const flexbee_real p[3], flexbee_real delta[3]) {
+    const flexbee_real thrust = FB_SQRT(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]);
+    flexbee_real d[3], r, low = 0, high;
+    int k, i;
+    if (!(thrust > 0)) {
+        delta[0] = delta[1] = delta[2] = 0;
+        return;
+    }
+    for (k = 0; k < 3; k++) d[k] = p[k] / thrust;
+    r = FB_RADIAL_SHARE * FB_THRUST_STEP < FB_ALONG_SHARE * thrust ? FB_RADIAL_SHARE * FB_THRUST_STEP
+                                                                   : FB_ALONG_SHARE * thrust;
+    for (i = 0; i < 60 && !fb_rate_box_passes(d, thrust, r, 0); i++) r *= (flexbee_real)0.5;
+    high = thrust * FB_TAN_TURN;
+    for (i = 0; i < FB_BISECTION_STEPS; i++) {
+        const flexbee_real mid = (flexbee_real)0.5 * (low + high);
+        if (fb_rate_box_passes(d, thrust, r, mid)) low = mid;
+        else high = mid;
+    }
+    for (k = 0; k < 3; k++) delta[k] = r * (d[k] < 0 ? -d[k] : d[k]) + low * fb_across(d[k]);
+}
+
+/* This call's rate box: around previous when it is given and inside the QP's polytope, else none. */
+static void fb_set_rate_box(const flexbee_real *previous) {
+    int i, k;
+    fb_rate_active = previous != NULL && fb_qp_violation(previous) <= FB_INSIDE_TOLERANCE;
+    for (i = 0; i < 4; i++) {
+        flexbee_real delta[3] = {0, 0, 0};
+        if (fb_rate_active) fb_rate_half_widths(previous + 3 * i, delta);
+        for (k = 0; k < 3; k++) {
+            const int j = 3 * i + k;
+            const flexbee_real lo = fb_rate_active ? previous[j] - delta[k] : fb_lower[j];
+            const flexbee_real hi = fb_rate_active ? previous[j] + delta[k] : fb_upper[j];
+            fb_rate_lower[j] = lo > fb_lower[j] ? lo : fb_lower[j];
+            fb_rate_upper[j] = hi < fb_upper[j] ? hi : fb_upper[j];
+        }
+    }
+}
+#endif
 
 static void fb_pseudo_inverse(const flexbee_real w[6], flexbee_real f[12]) {
     int i, j;
@@ -184,6 +299,10 @@ static int fb_inside_qp(const flexbee_real f[12]) {
     int i, k;
     for (i = 0; i < FB_N; i++)
         if (f[i] < fb_lower[i] || f[i] > fb_upper[i]) return 0;
+#if FB_RATE_LIMITS
+    for (i = 0; i < FB_N; i++)
+        if (f[i] < fb_rate_lower[i] || f[i] > fb_rate_upper[i]) return 0;
+#endif
     for (i = 0; i < 4; i++)
         for (k = 0; k < FB_ROWS_PER_NOZZLE; k++) {
             const flexbee_real *row = fb_nozzle_rows + 3 * k;
@@ -192,6 +311,7 @@ static int fb_inside_qp(const flexbee_real f[12]) {
     return 1;
 }
 
+#if !FB_HIERARCHY
 /* Pinv start (FB_PINV_START 1): the working set is, per nozzle, the LDP row the presolve's f = A+ w
  * violates most (FB_PINV_START_ROWS of them, scaled as DAQP scales it), and the thrust floor if f
  * breaches it. Rows of different nozzles act on different forces (Rinv keeps independence), so the set
@@ -229,23 +349,33 @@ static void fb_pinv_working_set(const flexbee_real f[12]) {
     }
 }
 
+#endif
+
 /* Warm start: the last solve's working set is kept only when every nozzle's unconstrained force A+ w
  * is within FB_WARM_RADIUS [N] of the last solve's, i.e. the demand moved less than about a facet of the
  * polytope. Farther, most of that working set is wrong and dropping it row by row costs more than
  * starting cold (docs/codegen.md: the box and walk iterations). Records this solve's A+ w. */
+static flexbee_real fb_last_pinv_forces[FB_N];
+static int fb_have_last = 0;
+
 static int fb_near_last_solve(const flexbee_real pinv_forces[12]) {
-    static flexbee_real last[FB_N];
-    static int have_last = 0;
-    int i, near = have_last;
+    int i, near = fb_have_last;
     for (i = 0; i < FB_N; i++) {
-        const flexbee_real change = pinv_forces[i] - last[i];
+        const flexbee_real change = pinv_forces[i] - fb_last_pinv_forces[i];
         if (change > FB_WARM_RADIUS || change < -FB_WARM_RADIUS) near = 0;
-        last[i] = pinv_forces[i];
+        fb_last_pinv_forces[i] = pinv_forces[i];
     }
-    have_last = 1;
+    fb_have_last = 1;
     return near;
 }
 
+void flexbee_alloc_reset(void) {
+    int row;
+    fb_have_last = 0;
+    for (row = 0; row < FB_NC; row++) ws_sense[row] = 0;
+}
+
+#if !FB_HIERARCHY
 /* The QP by DAQP. Cold start (FB_WARM_START 0): the same answer for the same demand whatever came
  * before. Warm start (1): from the last solve's working set when the demand is near it (above), fewer
  * iterations for a controller's consecutive demands; the optimum is unique (P is positive definite),
@@ -276,6 +406,19 @@ static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_for
     }
     for (i = 0; i < 4; i++, row++)
         ws_dupper[row] = fb_scaling[row] * (FB_FLOOR_RHS - fb_scan_y[3 * i + 2]);
+#if FB_RATE_LIMITS
+    { /* the rate rows e_k after the hard rows: lower <= f_k <= upper, i.e. s (bound + y_k) on M u */
+        static int lower_ready = 0;
+        if (!lower_ready) {
+            for (i = 0; i < FB_NC_HARD; i++) ws_dlower[i] = -DAQP_INF;
+            lower_ready = 1;
+        }
+        for (i = 0; i < FB_N; i++, row++) {
+            ws_dupper[row] = fb_rate_active ? fb_scaling[row] * ((c_float)fb_rate_upper[i] + fb_scan_y[i]) : DAQP_INF;
+            ws_dlower[row] = fb_rate_active ? fb_scaling[row] * ((c_float)fb_rate_lower[i] + fb_scan_y[i]) : -DAQP_INF;
+        }
+    }
+#endif
     if (!(FB_WARM_START && fb_near_last_solve(pinv_forces)))
         for (row = 0; row < FB_NC; row++) ws_sense[row] = 0;
     if (FB_PINV_START) fb_pinv_working_set(pinv_forces);
@@ -303,16 +446,108 @@ static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_for
     return fb_all_finite(f, FB_N);
 }
 
+#define FB_SOLVE fb_solve_qp
+#endif
+
+#if FB_HIERARCHY
+/* The levels of qp_hierarchy.PriorityHierarchy.solve on the static workspace: level k's wrench rows
+ * (moments, then Fz, then Fx/Fy; unit rows, targets fb_wrench_scale * w) soft, the polytope and the
+ * thrust floors hard, the earlier levels held within FB_SLAB of what they achieved. H = I and q = 0,
+ * so the LDP's u is f itself. Each level starts from the last one's working set or, when the demand
+ * is near the last call's (as the weighted solve's warm start), from the hard rows the same level
+ * ended with in the last call. */
+static int fb_level_rows[FB_LEVELS][FB_WS_MAX], fb_level_count[FB_LEVELS], fb_level_memory = 0;
+
+static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real pinv_forces[12], flexbee_real f[12]) {
+    static int bounds_ready = 0;
+    int i, row, level, start, end = FB_NC_HARD, exitflag = DAQP_EXIT_OPTIMAL, iterations = 0, near;
+    if (!bounds_ready) { /* the hard rows' bounds do not depend on the demand */
+        for (row = 0; row < FB_NC_HARD; row++) {
+            ws_dupper[row] = fb_hard_upper[row];
+            ws_dlower[row] = -DAQP_INF;
+        }
+        for (i = 0; i < FB_N; i++) ws_v[i] = fb_scan_y[i] = 0;
+        bounds_ready = 1;
+    }
+    for (i = 0; i < 6; i++) {
+        row = FB_NC_HARD + i;
+        ws_dupper[row] = ws_dlower[row] = fb_wrench_scale[i] * (c_float)wrench[fb_level_order[i]];
+    }
+    near = FB_WARM_START && fb_near_last_solve(pinv_forces) && fb_level_memory;
+    for (row = 0; row < FB_NC; row++) ws_sense[row] = 0; /* the wrench rows start inactive */
+    for (level = 0; level < FB_LEVELS; level++) {
+        start = end;
+        end += fb_level_sizes[level];
+        for (row = start; row < end; row++) ws_sense[row] |= DAQP_SOFT;
+        if (near) { /* this level's hard rows as the last call's same level ended (a controller's demands) */
+            for (row = 0; row < FB_NC_HARD; row++) ws_sense[row] = 0;
+            for (i = 0; i < fb_level_count[level]; i++) ws_sense[fb_level_rows[level][i]] = DAQP_ACTIVE;
+        }
+        fb_work.m = end;
+        for (i = 0; i < FB_N; i++) {
+            ws_u[i] = 0;
+            ws_prox_mask[i] = 0;
+        }
+        reset_daqp_workspace(&fb_work);
+        fb_work.state = 0;
+        fb_work.n_prox = 0;
+        fb_work.soft_slack = 0;
+        if (daqp_activate_constraints(&fb_work) != 1) {
+            for (row = 0; row < end; row++) ws_sense[row] &= DAQP_SOFT;
+            reset_daqp_workspace(&fb_work);
+        }
+        exitflag = daqp_ldp(&fb_work);
+        iterations += fb_work.iterations;
+        if (exitflag != DAQP_EXIT_OPTIMAL && exitflag != DAQP_EXIT_SOFT_OPTIMAL) break;
+        fb_level_count[level] = 0; /* remember this level's hard rows for the next call */
+        for (i = 0; i < fb_work.n_active; i++)
+            if (ws_WS[i] < FB_NC_HARD) fb_level_rows[level][fb_level_count[level]++] = ws_WS[i];
+        for (row = start; row < end; row++) { /* hold this level where it got to */
+            const c_float *m = fb_M + FB_N * row;
+            c_float achieved = 0;
+            for (i = 0; i < FB_N; i++) achieved += m[i] * ws_u[i];
+            ws_dupper[row] = achieved + FB_SLAB;
+            ws_dlower[row] = achieved - FB_SLAB;
+            ws_sense[row] &= ~DAQP_SOFT;
+        }
+    }
+    fb_work.m = FB_NC;
+    fb_last_iterations = iterations;
+    fb_level_memory = exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL;
+    if (!fb_level_memory) {
+        for (row = 0; row < FB_NC; row++) ws_sense[row] = 0; /* start the next solve cold */
+        return 0;
+    }
+    for (i = 0; i < FB_N; i++) f[i] = (flexbee_real)ws_u[i]; /* f = Rinv (u - v) = u */
+    return fb_all_finite(f, FB_N);
+}
+#define FB_SOLVE fb_solve_hierarchy
+#endif
+
 static int fb_status_of(const flexbee_real w[6], const flexbee_real f[12]) {
-    flexbee_real achieved[6], error_sq = 0, demand_sq = 0, scale;
+    /* |w - A f| / max(|w|, 1) as result.relative_error: scaled by max |w_i| first, so that squares of a
+     * huge demand (1e38 in float) do not overflow */
+    flexbee_real achieved[6], error_sq = 0, demand_sq = 0, scale = 1, demand_norm;
     int i;
     flexbee_alloc_achieved(f, achieved);
     for (i = 0; i < 6; i++) {
-        error_sq += (w[i] - achieved[i]) * (w[i] - achieved[i]);
-        demand_sq += w[i] * w[i];
+        const flexbee_real magnitude = w[i] < 0 ? -w[i] : w[i];
+        if (magnitude > scale) scale = magnitude;
     }
-    scale = demand_sq > 1 ? FB_SQRT(demand_sq) : 1;
-    return FB_SQRT(error_sq) / scale <= FB_ATTAINED_TOLERANCE ? FLEXBEE_ALLOC_OK : FLEXBEE_ALLOC_DEGRADED;
+    for (i = 0; i < 6; i++) {
+        const flexbee_real error = (w[i] - achieved[i]) / scale, demand = w[i] / scale;
+        error_sq += error * error;
+        demand_sq += demand * demand;
+    }
+    demand_norm = FB_SQRT(demand_sq);
+    if (demand_norm < 1 / scale) demand_norm = 1 / scale;
+    return FB_SQRT(error_sq) <= FB_ATTAINED_TOLERANCE * demand_norm ? FLEXBEE_ALLOC_OK : FLEXBEE_ALLOC_DEGRADED;
+}
+
+static int fb_outputs_finite(const flexbee_real f[12], const flexbee_real alpha[4], const flexbee_real beta[4],
+                             const flexbee_real omega[4], const flexbee_real ropes[12]) {
+    return fb_all_finite(f, FB_N) && fb_all_finite(alpha, 4) && fb_all_finite(beta, 4) && fb_all_finite(omega, 4)
+           && fb_all_finite(ropes, 12);
 }
 
 /* Input checks shared by both allocators: a negative code, or 0 with *usable_previous set. */
@@ -327,8 +562,11 @@ static int fb_check_inputs(const flexbee_real wrench[6], const flexbee_real *pre
 int flexbee_alloc(const flexbee_real wrench[6], const flexbee_real previous[12], flexbee_real forces[12],
                   flexbee_real alpha[4], flexbee_real beta[4], flexbee_real omega[4], flexbee_real ropes[12]) {
     const flexbee_real *prev;
-    int status = fb_check_inputs(wrench, previous, &prev);
+    int status;
     fb_last_iterations = 0;
+    if (FB_METHOD_PINV) /* generated with --method pinv: the paper's allocator behind the same contract */
+        return flexbee_alloc_pinv(wrench, previous, forces, alpha, beta, omega, ropes);
+    status = fb_check_inputs(wrench, previous, &prev);
     if (status < 0) {
         /* wrench non-finite: previous may still serve; previous non-finite: the straight command */
         fb_safe_forces(wrench[2], prev, forces);
@@ -338,9 +576,12 @@ int flexbee_alloc(const flexbee_real wrench[6], const flexbee_real previous[12],
         /* as qp.py: far beyond anything attainable the demand is clipped before solving (q would
          * overflow the solver's accuracy); the status below still judges the demand as given */
         for (j = 0; j < 6; j++) capped[j] = fb_clip(wrench[j], -fb_demand_cap[j], fb_demand_cap[j]);
+#if FB_RATE_LIMITS
+        fb_set_rate_box(prev);
+#endif
         fb_pseudo_inverse(capped, forces);
         if (!fb_inside_qp(forces)) {
-            if (!fb_solve_qp(capped, forces, forces)) {
+            if (!FB_SOLVE(capped, forces, forces)) {
                 fb_safe_forces(wrench[2], prev, forces);
                 status = FLEXBEE_ALLOC_FALLBACK;
             } else if (fb_limit_violation(forces) > 0) {
@@ -350,6 +591,7 @@ int flexbee_alloc(const flexbee_real wrench[6], const flexbee_real previous[12],
         if (status != FLEXBEE_ALLOC_FALLBACK) status = fb_status_of(wrench, forces);
     }
     fb_mix(forces, prev, alpha, beta, omega, ropes);
+    fb_last_limit_violation = fb_limit_violation(forces);
     return status;
 }
 
@@ -357,12 +599,20 @@ int flexbee_alloc_pinv(const flexbee_real wrench[6], const flexbee_real previous
                        flexbee_real alpha[4], flexbee_real beta[4], flexbee_real omega[4], flexbee_real ropes[12]) {
     const flexbee_real *prev;
     int status = fb_check_inputs(wrench, previous, &prev);
-    if (status < 0) {
-        fb_safe_forces(wrench[2], prev, forces);
-    } else {
+    if (status == 0) {
         fb_pseudo_inverse(wrench, forces);
-        status = fb_status_of(wrench, forces);
+        fb_mix(forces, prev, alpha, beta, omega, ropes);
+        if (!fb_outputs_finite(forces, alpha, beta, omega, ropes)) {
+            /* a finite demand so large that its forces or commands overflow flexbee_real (fx = 1e38 in
+             * float: |f|^2 is inf): unusable in this precision, so invalid with the safe command */
+            status = FLEXBEE_ALLOC_INVALID_WRENCH;
+        } else {
+            fb_last_limit_violation = fb_limit_violation(forces);
+            return fb_last_limit_violation > FB_PREVIOUS_TOLERANCE ? FLEXBEE_ALLOC_LIMIT : fb_status_of(wrench, forces);
+        }
     }
+    fb_safe_forces(wrench[2], prev, forces);
     fb_mix(forces, prev, alpha, beta, omega, ropes);
+    fb_last_limit_violation = fb_limit_violation(forces);
     return status;
 }
