@@ -1,0 +1,293 @@
+"""Campaigns: spec validation, a small Dask campaign (2 workers) and what its table, report, resume and replay say,
+and the fault tests (a flight that raises, a worker killed mid-campaign, the client killed and resumed).
+
+The campaign flies 1 s of ``circle`` with the PID under ``ideal`` conditions: 4 seeds x 2 allocators x 2 wind
+forces. Its seeds are chosen so that the sampled ``mass_error`` of seed 32 is below -1 (an impossible
+vehicle: that flight raises) while the others are within 9 % of nominal; the test checks that draw first.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pyarrow.dataset as ds
+import pytest
+
+import flexbee_opt
+from flexbee_opt.campaign import RunOptions, SpecError, load_spec, parse_spec, run_campaign
+from flexbee_opt.campaign.flight import STATUS_ERROR, STATUS_OK, check_conditions, simulate_takes_conditions
+from flexbee_opt.campaign.overrides import turbulence_available
+from flexbee_opt.campaign.report import write_report
+from flexbee_opt.campaign.replay import replay_row
+from flexbee_opt.campaign.runner import check_runnable
+from flexbee_opt.campaign.spec import FlightKey, tomllib
+from flexbee_opt.campaign.store import KEY_COLUMNS, TIMING_COLUMNS, StoreError, read_results
+from flexbee_opt.metrics import FlightMetrics, compute_metrics
+from flexbee_opt.simulation import read_csv, simulate
+
+ROOT = Path(flexbee_opt.__file__).resolve().parents[1]
+SPEC = textwrap.dedent("""\
+    scenarios = ["circle"]
+    controllers = ["pid"]
+    allocators = ["pinv", "qp"]
+    conditions = ["ideal"]
+    seeds = {start = 31, count = 4}
+    duration = 1.0
+    [sweep]
+    wind_force_x = [0.0, 1.0]
+    [parameters]
+    mass_error = {distribution = "uniform", low = -1.6, high = 0.1}
+    """)
+FAILING_SEED = 32
+WORKERS = 2
+
+
+def write_spec(folder: Path, text: str = SPEC) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "spec.toml"
+    path.write_text(text)
+    return path
+
+
+def cli(*args: str, **popen) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.Popen([sys.executable, "-m", "flexbee_opt", "campaign", *args], env=env, cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
+
+
+def comparable(table) -> list[dict]:
+    """Rows without the columns that differ between two runs of the same flights."""
+    return table.drop_columns([c for c in TIMING_COLUMNS if c in table.column_names]).to_pylist()
+
+
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("campaign")
+    spec_path = write_spec(folder)
+    spec = load_spec(spec_path)
+    draws = {seed: dict(spec.sampled_parameters(seed))["mass_error"] for seed in spec.seeds.seeds}
+    assert draws[FAILING_SEED] < -1 and all(abs(v) < 0.09 for s, v in draws.items() if s != FAILING_SEED)
+    out = folder / "out"
+    summary = run_campaign(spec, out, RunOptions(workers=WORKERS, flush_rows=3, progress=False))
+    return spec, out, summary
+
+
+# --------------------------------------------------------------------------------------------------- spec
+@pytest.mark.parametrize("line, named", [
+    ('colour = "red"', "colour"),
+    ('controllers = ["pid", "lqr"]', "controllers"),
+    ('allocators = ["pinv", "magic"]', "allocators"),
+    ('conditions = ["mars"]', "conditions"),
+    ("seeds = 0", "seeds"),
+    ('seeds = {start = -1, count = 3}', "seeds.start"),
+    ("duration = -2.0", "duration"),
+    ("[sweep]\ngust = [1.0]", "gust"),
+    ("[sweep]\nmass_error = [-1.5]", "mass_error"),
+    ("[sweep]\nmass_error = []", "sweep.mass_error"),
+    ('[parameters]\nmass_error = {distribution = "cauchy", loc = 0.0}', "parameters.mass_error"),
+    ('[parameters]\nmass_error = {distribution = "uniform", low = 0.1, high = 0.0}', "parameters.mass_error"),
+    ("[nmpc]\ncompiled = 1", "nmpc.compiled"),
+])
+def test_spec_errors_name_the_bad_key(tmp_path, line, named):
+    base = {key: value for key, value in (row.split(" = ", 1) for row in SPEC.splitlines()[:6])}
+    key = line.split(" ", 1)[0]
+    lines = [f"{k} = {v}" for k, v in base.items() if k != key] + [line]
+    with pytest.raises(SpecError, match=named.replace(".", r"\.")):
+        load_spec(write_spec(tmp_path, "\n".join(lines) + "\n"))
+
+
+def test_spec_flights_keys_and_draws(tmp_path):
+    spec = load_spec(write_spec(tmp_path, SPEC + "[outcome]\nsuccess_position_error_m = 0.1\n"))
+    flights = spec.flights()
+    assert len(flights) == 1 * 1 * 2 * 1 * 4 * 2 and len(set(flights)) == len(flights)
+    assert flights[0] == FlightKey("circle", "pid", "pinv", "ideal", 31, (("wind_force_x", 0.0),))
+    order = spec.submission_order()
+    assert sorted(order, key=flights.index) == flights and [k.seed for k in order] == sorted(k.seed for k in order)
+    assert spec.outcome.success_position_error_m == 0.1
+    # the spec survives its own TOML copy (what --resume compares)
+    assert parse_spec(tomllib.loads(spec.to_toml()), base_dir=tmp_path) == spec
+    # a draw depends on the seed alone: the same vehicle whichever controller or allocator flies it
+    values = np.array([dict(spec.sampled_parameters(seed))["mass_error"] for seed in range(4000)])
+    assert values.min() >= -1.6 and values.max() < 0.1
+    assert abs(values.mean() - (-0.75)) < 0.03 and abs(values.std() - 1.7 / 12 ** 0.5) < 0.02
+
+
+def test_conditions_and_turbulence_refused_only_where_unavailable(tmp_path):
+    lab = load_spec(write_spec(tmp_path, SPEC.replace('conditions = ["ideal"]', 'conditions = ["ideal", "lab"]')))
+    if simulate_takes_conditions():
+        check_runnable(lab)
+    else:
+        with pytest.raises(SpecError, match="'conditions'.*'lab'"):
+            check_runnable(lab)
+        check_conditions("ideal")
+    windy = SPEC.replace("wind_force_x = [0.0, 1.0]", "w20_kt = [0.0, 15.0]")
+    if turbulence_available():
+        load_spec(write_spec(tmp_path, windy))
+    else:
+        with pytest.raises(SpecError, match="w20_kt"):
+            load_spec(write_spec(tmp_path, windy))
+        load_spec(write_spec(tmp_path, windy.replace("[0.0, 15.0]", "[0.0]")))
+
+
+# --------------------------------------------------------------------------------------------------- run
+def test_table_one_row_per_flight_with_every_metric(campaign):
+    spec, out, summary = campaign
+    assert (summary.flights, summary.flown, summary.already_stored, summary.raised) == (16, 16, 0, 4)
+    table = ds.dataset(out).to_table()  # what a user reads: results only
+    assert table.num_rows == 16
+    assert table.column_names[:5] == list(KEY_COLUMNS) and table.column_names[5:7] == ["wind_force_x", "mass_error"]
+    metrics = set(FlightMetrics.__dataclass_fields__) - set(KEY_COLUMNS)
+    assert metrics <= set(table.column_names)
+    assert {"flight_wall_time_s", "status", "error", "package_version", "git_commit", "casadi_version",
+            "daqp_version"} <= set(table.column_names)
+    assert all(p.name.startswith(("part-", "_", ".")) for p in out.iterdir())
+    keys = {(r["allocator"], r["seed"], r["wind_force_x"]) for r in table.to_pylist()}
+    assert len(keys) == 16
+
+
+def test_flight_that_raises_is_recorded_with_its_error(campaign):
+    spec, out, _ = campaign
+    rows = read_results(out, spec).to_pylist()
+    failed = [r for r in rows if r["status"] == STATUS_ERROR]
+    assert {r["seed"] for r in failed} == {FAILING_SEED} and len(failed) == 4
+    assert all("mass_error" in r["error"] and "> -1" in r["error"] and r["rmse_position_m"] is None for r in failed)
+    assert all(r["error"] is None for r in rows if r["status"] == STATUS_OK)
+
+
+def test_stored_metrics_are_those_of_the_same_flight_flown_here(campaign):
+    spec, out, _ = campaign
+    row = read_results(out, spec).to_pylist()[3]  # pinv, wind 0, seed 34
+    assert (row["allocator"], row["seed"], row["wind_force_x"]) == ("pinv", 34, 0.0)
+    from flexbee_opt.campaign.flight import flight_scenario
+
+    scenario, _ = flight_scenario(spec, FlightKey("circle", "pid", "pinv", "ideal", 34, (("wind_force_x", 0.0),)))
+    assert scenario.disturbance.mass_scale == pytest.approx(1 + row["mass_error"], rel=1e-15)
+    direct = compute_metrics(simulate(scenario, "pid", allocator="pinv", duration=1.0))
+    assert row["rmse_position_m"] == direct.rmse_position_m
+    assert row["max_attitude_error_deg"] == direct.max_attitude_error_deg
+
+
+def test_physics_in_the_table(campaign):
+    spec, out, _ = campaign
+    rows = [r for r in read_results(out, spec).to_pylist() if r["status"] == STATUS_OK]
+    by = {(r["allocator"], r["seed"], r["wind_force_x"]): r for r in rows}
+    for (allocator, seed, wind), row in by.items():
+        if wind == 0.0:
+            windy = by[(allocator, seed, 1.0)]
+            # a 1 N east wind the model does not know pushes the vehicle off the circle, not up or down
+            assert windy["rmse_position_m"] > row["rmse_position_m"] + 0.005
+            assert windy["max_altitude_error_m"] == pytest.approx(row["max_altitude_error_m"], rel=0.05)
+            # within its limits the qp allocator gives the pinv's answer: the same flight
+            assert by[("qp", seed, wind)]["rmse_position_m"] == pytest.approx(row["rmse_position_m"], rel=1e-9)
+    # the altitude loop is linear in a small mass error: the same altitude error per unit of mass error
+    calm = [by[("pinv", seed, 0.0)] for seed in (33, 34)]
+    per_unit = [row["max_altitude_error_m"] / abs(row["mass_error"]) for row in calm]
+    assert per_unit[0] == pytest.approx(per_unit[1], rel=0.05)
+
+
+def test_report_cells_comparisons_and_figures(campaign, tmp_path):
+    spec, out, _ = campaign
+    written = write_report(out, resamples=500)
+    names = {p.name for p in written}
+    assert {"report.md", "report.json", "cells.csv", "comparisons.csv", "cdf_rmse_position_m.png"} <= names
+    report = (out / "_report" / "report.md").read_text()
+    assert "16 of 16 flights stored; 4 raised." in report
+    assert "25 % [" in report  # 1 of 4 seeds raised in every cell: its crash rate
+    # pinv vs qp: the same flights, ratio 1 -> "no difference shown"
+    lines = [line for line in report.splitlines() if "pinv vs qp | rmse_position_m" in line]
+    assert len(lines) == 2 and all("| 3 | 1 | [1, 1] | no difference shown" in line for line in lines)
+    assert "mass_error" in report and "Flights that raised" in report
+    assert ds.dataset(out).to_table().num_rows == 16  # the report folder is not read as results
+
+
+def test_resume_of_a_finished_campaign_flies_nothing(campaign):
+    spec, out, _ = campaign
+    before = read_results(out, spec)
+    files = sorted(p.name for p in out.glob("part-*"))
+    summary = run_campaign(spec, out, RunOptions(workers=WORKERS, resume=True, progress=False))
+    assert (summary.flown, summary.already_stored, summary.workers) == (0, 16, 0)
+    assert sorted(p.name for p in out.glob("part-*")) == files
+    assert read_results(out, spec).equals(before)
+    with pytest.raises(StoreError, match="--resume"):
+        run_campaign(spec, out, RunOptions(workers=WORKERS, progress=False))
+    changed = load_spec(write_spec(out.parent / "other", SPEC.replace("count = 4", "count = 5")))
+    with pytest.raises(StoreError, match="seeds"):
+        run_campaign(changed, out, RunOptions(workers=WORKERS, resume=True, progress=False))
+
+
+def test_replay_gives_the_same_log(campaign, tmp_path):
+    spec, out, _ = campaign
+    row = 12  # qp, wind 1 N, seed 31
+    outcome = replay_row(out, row, tmp_path / "a", figures=False)
+    assert outcome.key == FlightKey("circle", "pid", "qp", "ideal", 31, (("wind_force_x", 1.0),))
+    assert outcome.differences == ()
+    replay_row(out, row, tmp_path / "b", figures=False)
+    first, second = read_csv(tmp_path / "a" / "log.csv"), read_csv(tmp_path / "b" / "log.csv")
+    assert np.array_equal(first.state, second.state) and np.array_equal(first.commands, second.commands)
+    assert first.status == second.status
+    with pytest.raises(ValueError, match="already holds"):
+        replay_row(out, row, tmp_path / "a", figures=False)
+
+
+# --------------------------------------------------------------------------------------------------- faults
+def wait_for_rows(out: Path, process: subprocess.Popen, timeout: float = 60.0) -> int:
+    """Wait until the running campaign has written a part file; return the rows stored then."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if list(out.glob("part-*.parquet")):
+            return ds.dataset(out).count_rows()
+        if process.poll() is not None:
+            raise AssertionError(f"campaign ended before writing a row: {process.communicate()}")
+        time.sleep(0.05)
+    raise AssertionError("no row written in time")
+
+
+def worker_processes(client_pid: int) -> list[psutil.Process]:
+    return [p for p in psutil.Process(client_pid).children(recursive=True)
+            if "spawn_main" in " ".join(p.cmdline()) and "resource_tracker" not in " ".join(p.cmdline())]
+
+
+def test_killed_worker_has_its_flights_rerun(tmp_path):
+    spec_path = write_spec(tmp_path)
+    out = tmp_path / "out"
+    process = cli("run", str(spec_path), "--out", str(out), "--workers", "2", "--flush-rows", "2", "--no-progress")
+    try:
+        stored = wait_for_rows(out, process)
+        workers = worker_processes(process.pid)
+        assert len(workers) == 2 and stored < 16
+        workers[0].send_signal(signal.SIGKILL)
+        stdout, stderr = process.communicate(timeout=120)
+    finally:
+        process.kill()
+    assert process.returncode == 0, stderr
+    table = read_results(out, load_spec(out / "_spec.toml"))
+    keys = [(r["allocator"], r["seed"], r["wind_force_x"]) for r in table.to_pylist()]
+    assert len(keys) == len(set(keys)) == 16
+    assert sorted(set(table.column("status").to_pylist())) == [STATUS_ERROR, STATUS_OK]
+    assert {r["seed"] for r in table.to_pylist() if r["status"] == STATUS_ERROR} == {FAILING_SEED}
+
+
+def test_killed_client_then_resume_gives_the_same_table(campaign, tmp_path):
+    spec, reference, _ = campaign
+    spec_path = write_spec(tmp_path)
+    out = tmp_path / "out"
+    process = cli("run", str(spec_path), "--out", str(out), "--workers", "2", "--flush-rows", "2", "--no-progress",
+                  start_new_session=True)
+    try:
+        stored = wait_for_rows(out, process)
+        os.killpg(process.pid, signal.SIGKILL)  # the client and its workers, at once
+        process.wait(timeout=30)
+    finally:
+        process.kill()
+    assert 0 < stored < 16
+    summary = run_campaign(spec, out, RunOptions(workers=WORKERS, resume=True, progress=False))
+    assert summary.already_stored >= stored and summary.already_stored + summary.flown == 16
+    assert comparable(read_results(out, spec)) == comparable(read_results(reference, spec))
