@@ -9,6 +9,7 @@ vehicle: that flight raises) while the others are within 9 % of nominal; the tes
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -27,9 +28,10 @@ from flexbee_opt.campaign.flight import STATUS_ERROR, STATUS_OK, check_condition
 from flexbee_opt.campaign.overrides import turbulence_available
 from flexbee_opt.campaign.report import write_report
 from flexbee_opt.campaign.replay import replay_row
-from flexbee_opt.campaign.runner import check_runnable
+from flexbee_opt.campaign.runner import check_runnable, missing_flights
 from flexbee_opt.campaign.spec import FlightKey, tomllib
 from flexbee_opt.campaign.store import KEY_COLUMNS, TIMING_COLUMNS, StoreError, read_results
+from flexbee_opt.cli import main
 from flexbee_opt.metrics import FlightMetrics, compute_metrics
 from flexbee_opt.simulation import read_csv, simulate
 
@@ -291,3 +293,24 @@ def test_killed_client_then_resume_gives_the_same_table(campaign, tmp_path):
     summary = run_campaign(spec, out, RunOptions(workers=WORKERS, resume=True, progress=False))
     assert summary.already_stored >= stored and summary.already_stored + summary.flown == 16
     assert comparable(read_results(out, spec)) == comparable(read_results(reference, spec))
+
+
+def test_retry_failed_removes_only_the_error_rows(campaign, tmp_path):
+    spec, out, _ = campaign
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    missing, stored, retried = missing_flights(copy, spec, RunOptions(resume=True, retry_failed=True))
+    assert retried == 4 and stored == 12 and {k.seed for k in missing} == {FAILING_SEED} and len(missing) == 4
+    assert ds.dataset(copy).count_rows() == 12
+    assert missing_flights(out, spec, RunOptions(resume=True))[0] == []  # without the flag nothing is missing
+
+
+def test_cli_report_replay_and_a_bad_spec(campaign, tmp_path, capsys):
+    spec, out, _ = campaign
+    assert main(["campaign", "report", str(out), "--resamples", "200"]) == 0
+    assert main(["campaign", "replay", str(out), "--row", "0", "--out", str(tmp_path / "run"), "--no-figures"]) == 0
+    assert "metrics match the stored row" in capsys.readouterr().out
+    assert main(["campaign", "replay", str(out), "--row", "16", "--out", str(tmp_path / "x")]) == 2
+    bad = write_spec(tmp_path, SPEC.replace('["pid"]', '["pid", "lqr"]'))
+    assert main(["campaign", "run", str(bad), "--out", str(tmp_path / "never")]) == 2
+    assert "'controllers'" in capsys.readouterr().err and not (tmp_path / "never").exists()
