@@ -81,6 +81,13 @@ def _codegen_routes(options: BenchOptions) -> int:
     return main(quick=options.quick, out=options.out, seed=options.seed)
 
 
+@bench_target("campaign", "campaign machinery: flights/hour with 1 and 2 workers, client memory, resume time")
+def _campaign(options: BenchOptions) -> int:
+    from ..bench.campaign import main
+
+    return main(quick=options.quick, out=options.out, seed=options.seed)
+
+
 def register(subparsers) -> None:
     parser = subparsers.add_parser("bench", help="run a benchmark (JSON, markdown table and figures)")
     targets = parser.add_subparsers(dest="target", required=True, metavar="TARGET")
