@@ -30,7 +30,7 @@ from flexbee_opt.campaign.report import write_report
 from flexbee_opt.campaign.replay import replay_row
 from flexbee_opt.campaign.runner import check_runnable, missing_flights
 from flexbee_opt.campaign.spec import FlightKey, tomllib
-from flexbee_opt.campaign.store import KEY_COLUMNS, TIMING_COLUMNS, StoreError, read_results
+from flexbee_opt.campaign.store import KEY_COLUMNS, TIMING_COLUMNS, FolderLock, StoreError, read_results
 from flexbee_opt.cli import main
 from flexbee_opt.metrics import FlightMetrics, compute_metrics
 from flexbee_opt.simulation import read_csv, simulate
@@ -314,3 +314,24 @@ def test_cli_report_replay_and_a_bad_spec(campaign, tmp_path, capsys):
     bad = write_spec(tmp_path, SPEC.replace('["pid"]', '["pid", "lqr"]'))
     assert main(["campaign", "run", str(bad), "--out", str(tmp_path / "never")]) == 2
     assert "'controllers'" in capsys.readouterr().err and not (tmp_path / "never").exists()
+
+
+def test_a_second_run_on_the_same_folder_is_refused(campaign):
+    spec, out, _ = campaign
+    with FolderLock(out):
+        with pytest.raises(StoreError, match="another run"):
+            run_campaign(spec, out, RunOptions(resume=True, progress=False))
+    assert run_campaign(spec, out, RunOptions(resume=True, progress=False)).flown == 0  # released
+
+
+def test_scheduler_address_sends_the_flights_to_that_cluster(tmp_path):
+    from distributed import LocalCluster
+
+    spec = load_spec(write_spec(tmp_path, SPEC.replace("count = 4", "count = 1").replace("[0.0, 1.0]", "[0.0]")))
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        summary = run_campaign(spec, tmp_path / "out", RunOptions(scheduler=cluster.scheduler_address,
+                                                                  progress=False))
+        assert summary.workers == 1 and summary.flown == 2
+        assert "flexbee-flight" in cluster.scheduler.task_prefixes  # the flights went through that scheduler
+    rows = read_results(tmp_path / "out", spec).to_pylist()
+    assert [r["status"] for r in rows] == [STATUS_OK, STATUS_OK]

@@ -136,6 +136,8 @@ def _versions() -> tuple[str, str | None, str, str]:
 def git_commit() -> str | None:
     """The commit of the source tree this package runs from (with ``+dirty`` when modified), else None."""
     root = Path(__file__).resolve().parents[2]
+    if not (root / "pyproject.toml").is_file():  # an installed copy, not a checkout: no commit to name
+        return None
     try:
         commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
                                 timeout=10, check=True).stdout.strip()

@@ -14,12 +14,13 @@ from __future__ import annotations
 import os
 import time
 import uuid
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from .flight import STATUS_ERROR, FlightResult, check_conditions, fly, nmpc_options, worker_provenance
 from .spec import CampaignSpec, FlightKey, SpecError, load_spec
-from .store import SPEC_FILE, ResultWriter, StoreError, atomic_write_text, drop_failed, stored_flights
+from .store import (SPEC_FILE, FolderLock, ResultWriter, StoreError, atomic_write_text, drop_failed,
+                    stored_flights)
 
 #: One BLAS/OpenMP thread per worker process: the flights are the parallelism.
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -118,27 +119,32 @@ def run_campaign(spec: CampaignSpec, out: Path, options: RunOptions = RunOptions
     started = time.perf_counter()
     check_runnable(spec)
     prepare_directory(out, spec, options)
-    missing, stored, retried = missing_flights(out, spec, options)
-    if not missing:
-        return CampaignSummary(len(spec.flights()), stored, 0, 0, retried, 0, time.perf_counter() - started)
+    with FolderLock(out):
+        missing, stored, retried = missing_flights(out, spec, options)
+        if not missing:
+            return CampaignSummary(len(spec.flights()), stored, 0, 0, retried, 0, time.perf_counter() - started)
+        raised, workers = _fly_missing(spec, out, options, missing, client)
+    return CampaignSummary(len(spec.flights()), stored, len(missing), raised, retried, workers,
+                           time.perf_counter() - started)
+
+
+def _fly_missing(spec: CampaignSpec, out: Path, options: RunOptions, missing: list[FlightKey], client
+                 ) -> tuple[int, int]:
     warm_nmpc(spec)
     writer = ResultWriter(out, spec, flush_rows=options.flush_rows, flush_seconds=options.flush_seconds)
     if client is not None:
-        raised, workers = _fly_all(client, spec, missing, writer, options)
-    else:
-        from distributed import Client
+        return _fly_all(client, spec, missing, writer, options)
+    from distributed import Client
 
-        cluster = local_cluster(options.workers) if options.scheduler is None else None
+    cluster = local_cluster(options.workers) if options.scheduler is None else None
+    try:
         with Client(options.scheduler if cluster is None else cluster) as own_client:
             if cluster is None:
                 _warm_remote(own_client, spec)
-            try:
-                raised, workers = _fly_all(own_client, spec, missing, writer, options)
-            finally:
-                if cluster is not None:
-                    cluster.close()
-    return CampaignSummary(len(spec.flights()), stored, len(missing), raised, retried, workers,
-                           time.perf_counter() - started)
+            return _fly_all(own_client, spec, missing, writer, options)
+    finally:
+        if cluster is not None:
+            cluster.close()
 
 
 def _fly_all(client, spec: CampaignSpec, missing: list[FlightKey], writer: ResultWriter,
@@ -175,8 +181,9 @@ def _fly_all(client, spec: CampaignSpec, missing: list[FlightKey], writer: Resul
 
 def _task_failure(spec: CampaignSpec, key: FlightKey, error) -> FlightResult:
     text = f"{type(error).__name__}: {error}" if isinstance(error, BaseException) else repr(error)
+    provenance = replace(worker_provenance(float("nan")), host="unknown (no worker returned a result)")
     return FlightResult(key, spec.sampled_parameters(key.seed), None, float("nan"), STATUS_ERROR,
-                        f"the flight's task failed on the cluster: {text}", worker_provenance(float("nan")))
+                        f"the flight's task failed on the cluster: {text}", provenance)
 
 
 def _warm_remote(client, spec: CampaignSpec) -> None:

@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -47,7 +48,8 @@ class CellKey:
 
     def label(self) -> str:
         swept = "".join(f" {name}={value:g}" for name, value in self.sweep)
-        return f"{self.scenario} {self.controller}/{self.allocator} {self.conditions}{swept}"
+        scenario = Path(self.scenario).stem if self.scenario.endswith(".toml") else self.scenario
+        return f"{scenario} {self.controller}/{self.allocator} {self.conditions}{swept}"
 
 
 @dataclass(frozen=True)

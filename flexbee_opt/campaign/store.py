@@ -18,6 +18,7 @@ provenance (``package_version, git_commit, casadi_version, daqp_version, host, l
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import json
 import os
 import re
@@ -38,6 +39,7 @@ from .spec import CampaignSpec, FlightKey
 
 KEY_COLUMNS = ("scenario", "controller", "allocator", "conditions", "seed")
 SPEC_FILE = "_spec.toml"
+LOCK_FILE = "_run.lock"
 PART_PATTERN = re.compile(r"^part-(\d{6})\.parquet$")
 #: Columns that differ between two runs of the same flight (wall-clock measurements and the machine's state).
 TIMING_COLUMNS = ("flight_wall_time_s", "wall_time_s", "wall_time_per_simulated_s", "solve_time_ms", "load_1min",
@@ -82,6 +84,40 @@ def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
 
 def atomic_write_text(path: Path, text: str) -> None:
     atomic_write(path, lambda temporary: temporary.write_text(text))
+
+
+class FolderLock:
+    """Held by the one run that writes a results folder: a second run on the same folder is refused.
+
+    An advisory ``flock`` on DIR/_run.lock: the system releases it when the holder exits, even when
+    killed, so a resume after a crash never finds a stale lock."""
+
+    def __init__(self, directory: Path):
+        self.path = Path(directory) / LOCK_FILE
+        self._handle = None
+
+    def __enter__(self) -> FolderLock:
+        handle = open(self.path, "a+")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "another process"
+            handle.close()
+            raise StoreError(f"{self.path.parent} is being written by another run ({holder}); "
+                             f"wait for it or stop it before resuming") from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"pid {os.getpid()} on {os.uname().nodename}\n")
+        handle.flush()
+        self._handle = handle
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._handle is not None:
+            fcntl.flock(self._handle, fcntl.LOCK_UN)
+            self._handle.close()
+            self._handle = None
 
 
 def part_files(directory: Path) -> list[Path]:
@@ -137,7 +173,10 @@ def result_row(result: FlightResult, schema: pa.Schema) -> dict:
 
 # --------------------------------------------------------------------------------------------------- writing
 class ResultWriter:
-    """Buffers finished flights and writes them as a new part file every ``flush_rows`` rows or ``flush_seconds``."""
+    """Buffers finished flights and writes them as a new part file every ``flush_rows`` rows or ``flush_seconds``.
+
+    One writer per folder, used from one thread (the client's result loop; :class:`FolderLock` keeps
+    other runs out)."""
 
     def __init__(self, directory: Path, spec: CampaignSpec, *, flush_rows: int = 20, flush_seconds: float = 10.0):
         if flush_rows < 1 or not flush_seconds > 0:
