@@ -30,6 +30,7 @@ from flexbee_opt.campaign.report import write_report
 from flexbee_opt.campaign.replay import replay_row
 from flexbee_opt.campaign.runner import check_runnable, missing_flights
 from flexbee_opt.campaign.spec import FlightKey, tomllib
+from flexbee_opt.campaign.stats import ratio_ci, wilson
 from flexbee_opt.campaign.store import KEY_COLUMNS, TIMING_COLUMNS, FolderLock, StoreError, read_results
 from flexbee_opt.cli import main
 from flexbee_opt.metrics import FlightMetrics, compute_metrics
@@ -45,6 +46,7 @@ SPEC = textwrap.dedent("""\
     duration = 1.0
     [sweep]
     wind_force_x = [0.0, 1.0]
+    wind_force_y = [0.0]
     [parameters]
     mass_error = {distribution = "uniform", low = -1.6, high = 0.1}
     """)
@@ -110,7 +112,7 @@ def test_spec_flights_keys_and_draws(tmp_path):
     spec = load_spec(write_spec(tmp_path, SPEC + "[outcome]\nsuccess_position_error_m = 0.1\n"))
     flights = spec.flights()
     assert len(flights) == 1 * 1 * 2 * 1 * 4 * 2 and len(set(flights)) == len(flights)
-    assert flights[0] == FlightKey("circle", "pid", "pinv", "ideal", 31, (("wind_force_x", 0.0),))
+    assert flights[0] == FlightKey("circle", "pid", "pinv", "ideal", 31, (("wind_force_x", 0.0), ("wind_force_y", 0.0)))
     order = spec.submission_order()
     assert sorted(order, key=flights.index) == flights and [k.seed for k in order] == sorted(k.seed for k in order)
     assert spec.outcome.success_position_error_m == 0.1
@@ -145,7 +147,8 @@ def test_table_one_row_per_flight_with_every_metric(campaign):
     assert (summary.flights, summary.flown, summary.already_stored, summary.raised) == (16, 16, 0, 4)
     table = ds.dataset(out).to_table()  # what a user reads: results only
     assert table.num_rows == 16
-    assert table.column_names[:5] == list(KEY_COLUMNS) and table.column_names[5:7] == ["wind_force_x", "mass_error"]
+    assert table.column_names[:5] == list(KEY_COLUMNS)
+    assert table.column_names[5:8] == ["wind_force_x", "wind_force_y", "mass_error"]
     metrics = set(FlightMetrics.__dataclass_fields__) - set(KEY_COLUMNS)
     assert metrics <= set(table.column_names)
     assert {"flight_wall_time_s", "status", "error", "package_version", "git_commit", "casadi_version",
@@ -170,7 +173,8 @@ def test_stored_metrics_are_those_of_the_same_flight_flown_here(campaign):
     assert (row["allocator"], row["seed"], row["wind_force_x"]) == ("pinv", 34, 0.0)
     from flexbee_opt.campaign.flight import flight_scenario
 
-    scenario, _ = flight_scenario(spec, FlightKey("circle", "pid", "pinv", "ideal", 34, (("wind_force_x", 0.0),)))
+    calm = (("wind_force_x", 0.0), ("wind_force_y", 0.0))
+    scenario, _ = flight_scenario(spec, FlightKey("circle", "pid", "pinv", "ideal", 34, calm))
     assert scenario.disturbance.mass_scale == pytest.approx(1 + row["mass_error"], rel=1e-15)
     direct = compute_metrics(simulate(scenario, "pid", allocator="pinv", duration=1.0))
     assert row["rmse_position_m"] == direct.rmse_position_m
@@ -199,7 +203,8 @@ def test_report_cells_comparisons_and_figures(campaign, tmp_path):
     spec, out, _ = campaign
     written = write_report(out, resamples=500)
     names = {p.name for p in written}
-    assert {"report.md", "report.json", "cells.csv", "comparisons.csv", "cdf_rmse_position_m.png"} <= names
+    assert {"report.md", "report.json", "cells.csv", "comparisons.csv", "cdf_rmse_position_m.png",
+            "heatmap_rmse_position_m.png"} <= names
     report = (out / "_report" / "report.md").read_text()
     assert "16 of 16 flights stored; 4 raised." in report
     assert "25 % [" in report  # 1 of 4 seeds raised in every cell: its crash rate
@@ -229,7 +234,7 @@ def test_replay_gives_the_same_log(campaign, tmp_path):
     spec, out, _ = campaign
     row = 12  # qp, wind 1 N, seed 31
     outcome = replay_row(out, row, tmp_path / "a", figures=False)
-    assert outcome.key == FlightKey("circle", "pid", "qp", "ideal", 31, (("wind_force_x", 1.0),))
+    assert outcome.key == FlightKey("circle", "pid", "qp", "ideal", 31, (("wind_force_x", 1.0), ("wind_force_y", 0.0)))
     assert outcome.differences == ()
     replay_row(out, row, tmp_path / "b", figures=False)
     first, second = read_csv(tmp_path / "a" / "log.csv"), read_csv(tmp_path / "b" / "log.csv")
@@ -328,6 +333,7 @@ def test_scheduler_address_sends_the_flights_to_that_cluster(tmp_path):
     from distributed import LocalCluster
 
     spec = load_spec(write_spec(tmp_path, SPEC.replace("count = 4", "count = 1").replace("[0.0, 1.0]", "[0.0]")))
+    assert len(spec.flights()) == 2
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
         summary = run_campaign(spec, tmp_path / "out", RunOptions(scheduler=cluster.scheduler_address,
                                                                   progress=False))
@@ -335,3 +341,21 @@ def test_scheduler_address_sends_the_flights_to_that_cluster(tmp_path):
         assert "flexbee-flight" in cluster.scheduler.task_prefixes  # the flights went through that scheduler
     rows = read_results(tmp_path / "out", spec).to_pylist()
     assert [r["status"] for r in rows] == [STATUS_OK, STATUS_OK]
+
+
+# --------------------------------------------------------------------------------------------------- statistics
+def test_wilson_interval_closed_form():
+    rate = wilson(0, 3)  # no success in 3: the Wilson upper bound is z^2 / (n + z^2)
+    z2 = 1.959963984540054 ** 2
+    assert rate.ci.low == pytest.approx(0.0, abs=1e-12) and rate.ci.high == pytest.approx(z2 / (3 + z2), rel=1e-9)
+
+
+def test_paired_ratio_ci_finds_a_real_ratio_and_shows_none_where_there_is_none():
+    rng = np.random.default_rng(7)
+    a = rng.lognormal(0.0, 0.5, 400)
+    b = 1.5 * a * rng.lognormal(0.0, 0.05, 400)  # the same seeds flown 1.5x worse
+    ratio, ci = ratio_ci(a, b, np.random.default_rng(0), 1000)
+    assert ci.contains(1 / 1.5) and not ci.contains(1.0) and ratio == pytest.approx(1 / 1.5, rel=0.03)
+    independent = rng.lognormal(0.0, 0.5, 400)  # same distribution, unrelated draws
+    _, ci_same = ratio_ci(a, independent, np.random.default_rng(0), 1000)
+    assert ci_same.contains(1.0)

@@ -111,7 +111,8 @@ def heatmap_figure(flights: FlightTable, result: CampaignStats, metric: str, pat
         ax.set_title(CellKey(Path(scenario).stem, controller, allocator, conditions, ()).label(), fontsize=9)
         for (r, c), value in np.ndenumerate(grid):
             if np.isfinite(value):
-                ax.text(c, r, f"{value:.3g}", ha="center", va="center", fontsize=7, color="w")
+                bright = (value - vmin) / (vmax - vmin) > 0.6 if vmax > vmin else False  # viridis turns yellow
+                ax.text(c, r, f"{value:.3g}", ha="center", va="center", fontsize=7, color="k" if bright else "w")
     if image is not None:
         fig.colorbar(image, ax=axes, label=f"median {metric}")
     fig.suptitle(f"median {metric} over {x_name} x {y_name}")
