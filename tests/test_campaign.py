@@ -359,3 +359,9 @@ def test_paired_ratio_ci_finds_a_real_ratio_and_shows_none_where_there_is_none()
     independent = rng.lognormal(0.0, 0.5, 400)  # same distribution, unrelated draws
     _, ci_same = ratio_ci(a, independent, np.random.default_rng(0), 1000)
     assert ci_same.contains(1.0)
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "benchmarks").glob("campaign*.toml")), ids=lambda p: p.name)
+def test_shipped_campaign_specs_are_valid(path):
+    spec = load_spec(path)
+    assert len(spec.flights()) == len(set(spec.flights())) > 0
