@@ -80,7 +80,8 @@ def campaign(tmp_path_factory):
     draws = {seed: dict(spec.sampled_parameters(seed))["mass_error"] for seed in spec.seeds.seeds}
     assert draws[FAILING_SEED] < -1 and all(abs(v) < 0.09 for s, v in draws.items() if s != FAILING_SEED)
     out = folder / "out"
-    summary = run_campaign(spec, out, RunOptions(workers=WORKERS, flush_rows=3, progress=False))
+    # a window of 5 flights in flight: results come back while most flights are still to submit
+    summary = run_campaign(spec, out, RunOptions(workers=WORKERS, flush_rows=3, progress=False, window=5))
     return spec, out, summary
 
 

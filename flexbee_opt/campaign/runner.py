@@ -22,6 +22,8 @@ from .spec import CampaignSpec, FlightKey, SpecError, load_spec
 from .store import (SPEC_FILE, FolderLock, ResultWriter, StoreError, atomic_write_text, drop_failed,
                     stored_flights)
 
+#: Flights submitted ahead of the results: at least MIN_WINDOW, else WINDOW_PER_WORKER per worker.
+MIN_WINDOW, WINDOW_PER_WORKER = 256, 32
 #: One BLAS/OpenMP thread per worker process: the flights are the parallelism.
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -35,6 +37,7 @@ class RunOptions:
     flush_rows: int = 20  # a part file every this many finished flights ...
     flush_seconds: float = 10.0  # ... or when the oldest unwritten one is this old [s] (checked as flights arrive)
     progress: bool = True
+    window: int | None = None  # flights submitted ahead of the results; None: MIN_WINDOW or WINDOW_PER_WORKER each
 
 
 @dataclass(frozen=True)
@@ -155,13 +158,23 @@ def _fly_all(client, spec: CampaignSpec, missing: list[FlightKey], writer: Resul
     workers = len(client.scheduler_info(n_workers=-1)["workers"])
     run = uuid.uuid4().hex[:8]  # task names unique to this run, so no other client's results are reused
     flight_of: dict[str, FlightKey] = {}
-    futures = []
-    for index, key in enumerate(missing):
+    queue = iter(enumerate(missing))
+
+    def submit_next():
+        index, key = next(queue, (None, None))
+        if key is None:
+            return None
         future = client.submit(fly, spec, key, key=f"flexbee-flight-{run}-{index}")
         flight_of[future.key] = key
-        futures.append(future)
-    completed = as_completed(futures, with_results=True, raise_errors=False)
-    del futures  # as_completed holds what is pending; each future is dropped once its row is written
+        return future
+
+    # a bounded window of submitted flights: the client's and the scheduler's memory do not grow with the
+    # campaign's size, and every worker (also those an adaptive cluster adds) still has a queue
+    window = options.window if options.window is not None else max(MIN_WINDOW, WINDOW_PER_WORKER * workers)
+    if window < 1:
+        raise ValueError(f"the submission window must be >= 1 flight, got {window}")
+    completed = as_completed([f for f in (submit_next() for _ in range(window)) if f is not None],
+                             with_results=True, raise_errors=False)
     raised = 0
     # disable=None: the bar shows on a terminal only, so redirected logs and CI output stay clean
     with tqdm(total=len(missing), desc="flights", unit="flight", disable=None if options.progress else True) as bar:
@@ -173,6 +186,9 @@ def _fly_all(client, spec: CampaignSpec, missing: list[FlightKey], writer: Resul
                 writer.add(result)
                 del flight_of[future.key]
                 future.release()
+                following = submit_next()
+                if following is not None:
+                    completed.add(following)
                 bar.update(1)
         finally:
             writer.flush()  # an interrupted run keeps every flight that finished
