@@ -136,6 +136,7 @@ def _fly_missing(spec: CampaignSpec, out: Path, options: RunOptions, missing: li
     warm_nmpc(spec)
     writer = ResultWriter(out, spec, flush_rows=options.flush_rows, flush_seconds=options.flush_seconds)
     if client is not None:
+        _warm_remote(client, spec)
         return _fly_all(client, spec, missing, writer, options)
     from distributed import Client
 
@@ -203,7 +204,8 @@ def _task_failure(spec: CampaignSpec, key: FlightKey, error) -> FlightResult:
 
 
 def _warm_remote(client, spec: CampaignSpec) -> None:
-    """On a remote cluster: warm the NMPC cache on one worker per host, all hosts at once."""
+    """On a cluster not started here: warm the NMPC cache on one worker per host, all hosts at once (a worker
+    that joins later builds or loads it at its first NMPC flight; the cache's atomic rename makes that safe)."""
     if "nmpc" not in spec.controllers:
         return
     hosts: dict[str, str] = {}
