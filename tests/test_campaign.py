@@ -331,17 +331,25 @@ def test_a_second_run_on_the_same_folder_is_refused(campaign):
 
 
 def test_scheduler_address_sends_the_flights_to_that_cluster(tmp_path):
+    """An NMPC and a PID flight under two allocators on a cluster given by its address: the NMPC's cache is
+    warmed there, and the report counts the NMPC flight once (its fallback never ran: one flight, not two)."""
     from distributed import LocalCluster
 
-    spec = load_spec(write_spec(tmp_path, SPEC.replace("count = 4", "count = 1").replace("[0.0, 1.0]", "[0.0]")))
-    assert len(spec.flights()) == 2
+    text = SPEC.replace("count = 4", "count = 1").replace("[0.0, 1.0]", "[0.0]").replace('["pid"]', '["pid", "nmpc"]')
+    spec = load_spec(write_spec(tmp_path, text))
+    assert len(spec.flights()) == 4
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
         summary = run_campaign(spec, tmp_path / "out", RunOptions(scheduler=cluster.scheduler_address,
                                                                   progress=False))
-        assert summary.workers == 1 and summary.flown == 2
+        assert summary.workers == 1 and summary.flown == 4
         assert "flexbee-flight" in cluster.scheduler.task_prefixes  # the flights went through that scheduler
     rows = read_results(tmp_path / "out", spec).to_pylist()
-    assert [r["status"] for r in rows] == [STATUS_OK, STATUS_OK]
+    assert [r["status"] for r in rows] == [STATUS_OK] * 4
+    nmpc = [r for r in rows if r["controller"] == "nmpc"]
+    assert [r["steps_fallback"] for r in nmpc] == [0, 0] and nmpc[0]["rmse_position_m"] == nmpc[1]["rmse_position_m"]
+    write_report(tmp_path / "out", resamples=200)
+    report = (tmp_path / "out" / "_report" / "report.md").read_text()
+    assert "so they are 1 flight, not 2" in report and "agree exactly" in report
 
 
 # --------------------------------------------------------------------------------------------------- statistics

@@ -109,6 +109,10 @@ def _g(value: float) -> str:
     return "-" if value is None or not np.isfinite(value) else f"{value:.4g}"
 
 
+def _count(n: int, thing: str) -> str:
+    return f"{n} {thing}" + ("" if n == 1 else "s")
+
+
 def _pct(rate) -> str:
     if rate.of == 0:
         return "-"
@@ -182,10 +186,11 @@ def markdown(spec: CampaignSpec, flights: FlightTable, result: CampaignStats, fi
         lines.append("Not applicable (no NMPC, or a single allocator).")
     else:
         n = result.nmpc
-        lines.append(f"For {n.groups} (cell, seed) pairs the NMPC never ran its PID fallback under any of the "
-                     f"{len(spec.allocators)} allocators ({n.rows} rows): the allocator is unused there, so they are "
-                     f"{n.groups} flights, not {n.rows}. They are counted once in the CDF figure and left out of the "
-                     f"NMPC's allocator comparisons; each allocator's NMPC cell above still lists them. "
+        lines.append(f"For {_count(n.groups, '(cell, seed) pair')} the NMPC never ran its PID fallback under any "
+                     f"of the {len(spec.allocators)} allocators ({n.rows} rows): the allocator is unused there, so "
+                     f"they are {_count(n.groups, 'flight')}, not {n.rows}. They are counted once in the CDF figure "
+                     f"and left out of the NMPC's allocator comparisons; each allocator's NMPC cell above still lists "
+                     f"them. "
                      + ("Their non-timing metrics agree exactly." if n.mismatched == 0 else
                         f"**{n.mismatched} groups differ in a non-timing metric** (nondeterminism to investigate)."))
     lines += ["", "## Paired comparisons (same seeds)", "",
