@@ -125,6 +125,15 @@ def test_spec_flights_keys_and_draws(tmp_path):
     assert abs(values.mean() - (-0.75)) < 0.03 and abs(values.std() - 1.7 / 12 ** 0.5) < 0.02
 
 
+def test_scenario_paths_resolve_against_the_spec_file(tmp_path):
+    (tmp_path / "flights").mkdir()
+    shutil.copy(ROOT / "problems" / "circle.toml", tmp_path / "flights" / "my_circle.toml")
+    spec = load_spec(write_spec(tmp_path, SPEC.replace('["circle"]', '["flights/my_circle.toml"]')))
+    assert spec.scenarios == (str(tmp_path / "flights" / "my_circle.toml"),)
+    with pytest.raises(SpecError, match="'scenarios'.*nowhere.toml"):
+        load_spec(write_spec(tmp_path, SPEC.replace('["circle"]', '["nowhere.toml"]')))
+
+
 def test_conditions_and_turbulence_refused_only_where_unavailable(tmp_path):
     lab = load_spec(write_spec(tmp_path, SPEC.replace('conditions = ["ideal"]', 'conditions = ["ideal", "lab"]')))
     if simulate_takes_conditions():

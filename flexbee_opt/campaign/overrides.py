@@ -8,8 +8,8 @@ truth: the controller keeps the nominal model, as with a scenario's own ``[distu
 - ``inertia_error`` [-]: plant inertia = scenario inertia x (1 + value); value > -1.
 - ``wind_force_x``, ``wind_force_y``, ``wind_force_z`` [N]: added to the scenario's constant world wind force.
 - ``w20_kt`` [kt]: Dryden turbulence intensity (wind speed at 20 ft), >= 0. Needs the turbulence model
-  of the realistic-conditions work (a scenario with a ``wind`` field); without it only 0 is flown and
-  any other value is refused before the campaign starts.
+  of the realistic-conditions work (a scenario ``wind`` field whose dataclass has ``w20_kt``); without
+  it only 0 is flown and any other value is refused before the campaign starts.
 """
 
 from __future__ import annotations
@@ -85,9 +85,14 @@ def _turbulence_check(value: float) -> str | None:
 
 
 def turbulence_available() -> bool:
-    """True once scenarios carry a wind model with a ``w20_kt`` field (realistic conditions)."""
-    wind = Scenario.__dataclass_fields__.get("wind")
-    return wind is not None
+    """True once scenarios carry a wind model (a dataclass field ``wind``) with a ``w20_kt`` field."""
+    import dataclasses
+    import typing
+
+    hint = typing.get_type_hints(Scenario).get("wind")
+    candidates = [hint, *typing.get_args(hint)]  # the type itself, or the members of ``Wind | None``
+    return any(dataclasses.is_dataclass(c) and "w20_kt" in {f.name for f in dataclasses.fields(c)}
+               for c in candidates if c is not None)
 
 
 def _set_w20(scenario: Scenario, value: float) -> Scenario:
