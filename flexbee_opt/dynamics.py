@@ -1,6 +1,6 @@
 """Flexbee's 6-DOF rigid-body dynamics with optional actuator states, as one CasADi function.
 
-x' = f(x, u, p) (MODEL.md section 5; the paper's Euler-angle form is wrong, see section 8):
+x' = f(x, u, p) (docs/conventions.md section 5; the paper's Euler-angle form is wrong, see section 8):
 
     m p'' = R(q) F_b - m g e_z + F_wind      (world ENU)
     J w'  = M_b - w x J w                    (body FLU)
@@ -9,7 +9,8 @@ x' = f(x, u, p) (MODEL.md section 5; the paper's Euler-angle form is wrong, see 
 State: position (3), velocity (3, world), quaternion (4, body to world), angular velocity (3, body),
 then, when enabled, the four fan thrusts (thrust lag) and the twelve rope lengths (servo dynamics).
 Input ``commands``: alpha (4), beta (4), thrust (4) per nozzle, as the soft mixer writes them;
-input ``forces``: the twelve nozzle forces (ideal actuators, as an NMPC uses them).
+input ``forces``: the twelve nozzle forces (ideal actuators, as an NMPC uses them). Both inputs' wrench is
+effectiveness.nozzle_wrench, fan reaction torque included.
 Parameters p: mass (1), principal inertia (3), constant wind force in world axes (3): they are
 symbolic so the same function serves a plant and a deliberately mismatched model.
 """
@@ -23,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from . import svpn
-from .effectiveness import N_NOZZLES, body_wrench, duct_centres
+from .effectiveness import N_NOZZLES, duct_centres, nozzle_wrench
 from .params import FlexbeeParams
 from .rotations import quat_from_euler, quat_multiply, rotation_from_quat
 
@@ -33,7 +34,12 @@ ARM_MODELS = ("exact", "paper")
 
 @dataclass(frozen=True)
 class StateLayout:
-    """Where each part of the state vector lives; ``thrust`` and ``ropes`` are None when disabled."""
+    """Where each part of the state vector lives; ``thrust`` and ``ropes`` are None when disabled.
+
+    Every model's state begins with the rigid body (``rigid_body``: position, velocity, quaternion,
+    angular velocity); states a model adds (actuators, ...) follow it. Code outside the model reads
+    states through :data:`STATE` (or a model's own ``model.state``), never through literal indices.
+    """
 
     position: slice = field(default_factory=lambda: slice(0, 3))
     velocity: slice = field(default_factory=lambda: slice(3, 6))
@@ -42,6 +48,7 @@ class StateLayout:
     thrust: slice | None = None
     ropes: slice | None = None
     size: int = 13
+    rigid_body: slice = field(default_factory=lambda: slice(0, 13))
 
 
 @dataclass(frozen=True)
@@ -50,6 +57,20 @@ class ParameterLayout:
     inertia: slice = field(default_factory=lambda: slice(1, 4))
     wind: slice = field(default_factory=lambda: slice(4, 7))
     size: int = 7
+
+
+@dataclass(frozen=True)
+class ConditionsParameterLayout:
+    """Where the flight-conditions parameters live in p (after :class:`ParameterLayout`), when enabled:
+    wind velocity [m/s, world], quadratic and linear drag coefficients [N/(m/s)^2], [N/(m/s)] (body axes),
+    centre-of-mass offset [m, body] and the four fans' time constants [s]."""
+
+    wind_velocity: slice = field(default_factory=lambda: slice(7, 10))
+    drag_quadratic: slice = field(default_factory=lambda: slice(10, 13))
+    drag_linear: slice = field(default_factory=lambda: slice(13, 16))
+    com_offset: slice = field(default_factory=lambda: slice(16, 19))
+    fan_time_constants: slice = field(default_factory=lambda: slice(19, 23))
+    size: int = 23
 
 
 class FlexbeeModel:
@@ -61,10 +82,12 @@ class FlexbeeModel:
     smoothly (tanh), so the integrator sees a differentiable right-hand side. ``contact``: an
     optional contact model (e.g. :class:`flexbee_opt.contact.PipeContact`, commands input only)
     whose ``body_wrench(model, x, u)`` is added to the nozzles' wrench; None leaves the model as is.
+    ``flight_conditions``: p grows by :class:`ConditionsParameterLayout` (airspeed drag, CoM offset, a time
+    constant per fan; :mod:`flexbee_opt.conditions`); off, the model is exactly the ideal one.
     """
 
     def __init__(self, params: FlexbeeParams | None = None, *, inputs: str = "commands", arm: str = "exact",
-                 thrust_lag: bool = False, servo_dynamics: bool = False, contact=None):
+                 thrust_lag: bool = False, servo_dynamics: bool = False, contact=None, flight_conditions: bool = False):
         if inputs not in INPUT_KINDS:
             raise ValueError(f"inputs must be one of {INPUT_KINDS}, got {inputs!r}")
         if arm not in ARM_MODELS:
@@ -85,12 +108,18 @@ class FlexbeeModel:
             ropes_slice, size = slice(size, size + 12), size + 12
         self.state = StateLayout(thrust=thrust_slice, ropes=ropes_slice, size=size)
         self.parameters = ParameterLayout()
-        self.nx, self.nu, self.np = size, 12, self.parameters.size
+        self.flight_conditions = bool(flight_conditions)
+        self.conditions = ConditionsParameterLayout() if flight_conditions else None
+        self.nx, self.nu = size, 12
+        self.np = self.conditions.size if flight_conditions else self.parameters.size
         x, u, p = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu), ca.SX.sym("p", self.np)
         wrench, actuator_rates = self._wrench_and_actuators(x, u)
         if contact is not None:
             wrench = wrench + contact.body_wrench(self, x, u)
-        xdot = ca.vertcat(rigid_body_rates(x, wrench, p, self.params.gravity), actuator_rates)
+        total = wrench  # flight conditions add p-dependent terms, kept out of ``self.wrench`` (x, u only)
+        if flight_conditions:
+            total, actuator_rates = self._conditions_terms(x, u, p, wrench, actuator_rates)
+        xdot = ca.vertcat(rigid_body_rates(x, total, p, self.params.gravity), actuator_rates)
         self.f = ca.Function("flexbee_dynamics", [x, u, p], [xdot], ["x", "u", "p"], ["xdot"])
         self.wrench = ca.Function("flexbee_wrench", [x, u], [wrench], ["x", "u"], ["w"])
 
@@ -98,9 +127,7 @@ class FlexbeeModel:
     def _wrench_and_actuators(self, x, u):
         prm = self.params
         if self.inputs == "forces":
-            arms = [prm.arm_paper if self.arm == "paper" else svpn.arm_exact_from_force(u[3 * i:3 * i + 3], prm.nozzle_length)
-                    for i in range(N_NOZZLES)]
-            return body_wrench(u, arms, prm), ca.SX(0, 1)
+            return nozzle_wrench(prm, arm=self.arm, reaction_torque=True, forces=u), ca.SX(0, 1)
         alpha_cmd, beta_cmd, thrust_cmd = u[0:4], u[4:8], u[8:12]
         rates = []
         thrust = thrust_cmd
@@ -124,13 +151,24 @@ class FlexbeeModel:
             for i in range(N_NOZZLES):
                 tilts.append(svpn.tilt_vector(alpha_cmd[i], beta_cmd[i] + math.pi))
                 lengths.append(prm.nozzle_length)
-        forces = ca.vertcat(*[thrust[i] * svpn.thrust_direction_from_tilt(tilts[i]) for i in range(N_NOZZLES)])
-        if self.arm == "paper":
-            arms = [prm.arm_paper] * N_NOZZLES
-        else:
-            arms = [svpn.arm_exact_from_tilt(tilts[i], lengths[i]) for i in range(N_NOZZLES)]
-        wrench = body_wrench(forces, arms, prm, thrusts=thrust)
+        wrench = nozzle_wrench(prm, arm=self.arm, reaction_torque=True, tilts=ca.vertcat(*tilts), thrusts=thrust,
+                               lengths=lengths)
         return wrench, (ca.vertcat(*rates) if rates else ca.SX(0, 1))
+
+    def _conditions_terms(self, x, u, p, wrench, actuator_rates):
+        """Drag of the airspeed v - wind (quadratic body drag and linear duct momentum drag, acting at the CoM),
+        the moment of the body force about an offset CoM, and a time constant per fan."""
+        c = self.conditions
+        R = rotation_from_quat(x[self.state.quaternion])
+        airspeed = ca.mtimes(R.T, x[self.state.velocity] - p[c.wind_velocity])  # body axes
+        speed = ca.sqrt(ca.sumsqr(airspeed) + 1e-6)  # smooth at zero airspeed (1 mm/s)
+        drag = -(speed * p[c.drag_quadratic] + p[c.drag_linear]) * airspeed
+        moment = -ca.cross(p[c.com_offset], wrench[0:3])  # nozzle moments are about the geometric centre
+        wrench = wrench + ca.vertcat(drag, moment)
+        if self.state.thrust is not None:
+            thrust_rates = (u[8:12] - x[self.state.thrust]) / p[c.fan_time_constants]
+            actuator_rates = ca.vertcat(thrust_rates, actuator_rates[4:])
+        return wrench, actuator_rates
 
     # ------------------------------------------------------------------------------------------
     def default_parameters(self, mass: float | None = None, inertia=None, wind=(0.0, 0.0, 0.0)) -> np.ndarray:
@@ -140,6 +178,8 @@ class FlexbeeModel:
         p[self.parameters.mass] = prm.mass if mass is None else mass
         p[self.parameters.inertia] = prm.inertia if inertia is None else inertia
         p[self.parameters.wind] = wind
+        if self.conditions is not None:  # still air, no drag, CoM at the centre, the nominal fans
+            p[self.conditions.fan_time_constants] = prm.motor_time_constant
         return p
 
     def hover_input(self) -> np.ndarray:
@@ -175,3 +215,7 @@ def rigid_body_rates(x, wrench, p, gravity: float):
     q_dot = 0.5 * quat_multiply(q, ca.vertcat(0, w))
     return ca.vertcat(v, acceleration, q_dot, angular_acceleration)
 
+
+#: The rigid-body state layout (the first entries of every model's state) and the parameter layout.
+STATE = StateLayout()
+PARAMETERS = ParameterLayout()

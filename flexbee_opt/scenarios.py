@@ -13,32 +13,38 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .control.base import Mode, NozzleShape, Reference
-from .control.locked import grasp_shape
+from .control.base import Mode, Reference
 from .control.modes import ModeRequest, ModeSchedule
 from .dynamics import FlexbeeModel
 from .params import FlexbeeParams
+from .problem_files import problems_dir
 from .rotations import quat_from_euler
+from .shapes import NozzleShape, grasp_shape
+
+if TYPE_CHECKING:
+    from .contact import PipeContact
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
 
-#: Where the scenario files live (the repository's ``problems/``).
-PROBLEMS_DIR = Path(__file__).resolve().parents[1] / "problems"
+#: Where the scenario files live (the repository's ``problems/``, installed with the package).
+PROBLEMS_DIR = problems_dir()
 
 _DEG = math.pi / 180.0
 
 # Allowed keys per table: (required, optional).
 _SCHEMA = {
     "": ({"name", "duration"}, {"description", "control_period", "extends", "path", "attitude", "plant",
-                                "disturbance", "shapes", "modes"}),
+                                "disturbance", "shapes", "modes",
+                                "sensors", "estimator", "wind", "latency", "uncertainty"}),  # flexbee_opt.conditions
     "path.circle": ({"kind", "centre", "radius", "speed"}, {"ramp_time", "start_angle_deg"}),
     "path.hover": ({"kind", "position"}, set()),
     "attitude": (set(), {"roll_deg", "pitch_deg", "yaw_deg"}),
@@ -135,9 +141,22 @@ class ScenarioTrajectory:
 
 @dataclass(frozen=True)
 class PlantOptions:
+    """How the plant is built: integrator (and cvodes' abs/rel ``tolerance``), actuator dynamics, and a
+    contact with the world (e.g. a :class:`~flexbee_opt.contact.PipeContact` for a perch; None: free flight)."""
+
     method: str = "cvodes"
     thrust_lag: bool = True
     servo_dynamics: bool = True
+    contact: PipeContact | None = None
+    tolerance: float = 1e-10
+
+    def __post_init__(self):
+        if not (math.isfinite(self.tolerance) and self.tolerance > 0):
+            raise ValueError(f"plant tolerance must be a positive number, got {self.tolerance!r}")
+
+    def model(self, params: FlexbeeParams) -> FlexbeeModel:
+        return FlexbeeModel(params, inputs="commands", thrust_lag=self.thrust_lag,
+                            servo_dynamics=self.servo_dynamics, contact=self.contact)
 
 
 @dataclass(frozen=True)
@@ -151,6 +170,12 @@ class Disturbance:
     @property
     def any(self) -> bool:
         return bool(np.any(self.wind_force != 0) or self.mass_scale != 1.0 or self.inertia_scale != 1.0)
+
+    def plant_parameters(self, model: FlexbeeModel) -> np.ndarray:
+        """The plant's p: the vehicle's mass and inertia times the scales, and the wind."""
+        prm = model.params
+        return model.default_parameters(mass=prm.mass * self.mass_scale,
+                                        inertia=np.asarray(prm.inertia) * self.inertia_scale, wind=self.wind_force)
 
 
 @dataclass(frozen=True)
@@ -188,6 +213,8 @@ class Scenario:
     disturbance: Disturbance
     shapes: tuple[ShapeSpec, ...] = ()
     modes: tuple[ModeEventSpec, ...] = ()
+    #: the scenario's own [sensors] [estimator] [wind] [latency] [uncertainty] tables, layered on the preset
+    conditions_tables: dict = field(default_factory=dict)
 
     def shape(self, name: str, params: FlexbeeParams) -> NozzleShape:
         for spec in self.shapes:
@@ -213,14 +240,11 @@ class Scenario:
         return ScenarioTrajectory(self.path, quat_from_euler(*self.attitude), self.schedule(params))
 
     def plant_model(self, params: FlexbeeParams) -> FlexbeeModel:
-        return FlexbeeModel(params, inputs="commands", thrust_lag=self.plant.thrust_lag,
-                            servo_dynamics=self.plant.servo_dynamics)
+        return self.plant.model(params)
 
     def plant_parameters(self, model: FlexbeeModel) -> np.ndarray:
         """The plant's p: the vehicle's mass and inertia times the mismatch scales, and the wind."""
-        prm, d = model.params, self.disturbance
-        return model.default_parameters(mass=prm.mass * d.mass_scale,
-                                        inertia=np.asarray(prm.inertia) * d.inertia_scale, wind=d.wind_force)
+        return self.disturbance.plant_parameters(model)
 
     def initial_state(self, model: FlexbeeModel) -> np.ndarray:
         """At rest at the path's start, level at the reference yaw, actuators at hover."""
@@ -253,9 +277,11 @@ def _resolve_table(name_or_path, seen: tuple) -> dict:
     if path.resolve() in seen:
         raise ValueError(f"scenario {path}: 'extends' loops back to itself")
     try:
-        table = tomllib.loads(path.read_text())
+        table = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as error:
         raise ValueError(f"scenario {path}: not valid TOML: {error}") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise ValueError(f"scenario {path}: cannot read: {error}") from None
     base = table.pop("extends", None)
     if base is None:
         return table
@@ -286,6 +312,52 @@ def _check_keys(where: str, table, schema: str) -> dict:
     if missing:
         raise ValueError(f"{where}: missing key(s) {', '.join(missing)}")
     return table
+
+
+def _conditions_tables(where: str, table: dict) -> dict:
+    """The scenario's condition tables, checked now by layering them on every preset (errors name the field)."""
+    from .conditions.presets import available_conditions, load_conditions
+    from .conditions.settings import TABLES
+
+    tables = {k: table[k] for k in TABLES if k in table}
+    if tables:
+        for preset in available_conditions():
+            try:
+                load_conditions(preset, tables)
+            except ValueError as error:
+                raise ValueError(f"{where}: {error}") from None
+    return tables
+
+
+#: Accepted durations [s]: longer runs belong to a campaign of shorter ones (the log is kept in memory).
+DURATION_RANGE = (0.0, 3600.0)
+#: Accepted control periods [s]: the fans' lag is 30 ms and the servos' 20 ms; beyond 0.1 s no loop
+#: holds the vehicle, below 0.1 ms the plant integration dominates for nothing.
+CONTROL_PERIOD_RANGE = (1e-4, 0.1)
+#: Most control steps of one run (duration / control_period): 3600 s at 20 ms is 180 000.
+MAX_STEPS = 200_000
+
+
+def check_timing(where: str, duration: float, control_period: float) -> None:
+    """Refuse a duration or control period outside the documented ranges, or shorter than one period."""
+    low, high = CONTROL_PERIOD_RANGE
+    if not (isinstance(control_period, (int, float)) and low <= control_period <= high):
+        raise ValueError(f"{where}control_period must lie in [{low:g}, {high:g}] s, got {control_period!r}")
+    if not (isinstance(duration, (int, float)) and DURATION_RANGE[0] < duration <= DURATION_RANGE[1]):
+        raise ValueError(f"{where}duration must lie in ({DURATION_RANGE[0]:g}, {DURATION_RANGE[1]:g}] s, "
+                         f"got {duration!r}")
+    if duration < control_period:
+        raise ValueError(f"{where}duration ({duration:g} s) is shorter than one control period ({control_period:g} s)")
+    if duration / control_period > MAX_STEPS:
+        raise ValueError(f"{where}duration / control_period = {duration / control_period:.0f} steps, more than "
+                         f"{MAX_STEPS}: shorten the run or lengthen the period")
+
+
+def _boolean(where: str, value) -> bool:
+    """TOML booleans only: ``thrust_lag = "false"`` is a string, not False."""
+    if not isinstance(value, bool):
+        raise ValueError(f"{where} must be true or false (a TOML boolean), got {value!r}")
+    return value
 
 
 def _number(where: str, value, *, positive=False, non_negative=False) -> float:
@@ -333,8 +405,9 @@ def _build(table: dict, source: Path) -> Scenario:
     plant_table = _check_keys(f"{where} [plant]", table.get("plant", {}), "plant")
     method = _choice(f"{where} [plant] method", plant_table.get("method", "cvodes"), ("cvodes", "rk4"))
     plant = PlantOptions(method=method,
-                         thrust_lag=bool(plant_table.get("thrust_lag", True)),
-                         servo_dynamics=bool(plant_table.get("servo_dynamics", True)))
+                         thrust_lag=_boolean(f"{where} [plant] thrust_lag", plant_table.get("thrust_lag", True)),
+                         servo_dynamics=_boolean(f"{where} [plant] servo_dynamics",
+                                                 plant_table.get("servo_dynamics", True)))
     dist_table = _check_keys(f"{where} [disturbance]", table.get("disturbance", {}), "disturbance")
     disturbance = Disturbance(
         wind_force=_vector3(f"{where} [disturbance] wind_force", dist_table.get("wind_force", [0.0, 0.0, 0.0])),
@@ -370,6 +443,8 @@ def _build(table: dict, source: Path) -> Scenario:
         modes.append(ModeEventSpec(t=_number(f"{at} t", event["t"], non_negative=True), mode=mode,
                                    transition_time=_number(f"{at} transition_time", event["transition_time"],
                                                            positive=True), shape=shape))
+    check_timing(f"{where} ", _number(f"{where} duration", table["duration"], positive=True),
+                 _number(f"{where} control_period", table.get("control_period", 0.02), positive=True))
     name = table["name"]
     if not isinstance(name, str) or not name:
         raise ValueError(f"{where} name must be a non-empty string, got {name!r}")
@@ -377,6 +452,7 @@ def _build(table: dict, source: Path) -> Scenario:
         name=name, description=str(table.get("description", "")), source=source,
         duration=_number(f"{where} duration", table["duration"], positive=True),
         control_period=_number(f"{where} control_period", table.get("control_period", 0.02), positive=True),
-        path=path, attitude=attitude, plant=plant, disturbance=disturbance, shapes=tuple(shapes), modes=tuple(modes))
+        path=path, attitude=attitude, plant=plant, disturbance=disturbance, shapes=tuple(shapes), modes=tuple(modes),
+        conditions_tables=_conditions_tables(where, table))
     scenario.schedule(FlexbeeParams())  # validates the event order against the mode state machine
     return scenario

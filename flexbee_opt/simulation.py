@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import csv
 import importlib
+import threading
 import time
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,18 +27,21 @@ import numpy as np
 from .control.base import Controller, Mode
 from .control.locked import LockedNozzleController
 from .control.modes import ModeEvent, ModeManager
+from .control.perched import IdleFans
 from .control.pid import CascadedPid
+from .conditions.runtime import ConditionsLog, build_conditions
+from .dynamics import STATE
 from .params import FlexbeeParams
 from .plant import Plant
 from .rotations import euler_from_quat, quat_from_euler
-from .scenarios import Scenario, load_scenario
+from .scenarios import Scenario, check_timing, load_scenario
 
 CONTROLLER_NAMES = ("pid", "nmpc")
 DEFAULT_ALLOCATOR = "pinv"  # the paper's
 
 
 class ControllerUnavailable(ValueError):
-    """A controller name that is unknown, or known but not installed in this tree (the message says which)."""
+    """A controller name that is not one of :data:`CONTROLLER_NAMES` (the message lists them)."""
 
 
 def nmpc_available() -> tuple[bool, str]:
@@ -52,7 +57,8 @@ def nmpc_available() -> tuple[bool, str]:
 
 def build_pid(scenario: Scenario, params: FlexbeeParams, allocator: str = DEFAULT_ALLOCATOR, *,
               acceleration_feedforward: bool = True) -> ModeManager:
-    """The paper's stack: cascaded PID when fully actuated, the locked-nozzle controller otherwise."""
+    """The paper's stack: cascaded PID when fully actuated, the locked-nozzle controller otherwise, and
+    the idle fans while perched."""
     dt = scenario.control_period
     feedforward = acceleration_feedforward
     controllers: dict[Mode, Controller] = {
@@ -62,6 +68,7 @@ def build_pid(scenario: Scenario, params: FlexbeeParams, allocator: str = DEFAUL
         locked = LockedNozzleController(params, shape, dt=dt, acceleration_feedforward=feedforward)
         controllers[Mode.TRANSITION] = locked
         controllers[Mode.LOCKED] = locked
+        controllers[Mode.PERCHED] = IdleFans(params, dt=dt)
     manager = ModeManager(controllers, dt=dt)
     manager.name = "pid"
     return manager
@@ -74,9 +81,6 @@ def build_controller(name: str, scenario: Scenario, params: FlexbeeParams, alloc
     if name == "pid":
         return build_pid(scenario, params, allocator, acceleration_feedforward=acceleration_feedforward)
     if name == "nmpc":
-        ok, why = nmpc_available()
-        if not ok:
-            raise ControllerUnavailable(f"controller 'nmpc' is not available in this installation: {why}")
         from .control.nmpc import NmpcController
         from .control.ocp import NmpcSettings
 
@@ -93,7 +97,8 @@ class FlightLog:
     """One run, a row per control step (the state at t and the command held over [t, t + dt)).
 
     SI units, world ENU positions, body-to-world quaternions; ``euler``/``euler_ref`` (roll, pitch,
-    yaw) [rad] are for reports. ``wrench``: what the controller demanded (body, 6).
+    yaw) [rad] are for reports. ``wrench``: what the controller demanded (body, 6). ``contact_force``:
+    |force| of the plant's contact (e.g. the perch's pipe) on the vehicle [N], None when it has none.
     """
 
     scenario: str
@@ -112,14 +117,18 @@ class FlightLog:
     wrench: np.ndarray  # (n, 6)
     events: list[ModeEvent] = field(default_factory=list)
     wall_time: float = 0.0
+    conditions: str = "ideal"  # the preset's name
+    seed: int = 0
+    conditions_log: ConditionsLog | None = None  # estimate and wind per row (flexbee_opt.conditions)
+    contact_force: np.ndarray | None = None  # (n,) [N]
 
     @property
     def position(self) -> np.ndarray:
-        return self.state[:, 0:3]
+        return self.state[:, STATE.position]
 
     @property
     def quaternion(self) -> np.ndarray:
-        return self.state[:, 6:10]
+        return self.state[:, STATE.quaternion]
 
     @property
     def euler(self) -> np.ndarray:
@@ -140,22 +149,35 @@ CSV_COLUMNS = (["t", "x", "y", "z", "qw", "qx", "qy", "qz", "vx", "vy", "vz", "w
                + [f"alpha{i}" for i in range(1, 5)] + [f"beta{i}" for i in range(1, 5)]
                + [f"thrust{i}" for i in range(1, 5)]
                + ["roll", "pitch", "yaw", "status", "saturated", "solve_time_ms",
-                  "Fx", "Fy", "Fz", "Mx", "My", "Mz"])
+                  "Fx", "Fy", "Fz", "Mx", "My", "Mz"]
+               + ["x_est", "y_est", "z_est", "roll_est", "pitch_est", "yaw_est", "wind_x", "wind_y", "wind_z"])
 
 
 def write_csv(log: FlightLog, path: Path) -> None:
-    """log.csv: angles in radians, SI units (see :data:`CSV_COLUMNS`)."""
+    """log.csv: angles in radians, SI units (see :data:`CSV_COLUMNS`); written atomically (io_safety)."""
+    from .io_safety import AtomicFile
+
     euler, euler_ref = log.euler, log.euler_ref
     s = log.state
-    with open(path, "w", newline="") as handle:
+    estimate, wind = _estimate_columns(log)
+    with AtomicFile(path, newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(CSV_COLUMNS)
         for k in range(len(log.t)):
-            row = ([log.t[k]] + list(s[k, 0:3]) + list(s[k, 6:10]) + list(s[k, 3:6]) + list(s[k, 10:13])
+            row = ([log.t[k]] + list(s[k, STATE.position]) + list(s[k, STATE.quaternion]) + list(s[k, STATE.velocity])
+                   + list(s[k, STATE.angular_velocity])
                    + list(log.position_ref[k]) + list(euler_ref[k]) + [log.mode[k]] + list(log.commands[k])
                    + list(euler[k]) + [log.status[k], int(log.saturated[k]), log.solve_time[k] * 1e3]
-                   + list(log.wrench[k]))
+                   + list(log.wrench[k]) + list(estimate[k]) + list(wind[k]))
             writer.writerow([f"{v:.12g}" if isinstance(v, (float, np.floating)) else v for v in row])
+
+
+def _estimate_columns(log: FlightLog) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 6) estimated position and roll/pitch/yaw (the truth when the controller read the truth), (n, 3) wind."""
+    c = log.conditions_log
+    if c is None or len(c.estimate) != len(log.t):
+        return np.hstack([log.state[:, STATE.position], log.euler]), np.zeros((len(log.t), 3))
+    return np.hstack([c.estimate[:, STATE.position], euler_from_quat(c.estimate[:, STATE.quaternion])]), c.wind
 
 
 def read_csv(path: Path, *, scenario: str = "", controller: str = "", allocator: str = "") -> FlightLog:
@@ -183,6 +205,14 @@ def read_csv(path: Path, *, scenario: str = "", controller: str = "", allocator:
                      wrench=cols(["Fx", "Fy", "Fz", "Mx", "My", "Mz"]))
 
 
+class PlantFailure(RuntimeError):
+    """The plant's integrator gave up (a tumbling, crashing vehicle); ``log`` holds the run up to there."""
+
+    def __init__(self, message: str, log: FlightLog | None = None):
+        super().__init__(message)
+        self.log = log
+
+
 def saturate_commands(commands: np.ndarray, params: FlexbeeParams) -> tuple[np.ndarray, bool]:
     """The command the actuators can follow: tilt in [0, alpha_max], thrust in [T_min, T_max]."""
     u = np.array(commands, dtype=float)
@@ -193,8 +223,16 @@ def saturate_commands(commands: np.ndarray, params: FlexbeeParams) -> tuple[np.n
 
 def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, allocator: str = DEFAULT_ALLOCATOR,
              duration: float | None = None, params: FlexbeeParams | None = None, progress: bool = False,
-             initial_state: np.ndarray | None = None) -> FlightLog:
+             initial_state: np.ndarray | None = None, conditions="lab", seed: int = 0) -> FlightLog:
     """Fly ``scenario`` with ``controller`` (a name or a ready :class:`Controller`) and return the log.
+
+    ``scenario``: a name or :class:`Scenario`, or anything with its flight interface (e.g. the perch's
+    :class:`~flexbee_opt.perching.flight.PerchFlightScenario`). A plant failure raises :class:`PlantFailure`
+    carrying the log up to it.
+
+    ``conditions``: a preset name (``ideal``, ``lab`` (the default), ``outdoor``) or ready
+    :class:`~flexbee_opt.conditions.settings.ConditionsSettings`; ``seed`` draws every random source
+    (docs/conditions.md). The controller reads the estimate, the log keeps the true state.
 
     ``initial_state``: the plant's x0 instead of the scenario's (a hover at the path's start), e.g. for a step.
 
@@ -206,6 +244,7 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
     if not (np.isfinite(duration) and duration > 0):
         raise ValueError(f"duration must be a positive number of seconds, got {duration!r}")
     dt = scenario.control_period
+    check_timing("", duration, dt)  # documented ranges, before anything is built
     if isinstance(controller, str):
         controller_name = controller
         controller = build_controller(controller, scenario, params, allocator)
@@ -215,12 +254,15 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
     if abs(controller_dt - dt) > 1e-12:
         raise ValueError(f"controller period dt = {controller_dt} s differs from the scenario's control_period = {dt} s")
     trajectory = scenario.trajectory(params)
-    model = scenario.plant_model(params)
-    plant = Plant(model, scenario.plant_parameters(model), method=scenario.plant.method)
+    flight = build_conditions(conditions, scenario, params, seed)
+    model = flight.plant_model(scenario)
+    plant = Plant(model, flight.plant_parameters(scenario, model), method=scenario.plant.method,
+                  abstol=scenario.plant.tolerance, reltol=scenario.plant.tolerance)
+    contact = model.contact.world_force_function(model) if model.contact is not None else None
     x = plant.reset(scenario.initial_state(model) if initial_state is None else initial_state)
-    controller.reset(x, 0.0)
+    controller.reset(flight.reset(x, model.hover_input()), 0.0)
     steps = int(round(duration / dt))
-    rows = _Rows(steps)
+    rows, failure = _Rows(steps, contact=contact is not None), None
     bar = None
     if progress:
         from tqdm import tqdm
@@ -231,20 +273,34 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
     for k in range(steps):
         t = k * dt
         reference = trajectory.reference(t)
-        output = controller.compute(t, x, reference)
+        output = controller.compute(t, flight.observe(t, x), reference)
         u, saturated = saturate_commands(output.commands, params)
-        rows.add(k, t, x[0:13], reference, output, u, saturated)
-        x = plant.step(u, dt)
+        rows.add(k, t, x[STATE.rigid_body], reference, output, u, saturated)
+        if contact is not None:
+            rows.add_contact(float(np.linalg.norm(np.array(contact(x, u)))))
+        try:
+            x = flight.advance(plant, t, dt, u, output.solve_time)
+        except (RuntimeError, FloatingPointError) as error:
+            failure = PlantFailure(f"plant integration failed at t = {t + dt:.2f} s ({type(error).__name__})")
+            failure.__cause__ = error
+            rows.truncate(k + 1)
+            break
         if bar is not None:
             bar.update(1)
     wall = time.perf_counter() - start
     if bar is not None:
         bar.close()
     events = list(getattr(controller, "events", [])) or mode_events_from_log(rows.t, rows.mode, controller_name)
-    return FlightLog(scenario=scenario.name, controller=controller_name, allocator=allocator, dt=dt, t=rows.t,
-                     state=rows.state, position_ref=rows.position_ref, attitude_ref=rows.attitude_ref,
-                     mode=rows.mode, commands=rows.commands, saturated=rows.saturated, status=rows.status,
-                     solve_time=rows.solve_time, wrench=rows.wrench, events=events, wall_time=wall)
+    log = FlightLog(scenario=scenario.name, controller=controller_name, allocator=allocator, dt=dt, t=rows.t,
+                    state=rows.state, position_ref=rows.position_ref, attitude_ref=rows.attitude_ref,
+                    mode=rows.mode, commands=rows.commands, saturated=rows.saturated, status=rows.status,
+                    solve_time=rows.solve_time, wrench=rows.wrench, events=events, wall_time=wall,
+                    contact_force=rows.contact_force, conditions=flight.name, seed=int(seed),
+                    conditions_log=flight.log())
+    if failure is not None:
+        failure.log = log  # the run up to the failure, for the caller to report (a perch counts it failed)
+        raise failure
+    return log
 
 
 def mode_events_from_log(t: np.ndarray, modes: list[str], controller: str) -> list[ModeEvent]:
@@ -258,25 +314,73 @@ def mode_events_from_log(t: np.ndarray, modes: list[str], controller: str) -> li
     return events
 
 
-class _Rows:
-    """Preallocated log arrays filled step by step."""
+#: A weak reference to the rows of the run in progress in this thread, for :func:`interrupted_log`
+#: after a Ctrl-C (the interrupted frame keeps them alive while the exception is handled).
+_CURRENT = threading.local()
 
-    def __init__(self, n: int):
-        self.t = np.zeros(n)
-        self.state = np.zeros((n, 13))
-        self.position_ref = np.zeros((n, 3))
-        self.attitude_ref = np.zeros((n, 4))
-        self.commands = np.zeros((n, 12))
-        self.saturated = np.zeros(n, dtype=bool)
-        self.solve_time = np.zeros(n)
-        self.wrench = np.zeros((n, 6))
+
+def interrupted_log(dt: float, scenario: str = "", controller: str = "", allocator: str = "") -> FlightLog | None:
+    """The log of the steps computed so far by the last :func:`simulate` of this thread that was
+    interrupted (KeyboardInterrupt), or None when it recorded no step."""
+    reference = getattr(_CURRENT, "rows", None)
+    rows = None if reference is None else reference()
+    if rows is None or not rows.mode:
+        return None
+    return FlightLog(scenario=scenario, controller=controller, allocator=allocator, dt=dt, t=rows.t,
+                     state=rows.state, position_ref=rows.position_ref, attitude_ref=rows.attitude_ref,
+                     mode=list(rows.mode), commands=rows.commands, saturated=rows.saturated,
+                     status=list(rows.status), solve_time=rows.solve_time, wrench=rows.wrench)
+
+
+class _Rows:
+    """Log rows appended step by step: memory grows with the steps computed, never preallocated
+    from the requested duration (``n`` is only a hint). Columns come out as arrays."""
+
+    _WIDTHS = (("t", 1), ("state", STATE.rigid_body.stop), ("position_ref", 3), ("attitude_ref", 4), ("commands", 12),
+               ("saturated", 1), ("solve_time", 1), ("wrench", 6))
+
+    def __init__(self, n: int = 0, *, contact: bool = False):
+        self._data: list[np.ndarray] = []
+        self._contact: list[float] | None = [] if contact else None
+        self._table: np.ndarray | None = None
         self.mode: list[str] = []
         self.status: list[str] = []
+        _CURRENT.rows = weakref.ref(self)
 
     def add(self, k, t, state, reference, output, u, saturated) -> None:
-        self.t[k], self.state[k] = t, state
-        self.position_ref[k], self.attitude_ref[k] = reference.position, reference.attitude
-        self.commands[k], self.saturated[k] = u, saturated
-        self.solve_time[k], self.wrench[k] = output.solve_time, output.wrench
+        self._table = None
+        self._data.append(np.concatenate([[t], state, reference.position, reference.attitude, u,
+                                          [float(saturated)], [output.solve_time], output.wrench]))
         self.mode.append(str(Mode(output.mode)))
         self.status.append(output.status)
+
+    def add_contact(self, force: float) -> None:
+        """The contact force [N] of the row just added (runs whose plant has a contact)."""
+        self._contact.append(force)
+
+    @property
+    def contact_force(self) -> np.ndarray | None:
+        return None if self._contact is None else np.array(self._contact)
+
+    def truncate(self, n: int) -> None:
+        """Keep the first ``n`` rows (a run that ended early)."""
+        self._data, self.mode, self.status, self._table = self._data[:n], self.mode[:n], self.status[:n], None
+        if self._contact is not None:
+            self._contact = self._contact[:n]
+
+    def _column(self, name: str) -> np.ndarray:
+        start = 0
+        for field_name, width in self._WIDTHS:
+            if field_name == name:
+                break
+            start += width
+        if self._table is None:
+            self._table = np.array(self._data).reshape(len(self._data), -1)
+        block = self._table[:, start:start + width]
+        return block[:, 0] if width == 1 else block
+
+    def __getattr__(self, name):
+        if name in dict(self._WIDTHS):
+            column = self._column(name)
+            return column.astype(bool) if name == "saturated" else column
+        raise AttributeError(name)

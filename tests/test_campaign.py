@@ -186,7 +186,7 @@ def test_stored_metrics_are_those_of_the_same_flight_flown_here(campaign):
     calm = (("wind_force_x", 0.0), ("wind_force_y", 0.0))
     scenario, _ = flight_scenario(spec, FlightKey("circle", "pid", "pinv", "ideal", 34, calm))
     assert scenario.disturbance.mass_scale == pytest.approx(1 + row["mass_error"], rel=1e-15)
-    direct = compute_metrics(simulate(scenario, "pid", allocator="pinv", duration=1.0))
+    direct = compute_metrics(simulate(scenario, "pid", allocator="pinv", duration=1.0, conditions="ideal", seed=34))
     assert row["rmse_position_m"] == direct.rmse_position_m
     assert row["max_attitude_error_deg"] == direct.max_attitude_error_deg
 

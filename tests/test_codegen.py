@@ -132,7 +132,11 @@ def test_pinv_baseline_matches_python_pinv(double_project, reference):
     wrenches, _ = reference
     pinv = make_allocator("pinv")
     c = tc.run_harness(double_project.path, wrenches, pinv=True)
-    assert np.abs(c.forces - np.array([pinv.allocate(w).forces_flat for w in wrenches])).max() <= 1e-9
+    # the C baseline is the paper's A+ w; Python's result carries the mixer-saturated commands' forces
+    # and what pinv asked for in extras["requested_forces"] where they differ (docs/reliability.md)
+    asked = [pinv.allocate(w) for w in wrenches]
+    asked = np.array([r.extras.get("requested_forces", r.forces).reshape(12) for r in asked])
+    assert np.abs(c.forces - asked).max() <= 1e-9
 
 
 @needs_cc
@@ -343,9 +347,9 @@ def test_structured_search_equals_daqps_own_scan(double_project, reference):
 def test_warm_start_keeps_the_working_set_only_for_a_near_demand(tmp_path):
     # A controller-like walk: the warm start pays (far fewer iterations than cold, same answers). With a
     # radius below any change of A+ w every solve starts cold: the cold project's iterations exactly.
-    from flexbee_opt.bench.codegen import demand_orders
+    from flexbee_opt.analysis.demand_sets import codegen_orders
 
-    orders = demand_orders(3000, 0)
+    orders = codegen_orders(3000, 0)
     projects = {name: generate_allocator(tmp_path / name, **options) for name, options in (
         ("warm", {}), ("cold", {"warm_start": False}), ("never_near", {"warm_radius": 1e-12}))}
     for project in projects.values():

@@ -1,4 +1,4 @@
-"""Locked-nozzle control: rank of the (Fz, Mx, My, Mz) map (MODEL.md section 6), hover, thrust solve, steps."""
+"""Locked-nozzle control: rank of the (Fz, Mx, My, Mz) map (docs/conventions.md section 6), hover, thrust solve, steps."""
 
 import math
 
@@ -9,13 +9,13 @@ from flexbee_opt.control.base import Reference
 from flexbee_opt.control.locked import (
     LockedNozzleController,
     check_locked_shape,
-    grasp_shape,
     solve_thrusts,
 )
 from flexbee_opt.dynamics import FlexbeeModel
 from flexbee_opt.params import FlexbeeParams
 from flexbee_opt.rotations import euler_from_quat
 from flexbee_opt.scenarios import load_scenario
+from flexbee_opt.shapes import grasp_shape
 from flexbee_opt.simulation import simulate
 
 ALPHA, SKEW = math.radians(30), math.radians(10)
@@ -84,7 +84,7 @@ def test_small_step_settles_by_tilting(params):
     scenario = load_scenario("transition")
     controller = LockedNozzleController(params, grasp_shape(params, ALPHA, skew=SKEW))
     x0 = FlexbeeModel(params, thrust_lag=True, servo_dynamics=True).hover_state(position=HOVER - [0.2, 0, 0])
-    log = simulate(scenario, controller, duration=2.5, params=params, initial_state=x0)
+    log = simulate(scenario, controller, duration=2.5, params=params, initial_state=x0, conditions="ideal")
     error = (log.position - log.position_ref)[:, 0] / -0.2
     assert log.t[np.flatnonzero(np.abs(error) > 0.05)[-1]] < 2.0
     assert -error.min() < 0.10
@@ -102,7 +102,7 @@ def test_tilt_reference_respects_the_30_deg_limit(params):
 
 
 def test_bad_shape_is_rejected(params):
-    from flexbee_opt.control.base import NozzleShape
+    from flexbee_opt.shapes import NozzleShape
 
     with pytest.raises(ValueError, match="4 finite alpha"):
         LockedNozzleController(params, NozzleShape(alpha=np.zeros(3), beta=np.zeros(4)))

@@ -9,14 +9,17 @@ Add a target with the decorator, in this module, importing the benchmark lazily 
         return main(quick=options.quick, out=options.out, seed=options.seed)
 
 Every target gets the same options: ``--quick`` (small sets, for CI and a first look), ``--out DIR``
-(where JSON, markdown and figures go; default ``benchmarks/results``) and ``--seed``.
+(where JSON, markdown and figures go; default ``benchmarks/results``) and ``--seed``. A target with
+options of its own passes ``arguments=`` (a function adding them to its parser); it finds their values
+in ``options.target_args``.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 DEFAULT_OUT = Path("benchmarks/results")
@@ -27,6 +30,7 @@ class BenchOptions:
     quick: bool
     out: Path
     seed: int
+    target_args: argparse.Namespace = field(default_factory=argparse.Namespace)  # the target's own options
 
 
 @dataclass(frozen=True)
@@ -34,17 +38,18 @@ class BenchTarget:
     name: str
     summary: str
     run: Callable[[BenchOptions], int]
+    arguments: Callable[[argparse.ArgumentParser], None] | None = None
 
 
 _TARGETS: dict[str, BenchTarget] = {}
 
 
-def bench_target(name: str, summary: str):
+def bench_target(name: str, summary: str, arguments: Callable[[argparse.ArgumentParser], None] | None = None):
     """Decorator: register ``run(options) -> exit code`` as ``flexbee bench <name>``."""
     def register_target(run: Callable[[BenchOptions], int]) -> Callable[[BenchOptions], int]:
         if name in _TARGETS:
             raise ValueError(f"bench target {name!r} is registered twice")
-        _TARGETS[name] = BenchTarget(name=name, summary=summary, run=run)
+        _TARGETS[name] = BenchTarget(name=name, summary=summary, run=run, arguments=arguments)
         return run
     return register_target
 
@@ -81,6 +86,64 @@ def _codegen_routes(options: BenchOptions) -> int:
     return main(quick=options.quick, out=options.out, seed=options.seed)
 
 
+@bench_target("allocation-timing", "time per allocate() call of every allocator and QP back-end")
+def _allocation_timing(options: BenchOptions) -> int:
+    from ..bench.allocation_timing import main
+
+    return main(quick=options.quick, out=options.out, seed=options.seed)
+
+
+@bench_target("polytope-cost", "attainable box demands the QP's inner polytope misses, per facets / cap rings")
+def _polytope_cost(options: BenchOptions) -> int:
+    from ..bench.polytope_cost import main
+
+    return main(quick=options.quick, out=options.out, seed=options.seed)
+
+
+def _nmpc_solver_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--solvers", nargs="+", metavar="SOLVER",
+                        help="back-ends, plus the variants rti-speed (HPIPM speed mode) and rti-no-lookahead (the "
+                             "controller is not given the schedule); default all (--quick: rti gn-sqp)")
+    parser.add_argument("--speed", type=float, default=2.0, help="circle speed [m/s] (default 2)")
+    parser.add_argument("--circle-duration", type=float, help="[s] (default 10: 500 steps at 50 Hz; --quick: 3)")
+    parser.add_argument("--wind", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("FX", "FY", "FZ"),
+                        help="constant world force on the plant [N], unknown to the controller's model")
+    parser.add_argument("--no-compile", action="store_true", help="run the CasADi functions uncompiled")
+    parser.add_argument("--json", type=Path, help="also write the JSON here")
+
+
+@bench_target("nmpc-solvers", "NMPC back-ends in closed loop on problems/circle and transition",
+              arguments=_nmpc_solver_arguments)
+def _nmpc_solvers(options: BenchOptions) -> int:
+    from ..bench.nmpc_solvers import QUICK_SOLVERS, SOLVERS, check_options, main
+
+    extra = options.target_args
+    try:
+        check_options(extra.solvers or (QUICK_SOLVERS if options.quick else SOLVERS), extra.speed, extra.circle_duration)
+    except ValueError as error:
+        print(f"flexbee bench nmpc-solvers: {error}", file=sys.stderr)
+        return 2
+    return main(quick=options.quick, out=options.out, seed=options.seed, solvers=extra.solvers, speed=extra.speed,
+                circle_duration=extra.circle_duration, wind=tuple(extra.wind), compiled=not extra.no_compile,
+                json_path=extra.json)
+
+
+def _perch_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--runs", type=int, default=None, help="number of seeded perches (default 50; --quick: 5)")
+
+
+@bench_target("perch", "seeded perches planned and flown by simulate(), nominal and with plant mismatch",
+              arguments=_perch_arguments)
+def _perch(options: BenchOptions) -> int:
+    from ..bench.perch import main
+
+    runs = options.target_args.runs
+    if runs is not None and runs < 1:
+        print(f"flexbee bench perch: --runs must be >= 1, got {runs}", file=sys.stderr)
+        return 2
+    return main(quick=options.quick, out=options.out, seed=options.seed, runs=runs)
+
+
 @bench_target("campaign", "campaign machinery: flights/hour with 1 and 2 workers, client memory, resume time")
 def _campaign(options: BenchOptions) -> int:
     from ..bench.campaign import main
@@ -96,9 +159,14 @@ def register(subparsers) -> None:
         sub.add_argument("--quick", action="store_true", help="small sets: seconds, not minutes")
         sub.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
         sub.add_argument("--seed", type=int, default=0, help="seed of the demand sets (default 0)")
+        if target.arguments is not None:
+            target.arguments(sub)
         sub.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     target = _TARGETS[args.target]
-    return target.run(BenchOptions(quick=args.quick, out=args.out, seed=args.seed))
+    if args.out.exists() and not args.out.is_dir():  # checked before a run of minutes, not after it
+        print(f"flexbee bench {target.name}: --out {args.out} is a file, not a folder", file=sys.stderr)
+        return 2
+    return target.run(BenchOptions(quick=args.quick, out=args.out, seed=args.seed, target_args=args))

@@ -41,8 +41,9 @@ from pathlib import Path
 import numpy as np
 
 from ..allocation import SoftMixer, forces_from_commands
+from ..dynamics import STATE
 from ..params import FlexbeeParams
-from ..rotations import euler_from_quat, quat_from_euler
+from ..rotations import balancing_attitude, euler_from_quat, rotation_from_quat_np
 from .base import ControlOutput, Controller, Mode, Reference, Trajectory
 from .nmpc_solvers import Guess, OcpInstance, SolveResult, make_solver
 from .ocp import NU, NX, NmpcOcp, NmpcSettings
@@ -68,18 +69,6 @@ def _largest_turn(forces_a: np.ndarray, forces_b: np.ndarray) -> float:
     return float(np.max(np.arccos(np.clip(cos, -1.0, 1.0))))
 
 
-def balancing_tilt(force_world: np.ndarray, attitude: np.ndarray, params: FlexbeeParams) -> np.ndarray:
-    """The attitude at ``attitude``'s yaw whose body z lies along ``force_world``, roll/pitch clipped."""
-    yaw = float(euler_from_quat(attitude)[2])
-    c, s = np.cos(yaw), np.sin(yaw)
-    forward, left = c * force_world[0] + s * force_world[1], -s * force_world[0] + c * force_world[1]
-    up = max(float(force_world[2]), 1e-6)
-    pitch = np.arctan2(forward, up)
-    roll = np.arctan2(-left, np.hypot(forward, up))
-    return quat_from_euler(float(np.clip(roll, -params.roll_max, params.roll_max)),
-                           float(np.clip(pitch, -params.pitch_max, params.pitch_max)), yaw)
-
-
 @dataclass(frozen=True)
 class Prediction:
     """The last solve's plan: times (N+1), states (N+1 x 13), nozzle forces (N x 12), locked stages (N)."""
@@ -88,14 +77,6 @@ class Prediction:
     x: np.ndarray
     u: np.ndarray
     locked: np.ndarray
-
-
-def rotation_matrix(q: np.ndarray) -> np.ndarray:
-    """R(q), body to world, in NumPy (the CasADi version is too slow to call 21 times a period)."""
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
 def direction_basis(alpha: np.ndarray, beta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -134,7 +115,8 @@ class NmpcController(Controller):
                                   cache_dir=None if cache_dir is None else Path(cache_dir))
         model = self.ocp.model
         p = model.default_parameters() if model_parameters is None else np.asarray(model_parameters, dtype=float)
-        if p.shape != (model.np,) or not np.all(np.isfinite(p)) or p[0] <= 0 or np.any(p[1:4] <= 0):
+        if (p.shape != (model.np,) or not np.all(np.isfinite(p)) or p[model.parameters.mass] <= 0
+                or np.any(p[model.parameters.inertia] <= 0)):
             raise ValueError(f"model_parameters must be {model.np} finite values [mass>0, inertia>0 (3), wind (3)], "
                              f"got {model_parameters!r}")
         self.model_parameters = p
@@ -182,20 +164,23 @@ class NmpcController(Controller):
         blocks = np.zeros((len(refs), st.size))
         q_ref = np.array([r.attitude for r in refs], dtype=float)
         q_ref /= np.linalg.norm(q_ref, axis=1, keepdims=True)
-        mass, wind = self.model_parameters[0], self.model_parameters[4:7] + self.disturbance_estimate
+        layout = self.ocp.model.parameters
+        mass = self.model_parameters[layout.mass]
+        wind = self.model_parameters[layout.wind] + self.disturbance_estimate
         force_world = mass * (np.array([r.acceleration for r in refs], dtype=float) + [0.0, 0.0, prm.gravity]) - wind
         locked = np.array([r.mode in SCHEDULED_MODES and r.nozzle_shape is not None for r in refs])
         for k in np.flatnonzero(locked):
             # with the shapes locked the body must tilt to hold a horizontal force: a level attitude
             # reference would make the cost fight the physics (a standing offset and a slow pitch
             # oscillation in transition_disturbed); the reference is the tilt that carries force_world
-            q_ref[k] = balancing_tilt(force_world[k], q_ref[k], prm)
+            q_ref[k] = balancing_attitude(force_world[k], float(euler_from_quat(q_ref[k])[2]), prm.roll_max,
+                                          prm.pitch_max)
         q_ref[q_ref @ q_now < 0] *= -1  # same rotation, in the hemisphere of the measured attitude
         blocks[:, st.position] = [r.position for r in refs]
         blocks[:, st.velocity] = [r.velocity for r in refs]
         blocks[:, st.attitude] = q_ref
         blocks[:, st.angular_velocity] = [r.angular_velocity for r in refs]
-        force_body = np.einsum("kji,kj->ki", np.array([rotation_matrix(q) for q in q_ref]), force_world)
+        force_body = np.einsum("kji,kj->ki", rotation_from_quat_np(q_ref), force_world)
         blocks[:, st.force] = np.tile(force_body / 4.0, (1, 4))
         blocks[:, st.lock_e1] = np.tile([1.0, 0.0, 0.0], 4)
         blocks[:, st.lock_e2] = np.tile([0.0, 1.0, 0.0], 4)
@@ -214,7 +199,7 @@ class NmpcController(Controller):
 
     def _prediction_parameters(self) -> np.ndarray:
         p = self.model_parameters.copy()
-        p[4:7] += self.disturbance_estimate
+        p[self.ocp.model.parameters.wind] += self.disturbance_estimate
         return p
 
     def _update_disturbance(self, t: float, x: np.ndarray) -> None:
@@ -228,9 +213,10 @@ class NmpcController(Controller):
             self.disturbance_holds += 1
             return
         predicted = np.asarray(self.ocp.step(previous[1], self._applied_forces, self._prediction_parameters())).ravel()
-        innovation = self.model_parameters[0] * (x[3:6] - predicted[3:6]) / self.dt
+        mass = self.model_parameters[self.ocp.model.parameters.mass]
+        innovation = mass * (x[STATE.velocity] - predicted[STATE.velocity]) / self.dt
         # bounded: a disturbance beyond half the weight is a fault, not something to integrate
-        bound = 0.5 * self.model_parameters[0] * self.params.gravity
+        bound = 0.5 * mass * self.params.gravity
         self.disturbance_estimate = np.clip(self.disturbance_estimate + self.disturbance_gain * innovation,
                                             -bound, bound)
 
@@ -238,7 +224,7 @@ class NmpcController(Controller):
         ocp, lay = self.ocp, self.ocp.layout
         p = np.zeros(lay.size)
         p[lay.model], p[lay.previous_force] = self._prediction_parameters(), self._applied_forces
-        blocks, locked = self._stage_blocks(self._references(t, reference), x[6:10])
+        blocks, locked = self._stage_blocks(self._references(t, reference), x[STATE.quaternion])
         p[lay.stage_block(0).start:] = blocks.reshape(-1)
         lbx, ubx = self._variable_bounds
         lbx, ubx = lbx.copy(), ubx.copy()
@@ -263,10 +249,10 @@ class NmpcController(Controller):
     # ------------------------------------------------------------------------------------------
     def compute(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
         x_full = np.asarray(x, dtype=float).reshape(-1)
-        if x_full.size < NX or not np.all(np.isfinite(x_full[:NX])):
+        if x_full.size < NX or not np.all(np.isfinite(x_full[STATE.rigid_body])):
             raise ValueError(f"x must hold at least {NX} finite state entries, got {x!r}")
-        x = x_full[:NX].copy()
-        x[6:10] /= np.linalg.norm(x[6:10])
+        x = x_full[STATE.rigid_body].copy()
+        x[STATE.quaternion] /= np.linalg.norm(x[STATE.quaternion])
         self._update_disturbance(t, x)
         started = time.perf_counter()
         instance, locked = self._instance(t, x, reference)
@@ -308,7 +294,8 @@ class NmpcController(Controller):
         self.fallback.reset(x_full, t)
         if hasattr(self.fallback, "load_integrators"):
             self.fallback.load_integrators(IntegratorState(
-                translation=-self.disturbance_estimate / self.model_parameters[0], rotation=np.zeros(3)))
+                translation=-self.disturbance_estimate / self.model_parameters[self.ocp.model.parameters.mass],
+                rotation=np.zeros(3)))
 
     def _fall_back(self, t, x_full, reference, problem, result, elapsed) -> ControlOutput:
         self.failure_count += 1
@@ -332,7 +319,7 @@ class NmpcController(Controller):
             message += "; the fallback's command was not finite, held the last good command"
         forces = forces_from_commands(commands[0:4], commands[4:8], commands[8:12]).reshape(-1)
         if wrench is None or not np.all(np.isfinite(wrench)):
-            wrench = np.asarray(self.ocp.model.wrench(x_full[:NX], forces)).ravel()
+            wrench = np.asarray(self.ocp.model.wrench(x_full[STATE.rigid_body], forces)).ravel()
         self._applied_forces, self._beta = forces, commands[4:8].copy()
         return ControlOutput(commands=commands, wrench=np.asarray(wrench, dtype=float), mode=reference.mode,
                              allocation=allocation, status="fallback", message=message,

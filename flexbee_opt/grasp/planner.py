@@ -2,7 +2,7 @@
 
 Each nozzle bends in one vertical plane, the one through its duct that faces the object (the
 object's closing direction n_i, optionally skewed by +d / -d on nozzles 1, 3 / 2, 4 to restore
-yaw authority, MODEL.md section 6). Its tilt vector is theta n_i: theta < 0 bends the exit away
+yaw authority, docs/conventions.md section 6). Its tilt vector is theta n_i: theta < 0 bends the exit away
 from the object (pre-grasp, open), theta > 0 toward it. For one arc length s shared by the four
 nozzles:
 
@@ -26,10 +26,9 @@ import casadi as ca
 import numpy as np
 
 from .. import svpn
-from ..control.base import NozzleShape
-from ..control.locked import LockedMapReport, check_locked_shape
 from ..effectiveness import duct_centres
 from ..params import FlexbeeParams
+from ..shapes import LockedMapReport, NozzleShape, check_locked_shape
 from .objects import GraspObject
 
 #: Arc fractions at which nozzle points are checked against the object (0 = duct, 1 = tip).
