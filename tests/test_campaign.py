@@ -8,6 +8,8 @@ vehicle: that flight raises) while the others are within 9 % of nominal; the tes
 
 from __future__ import annotations
 
+import csv
+import json
 import os
 import shutil
 import signal
@@ -383,3 +385,27 @@ def test_paired_ratio_ci_finds_a_real_ratio_and_shows_none_where_there_is_none()
 def test_shipped_campaign_specs_are_valid(path):
     spec = load_spec(path)
     assert len(spec.flights()) == len(set(spec.flights())) > 0
+
+
+def test_a_lab_flight_replays_as_flexbee_simulate_flies_it(tmp_path):
+    """Conditions plug in by name: a ``lab`` row (sensors, EKF, delays, vehicle draw from the seed) replays to
+    the log ``simulate(..., conditions="lab", seed=5)`` gives, and its estimator figures are in the table."""
+    from distributed import Client, LocalCluster
+
+    from flexbee_opt.simulation import write_csv
+
+    text = SPEC.replace('["ideal"]', '["lab"]').replace("start = 31, count = 4", "start = 5, count = 1")
+    text = text.replace('["pinv", "qp"]', '["pinv"]').replace("[0.0, 1.0]", "[0.0]").split("[parameters]")[0]
+    spec = load_spec(write_spec(tmp_path, text))
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        run_campaign(spec, tmp_path / "out", RunOptions(progress=False), client=client)
+    row = read_results(tmp_path / "out", spec).to_pylist()[0]
+    assert row["status"] == STATUS_OK and row["conditions"] == "lab" and row["seed"] == 5
+    assert 0 < json.loads(row["estimator"])["estimate_rms_position_m"] < 0.01  # mocap-aided EKF: millimetres
+    replay_row(tmp_path / "out", 0, tmp_path / "replay", figures=False)
+    write_csv(simulate("circle", "pid", duration=1.0, conditions="lab", seed=5), tmp_path / "direct.csv")
+    with open(tmp_path / "replay" / "log.csv") as a, open(tmp_path / "direct.csv") as b:
+        replayed, direct = list(csv.DictReader(a)), list(csv.DictReader(b))
+    assert len(replayed) == len(direct) == 50
+    assert {k for r, d in zip(replayed, direct) for k in r if r[k] != d[k]} <= {"solve_time_ms"}

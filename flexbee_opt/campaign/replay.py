@@ -66,7 +66,7 @@ def metric_differences(metrics: FlightMetrics, flights: FlightTable, row: int) -
     for name, value in metrics.to_dict().items():
         if name in KEY_COLUMNS or name in TIMING_COLUMNS:
             continue
-        if isinstance(value, dict):
+        if isinstance(value, dict) and not flights.is_json(name):  # a struct column, flattened as name.key
             pairs = [(f"{name}.{k}", v) for k, v in value.items()]
         else:
             pairs = [(name, value)]
@@ -75,8 +75,8 @@ def metric_differences(metrics: FlightMetrics, flights: FlightTable, row: int) -
                 differences.append(f"{column} (not stored)")
                 continue
             stored = flights.table.column(column)[row].as_py()
-            if isinstance(mine, (list, dict)):
-                mine = json.dumps(mine)
+            if flights.is_json(column):
+                mine, stored = mine, json.loads(stored) if stored is not None else None
             if not _same(mine, stored):
                 differences.append(f"{column} ({mine!r} vs stored {stored!r})")
     return differences

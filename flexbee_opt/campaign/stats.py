@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -140,6 +141,26 @@ class FlightTable:
         self.spec = spec
         self.keys = row_keys(table, spec)
         self.ok = (np.array(self.table.column("status").to_pylist()) == STATUS_OK) if self.keys else np.zeros(0, bool)
+        self._json = {f.name for f in metric_fields() if pa.types.is_string(f.type)} & set(self.table.column_names)
+        self._json_numbers = self._expand_json_records()
+
+    def is_json(self, column: str) -> bool:
+        """A metric stored as JSON text (a list or a record of metrics.json whose fields the type does not fix)."""
+        return column in self._json
+
+    def _expand_json_records(self) -> tuple[str, ...]:
+        """Numeric fields of JSON records (e.g. the estimator's RMS errors) as float columns ``name.field``."""
+        added = []
+        for name in sorted(self._json):
+            records = [json.loads(v) if v is not None else None for v in self.table.column(name).to_pylist()]
+            fields = sorted({k for r in records if isinstance(r, dict) for k, v in r.items()
+                             if isinstance(v, (int, float)) and not isinstance(v, bool)})
+            for key in fields:
+                values = [float(r[key]) if isinstance(r, dict) and isinstance(r.get(key), (int, float)) else None
+                          for r in records]
+                self.table = self.table.append_column(f"{name}.{key}", pa.array(values, pa.float64()))
+                added.append(f"{name}.{key}")
+        return tuple(added)
 
     def __len__(self) -> int:
         return len(self.keys)
@@ -161,6 +182,8 @@ class FlightTable:
                           pa.types.is_integer(c.type)]
             elif pa.types.is_floating(f.type) or pa.types.is_integer(f.type):
                 names.append(f.name)
+            elif f.name in self._json:
+                names += [n for n in self._json_numbers if n.startswith(f"{f.name}.")]
         return tuple(n for n in names if self.has(n))
 
 
