@@ -146,11 +146,34 @@ def test_conditions_and_turbulence_refused_only_where_unavailable(tmp_path):
         check_conditions("ideal")
     windy = SPEC.replace("wind_force_x = [0.0, 1.0]", "w20_kt = [0.0, 15.0]")
     if turbulence_available():
-        load_spec(write_spec(tmp_path, windy))
+        with pytest.raises(SpecError, match="w20_kt.*'ideal'"):  # ideal has no wind and no drag to feel it
+            check_runnable(load_spec(write_spec(tmp_path, windy)))
+        with pytest.raises(SpecError, match="w20_kt = 15 under conditions 'lab'.*mean wind"):  # Dryden needs one
+            check_runnable(load_spec(write_spec(tmp_path, windy.replace('["ideal"]', '["lab"]'))))
+        check_runnable(load_spec(write_spec(tmp_path, windy.replace('["ideal"]', '["outdoor"]'))))
     else:
         with pytest.raises(SpecError, match="w20_kt"):
             load_spec(write_spec(tmp_path, windy))
         load_spec(write_spec(tmp_path, windy.replace("[0.0, 15.0]", "[0.0]")))
+
+
+@pytest.mark.skipif(not turbulence_available(), reason="needs the realistic conditions' Dryden model")
+def test_turbulence_sweep_reaches_the_flight(tmp_path):
+    """w20_kt sets the Dryden intensity of the flight conditions: the same outdoor flight (same seed: same sensor
+    noise, vehicle and mean wind) with 30 kt turbulence feels a varying wind and flies another path than with
+    the turbulence off (the preset's gust comes at 5 s, after these 2 s)."""
+    from flexbee_opt.campaign.flight import fly_log
+
+    text = SPEC.replace('["ideal"]', '["outdoor"]').replace("wind_force_x = [0.0, 1.0]", "w20_kt = [0.0, 30.0]")
+    spec = load_spec(write_spec(tmp_path, text.replace("duration = 1.0", "duration = 2.0").split("[parameters]")[0]))
+    check_runnable(spec)
+    calm, gusty = (fly_log(spec, FlightKey("circle", "pid", "pinv", "outdoor", 3, (("w20_kt", w),
+                                                                                  ("wind_force_y", 0.0))))
+                   for w in (0.0, 30.0))
+    assert np.ptp(calm.conditions_log.wind, axis=0).max() < 1e-12  # the mean wind alone: constant
+    assert np.std(gusty.conditions_log.wind[:, 0]) > 0.1
+    # the turbulence reaches the plant (through the drag): the same seed flies another path
+    assert np.abs(gusty.position - calm.position).max() > 1e-3
 
 
 # --------------------------------------------------------------------------------------------------- run

@@ -15,14 +15,14 @@ import platform
 import subprocess
 import time
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from .. import simulation
 from ..metrics import FlightMetrics, compute_metrics
 from ..params import FlexbeeParams
 from ..scenarios import Scenario, load_scenario
-from .overrides import apply_overrides
+from .overrides import apply_conditions_overrides, apply_overrides, conditions_overrides
 from .spec import CampaignSpec, FlightKey, Overrides
 
 STATUS_OK = "ok"
@@ -86,11 +86,19 @@ def flight_scenario(spec: CampaignSpec, key: FlightKey) -> tuple[Scenario, Overr
 def fly_log(spec: CampaignSpec, key: FlightKey) -> simulation.FlightLog:
     """The flight's log (raises what the flight raises)."""
     check_conditions(key.conditions)
-    scenario, _ = flight_scenario(spec, key)
+    scenario, parameters = flight_scenario(spec, key)
     params = FlexbeeParams()
     controller = simulation.build_controller(key.controller, scenario, params, key.allocator,
                                              nmpc_options=nmpc_options(spec) if key.controller == "nmpc" else None)
     extra = {"conditions": key.conditions, "seed": key.seed} if simulate_takes_conditions() else {}
+    if conditions_overrides(key.sweep + parameters):
+        # the preset with the scenario's own tables on top, then the campaign's values: ready settings, so the
+        # scenario's tables are already in them
+        from ..conditions import load_conditions
+
+        settings = load_conditions(key.conditions, getattr(scenario, "conditions_tables", None))
+        extra["conditions"] = apply_conditions_overrides(settings, key.sweep + parameters)
+        scenario = replace(scenario, conditions_tables={})
     log = simulation.simulate(scenario, controller, allocator=key.allocator, duration=spec.duration, params=params,
                               **extra)
     log.controller = key.controller

@@ -7,9 +7,9 @@ truth: the controller keeps the nominal model, as with a scenario's own ``[distu
 - ``mass_error`` [-]: plant mass = scenario mass x (1 + value); value > -1.
 - ``inertia_error`` [-]: plant inertia = scenario inertia x (1 + value); value > -1.
 - ``wind_force_x``, ``wind_force_y``, ``wind_force_z`` [N]: added to the scenario's constant world wind force.
-- ``w20_kt`` [kt]: Dryden turbulence intensity (wind speed at 20 ft), >= 0. Needs the turbulence model
-  of the realistic-conditions work (a scenario ``wind`` field whose dataclass has ``w20_kt``); without
-  it only 0 is flown and any other value is refused before the campaign starts.
+- ``w20_kt`` [kt]: Dryden turbulence intensity (wind speed at 20 ft), >= 0, of the flight conditions
+  (``WindSettings.w20``; 0 turns the turbulence off, the preset's mean wind and gusts stay). It acts
+  through the conditions' drag, so ``ideal`` (no wind, no drag) cannot fly it: refused before the run.
 """
 
 from __future__ import annotations
@@ -34,6 +34,12 @@ class Override:
     description: str
     check: Callable[[float], str | None]  # None when the value is valid, else why not
     apply: Callable[[Scenario, float], Scenario]
+    #: for an override of the flight conditions (not the scenario): settings -> settings with the value
+    apply_conditions: Callable | None = None
+
+    @property
+    def of_conditions(self) -> bool:
+        return self.apply_conditions is not None
 
     def validate(self, value: float, where: str) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -79,28 +85,29 @@ def _turbulence_check(value: float) -> str | None:
     if value < 0.0:
         return "must be >= 0"
     if value != 0.0 and not turbulence_available():
-        return ("needs the Dryden turbulence model of the realistic conditions (a scenario 'wind' field), "
-                "which this installation lacks; only w20_kt = 0 can be flown")
+        return ("needs the Dryden turbulence model of the realistic conditions (flexbee_opt.conditions, "
+                "WindSettings.w20), which this installation lacks; only w20_kt = 0 can be flown")
     return None
 
 
 def turbulence_available() -> bool:
-    """True once scenarios carry a wind model (a dataclass field ``wind``) with a ``w20_kt`` field."""
-    import dataclasses
-    import typing
-
-    hint = typing.get_type_hints(Scenario).get("wind")
-    candidates = [hint, *typing.get_args(hint)]  # the type itself, or the members of ``Wind | None``
-    return any(dataclasses.is_dataclass(c) and "w20_kt" in {f.name for f in dataclasses.fields(c)}
-               for c in candidates if c is not None)
+    """True when the realistic conditions' wind settings carry a Dryden intensity (``WindSettings.w20``)."""
+    try:
+        from ..conditions.wind import WindSettings
+    except ImportError:
+        return False
+    return "w20" in WindSettings.__dataclass_fields__
 
 
-def _set_w20(scenario: Scenario, value: float) -> Scenario:
-    if not turbulence_available():
-        if value == 0.0:
-            return scenario  # no turbulence model: zero intensity is the only flight there is
-        raise OverrideUnavailable(f"w20_kt = {value}: {_turbulence_check(value)}")
-    return replace(scenario, wind=replace(scenario.wind, w20_kt=value))
+def _keep_scenario(scenario: Scenario, value: float) -> Scenario:
+    return scenario  # a conditions override: the scenario is left as it is
+
+
+def _set_w20(settings, value: float):
+    """The conditions with Dryden turbulence of intensity ``value`` kt (0: no turbulence; mean wind, gusts stay)."""
+    from ..conditions.wind import KNOT
+
+    return replace(settings, wind=replace(settings.wind, w20=value * KNOT, turbulence=value > 0.0))
 
 
 _REGISTRY: dict[str, Override] = {o.name: o for o in (
@@ -109,7 +116,8 @@ _REGISTRY: dict[str, Override] = {o.name: o for o in (
     Override("wind_force_x", "N", "constant world wind force, east", _any, _add_wind(0)),
     Override("wind_force_y", "N", "constant world wind force, north", _any, _add_wind(1)),
     Override("wind_force_z", "N", "constant world wind force, up", _any, _add_wind(2)),
-    Override("w20_kt", "kt", "Dryden turbulence intensity (wind at 20 ft)", _turbulence_check, _set_w20),
+    Override("w20_kt", "kt", "Dryden turbulence intensity (wind at 20 ft)", _turbulence_check, _keep_scenario,
+             apply_conditions=_set_w20),
 )}
 
 
@@ -125,8 +133,21 @@ def get_override(name: str, where: str) -> Override:
 
 
 def apply_overrides(scenario: Scenario, values: tuple[tuple[str, float], ...]) -> Scenario:
-    """The scenario with each (name, value) applied in turn."""
+    """The scenario with each (name, value) of a scenario override applied in turn (validated first)."""
     for name, value in values:
         override = get_override(name, "override")
         scenario = override.apply(scenario, override.validate(value, f"override {name}"))
     return scenario
+
+
+def conditions_overrides(values: tuple[tuple[str, float], ...]) -> tuple[tuple[str, float], ...]:
+    """The (name, value) pairs that change the flight conditions rather than the scenario."""
+    return tuple((name, value) for name, value in values if get_override(name, "override").of_conditions)
+
+
+def apply_conditions_overrides(settings, values: tuple[tuple[str, float], ...]):
+    """Conditions settings with each conditions override of ``values`` applied in turn."""
+    for name, value in conditions_overrides(values):
+        override = get_override(name, "override")
+        settings = override.apply_conditions(settings, override.validate(value, f"override {name}"))
+    return settings

@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from .flight import STATUS_ERROR, FlightResult, check_conditions, fly, nmpc_options, worker_provenance
+from .overrides import apply_conditions_overrides, conditions_overrides, get_override
 from .spec import CampaignSpec, FlightKey, SpecError, load_spec
 from .store import (SPEC_FILE, FolderLock, ResultWriter, StoreError, atomic_write_text, drop_failed,
                     stored_flights)
@@ -84,12 +85,42 @@ def missing_flights(out: Path, spec: CampaignSpec, options: RunOptions) -> tuple
 
 
 def check_runnable(spec: CampaignSpec) -> None:
-    """Refuse before the first flight what no flight could fly here (unavailable conditions)."""
+    """Refuse before the first flight what no flight could fly here (unavailable conditions, a conditions
+    override under ``ideal``)."""
     for conditions in spec.conditions:
         try:
             check_conditions(conditions)
         except ValueError as error:
             raise SpecError(f"key 'conditions': {error}") from None
+    varied = [a.name for a in spec.sweep if any(a.values)] + [p.name for p in spec.parameters]
+    of_conditions = [name for name in varied if get_override(name, "spec").of_conditions]
+    if of_conditions and "ideal" in spec.conditions:
+        raise SpecError(f"key(s) {', '.join(of_conditions)} vary the flight conditions' wind, which 'ideal' does "
+                        f"not have (no wind, no drag): fly them under lab or outdoor, not in a spec with "
+                        f"conditions = 'ideal'")
+    if of_conditions:
+        _check_wind_points(spec)
+
+
+def _check_wind_points(spec: CampaignSpec) -> None:
+    """Build each sweep point's wind once per scenario and conditions: e.g. Dryden turbulence needs a mean wind,
+    which ``lab`` does not have; better said now than by every flight."""
+    from ..conditions import load_conditions
+    from ..conditions.wind import WindField
+    from ..scenarios import load_scenario
+
+    points = [point for point in spec.sweep_points() if any(v for _, v in conditions_overrides(point))]
+    for name in spec.scenarios:
+        scenario = load_scenario(name)
+        for conditions in spec.conditions:
+            base = load_conditions(conditions, getattr(scenario, "conditions_tables", None))
+            for point in points:
+                try:
+                    WindField(apply_conditions_overrides(base, point).wind, scenario.control_period, 0)
+                except ValueError as error:
+                    swept = ", ".join(f"{k} = {v:g}" for k, v in conditions_overrides(point))
+                    raise SpecError(f"key 'sweep': {swept} under conditions {conditions!r} ({scenario.name}): "
+                                    f"{error}") from None
 
 
 def warm_nmpc(spec: CampaignSpec) -> None:
