@@ -28,8 +28,8 @@ import flexbee_opt
 from flexbee_opt.campaign import RunOptions, SpecError, load_spec, parse_spec, run_campaign
 from flexbee_opt.campaign.flight import STATUS_ERROR, STATUS_OK, check_conditions, simulate_takes_conditions
 from flexbee_opt.campaign.overrides import turbulence_available
-from flexbee_opt.campaign.report import write_report
 from flexbee_opt.campaign.replay import replay_row
+from flexbee_opt.campaign.report import write_report
 from flexbee_opt.campaign.runner import check_runnable, missing_flights
 from flexbee_opt.campaign.spec import FlightKey, tomllib
 from flexbee_opt.campaign.stats import ratio_ci, wilson

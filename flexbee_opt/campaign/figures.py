@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..plotting import save_figure
+from .. import plotting  # noqa: F401  (selects matplotlib's Agg backend)
+from ..io_safety import write_bytes_atomic
 from .stats import CampaignStats, CellKey, FlightTable
-from .store import atomic_write
 
 MAX_PANELS = 12
 #: The heat map's preferred axes (issue 14: wind intensity x mass error); else the first two sweep axes.
@@ -26,8 +26,18 @@ def _panels(n: int):
     return fig, list(axes.flat[:n])
 
 
-def _save(fig, path: Path) -> Path:
-    atomic_write(path, lambda temporary: save_figure(fig, temporary))
+def _save(fig, path: Path, *, tight: bool = True) -> Path:
+    """The figure as PNG bytes, written atomically (io_safety), and closed."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    if tight:
+        fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    plt.close(fig)
+    write_bytes_atomic(path, buffer.getvalue())
     return path
 
 
@@ -117,5 +127,4 @@ def heatmap_figure(flights: FlightTable, result: CampaignStats, metric: str, pat
         fig.colorbar(image, ax=axes, label=f"median {metric}")
     fig.suptitle(f"median {metric} over {x_name} x {y_name}")
     fig.set_layout_engine("constrained")
-    atomic_write(path, lambda temporary: save_figure(fig, temporary, tight=False))
-    return path
+    return _save(fig, path, tight=False)

@@ -16,10 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io_safety import write_text_atomic
 from .figures import cdf_figure, heatmap_axes, heatmap_figure
 from .spec import CampaignSpec, load_spec
 from .stats import HEADLINE_METRICS, CampaignStats, FlightTable, Interval, MetricSummary, campaign_stats
-from .store import SPEC_FILE, StoreError, atomic_write_text, read_results
+from .store import SPEC_FILE, StoreError, read_results
 
 REPORT_DIR = "_report"
 FIGURE_METRIC = "rmse_position_m"
@@ -48,10 +49,10 @@ def write_report(directory: Path, *, resamples: int = 2000) -> list[Path]:
                            heatmap_figure(flights, result, FIGURE_METRIC, out / f"heatmap_{FIGURE_METRIC}.png"))
                if f is not None]
     written = [out / "report.json", out / "cells.csv", out / "comparisons.csv", out / "report.md"]
-    atomic_write_text(written[0], json.dumps(_finite(_json(result)), indent=1) + "\n")
-    atomic_write_text(written[1], _cells_csv(result))
-    atomic_write_text(written[2], _comparisons_csv(result))
-    atomic_write_text(written[3], markdown(spec, flights, result, figures))
+    write_text_atomic(written[0], json.dumps(_finite(_json(result)), indent=1) + "\n")
+    write_text_atomic(written[1], _cells_csv(result))
+    write_text_atomic(written[2], _comparisons_csv(result))
+    write_text_atomic(written[3], markdown(spec, flights, result, figures))
     return written + figures
 
 

@@ -17,11 +17,11 @@ import uuid
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from ..io_safety import write_text_atomic
 from .flight import STATUS_ERROR, FlightResult, check_conditions, fly, nmpc_options, worker_provenance
 from .overrides import apply_conditions_overrides, conditions_overrides, get_override
 from .spec import CampaignSpec, FlightKey, SpecError, load_spec
-from .store import (SPEC_FILE, FolderLock, ResultWriter, StoreError, atomic_write_text, drop_failed,
-                    stored_flights)
+from .store import SPEC_FILE, FolderLock, ResultWriter, StoreError, drop_failed, stored_flights
 
 #: Flights submitted ahead of the results: at least MIN_WINDOW, else WINDOW_PER_WORKER per worker.
 MIN_WINDOW, WINDOW_PER_WORKER = 256, 32
@@ -74,7 +74,7 @@ def prepare_directory(out: Path, spec: CampaignSpec, options: RunOptions) -> Non
                              f"{', '.join(changed)}; a resumed campaign flies the same spec")
     else:
         out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(stored_spec, spec.to_toml())
+        write_text_atomic(stored_spec, spec.to_toml())
 
 
 def missing_flights(out: Path, spec: CampaignSpec, options: RunOptions) -> tuple[list[FlightKey], int, int]:

@@ -2,7 +2,7 @@
 
 Layout of DIR: ``part-NNNNNN.parquet`` files (each a batch of rows carrying every column, key columns
 first) and, for everything else, names starting with ``_`` or ``.`` (``_spec.toml``, ``_report/``,
-temporary ``.*.tmp`` files), which ``pyarrow.dataset.dataset(DIR)`` skips: it reads the results
+``_run.lock``, temporary ``.*.part`` files), which ``pyarrow.dataset.dataset(DIR)`` skips: it reads the results
 and nothing else. Every file is written under a temporary name and renamed into place, so a
 client killed at any instant leaves whole files only; the rows it had not flushed are the flights
 that ``--resume`` flies again.
@@ -22,17 +22,16 @@ import fcntl
 import json
 import os
 import re
-import tempfile
 import time
 import types
 import typing
-from collections.abc import Callable
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
+from ..io_safety import write_bytes_atomic
 from ..metrics import FlightMetrics
 from .flight import STATUS_ERROR, FlightResult, Provenance
 from .spec import CampaignSpec, FlightKey
@@ -51,39 +50,12 @@ class StoreError(ValueError):
 
 
 # --------------------------------------------------------------------------------------------------- files
-def _read_umask() -> int:
-    umask = os.umask(0o022)
-    os.umask(umask)
-    return umask
-
-
-_UMASK = _read_umask()  # read once at import: os.umask can only be read by setting it
-
-
-def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    """Call ``write(temporary path)`` beside ``path``, flush it to disk, then rename it over ``path``."""
-    path = Path(path)
-    # hidden (a leading "."), and ending in the target's own suffix for writers that infer the format from it
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent)
-    os.close(handle)
-    os.chmod(temporary, 0o666 & ~_UMASK)  # mkstemp's 0600 is for secrets; results are ordinary files
-    try:
-        write(Path(temporary))
-        with open(temporary, "rb+") as written:
-            os.fsync(written.fileno())
-        os.replace(temporary, path)
-    finally:
-        if os.path.exists(temporary):
-            os.unlink(temporary)
-    directory = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(directory)
-    finally:
-        os.close(directory)
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    atomic_write(path, lambda temporary: temporary.write_text(text))
+def write_parquet_atomic(path: Path, table: pa.Table) -> None:
+    """A Parquet file written in memory, then under a hidden temporary name, then renamed into place
+    (:func:`flexbee_opt.io_safety.write_bytes_atomic`): a reader never sees half a part file."""
+    buffer = pa.BufferOutputStream()
+    pq.write_table(table, buffer)
+    write_bytes_atomic(path, buffer.getvalue().to_pybytes())
 
 
 class FolderLock:
@@ -201,7 +173,7 @@ class ResultWriter:
             return
         table = pa.Table.from_pylist(self._rows, schema=self.schema)
         path = self.directory / f"part-{self._next_part:06d}.parquet"
-        atomic_write(path, lambda temporary: pq.write_table(table, temporary))
+        write_parquet_atomic(path, table)
         self._next_part += 1
         self.rows_written += len(self._rows)
         self._rows = []
@@ -262,8 +234,7 @@ def drop_failed(directory: Path, spec: CampaignSpec) -> int:
             continue
         dropped += table.num_rows - len(keep)
         if keep:
-            kept = table.take(keep)
-            atomic_write(path, lambda temporary, kept=kept: pq.write_table(kept, temporary))
+            write_parquet_atomic(path, table.take(keep))
         else:
             path.unlink()
     return dropped
