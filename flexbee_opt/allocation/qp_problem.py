@@ -54,7 +54,7 @@ DEFAULT_WEIGHTS = (1.0, 1.0, 1e3, 1e6, 1e6, 1e6)
 #: number is about 4e4 / rho (4e8: DAQP works with its Cholesky factor, condition 2e4; agreement
 #: between back-ends falls from 1e-7 at 1e-4 to 1e-6 at 1e-5).
 DEFAULT_REGULARISATION = 1e-4
-#: 16 facets and 5 rings: 99.2 % of the attainable demands of the issue's box met (docs/allocation.md).
+#: 16 facets and 5 rings: 99.1 % of the attainable demands of the issue's box met (docs/allocation.md).
 DEFAULT_FACETS = 16
 DEFAULT_CAP_RINGS = 5
 

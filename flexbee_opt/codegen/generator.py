@@ -54,7 +54,7 @@ class PolytopeProfile:
 #: ``default``: the Python qp's defaults. ``embedded``: the largest sweep configuration whose float32
 #: Cortex-M4F build fits 64 KB flash and 8 KB RAM (benchmarks/results/codegen.md, docs/codegen.md).
 PROFILES = {
-    "default": PolytopeProfile("default", 16, 5, "the Python qp's defaults (99.2 percent of the attainable demands met)"),
+    "default": PolytopeProfile("default", 16, 5, "the Python qp's defaults (99.1 percent of the attainable demands met)"),
     "embedded": PolytopeProfile("embedded", 16, 4, "fits a 64 KB flash / 8 KB RAM Cortex-M4F budget"),
 }
 EMBEDDED_PROFILE = PROFILES["embedded"].options()
