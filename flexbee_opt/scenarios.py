@@ -47,6 +47,8 @@ _SCHEMA = {
                                 "sensors", "estimator", "wind", "latency", "uncertainty"}),  # flexbee_opt.conditions
     "path.circle": ({"kind", "centre", "radius", "speed"}, {"ramp_time", "start_angle_deg"}),
     "path.hover": ({"kind", "position"}, set()),
+    "path.line": ({"kind", "start", "direction", "speed"}, {"ramp_time"}),
+    "path.steps": ({"kind", "positions", "times"}, set()),
     "attitude": (set(), {"roll_deg", "pitch_deg", "yaw_deg"}),
     "plant": (set(), {"method", "thrust_lag", "servo_dynamics"}),
     "disturbance": (set(), {"wind_force", "mass_scale", "inertia_scale"}),
@@ -125,10 +127,57 @@ class CirclePath:
 
 
 @dataclass(frozen=True)
+class LinePath:
+    """A straight line from ``start`` along the unit ``direction``; the speed ramps up from rest over ``ramp_time``
+    with the circle's minimum-jerk profile, then stays at ``speed``."""
+
+    start_position: np.ndarray
+    direction: np.ndarray
+    speed: float
+    ramp_time: float = 2.0
+
+    def point(self, t: float) -> PathPoint:
+        v, T = self.speed, self.ramp_time
+        if T > 0 and t < T:
+            s = max(t, 0.0) / T
+            distance = v * T * (2.5 * s ** 4 - 3 * s ** 5 + s ** 6)
+            speed = v * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
+            acceleration = v * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / T
+        else:
+            distance, speed, acceleration = v * (0.5 * T + t - T), v, 0.0
+        d = self.direction
+        return PathPoint(self.start_position + distance * d, speed * d, acceleration * d)
+
+    @property
+    def start(self) -> np.ndarray:
+        return self.start_position.copy()
+
+
+@dataclass(frozen=True)
+class StepsPath:
+    """Position steps: the reference jumps to ``positions[k]`` at ``times[k]`` (``times[0]`` = 0) and holds it;
+    velocity and acceleration references stay zero (a step, not a trajectory)."""
+
+    positions: np.ndarray  # (n, 3)
+    times: np.ndarray  # (n,), increasing, from 0
+
+    def point(self, t: float) -> PathPoint:
+        k = int(np.searchsorted(self.times, t, side="right")) - 1
+        return PathPoint(self.positions[max(k, 0)].copy(), np.zeros(3), np.zeros(3))
+
+    @property
+    def start(self) -> np.ndarray:
+        return self.positions[0].copy()
+
+
+FlightPath = HoverPath | CirclePath | LinePath | StepsPath
+
+
+@dataclass(frozen=True)
 class ScenarioTrajectory:
     """The :class:`~flexbee_opt.control.base.Trajectory` of a scenario: path, attitude and mode schedule."""
 
-    path: HoverPath | CirclePath
+    path: FlightPath
     attitude: np.ndarray  # quaternion
     schedule: ModeSchedule
 
@@ -207,7 +256,7 @@ class Scenario:
     source: Path
     duration: float
     control_period: float
-    path: HoverPath | CirclePath
+    path: FlightPath
     attitude: tuple[float, float, float]  # roll, pitch, yaw [rad]
     plant: PlantOptions
     disturbance: Disturbance
@@ -349,12 +398,24 @@ def _choice(where: str, value, choices) -> str:
     return value
 
 
+def _steps_path(where: str, positions, times) -> StepsPath:
+    if not isinstance(positions, list) or not positions:
+        raise ValueError(f"{where} positions must be a non-empty list of [x, y, z], got {positions!r}")
+    if not isinstance(times, list) or len(times) != len(positions):
+        raise ValueError(f"{where} times must be a list of {len(positions)} numbers (one per position), got {times!r}")
+    points = np.array([_vector3(f"{where} positions[{k}]", p) for k, p in enumerate(positions)])
+    instants = np.array([_number(f"{where} times[{k}]", t, non_negative=True) for k, t in enumerate(times)])
+    if instants[0] != 0.0 or np.any(np.diff(instants) <= 0):
+        raise ValueError(f"{where} times must start at 0 and increase, got {times!r}")
+    return StepsPath(positions=points, times=instants)
+
+
 def _build(table: dict, source: Path) -> Scenario:
     where = f"scenario {source.stem}"
     _check_keys(where, table, "")
     path_table = table.get("path", {"kind": "hover", "position": [0.0, 0.0, 1.0]})
     kind = _choice(f"{where} [path] kind", path_table.get("kind") if isinstance(path_table, dict) else None,
-                   ("circle", "hover"))
+                   ("circle", "hover", "line", "steps"))
     _check_keys(f"{where} [path]", path_table, f"path.{kind}")
     if kind == "circle":
         path = CirclePath(centre=_vector3(f"{where} [path] centre", path_table["centre"]),
@@ -364,6 +425,17 @@ def _build(table: dict, source: Path) -> Scenario:
                                             non_negative=True),
                           start_angle=_number(f"{where} [path] start_angle_deg",
                                               path_table.get("start_angle_deg", 0.0)) * _DEG)
+    elif kind == "line":
+        direction = _vector3(f"{where} [path] direction", path_table["direction"])
+        if not np.linalg.norm(direction) > 0:
+            raise ValueError(f"{where} [path] direction must be non-zero, got {path_table['direction']!r}")
+        path = LinePath(start_position=_vector3(f"{where} [path] start", path_table["start"]),
+                        direction=direction / np.linalg.norm(direction),
+                        speed=_number(f"{where} [path] speed", path_table["speed"], non_negative=True),
+                        ramp_time=_number(f"{where} [path] ramp_time", path_table.get("ramp_time", 2.0),
+                                          non_negative=True))
+    elif kind == "steps":
+        path = _steps_path(f"{where} [path]", path_table["positions"], path_table["times"])
     else:
         path = HoverPath(position=_vector3(f"{where} [path] position", path_table["position"]))
     attitude_table = _check_keys(f"{where} [attitude]", table.get("attitude", {}), "attitude")

@@ -47,3 +47,13 @@ def clip_to_limits(forces: np.ndarray, limits) -> np.ndarray:
     clipped = thrust[:, None] * np.column_stack([np.sin(alpha) * np.cos(beta), np.sin(alpha) * np.sin(beta),
                                                  np.cos(alpha)])
     return clipped.reshape(12)
+
+
+@register_allocator
+class ClippedPseudoInverseAllocator(PseudoInverseAllocator):
+    """``pinv-clip``: the pseudo-inverse with ``saturate="clip"`` (each nozzle clipped into its limits)."""
+
+    name = "pinv-clip"
+
+    def __init__(self, params: FlexbeeParams | None = None, *, saturate: str = "clip"):
+        super().__init__(params, saturate=saturate)

@@ -25,6 +25,10 @@ def register(subparsers) -> None:
     parser.add_argument("--no-fly", action="store_true",
                         help="plan only; by default the whole perch is then flown in closed loop (log.csv)")
     parser.add_argument("--allocator", default="pinv", help="allocator of the fully-actuated PID (default pinv)")
+    parser.add_argument("--conditions", default="ideal", choices=("ideal", "lab", "outdoor"),
+                        help="conditions of the closed-loop flight (problems/conditions/; docs/conditions.md); default "
+                             "ideal, the perch benchmark's (the plan itself is the nominal model's)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the flight's random sources (default 0)")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.set_defaults(func=run)
 
@@ -34,6 +38,9 @@ def run(args: argparse.Namespace) -> int:
     from ..params import FlexbeeParams
     from ..perching import load_perch_scenario, solve_perch, verify_plan
 
+    if args.seed < 0:
+        print(f"flexbee plan: --seed must be >= 0, got {args.seed}", file=sys.stderr)
+        return 2
     params = FlexbeeParams.from_toml(args.params) if args.params else None
     overrides = {}
     if args.objective is not None:
@@ -57,12 +64,15 @@ def run(args: argparse.Namespace) -> int:
         from ..perching.flight import fly_perch
         from ..simulation import write_csv
 
-        flight = fly_perch(plan, scenario, allocator=args.allocator, name=Path(args.scenario).stem)
+        flight = fly_perch(plan, scenario, allocator=args.allocator, name=Path(args.scenario).stem,
+                           conditions=args.conditions, seed=args.seed)
         write_csv(flight.log, args.out / "log.csv")
     planned = plan.success and check is not None and check.ok
     flown = flight.metrics if flight else None
     metrics = {
         "scenario": str(args.scenario),
+        "conditions": args.conditions,
+        "seed": args.seed,
         "success": planned and (args.no_fly or (flown is not None and flown.success)),
         "time_to_perch_s": flown.time_to_perch_s if flown else None,
         "perched_position_error_m": flown.perched_position_error_m if flown else None,

@@ -27,6 +27,9 @@ def register(subparsers) -> None:
                         help="pid: the paper's cascaded PID (+ locked-nozzle controller); nmpc: nonlinear MPC")
     parser.add_argument("--allocator", default=None,
                         help="allocator of the PID (and of the NMPC's PID fallback); default pinv (the paper's)")
+    parser.add_argument("--tell-allocator", action="store_true",
+                        help="pid: tell the allocator of the scenario's scheduled fan faults (from each fault's time on "
+                             "it allocates with that nozzle's thrust band lowered; flexbee_opt/control/fault_aware.py)")
     parser.add_argument("--solver", default=None, help="NMPC solver back-end (default: the NMPC's own default)")
     parser.add_argument("--compiled", action="store_true",
                         help="NMPC: run its functions as C compiled with gcc (built once, then cached)")
@@ -78,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
         nmpc_options["compiled"] = True
     try:
         controller = build_controller(args.controller, scenario, params, allocator, nmpc_options=nmpc_options)
+        if args.tell_allocator:
+            controller = _told(args, scenario, params, allocator)
     except ControllerUnavailable as error:
         print(f"flexbee simulate: {error}", file=sys.stderr)
         return 3
@@ -93,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"flexbee simulate: {error}", file=sys.stderr)
         return 2
     log.controller = args.controller
+    if args.tell_allocator:
+        log.allocator = controller.allocator.name
     metrics, figures = write_run(log, args.out, params, figures=not args.no_figures)
     print(f"{scenario.name} with {args.controller}" + (f" ({allocator})" if args.controller == "pid" else "")
           + f", conditions {args.conditions}, seed {args.seed}: {duration:g} s simulated in {log.wall_time:.1f} s")
@@ -110,6 +117,15 @@ def run(args: argparse.Namespace) -> int:
     print(f"  wrote {args.out / 'log.csv'}, {args.out / 'metrics.json'}"
           + "".join(f", {f.name}" for f in figures))
     return 0
+
+
+def _told(args, scenario, params, allocator: str):
+    """The pid stack with its allocator told of the fan faults (``--tell-allocator``); ValueError says why not."""
+    from ..control.fault_aware import fault_informed_pid, scheduled_fan_faults
+
+    if args.controller != "pid" or allocator != "qp":
+        raise ValueError("--tell-allocator needs --controller pid --allocator qp (the told allocator is the QP's)")
+    return fault_informed_pid(scenario, params, scheduled_fan_faults(scenario, args.conditions))
 
 
 def write_run(log, out: Path, params, *, figures: bool = True):
