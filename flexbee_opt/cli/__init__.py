@@ -6,10 +6,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from . import allocate, bench, codegen, demo, params_cmd, plan, simulate
+from . import allocate, animate, bench, codegen, demo, params_cmd, plan, simulate
 
 #: Modules with ``register(subparsers)``; each sets ``func`` on its parser, returning an exit code.
-COMMANDS = (demo, params_cmd, bench, allocate, simulate, codegen, plan)
+COMMANDS = (demo, params_cmd, bench, allocate, simulate, codegen, plan, animate)
 
 
 def build_parser() -> argparse.ArgumentParser:

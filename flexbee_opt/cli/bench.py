@@ -144,6 +144,13 @@ def _perch(options: BenchOptions) -> int:
     return main(quick=options.quick, out=options.out, seed=options.seed, runs=runs)
 
 
+@bench_target("conditions", "every scenario under lab and outdoor with pid and nmpc, one seeded run each")
+def _conditions(options: BenchOptions) -> int:
+    from ..bench.conditions import main
+
+    return main(quick=options.quick, out=options.out, seed=options.seed)
+
+
 def register(subparsers) -> None:
     parser = subparsers.add_parser("bench", help="run a benchmark (JSON, markdown table and figures)")
     targets = parser.add_subparsers(dest="target", required=True, metavar="TARGET")
