@@ -39,7 +39,11 @@ def test_animate_writes_a_gif_of_the_flight_and_overwrites_only_its_own(run_dir,
     assert (first != last).any()  # the scene moves: the nozzles bend into the grasp shape from t = 2 s
     assert frames.position_est is not None and not np.allclose(frames.position_est, frames.position)  # lab: estimated
     assert is_own_animation(gif)
-    assert main(["animate", str(run_dir), "--out", str(gif), "--fps", "5", "--dpi", "30"]) == 0  # its own: replaced
+    # its own: replaced; --until shortens it, --perch draws a pipe (not in the log)
+    assert main(["animate", str(run_dir), "--out", str(gif), "--fps", "5", "--dpi", "30", "--until", "1.0",
+                 "--perch", "perch_pipe"]) == 0
+    with Image.open(gif) as image:
+        assert image.n_frames == len(frame_rows(frames.t[frames.t <= 1.0 + 1e-9], 5.0)) == 6
     assert not list(tmp_path.glob(".flight*"))  # no temporary file left behind
     foreign = tmp_path / "mine.gif"
     Image.new("RGB", (4, 4)).save(foreign)

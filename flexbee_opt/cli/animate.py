@@ -1,4 +1,4 @@
-"""``flexbee animate RUN_DIR [--out FILE.gif] [--fps F] [--dpi D] [--speed S]``: a GIF of a flight.
+"""``flexbee animate RUN_DIR [--out FILE.gif] [--fps F] [--dpi D] [--speed S] [--until S] [--perch SCENARIO]``: a GIF.
 
 Reads RUN_DIR/log.csv (as ``flexbee simulate`` or ``flexbee plan`` write it) and draws the vehicle with its
 nozzle shapes, the reference and the estimate (flexbee_opt/plotting/animation.py). Default output:
@@ -22,6 +22,9 @@ def register(subparsers) -> None:
     parser.add_argument("--dpi", type=int, default=60, help="resolution of the frames (default 60: a small file)")
     parser.add_argument("--speed", type=float, default=1.0,
                         help="flight seconds per GIF second (default 1: real time)")
+    parser.add_argument("--until", type=float, default=None, help="last flight second shown (default: the whole log)")
+    parser.add_argument("--perch", default=None, metavar="SCENARIO",
+                        help="draw the pipe of this perch scenario (e.g. perch_pipe: what flexbee plan flew)")
     parser.add_argument("--params", type=Path, help="vehicle parameters (TOML) for the drawing; default the paper's")
     parser.set_defaults(func=run)
 
@@ -41,8 +44,13 @@ def run(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else args.run_dir / "animation.gif"
     try:
         params = FlexbeeParams.from_toml(args.params) if args.params else FlexbeeParams()
+        pipe = None
+        if args.perch is not None:
+            from ..perching import load_perch_scenario
+
+            pipe = load_perch_scenario(args.perch, params).problem.pipe
         frames = animate_flight(log, out, params=params, fps=args.fps, dpi=args.dpi, speed=args.speed,
-                                title=f"{args.run_dir.name}")
+                                title=f"{args.run_dir.name}", until=args.until, pipe=pipe)
     except FileExistsError as error:
         print(f"flexbee animate: {error}", file=sys.stderr)
         return 2

@@ -43,6 +43,19 @@ class FlightFrames:
     thrust: np.ndarray  # (n, 4)
     mode: list[str]
 
+    def until(self, t_end: float | None) -> FlightFrames:
+        """The rows up to ``t_end`` [s] (all of them when None)."""
+        if t_end is None:
+            return self
+        keep = self.t <= t_end + 1e-9
+        if keep.sum() < 2:
+            raise ValueError(f"--until {t_end} s keeps fewer than 2 rows of a flight from t = {self.t[0]} s")
+        n = int(keep.sum())
+        return FlightFrames(t=self.t[:n], position=self.position[:n], quaternion=self.quaternion[:n],
+                            position_ref=self.position_ref[:n],
+                            position_est=None if self.position_est is None else self.position_est[:n],
+                            alpha=self.alpha[:n], beta=self.beta[:n], thrust=self.thrust[:n], mode=self.mode[:n])
+
     @classmethod
     def read(cls, path: Path) -> FlightFrames:
         with open(path, newline="") as handle:
@@ -104,12 +117,25 @@ def frame_rows(t: np.ndarray, fps: float, speed: float = 1.0) -> np.ndarray:
     return rows if rows[-1] == len(t) - 1 else np.append(rows, len(t) - 1)
 
 
+def draw_pipe(ax, pipe, half_length: float, points: int = 24) -> None:
+    """A perch's pipe (:class:`~flexbee_opt.contact.Pipe`) as a cylinder of ``2 half_length`` about its centre."""
+    axis = np.asarray(pipe.axis, dtype=float) / np.linalg.norm(pipe.axis)
+    side = np.cross(axis, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    up = np.cross(side, axis)
+    angle, along = np.meshgrid(np.linspace(0, 2 * np.pi, points), np.array([-half_length, half_length]))
+    surface = (np.asarray(pipe.centre, dtype=float)[:, None, None] + axis[:, None, None] * along
+               + pipe.radius * (side[:, None, None] * np.cos(angle) + up[:, None, None] * np.sin(angle)))
+    ax.plot_surface(*surface, color="0.6", alpha=0.5, linewidth=0)
+
+
 def animate_flight(log_csv: Path, out: Path, *, params: FlexbeeParams | None = None, fps: float = 10.0,
-                   dpi: int = 60, speed: float = 1.0, title: str = "") -> int:
+                   dpi: int = 60, speed: float = 1.0, title: str = "", until: float | None = None, pipe=None) -> int:
     """Write the GIF of the flight in ``log_csv`` to ``out`` (atomically); return the number of frames.
 
     Refuses (``FileExistsError``) to replace an existing file it did not write. ``speed``: flight seconds per
-    second of GIF (2: twice as fast).
+    second of GIF (2: twice as fast); ``until``: the last flight second shown (the scene's bounds are those of the
+    rows shown); ``pipe``: a perch's :class:`~flexbee_opt.contact.Pipe` to draw (it is not in the log).
     """
     out = Path(out)
     if out.suffix.lower() != ".gif":
@@ -118,7 +144,7 @@ def animate_flight(log_csv: Path, out: Path, *, params: FlexbeeParams | None = N
         raise FileExistsError(f"{out} exists and is not an animation this command wrote; refusing to overwrite it")
     if not out.parent.is_dir():
         raise ValueError(f"the folder of {out} does not exist")
-    frames = FlightFrames.read(Path(log_csv))
+    frames = FlightFrames.read(Path(log_csv)).until(until)
     params = params if params is not None else FlexbeeParams()
     rows = frame_rows(frames.t, fps, speed)
 
@@ -144,6 +170,8 @@ def animate_flight(log_csv: Path, out: Path, *, params: FlexbeeParams | None = N
 
     def draw(k: int):
         scene.cla()
+        if pipe is not None:
+            draw_pipe(scene, pipe, half)
         scene.plot(*frames.position_ref.T, color="0.4", ls="--", lw=1, label="reference")
         scene.plot(*frames.position[:k + 1].T, color="tab:blue", lw=1.5, label="flown (true)")
         if frames.position_est is not None:
