@@ -39,6 +39,9 @@ def test_animate_writes_a_gif_of_the_flight_and_overwrites_only_its_own(run_dir,
     assert (first != last).any()  # the scene moves: the nozzles bend into the grasp shape from t = 2 s
     assert frames.position_est is not None and not np.allclose(frames.position_est, frames.position)  # lab: estimated
     assert is_own_animation(gif)
+    plain = tmp_path / "plain"
+    plain.write_text("")
+    assert gif.stat().st_mode & 0o777 == plain.stat().st_mode & 0o777  # as any file written, not the temp's 0600
     # its own: replaced; --until shortens it, --perch draws a pipe (not in the log)
     assert main(["animate", str(run_dir), "--out", str(gif), "--fps", "5", "--dpi", "30", "--until", "1.0",
                  "--perch", "perch_pipe"]) == 0

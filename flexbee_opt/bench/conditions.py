@@ -172,6 +172,9 @@ def _write_atomic(path: Path, text: str) -> None:
     try:
         with handle:
             handle.write(text)
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(handle.name, 0o666 & ~mask)  # a temporary file is private (0600); the report is not
         os.replace(handle.name, path)
     except BaseException:
         os.unlink(handle.name)

@@ -106,6 +106,12 @@ class _CommentedPillowWriter(PillowWriter):
                              duration=int(1000 / self.fps), loop=0, comment=self.comment, optimize=True)
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def frame_rows(t: np.ndarray, fps: float, speed: float = 1.0) -> np.ndarray:
     """Log rows shown, one a frame: every 1 / (fps / speed) seconds of flight, the last row included."""
     if not (math.isfinite(fps) and fps > 0):
@@ -195,6 +201,7 @@ def animate_flight(log_csv: Path, out: Path, *, params: FlexbeeParams | None = N
     handle.close()
     try:
         animation.save(handle.name, writer=_CommentedPillowWriter(fps=fps), dpi=dpi)
+        os.chmod(handle.name, 0o666 & ~_umask())  # a temporary file is private (0600); the GIF is not
         os.replace(handle.name, out)
     except BaseException:
         if os.path.exists(handle.name):
