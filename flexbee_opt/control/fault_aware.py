@@ -19,7 +19,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..allocation import AllocationResult, Allocator, make_allocator
+from ..allocation import Allocator, make_allocator
 from ..allocation.base import Previous, Solution
 from ..allocation.limits import limit_violation
 from ..allocation.pinv import clip_to_limits
@@ -101,13 +101,15 @@ class FaultAwareAllocator(Allocator):
 
     @property
     def active(self) -> Allocator:
+        """The allocator in charge now: ``base`` before the first fault, the degraded QP after it."""
         return self.base if self._degraded is None else self._degraded
 
-    def allocate(self, wrench, previous=None) -> AllocationResult:
-        return self.active.allocate(wrench, previous)
+    def _solve(self, wrench: np.ndarray, previous: Previous | None) -> Solution:
+        return self.active._solve(wrench, previous)
 
-    def _solve(self, wrench: np.ndarray, previous: Previous | None) -> Solution:  # pragma: no cover - allocate() delegates
-        raise NotImplementedError
+    def achieved_wrench(self, forces: np.ndarray) -> np.ndarray:
+        """The wrench the active allocator's model says ``forces`` give (delivered, after a fault)."""
+        return self.active.achieved_wrench(forces)
 
 
 class FaultInformed(Controller):
