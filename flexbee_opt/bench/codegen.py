@@ -34,7 +34,7 @@ from ..allocation import make_allocator
 from ..analysis.attainable import AttainabilityProblem, AttainabilitySolver
 from ..analysis.demand_sets import DemandSetSizes, attainable_box_demands, codegen_orders
 from . import write_report
-from .polytope_cost import coverage
+from .polytope_cost import coverage, meets
 from ..codegen import EMBEDDED_PROFILE, generate_allocator, write_demo_demands
 from ..codegen.generator import count_sets
 from ..codegen import toolchain as tc
@@ -242,8 +242,7 @@ def precision_rows(tmp: Path, attainable: np.ndarray, m4_tools: bool) -> list[di
             row[f"{name}_forces_share"] = float(np.mean(forces_agree(c.forces, np.array([r.forces_flat for r in results]))))
             compute, _, _ = tc.time_host(project.path, wrenches, repeats=REPEATS)
             row[f"{name}_host"] = asdict(TimeStats.of(f"{priorities} {row['precision']} {name}", compute))
-        errors = np.array([python.allocate(w).relative_wrench_error() for w in attainable])
-        row["coverage"] = float(np.mean(errors <= ATTAINED_TOLERANCE))
+        row["coverage"] = float(np.mean([meets(python.allocate(w)) for w in attainable]))
         if m4_tools:
             tc.make(project.path, "m4")
             size = tc.m4_size(project.path)
