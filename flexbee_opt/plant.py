@@ -5,6 +5,10 @@ serves any ``dt``: SUNDIALS cvodes (variable step, default) or fixed-step RK4 (C
 After each step the quaternion is renormalised (the ODE keeps it unit only up to integration error).
 Non-finite inputs raise ``ValueError`` before the state is touched; a step whose result is not
 finite raises ``FloatingPointError`` and leaves the state as it was.
+
+Threads: a plant carries its state (and CasADi's integrator its workspace) from step to step, so
+``step``/``reset``/``set_parameters`` refuse a second thread entering while another is inside with
+:class:`~flexbee_opt.concurrency.ConcurrentUseError` (one plant per thread; docs/reliability.md).
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .concurrency import exclusive, init_guard
 from .dynamics import FlexbeeModel
 
 METHODS = ("cvodes", "rk4")
@@ -41,6 +46,7 @@ class Plant:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         if int(rk4_steps) < 1:
             raise ValueError(f"rk4_steps must be >= 1, got {rk4_steps!r}")
+        init_guard(self, "plant")
         self.model, self.method = model, method
         self.p = self._checked("p", model.default_parameters() if p is None else p, model.np)
         x, u, prm, dt = ca.MX.sym("x", model.nx), ca.MX.sym("u", model.nu), ca.MX.sym("p", model.np), ca.MX.sym("dt")
@@ -64,6 +70,7 @@ class Plant:
             raise ValueError(f"{name} has non-finite entries at indices {bad.tolist()}")
         return array
 
+    @exclusive
     def reset(self, x0, t0: float = 0.0) -> np.ndarray:
         x0 = self._checked("x0", x0, self.model.nx).copy()
         q = x0[self.model.state.quaternion]
@@ -75,10 +82,12 @@ class Plant:
         self._t, self._x, self._u = [self.t], [x0.copy()], []
         return x0.copy()
 
+    @exclusive
     def set_parameters(self, p) -> None:
         """Change mass, inertia or wind mid-run (a disturbance or a payload)."""
         self.p = self._checked("p", p, self.model.np)
 
+    @exclusive
     def step(self, u, dt: float) -> np.ndarray:
         """Hold input ``u`` for ``dt`` seconds; return the new state."""
         u = self._checked("u", u, self.model.nu)

@@ -120,3 +120,47 @@ def test_mass_mismatch_through_parameters(params):
     x = plant.step(model.hover_input(), 1.0)
     expected_acc = params.mass * params.gravity / (1.1 * params.mass) - params.gravity
     assert x[5] == pytest.approx(expected_acc, rel=1e-8)
+
+
+def test_a_second_thread_inside_a_plant_is_refused_and_changes_nothing(params):
+    """A plant carries state: a second thread entering step/reset/set_parameters while another is inside
+    raises ConcurrentUseError, and the refused calls leave no trace: the shared plant then holds exactly
+    the state and history of a plant stepped once alone (one plant per thread, docs/reliability.md)."""
+    import threading
+
+    from flexbee_opt.concurrency import ConcurrentUseError
+
+    model = FlexbeeModel(params, inputs="forces")
+    plant, alone = Plant(model, method="rk4"), Plant(model, method="rk4")
+    x0 = _tumbling_state(model)
+    plant.reset(x0)
+    alone.reset(x0)
+    u = np.full(model.nu, 0.3)
+    integrator = plant._integrator
+    inside, release = threading.Event(), threading.Event()
+
+    def slow_integrator(**kwargs):  # hold the first thread inside step()
+        inside.set()
+        release.wait(10)
+        return integrator(**kwargs)
+
+    plant._integrator = slow_integrator
+    first = threading.Thread(target=plant.step, args=(u, 0.05))
+    first.start()
+    try:
+        assert inside.wait(10)
+        with pytest.raises(ConcurrentUseError, match="one plant per thread"):
+            plant.step(u, 0.05)
+        with pytest.raises(ConcurrentUseError):
+            plant.reset(model.hover_state())
+        with pytest.raises(ConcurrentUseError):
+            plant.set_parameters(plant.p * 2)
+    finally:
+        release.set()
+        first.join()
+    plant._integrator = integrator
+    np.testing.assert_array_equal(plant.x, alone.step(u, 0.05))
+    np.testing.assert_array_equal(plant.p, alone.p)
+    assert plant.history.t.tolist() == alone.history.t.tolist()
+    # handing over is not sharing: once the first thread has left, this thread steps it
+    np.testing.assert_array_equal(plant.step(u, 0.05), alone.step(u, 0.05))

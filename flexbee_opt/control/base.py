@@ -6,15 +6,14 @@ u = [alpha(4), beta(4), thrust(4)] (rad, rad, N). Every controller reports what 
 solve time, the allocation it used) rather than hiding a failure.
 
 Threads: a controller carries state from step to step, so it refuses shared use: a second thread
-entering ``compute``/``reset`` while another is inside raises :class:`ConcurrentUseError` (one
-controller per thread). Processes: a controller pickles *by construction* (rebuilt from its class
-and constructor arguments; state set later, e.g. by ``reset``, is not carried). docs/reliability.md.
+entering ``compute``/``reset`` while another is inside raises
+:class:`~flexbee_opt.concurrency.ConcurrentUseError` (one controller per thread). Processes: a
+controller pickles *by construction* (rebuilt from its class and constructor arguments; state set
+later, e.g. by ``reset``, is not carried). docs/reliability.md.
 """
 
 from __future__ import annotations
 
-import functools
-import threading
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from enum import Enum
@@ -23,6 +22,7 @@ from typing import Protocol
 import numpy as np
 
 from ..allocation.result import AllocationResult
+from ..concurrency import ConcurrentUseError, exclusive, init_guard  # noqa: F401  (ConcurrentUseError: re-exported)
 from ..shapes import NozzleShape  # also imported from here by control.modes and perching.flight
 
 
@@ -79,35 +79,6 @@ class ControlOutput:
     iterations: int = 0
 
 
-class ConcurrentUseError(RuntimeError):
-    """A stateful object (a controller) entered by a second thread while another was inside it."""
-
-
-def _exclusive(method):
-    """Wrap a controller method so that a second thread entering while another is inside raises.
-
-    Re-entry from the same thread (a mode manager whose modes share one controller) is allowed.
-    """
-    @functools.wraps(method)
-    def guarded(self, *args, **kwargs):
-        me = threading.get_ident()
-        with self._guard:
-            owner = self._inside
-            if owner is not None and owner[0] != me:
-                raise ConcurrentUseError(
-                    f"{type(self).__name__}.{method.__name__} entered by a second thread while another is inside: "
-                    "a controller carries state from step to step; use one controller per thread")
-            self._inside = (me, 1 if owner is None else owner[1] + 1)
-        try:
-            return method(self, *args, **kwargs)
-        finally:
-            with self._guard:
-                depth = self._inside[1] - 1
-                self._inside = None if depth == 0 else (me, depth)
-    guarded._exclusive = True
-    return guarded
-
-
 class Controller(ABC):
     """A discrete-time controller at period ``dt`` [s]."""
 
@@ -119,14 +90,13 @@ class Controller(ABC):
             method = cls.__dict__.get(name)
             if method is not None and not getattr(method, "_exclusive", False) \
                     and not getattr(method, "__isabstractmethod__", False):
-                setattr(cls, name, _exclusive(method))
+                setattr(cls, name, exclusive(method))
 
     def __new__(cls, *args, **options):
         # Constructor arguments for __reduce__ (pickling by construction), and the thread guard.
         self = super().__new__(cls)
         self._constructor_args = (args, dict(options))
-        self._guard = threading.Lock()
-        self._inside = None
+        init_guard(self, "controller")
         return self
 
     def __reduce__(self):
