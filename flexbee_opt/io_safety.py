@@ -3,9 +3,11 @@
 - :func:`check_output_file` / :func:`check_output_dir`: run *before* any long computation; refuse
   an output equal to an input, a missing parent folder (never created), a file where a folder is
   wanted and the reverse. They raise :class:`OutputError`, whose message names the path.
+  :func:`prepare_output_dir` checks, then creates the folder itself (never a missing parent).
 - :class:`AtomicFile`: writes under a temporary name in the same folder and renames it into place
   (``os.replace``) when done, so a reader never sees half a file and an error leaves the old file
-  untouched; ``commit()`` on an interrupt puts what was written so far into place.
+  untouched; ``commit()`` on an interrupt puts what was written so far into place. Text or binary
+  (figures: ``plotting.save_figure`` streams ``savefig`` into it).
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ def check_output_dir(path: Path, inputs: tuple[Path | None, ...] = ()) -> Path:
         if source is not None and _same(path, Path(source)):
             raise OutputError(f"output folder {path} is the input {source}")
     if path.exists() and not path.is_dir():
-        raise OutputError(f"output {path} exists and is not a folder")
+        raise OutputError(f"output {path} is a file, not a folder")
     if not path.exists() and not path.parent.is_dir():
         raise OutputError(f"output folder's parent {path.parent} does not exist (it is not created)")
     target = path if path.exists() else path.parent
@@ -64,33 +66,47 @@ def check_output_dir(path: Path, inputs: tuple[Path | None, ...] = ()) -> Path:
     return path
 
 
-class AtomicFile:
-    """A text file written under a temporary name beside ``path`` and renamed into place.
+def prepare_output_dir(path: Path, inputs: tuple[Path | None, ...] = ()) -> Path:
+    """:func:`check_output_dir`, then create the folder itself (never a missing parent)."""
+    path = check_output_dir(path, inputs)
+    path.mkdir(exist_ok=True)
+    return path
 
-    ``with AtomicFile(path) as handle: ...`` commits on success and discards on an error;
-    :meth:`commit` may be called early (e.g. on Ctrl-C, to keep the rows so far).
+
+class AtomicFile:
+    """A file written under a temporary name beside ``path`` and renamed into place.
+
+    ``with AtomicFile(path) as handle: ...`` commits on success and discards on an error (a failed
+    commit discards too: no temporary file is left); :meth:`commit` may be called early (e.g. on
+    Ctrl-C, to keep the rows so far). ``binary=True`` gives a bytes handle (figures, TOML).
     """
 
-    def __init__(self, path: Path, *, newline: str | None = None):
+    def __init__(self, path: Path, *, newline: str | None = None, binary: bool = False):
         self.path = Path(path)
         descriptor, temporary = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent)
         self._temporary = Path(temporary)
-        self.handle = os.fdopen(descriptor, "w", newline=newline, encoding="utf-8")
+        self.handle = (os.fdopen(descriptor, "wb") if binary
+                       else os.fdopen(descriptor, "w", newline=newline, encoding="utf-8"))
         self.done = False
 
     def commit(self) -> Path:
         if not self.done:
-            self.handle.flush()
-            os.fsync(self.handle.fileno())
-            self.handle.close()
-            os.chmod(self._temporary, 0o666 & ~_umask())
-            os.replace(self._temporary, self.path)
+            try:
+                self.handle.flush()
+                os.fsync(self.handle.fileno())
+                self.handle.close()
+                os.chmod(self._temporary, 0o666 & ~_umask())
+                os.replace(self._temporary, self.path)
+            except BaseException:
+                self.discard()
+                raise
             self.done = True
         return self.path
 
     def discard(self) -> None:
         if not self.done:
-            self.handle.close()
+            if not self.handle.closed:
+                self.handle.close()
             self._temporary.unlink(missing_ok=True)
             self.done = True
 
@@ -112,19 +128,9 @@ def write_text_atomic(path: Path, text: str) -> Path:
 
 def write_bytes_atomic(path: Path, data: bytes) -> Path:
     """Binary content (TOML via tomli_w, PNG figures) under a temporary name, then renamed into place."""
-    path = Path(path)
-    descriptor, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    try:
-        with os.fdopen(descriptor, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.chmod(temporary, 0o666 & ~_umask())
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-    return path
+    with AtomicFile(path, binary=True) as handle:
+        handle.write(data)
+    return Path(path)
 
 
 def _umask() -> int:

@@ -8,12 +8,17 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ..io_safety import prepare_output_dir, write_text_atomic
+
 
 def write_report(out, name: str, report: dict, markdown: str) -> None:
-    """Write ``name``.json and ``name``.md into ``out`` (created) and print both."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / f"{name}.json").write_text(json.dumps(report, indent=2) + "\n")
-    (out / f"{name}.md").write_text(markdown)
+    """Write ``name``.json and ``name``.md into ``out`` atomically and print both.
+
+    ``out`` is created if its parent exists (a missing parent is an error, io_safety.OutputError);
+    ``flexbee bench`` checked it before the benchmark ran.
+    """
+    out = prepare_output_dir(Path(out))
+    write_text_atomic(out / f"{name}.json", json.dumps(report, indent=2) + "\n")
+    write_text_atomic(out / f"{name}.md", markdown)
     print(json.dumps(report, indent=2))
     print(markdown)

@@ -32,6 +32,7 @@ import numpy as np
 from ..allocation import ATTAINED_TOLERANCE, Allocator, available_allocators, make_allocator
 from ..analysis.attainable import AttainabilityProblem, AttainabilitySolver, Verdict, hover_wrench
 from ..analysis.demand_sets import DemandSet, DemandSetSizes, WrenchSlice, make_demand_sets, wrench_slice
+from ..io_safety import prepare_output_dir, write_text_atomic
 from ..params import FlexbeeParams
 
 #: A result breaks a limit when limit_violation exceeds this [N] (solver round-off stays far below).
@@ -383,7 +384,7 @@ def run_benchmark(config: BenchConfig | None = None, params: FlexbeeParams | Non
 def write_figures(slices: list[SliceScore], out: Path) -> list[SliceScore]:
     from ..plotting.attainable import save_slice_figure
 
-    out.mkdir(parents=True, exist_ok=True)
+    prepare_output_dir(out)
     written = []
     for k, s in enumerate(slices):
         path = out / f"allocation_slice_{k + 1}_{'_'.join(AXES[a].lower() for a in s.slice.axes)}.png"
@@ -393,9 +394,9 @@ def write_figures(slices: list[SliceScore], out: Path) -> list[SliceScore]:
 
 
 def write_report(report: BenchReport, out: Path) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "allocation.json").write_text(json.dumps(report.to_json(), indent=2) + "\n")
-    (out / "allocation.md").write_text(report.to_markdown())
+    prepare_output_dir(out)
+    write_text_atomic(out / "allocation.json", json.dumps(report.to_json(), indent=2) + "\n")
+    write_text_atomic(out / "allocation.md", report.to_markdown())
 
 
 def main(quick: bool = False, out: Path | None = Path("benchmarks/results"), seed: int = 0) -> int:

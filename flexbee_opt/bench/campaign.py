@@ -28,6 +28,7 @@ import psutil
 
 from ..campaign import RunOptions, parse_spec, run_campaign
 from ..campaign.runner import local_cluster
+from ..io_safety import prepare_output_dir, write_text_atomic
 
 SCALING_FLIGHTS = (24, 160)  # (quick, full), 1 s each
 MEMORY_FLIGHTS = (200, 2000)  # (quick, full), 0.1 s each
@@ -162,8 +163,7 @@ def markdown(scaling_runs: list[ScalingRun], memory_run: MemoryRun, resume: Resu
 def main(quick: bool = False, out: Path = Path("benchmarks/results"), seed: int = 0) -> int:
     """Run, print JSON and the table, write ``campaign.json`` and ``campaign.md`` into ``out``.
     ``seed`` is unused (the flights are deterministic); it is accepted for the common bench options."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_output_dir(Path(out))  # before the minutes of flights
     load_before = os.getloadavg()[0]
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="flexbee-bench-campaign-") as scratch:
@@ -176,8 +176,8 @@ def main(quick: bool = False, out: Path = Path("benchmarks/results"), seed: int 
               "speed_up_2_workers": scaling_runs[1].flights_per_hour / scaling_runs[0].flights_per_hour,
               "memory": asdict(memory_run), "resume": asdict(resume)}
     table = markdown(scaling_runs, memory_run, resume, machine)
-    (out / "campaign.json").write_text(json.dumps(report, indent=2) + "\n")
-    (out / "campaign.md").write_text(table)
+    write_text_atomic(out / "campaign.json", json.dumps(report, indent=2) + "\n")
+    write_text_atomic(out / "campaign.md", table)
     print(json.dumps(report, indent=2))
     print(table)
     return 0 if resume.flown == 0 else 1

@@ -19,6 +19,7 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from ..io_safety import prepare_output_dir, write_text_atomic
 from ..metrics import FlightMetrics, compute_metrics
 from ..params import FlexbeeParams
 from ..scenarios import load_scenario
@@ -149,8 +150,7 @@ def main(quick: bool = False, out: Path = Path("benchmarks/results"), seed: int 
     runs = run_benchmark(quick=quick, progress=not quick)
     checks = check_targets(runs)
     table = markdown(runs, checks, quick)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_output_dir(Path(out))
     report = {
         "benchmark": "controllers", "quick": quick, "allocator": DEFAULT_ALLOCATOR, "nmpc_options": NMPC_OPTIONS,
         "machine": {"python": platform.python_version(), "processor": platform.processor() or platform.machine()},
@@ -161,8 +161,8 @@ def main(quick: bool = False, out: Path = Path("benchmarks/results"), seed: int 
                   "metrics": None if r.metrics is None else r.metrics.to_dict()} for r in runs],
         "targets": [asdict(c) for c in checks],
     }
-    (out / "controllers.json").write_text(json.dumps(report, indent=2) + "\n")
-    (out / "controllers.md").write_text(table)
+    write_text_atomic(out / "controllers.json", json.dumps(report, indent=2) + "\n")
+    write_text_atomic(out / "controllers.md", table)
     print(json.dumps({"targets": report["targets"]}, indent=2))
     print(table)
     return 0

@@ -32,6 +32,7 @@ import numpy as np
 from ..control.nmpc import NmpcController
 from ..control.nmpc_solvers import available_solvers
 from ..control.ocp import NmpcSettings
+from ..io_safety import write_text_atomic
 from ..params import FlexbeeParams
 from ..plant import Plant
 from ..rotations import quat_error_angle
@@ -154,5 +155,5 @@ def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int 
               "scenarios": {run: str(scenario.source.name) for run, scenario, _ in runs}, "rows": rows}
     write_report(out, "nmpc_solvers", report, markdown(rows))
     if json_path is not None:
-        Path(json_path).write_text(json.dumps(report, indent=2) + "\n")
+        write_text_atomic(Path(json_path), json.dumps(report, indent=2) + "\n")
     return 0

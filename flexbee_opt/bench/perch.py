@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..contact import Pipe
+from ..io_safety import prepare_output_dir, write_text_atomic
 from ..params import FlexbeeParams
 from ..perching import solve_perch, verify_plan
 from ..perching.flight import PerchTimings, fly_perch
@@ -104,8 +105,7 @@ def main(quick: bool = False, out: Path = Path("benchmarks/results"), seed: int 
     runs = (QUICK_RUNS if quick else RUNS) if runs is None else int(runs)
     if runs < 1:
         raise ValueError(f"runs must be >= 1, got {runs}")
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)  # before the minutes of runs, so a bad folder fails now
+    out = prepare_output_dir(Path(out))  # before the minutes of runs, so a bad folder fails now
     rng = np.random.default_rng(seed)
     params = FlexbeeParams()
     started = time.perf_counter()
@@ -116,9 +116,9 @@ def main(quick: bool = False, out: Path = Path("benchmarks/results"), seed: int 
                             for label in ("nominal", "mismatch") if label in rows[-1]) or "not planned"
         print(f"perch {number}/{runs}: {outcome}", file=sys.stderr, flush=True)
     summary = {**summarise(rows), "seed": seed, "wall_time_s": time.perf_counter() - started}
-    (out / "perch.json").write_text(json.dumps({"summary": summary, "runs": rows}, indent=2))
+    write_text_atomic(out / "perch.json", json.dumps({"summary": summary, "runs": rows}, indent=2))
     table = markdown(summary)
-    (out / "perch.md").write_text(table + "\n")
+    write_text_atomic(out / "perch.md", table + "\n")
     print(json.dumps(summary, indent=2))
     print(table)
     return 0

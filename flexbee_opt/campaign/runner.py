@@ -73,7 +73,9 @@ def prepare_directory(out: Path, spec: CampaignSpec, options: RunOptions) -> Non
             raise StoreError(f"--resume: the spec differs from the one {out} was run with ({SPEC_FILE}) in "
                              f"{', '.join(changed)}; a resumed campaign flies the same spec")
     else:
-        out.mkdir(parents=True, exist_ok=True)
+        if not out.parent.is_dir():
+            raise StoreError(f"--out {out}: its folder {out.parent} does not exist (it is not created)")
+        out.mkdir(exist_ok=True)
         write_text_atomic(stored_spec, spec.to_toml())
 
 

@@ -9,7 +9,8 @@ Add a target with the decorator, in this module, importing the benchmark lazily 
         return main(quick=options.quick, out=options.out, seed=options.seed)
 
 Every target gets the same options: ``--quick`` (small sets, for CI and a first look), ``--out DIR``
-(where JSON, markdown and figures go; default ``benchmarks/results``) and ``--seed``. A target with
+(where JSON, markdown and figures go, written atomically; default ``benchmarks/results``, created if
+its parent exists, checked before the benchmark runs) and ``--seed``. A target with
 options of its own passes ``arguments=`` (a function adding them to its parser); it finds their values
 in ``options.target_args``.
 """
@@ -182,8 +183,14 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..io_safety import OutputError, check_output_dir, check_output_file
+
     target = _TARGETS[args.target]
-    if args.out.exists() and not args.out.is_dir():  # checked before a run of minutes, not after it
-        print(f"flexbee bench {target.name}: --out {args.out} is a file, not a folder", file=sys.stderr)
+    try:  # before a run of minutes, not after it; the folder is created by the writers, never its parent
+        check_output_dir(args.out)
+        if getattr(args, "json", None) is not None:
+            check_output_file(args.json)
+    except OutputError as error:
+        print(f"flexbee bench {target.name}: {error}", file=sys.stderr)
         return 2
     return target.run(BenchOptions(quick=args.quick, out=args.out, seed=args.seed, target_args=args))

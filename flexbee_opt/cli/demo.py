@@ -6,19 +6,23 @@
 3. the paper's circle and the full-actuation -> locked -> back transition, flown with the paper's PID
    and with the NMPC against the one plant.
 
-Everything lands in ``--out`` (default ``flexbee-demo/``), with ``summary.md`` collecting the tables.
+Everything lands in ``--out`` (default ``flexbee-demo/``, created only if its parent exists; checked
+before anything is computed), with ``summary.md`` collecting the tables; every file is written
+atomically (io_safety).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ..dynamics import FlexbeeModel
+from ..io_safety import check_output_dir, prepare_output_dir, write_text_atomic
 from ..params import FlexbeeParams
 from ..plant import Plant
 
@@ -36,16 +40,30 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    params = FlexbeeParams.from_toml(args.params) if args.params else FlexbeeParams()
-    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        params = FlexbeeParams.from_toml(args.params) if args.params else FlexbeeParams()
+        prepare_folders(args.out, args.params, flights=not args.skip_flights)
+    except (OSError, ValueError) as error:  # OutputError is a ValueError
+        print(f"flexbee demo: {error}", file=sys.stderr)
+        return 2
     start = time.perf_counter()
     sections = ["# flexbee demo\n", hover_section(params, args.out), allocation_section(params, args.out / "allocation")]
     if not args.skip_flights:
         sections.append(flight_section(params, args.out / "flights"))
-    summary = args.out / "summary.md"
-    summary.write_text("\n".join(sections))
+    summary = write_text_atomic(args.out / "summary.md", "\n".join(sections))
     print(f"\nwrote {summary} and the figures beside it ({time.perf_counter() - start:.0f} s)")
     return 0
+
+
+def prepare_folders(out: Path, params_file: Path | None, *, flights: bool) -> None:
+    """Check (before minutes of work) and create ``out`` and the subfolders the demo writes into:
+    never a missing parent of ``out``; a file where a folder is wanted is refused (io_safety)."""
+    prepare_output_dir(out, inputs=(params_file,))
+    prepare_output_dir(out / "allocation")
+    if flights:
+        prepare_output_dir(out / "flights")
+        for name, controller_name, _ in FLIGHTS:
+            check_output_dir(out / "flights" / f"{name}_{controller_name}")
 
 
 def hover_section(params: FlexbeeParams, out: Path) -> str:

@@ -3,6 +3,8 @@
 SCENARIO is a name in ``problems/`` (e.g. ``perch_pipe``) or a path to a perch TOML. The plan is
 checked by flying its commands open loop in the shared plant at ten steps per interval; the limits'
 margins go to metrics.json. Exit code 0 when the plan was found and passed that check, 1 otherwise.
+--out is checked before the solve (exit 2: a file, a missing parent folder, an input); every file is
+written atomically (io_safety).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..io_safety import check_output_dir, write_text_atomic
     from ..metrics import compute_metrics
     from ..params import FlexbeeParams
     from ..perching import load_perch_scenario, solve_perch, verify_plan
@@ -44,11 +47,12 @@ def run(args: argparse.Namespace) -> int:
         overrides["nodes"] = args.nodes
     try:
         scenario = load_perch_scenario(args.scenario, params, **overrides)
+        check_output_dir(args.out, inputs=(_scenario_file(args.scenario), args.params))  # before the solve
         plan = solve_perch(scenario.problem)
-    except ValueError as error:
+    except ValueError as error:  # OutputError is a ValueError
         print(f"flexbee plan: {error}", file=sys.stderr)
         return 2
-    args.out.mkdir(parents=True, exist_ok=True)
+    args.out.mkdir(exist_ok=True)  # checked above: its parent exists
     plan.write_csv(args.out / "plan.csv")
     check = verify_plan(plan) if plan.success else None
     grasp = scenario.grasp
@@ -79,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
                   "uncontrollable_axes": list(grasp.controllability.uncontrollable_axes)},
         "perch_position": [float(v) for v in scenario.perch_position],
     }
-    (args.out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    write_text_atomic(args.out / "metrics.json", json.dumps(metrics, indent=2))
     if not args.no_figures:
         from ..plotting.perch import plot_plan_3d, plot_plan_timeseries
 
@@ -105,3 +109,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}: plan.csv, metrics.json" + (", log.csv" if flight else "")
           + ("" if args.no_figures else ", figures"))
     return 0 if state == "ok" else 1
+
+
+def _scenario_file(scenario: str) -> Path | None:
+    return Path(scenario) if Path(scenario).suffix == ".toml" else None

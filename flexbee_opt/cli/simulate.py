@@ -141,30 +141,22 @@ def run(args: argparse.Namespace) -> int:
 def write_run(log, out: Path, params, *, figures: bool = True, complete: bool = True):
     """Write a flight's log.csv, metrics.json and (optionally) figures to ``out``; return (metrics, figure paths).
 
-    ``out`` is created if needed (``flexbee simulate`` checked its parent exists before flying; the
-    demo writes into its own subfolders); log.csv and metrics.json are written atomically;
+    ``out`` is created if needed, never its parent (``flexbee simulate`` checked it before flying;
+    the demo its subfolders); log.csv, metrics.json and the figures are written atomically;
     metrics.json says whether the run is ``complete``.
     """
     from ..io_safety import write_text_atomic
     from ..metrics import compute_metrics
     from ..simulation import write_csv
 
-    out.mkdir(parents=True, exist_ok=True)
+    out.mkdir(exist_ok=True)
     write_csv(log, out / "log.csv")
     metrics = compute_metrics(log)
     write_text_atomic(out / "metrics.json", json.dumps({**metrics.to_dict(), "complete": complete}, indent=2) + "\n")
     written = []
     if figures:
-        import os
-        import tempfile
-
         from ..plotting.flight import plot_flight
 
-        # drawn into a scratch folder beside the results, then each figure renamed into place (atomic)
-        with tempfile.TemporaryDirectory(dir=out, prefix=".figures-") as scratch:
-            drawn = plot_flight(log, Path(scratch), thrust_limits=(params.thrust_min, params.thrust_max),
-                                alpha_max=params.alpha_max)
-            for figure in drawn:
-                os.replace(figure, out / Path(figure).name)
-                written.append(out / Path(figure).name)
+        written = plot_flight(log, out, thrust_limits=(params.thrust_min, params.thrust_max),
+                              alpha_max=params.alpha_max)  # each figure atomic (plotting.save_figure)
     return metrics, written

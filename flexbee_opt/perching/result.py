@@ -79,12 +79,16 @@ class PerchPlan:
                          nozzle_shape=NozzleShape(alpha=command[0:4], beta=command[4:8]))
 
     def write_csv(self, path: str | Path) -> None:
-        """plan.csv: one row a node; SI units, radians; the inputs held from that node (last row repeats)."""
+        """plan.csv: one row a node; SI units, radians; the inputs held from that node (last row repeats).
+
+        Written atomically (io_safety.AtomicFile): an error leaves no partial file under ``path``."""
+        from ..io_safety import AtomicFile
+
         commands = self.commands
         euler = euler_from_quat(self.states[:, STATE.quaternion])
         header = ["t", *STATE_COLUMNS, "roll", "pitch", "yaw", *[f"alpha{i}" for i in range(1, 5)],
                   *[f"beta{i}" for i in range(1, 5)], *[f"thrust{i}" for i in range(1, 5)]]
-        with open(path, "w", newline="") as stream:
+        with AtomicFile(Path(path), newline="") as stream:
             writer = csv.writer(stream)
             writer.writerow(header)
             for k, t in enumerate(self.times):

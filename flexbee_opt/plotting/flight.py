@@ -116,9 +116,10 @@ def plot_nozzles(log: FlightLog, path: Path, thrust_limits: tuple[float, float] 
 
 def plot_flight(log: FlightLog, out: Path, thrust_limits: tuple[float, float] | None = None,
                 alpha_max: float | None = None) -> list[Path]:
-    """All four figures into ``out``: path_3d.png, position_error.png, attitude.png, nozzles.png."""
+    """All four figures into ``out`` (created, never its parent): path_3d.png, position_error.png,
+    attitude.png, nozzles.png; each written atomically (save_figure)."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out.mkdir(exist_ok=True)
     return [plot_path_3d(log, out / "path_3d.png"), plot_position_errors(log, out / "position_error.png"),
             plot_attitude(log, out / "attitude.png"),
             plot_nozzles(log, out / "nozzles.png", thrust_limits=thrust_limits, alpha_max=alpha_max)]
