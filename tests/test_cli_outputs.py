@@ -215,3 +215,13 @@ def test_campaign_folder_with_a_missing_parent_is_refused_not_created(tmp_path):
     assert list(tmp_path.iterdir()) == []
     prepare_directory(tmp_path / "campaign", spec, RunOptions())  # a new name in an existing folder
     assert [p.name for p in (tmp_path / "campaign").iterdir()] == ["_spec.toml"]
+
+
+@pytest.mark.parametrize("command", [["demo", "--skip-flights"], PLAN])
+def test_a_missing_parameter_file_is_one_line_not_a_traceback(tmp_path, capsys, monkeypatch, command):
+    monkeypatch.setattr(demo_cmd, "hover_section", never)
+    monkeypatch.setattr(perching, "solve_perch", never)
+    missing = tmp_path / "vehicle.toml"
+    refused_before_computing(capsys, [*command, "--params", str(missing), "--out", str(tmp_path / "out")],
+                             "cannot use parameters", str(missing))
+    assert list(tmp_path.iterdir()) == []

@@ -42,6 +42,10 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         params = FlexbeeParams.from_toml(args.params) if args.params else FlexbeeParams()
+    except (OSError, ValueError) as error:  # the parameter file: unreadable or invalid values
+        print(f"flexbee demo: cannot use parameters {args.params}: {error}", file=sys.stderr)
+        return 2
+    try:
         prepare_folders(args.out, args.params, flights=not args.skip_flights)
     except (OSError, ValueError) as error:  # OutputError is a ValueError
         print(f"flexbee demo: {error}", file=sys.stderr)

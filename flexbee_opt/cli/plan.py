@@ -37,7 +37,11 @@ def run(args: argparse.Namespace) -> int:
     from ..params import FlexbeeParams
     from ..perching import load_perch_scenario, solve_perch, verify_plan
 
-    params = FlexbeeParams.from_toml(args.params) if args.params else None
+    try:
+        params = FlexbeeParams.from_toml(args.params) if args.params else None
+    except (OSError, ValueError) as error:  # the parameter file: unreadable or invalid values
+        print(f"flexbee plan: cannot use parameters {args.params}: {error}", file=sys.stderr)
+        return 2
     overrides = {}
     if args.objective is not None:
         overrides["objective"] = args.objective
