@@ -15,20 +15,20 @@ Writes ``conditions.json`` and ``conditions.md`` into ``out`` (atomically; the f
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import os
 import platform
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..io_safety import prepare_output_dir
 from ..metrics import compute_metrics
 from ..params import FlexbeeParams
 from ..scenarios import available_scenarios, load_scenario
 from ..simulation import DEFAULT_ALLOCATOR, PlantFailure, build_controller, nmpc_available, simulate
+from . import write_report
 
 CONDITIONS = ("lab", "outdoor")
 CONTROLLERS = ("pid", "nmpc")
@@ -167,24 +167,10 @@ def markdown(runs: list[ConditionsRun], seed: int, quick: bool) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    handle = tempfile.NamedTemporaryFile("w", dir=path.parent, prefix=f".{path.name}.", delete=False)
-    try:
-        with handle:
-            handle.write(text)
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(handle.name, 0o666 & ~mask)  # a temporary file is private (0600); the report is not
-        os.replace(handle.name, path)
-    except BaseException:
-        os.unlink(handle.name)
-        raise
-
-
 def main(quick: bool = False, out: Path = Path("benchmarks/results"), seed: int = 0) -> int:
     """Run, print the JSON and the table, write ``conditions.json`` and ``conditions.md`` into ``out``."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)  # before a run of many minutes, not after it
+    prepare_output_dir(out)  # before a run of many minutes, not after it
     logging.getLogger("flexbee_opt.control.nmpc").setLevel(logging.ERROR)  # each fallback is counted in the table
     started, load_before = time.perf_counter(), os.getloadavg()
     runs = run_benchmark(seed, quick=quick)
@@ -195,8 +181,5 @@ def main(quick: bool = False, out: Path = Path("benchmarks/results"), seed: int 
               "wall_time_s": time.perf_counter() - started,
               "load_average_before_after": [load_before[0], os.getloadavg()[0]],
               "runs": [r.__dict__ for r in runs]}
-    _write_atomic(out / "conditions.json", json.dumps(report, indent=2) + "\n")
-    _write_atomic(out / "conditions.md", table)
-    print(json.dumps(report, indent=2))
-    print(table)
+    write_report(out, "conditions", report, table)
     return 0
