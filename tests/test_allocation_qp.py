@@ -270,7 +270,7 @@ def test_real_solver_failure_is_reported():
 
 
 def test_unknown_names_list_what_is_available():
-    with pytest.raises(AllocatorNotFound, match="available: exact, pinv, qp"):
+    with pytest.raises(AllocatorNotFound, match="available: exact, pinv, pinv-clip, qp"):
         make_allocator("lsq", PARAMS)
     with pytest.raises(BackendNotFound, match="daqp, osqp, qrqp"):
         make_allocator("qp", PARAMS, backend="gurobi")

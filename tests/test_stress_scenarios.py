@@ -106,10 +106,16 @@ def steps_flights():
 
 
 def test_saturation_steps_make_pinv_break_limits_that_qp_and_exact_keep(steps_flights):
-    # saturated: the actuators clipped the command, i.e. the allocator asked for beyond T_max or alpha_max
-    assert steps_flights["pinv"].saturated.sum() > 20
+    # The mixer is the hardware boundary (docs/reliability.md): no allocator's commands leave the limits, so
+    # the plant never clips them. What differs is what each allocator asked for: the wrench demands of the
+    # flight, allocated again, make pinv's forces A+ w break a limit on many steps and the others' on none.
+    for allocator, log in steps_flights.items():
+        assert not log.saturated.any(), allocator
+    violations = {name: np.array([a.allocate(w).limit_violation for w in steps_flights[name].wrench])
+                  for name, a in ((n, make_allocator(n)) for n in steps_flights)}
+    assert (violations["pinv"] > 1e-6).sum() > 20
     for allocator in ("pinv-clip", "qp", "exact"):
-        assert not steps_flights[allocator].saturated.any(), allocator
+        assert violations[allocator].max() <= 1e-6, allocator
     # qp and exact put the shortfall on the position and keep the moments: back level at each hold's end
     for allocator in ("qp", "exact"):
         log = steps_flights[allocator]
