@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from flexbee_opt.allocation import make_allocator
+from flexbee_opt.allocation.limits import limit_violation
 from flexbee_opt.allocation.qp_problem import polytope_vertices
 from flexbee_opt.cli import main as cli_main
 from flexbee_opt.codegen import EMBEDDED_PROFILE, AllocatorTables, generate_allocator
@@ -137,45 +138,98 @@ def test_float32_matches_python_qp(float_project, reference):
     assert max(limit_violation(f, limits) for f in c.forces) <= 1e-6
 
 
+#: Python pinv status -> the C's return value (FLEXBEE_ALLOC_LIMIT = 3 is pinv's degraded, docs/codegen.md).
+PINV_STATUS_CODE = {"ok": 0, "degraded": 3, "invalid": -1}
+#: Rows beyond the seeded demands: a downward force, a tilt past a right angle, hover, and demands whose
+#: A+ w saturates far beyond the limits (finite: degraded) or overflows (invalid, the safe command), per precision.
+PINV_EDGE_ROWS = {
+    False: [[0, 0, -12.0, 0, 0, 0], [1.0, 0, -12.0, 0, 0, 0], [0, 0, 11.76, 0, 0, 0], [1e308, 0, 12.0, 0, 0, 0],
+            [1e200, -1e200, 0, 0, 0, 0], [0, 0, -1e308, 0, 0, 0], [0, 0, 12.0, 0, 0, 1e308], [0, 0, 12.0, 1e308, 0, 0]],
+    True: [[0, 0, -12.0, 0, 0, 0], [1.0, 0, -12.0, 0, 0, 0], [0, 0, 11.76, 0, 0, 0], [1e38, 0, 12.0, 0, 0, 0],
+           [1e30, -1e30, 0, 0, 0, 0], [0, 0, -1e38, 0, 0, 0], [0, 0, 12.0, 0, 0, 1e308], [0, 0, 12.0, 1e308, 0, 0]],
+}
+
+
+def assert_c_is_python_pinv(c, py, tolerance):
+    """The C pinv's outputs are the Python pinv's: status, commands, forces and limit_violation."""
+    np.testing.assert_array_equal(c.status, [PINV_STATUS_CODE[r.status.value] for r in py])
+    assert relative_error(c.forces, stack(py, "forces")).max() <= tolerance
+    assert relative_error(c.omega, stack(py, "omega")).max() <= tolerance
+    assert np.abs(c.alpha - stack(py, "alpha")).max() <= tolerance
+    assert np.abs(c.servo - stack(py, "servo_angles")).max() <= 100 * tolerance  # rope / 12.5 mm reel
+    straight = stack(py, "alpha") < 1e-5  # beta of a straight nozzle is held (both hold the same)
+    beta_gap = np.angle(np.exp(1j * (c.beta - stack(py, "beta"))))
+    assert np.abs(beta_gap[~straight]).max() <= tolerance
+    violation = np.array([r.limit_violation for r in py])
+    assert np.all(np.abs(c.limit_violation - violation) <= tolerance * np.maximum(1.0, violation))
+
+
 @needs_cc
 def test_pinv_baseline_matches_python_pinv(double_project, reference):
+    # flexbee_alloc_pinv() of a qp project is the same function as flexbee_alloc() of a --method pinv one
     wrenches, _ = reference
     pinv = make_allocator("pinv")
     c = tc.run_harness(double_project.path, wrenches, pinv=True)
-    # the C baseline is the paper's A+ w; Python's result carries the mixer-saturated commands' forces
-    # and what pinv asked for in extras["requested_forces"] where they differ (docs/reliability.md)
-    asked = [pinv.allocate(w) for w in wrenches]
-    asked = np.array([r.extras.get("requested_forces", r.forces).reshape(12) for r in asked])
-    assert np.abs(c.forces - asked).max() <= 1e-9
+    assert_c_is_python_pinv(c, [pinv.allocate(w) for w in wrenches], 1e-9)
 
 
 @needs_cc
 @pytest.mark.parametrize("float32", [False, True], ids=["double", "float32"])
 def test_method_pinv_generates_the_papers_allocator_behind_the_same_contract(tmp_path, reference, float32):
-    # flexbee_alloc() of a --method pinv project is the Python pinv: forces A+ w (the wrench met exactly,
-    # limits ignored) and its mixer; the qp project's answers differ wherever a limit is active
+    # flexbee_alloc() of a --method pinv project is the Python pinv: A+ w (the paper's forces, which meet the
+    # wrench exactly and may break limits), then the saturating mixer; the outputs are the commands'
     wrenches, qp_results = reference
+    wrenches = np.vstack([PINV_EDGE_ROWS[float32], wrenches])
     project = generate_allocator(tmp_path / "pinv", method="pinv", float32=float32)
     assert project.method == "pinv"
     assert "#define FB_METHOD_PINV 1" in (project.path / "flexbee_alloc_data.h").read_text()
     tc.make(project.path)
     c = tc.run_harness(project.path, wrenches)
     pinv = make_allocator("pinv")
+    params = pinv.params
     py = [pinv.allocate(w) for w in wrenches]
     tolerance = 2e-6 if float32 else 1e-9
-    assert relative_error(c.forces, stack(py, "forces")).max() <= tolerance
-    assert relative_error(c.omega, stack(py, "omega")).max() <= 10 * tolerance
-    assert np.abs(c.alpha - stack(py, "alpha")).max() <= 10 * tolerance
+    assert_c_is_python_pinv(c, py, tolerance)
     assert np.all(c.iterations == 0)
-    achieved = c.forces @ pinv._A.T  # A f = w: the paper's allocator meets every demand in its model
-    assert relative_error(achieved, wrenches).max() <= 10 * tolerance
-    assert np.abs(c.forces - stack(qp_results, "forces")).max() > 1.0
+    statuses = [r.status.value for r in py]
+    assert statuses[:8] == ["degraded"] * 2 + ["ok"] + ["degraded"] * 3 + ["invalid"] * 2
+    assert statuses.count("ok") >= 60 and statuses.count("degraded") >= 60
+    # the hardware boundary: no tilt, thrust or servo angle beyond its limit, and the forces are the commands'
+    thrust = params.thrust_coefficient * c.omega ** 2
+    assert c.alpha.max() <= params.alpha_max * (1 + tolerance)
+    assert thrust.min() >= params.thrust_min * (1 - 10 * tolerance) and thrust.max() <= params.thrust_max * (1 + 10 * tolerance)
+    assert np.abs(c.servo).max() <= params.servo_travel * (1 + tolerance)  # float32: the travel rounded to float
+    assert relative_error(thrust_direction_forces(c, params), c.forces).max() <= 10 * tolerance
+    # what the paper's allocator asked for, A+ w, meets every demand in its model (Python's extras)
+    found = c.status >= 0
+    requested = np.array([r.extras.get("requested_forces", r.forces).reshape(12) for r in py])
+    assert relative_error((requested @ pinv._A.T)[found], wrenches[found]).max() <= 1e-12
+    # status 3 exactly where the commands miss the demand, which happens only where A+ w broke a limit
+    missed = relative_error(c.forces @ pinv._A.T, wrenches).max(axis=1) > 1e-3
+    np.testing.assert_array_equal((c.status == 3), missed & found)
+    breach = np.array([limit_violation(f, pinv.limits) for f in requested])
+    assert np.all(breach[c.status == 3] > 0) and np.all(c.limit_violation >= breach - tolerance * np.maximum(1.0, breach))
+    assert np.abs(c.forces[8:] - stack(qp_results, "forces")).max() > 1.0
     if float32 and tc.have_m4_tools():  # and the same commands on the Cortex-M4F
         tc.make(project.path, "m4")
         m4 = tc.run_m4(project.path)
         host = tc.run_harness(project.path, np.array(DEFAULT_DEMO_WRENCHES))
         np.testing.assert_array_equal(m4.status, host.status)
         assert relative_error(m4.forces, host.forces).max() <= 1e-5
+
+
+@needs_cc
+def test_qp_path_shares_the_mixer_and_its_saturation_is_round_off(double_project, reference):
+    # the qp's forces lie within the polytope (inside the true limits): the shared saturating mixer
+    # changes them by round-off at most, in C as in Python, and the outputs remain the commands' forces
+    wrenches, results = reference
+    params = make_allocator("qp").params
+    c = tc.run_harness(double_project.path, wrenches)
+    moved = [np.abs(r.forces - r.extras["requested_forces"]).max() for r in results if "requested_forces" in r.extras]
+    assert max(moved, default=0.0) <= 1e-12
+    np.testing.assert_allclose(thrust_direction_forces(c, params), c.forces, atol=1e-9)
+    assert c.limit_violation.max() <= 1e-9
+    assert np.abs(c.limit_violation - [r.limit_violation for r in results]).max() <= 1e-9
 
 
 @needs_cc
@@ -540,15 +594,22 @@ def thrust_direction_forces(c, params):
 @needs_cc
 @pytest.mark.parametrize("precision", ["double", "float32"])
 def test_pinv_overflowing_demand_is_invalid_with_the_safe_command(precision, double_project, float_project):
-    # finite demands whose pseudo-inverse forces or thrusts overflow: |f|^2 is inf at 1e308 (double) and
-    # 1e38 (float); never ok with inf: invalid (-1) and the documented safe command (Fz / 4, straight)
+    # finite demands whose pseudo-inverse forces overflow (a moment of 1e308, 1e38 in float: A+ has entries
+    # of 3.5 m^-1): never ok with inf: invalid (-1) and the documented safe command (Fz / 4, straight)
     project, huge = (double_project, 1e308) if precision == "double" else (float_project, 1e38)
-    demands = np.array([[huge, 0, 12.0, 0, 0, 0], [0, -huge, 12.0, 0, 0, 0], [0, 0, 12.0, 0, 0, huge]])
+    demands = np.array([[0, 0, 12.0, huge, 0, 0], [0, 0, 12.0, 0, -huge, 0], [0, 0, 12.0, huge, huge, 0]])
     c = tc.run_harness(project.path, demands, pinv=True)
     np.testing.assert_array_equal(c.status, [-1, -1, -1])
     for array in (c.forces, c.alpha, c.beta, c.omega, c.ropes, c.servo):
         assert np.all(np.isfinite(array))
     np.testing.assert_allclose(c.forces, np.tile([0, 0, 3.0], (3, 4)))
+    assert np.all(c.limit_violation == 0)  # of the safe command, as Python's
+    # a force that huge but finite is saturated to the cone's edge at full thrust: a broken limit
+    edge = tc.run_harness(project.path, [[huge, 0, 12.0, 0, 0, 0]], pinv=True)
+    params = make_allocator("pinv").params
+    assert edge.status[0] == 3 and edge.limit_violation[0] > 0.1 * huge
+    np.testing.assert_allclose(edge.alpha[0], params.alpha_max, rtol=1e-6)
+    np.testing.assert_allclose(params.thrust_coefficient * edge.omega[0] ** 2, params.thrust_max, rtol=1e-5)
     qp = tc.run_harness(project.path, demands)  # the qp clips such demands before solving: degraded, finite
     np.testing.assert_array_equal(qp.status, [1, 1, 1])
 
@@ -561,14 +622,16 @@ def test_pinv_downward_force_is_a_broken_limit_with_consistent_outputs(double_pr
     c = tc.run_harness(double_project.path, demands, pinv=True)
     assert c.status[0] == c.status[1] == 3  # FLEXBEE_ALLOC_LIMIT: a force no nozzle produces
     assert c.status[2] == 0
-    np.testing.assert_allclose(c.forces[0], np.tile([0, 0, -3.0], 4), atol=1e-12)
-    np.testing.assert_allclose(c.alpha[0], np.pi)  # pointing down, not straight up with positive thrust
-    assert np.all(c.alpha[1] > np.pi / 2)
+    # the closest force the cone holds to a downward one is its apex: straight, idle thrust
+    np.testing.assert_allclose(c.forces[0], np.tile([0, 0, params.thrust_min], 4), atol=1e-12)
+    np.testing.assert_allclose(c.alpha[:2], 0.0)
+    np.testing.assert_allclose(c.limit_violation[0], 3.0 * math.tan(params.alpha_max), rtol=1e-12)  # A+ w's cone breach
     # every output agrees with the forces it reports, downward or not
     np.testing.assert_allclose(thrust_direction_forces(c, params), c.forces, atol=1e-9)
-    # the status says limit exactly where the forces break the tilt cone or thrust band
-    breach = np.array([make_allocator("pinv").allocate(w).limit_violation for w in demands])
-    np.testing.assert_array_equal(c.status == 3, breach > 1e-9)
+    # the status says limit exactly where the paper's forces break the limits beyond what the wrench error allows
+    py = [make_allocator("pinv").allocate(w) for w in demands]
+    np.testing.assert_array_equal(c.status == 3, [r.status.value == "degraded" for r in py])
+    np.testing.assert_allclose(c.limit_violation, [r.limit_violation for r in py], rtol=1e-9, atol=1e-12)
 
 
 @needs_cc

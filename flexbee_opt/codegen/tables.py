@@ -44,7 +44,7 @@ import numpy as np
 
 from .. import svpn
 from ..allocation.base import ATTAINED_TOLERANCE
-from ..allocation.mixer import STRAIGHT_TOLERANCE
+from ..allocation.mixer import NO_THRUST, STRAIGHT_TOLERANCE
 from ..allocation.qp import PRIORITIES, demand_cap
 from ..allocation.limits import RateLimits
 from ..allocation.qp_hierarchy import PriorityHierarchy
@@ -203,6 +203,8 @@ class AllocatorTables:
     straight_tolerance: float
     attained_tolerance: float
     previous_tolerance: float
+    no_thrust: float  # [N] a nozzle below this thrust has no direction (mixer.NO_THRUST x T_max)
+    servo_travel: float  # [rad] servo angles are clipped to +- this (mixer.py)
     demand_cap: np.ndarray  # (6,) the demand is clipped to +- this before solving (qp.demand_cap)
 
     @property
@@ -262,6 +264,7 @@ class AllocatorTables:
             hover_thrust_per_nozzle=params.mass * params.gravity / N_NOZZLES,
             straight_tolerance=STRAIGHT_TOLERANCE_BY_PRECISION[float32], attained_tolerance=ATTAINED_TOLERANCE,
             previous_tolerance=PREVIOUS_TOLERANCE[float32], demand_cap=demand_cap(params),
+            no_thrust=NO_THRUST * params.thrust_max, servo_travel=params.servo_travel,
         )
 
     @property

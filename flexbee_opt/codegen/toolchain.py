@@ -1,7 +1,7 @@
 """Build a generated project (host, sanitizers, Cortex-M4F) and run its harnesses from Python.
 
 The harnesses print one line a demand, ``status iterations forces(12) alpha(4) beta(4) omega(4)
-ropes(12) servo(12)``; :func:`parse_harness_output` turns that into :class:`HarnessResults`.
+ropes(12) servo(12) limit_violation``; :func:`parse_harness_output` turns that into :class:`HarnessResults`.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ M4_HARNESS = "build/m4/flexbee_alloc_m4.elf"
 M4_SIZE_PROBE = "build/m4/size_probe.elf"
 M4_EMPTY_PROBE = "build/m4/empty_probe.elf"
 QEMU_TIMEOUT = 60.0
-VALUES_PER_LINE = 2 + 12 + 4 + 4 + 4 + 12 + 12
+VALUES_PER_LINE = 2 + 12 + 4 + 4 + 4 + 12 + 12 + 1
 
 
 class BuildError(RuntimeError):
@@ -48,6 +48,7 @@ class HarnessResults:
     omega: np.ndarray  # (n, 4)
     ropes: np.ndarray  # (n, 12)
     servo: np.ndarray  # (n, 12)
+    limit_violation: np.ndarray  # (n,) [N] flexbee_alloc_limit_violation() after each call
 
     def __len__(self) -> int:
         return len(self.status)
@@ -123,11 +124,12 @@ def parse_harness_output(text: str) -> HarnessResults:
     if not rows:
         raise ValueError("harness printed no results")
     values = np.array([[float(v) for v in row[2:]] for row in rows])
-    cuts = np.cumsum([12, 4, 4, 4, 12])
-    forces, alpha, beta, omega, ropes, servo = np.split(values, cuts, axis=1)
+    cuts = np.cumsum([12, 4, 4, 4, 12, 12])
+    forces, alpha, beta, omega, ropes, servo, violation = np.split(values, cuts, axis=1)
     return HarnessResults(status=np.array([int(row[0]) for row in rows]),
                           iterations=np.array([int(row[1]) for row in rows]),
-                          forces=forces, alpha=alpha, beta=beta, omega=omega, ropes=ropes, servo=servo)
+                          forces=forces, alpha=alpha, beta=beta, omega=omega, ropes=ropes, servo=servo,
+                          limit_violation=violation[:, 0])
 
 
 def run_harness(project_dir, wrenches, previous=None, *, harness: str = HOST_HARNESS, pinv: bool = False,

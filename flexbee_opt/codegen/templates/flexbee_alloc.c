@@ -6,14 +6,19 @@
  *   2. otherwise the QP (qp_problem.py) by DAQP's dual active-set core on its static LDP workspace,
  *      at most FLEXBEE_ALLOC_MAX_ITERATIONS iterations;
  *   3. the answer clipped into the true nozzle limits if round-off left it outside (pinv.clip_to_limits);
- *   4. status from the relative wrench error; the soft mixer down to ropes.
+ *   4. the saturating soft mixer down to ropes (fb_command, shared with the pinv); status from the
+ *      relative wrench error of the commanded forces.
  * Generated with --method pinv (FB_METHOD_PINV 1), flexbee_alloc() is flexbee_alloc_pinv(): the paper's
  * allocator with the same contract (the QP code is still compiled; a linker with --gc-sections drops it).
+ * flexbee_alloc_pinv() is the twin of make_allocator("pinv"): f = A+ w, then the same mixer, which
+ * commands the closest force the nozzle can produce; status 3 (FLEXBEE_ALLOC_LIMIT) is Python's
+ * "degraded" (docs/codegen.md, pinv).
  */
 #include "flexbee_alloc.h"
 #include "flexbee_alloc_data.h"
 #include "daqp.h"
 
+#include <float.h>
 #include <math.h>
 #include <stddef.h>
 
@@ -22,12 +27,17 @@
 #define FB_ATAN2 atan2f
 #define FB_SIN sinf
 #define FB_COS cosf
+#define FB_REAL_MAX FLT_MAX
+#define FB_HYPOT_DIRECT ((flexbee_real)1e18) /* below this, x^2 + y^2 cannot overflow a float */
 #else
 #define FB_SQRT sqrt
 #define FB_ATAN2 atan2
 #define FB_SIN sin
 #define FB_COS cos
+#define FB_REAL_MAX DBL_MAX
+#define FB_HYPOT_DIRECT 1e150
 #endif
+#define FB_PI ((flexbee_real)3.14159265358979323846)
 
 /* The solver core runs in double (c_float) in both builds: the QP's Hessian has condition number
  * ~4e8 (wrench weights 1e6 against the 1e-4 null-space regulariser), beyond what a single-precision
@@ -105,6 +115,20 @@ static flexbee_real fb_clip(flexbee_real x, flexbee_real lo, flexbee_real hi) {
     return x < lo ? lo : (x > hi ? hi : x);
 }
 
+/* sqrt(x^2 + y^2) without overflow up to the type's largest number, as numpy.hypot in mixer.py and
+ * limits.py: a demand of 1e200 N (1e38 in float) still gives finite norms, hence the same commands. */
+static flexbee_real fb_hypot(flexbee_real x, flexbee_real y) {
+    flexbee_real big = x < 0 ? -x : x, small = y < 0 ? -y : y, ratio;
+    if (small > big) {
+        ratio = big;
+        big = small;
+        small = ratio;
+    }
+    if (big <= FB_HYPOT_DIRECT) return FB_SQRT(x * x + y * y);
+    ratio = small / big;
+    return big * FB_SQRT(1 + ratio * ratio);
+}
+
 void flexbee_alloc_achieved(const flexbee_real forces[12], flexbee_real wrench[6]) {
     int i, j;
     for (i = 0; i < 6; i++) {
@@ -114,24 +138,32 @@ void flexbee_alloc_achieved(const flexbee_real forces[12], flexbee_real wrench[6
     }
 }
 
+/* Clipped to the servo travel as mixer.py does for round-off: the mixer's ropes keep it by construction. */
 void flexbee_alloc_servo(const flexbee_real ropes[12], flexbee_real servo[12]) {
     int k;
-    for (k = 0; k < 12; k++) servo[k] = (FB_NOZZLE_LENGTH - ropes[k]) / FB_REEL_RADIUS;
+    for (k = 0; k < 12; k++)
+        servo[k] = fb_clip((FB_NOZZLE_LENGTH - ropes[k]) / FB_REEL_RADIUS, -FB_SERVO_TRAVEL, FB_SERVO_TRAVEL);
 }
 
-/* Largest breach [N] of the tilt cone and the thrust band (limits.limit_violation), 0 if none. */
+/* Largest breach [N] of the tilt cone and the thrust band (limits.limit_violation), 0 if none; the
+ * type's largest number (limits.BREACH_OVERFLOW) when the breach itself overflows. */
 static flexbee_real fb_limit_violation(const flexbee_real f[12]) {
-    flexbee_real breach = 0;
-    int i;
+    flexbee_real cone_max = -INFINITY, norm_min = FB_REAL_MAX, norm_max = 0, breach = 0;
+    int i, overflow = 0;
     for (i = 0; i < 4; i++) {
         const flexbee_real *fi = f + 3 * i;
-        const flexbee_real horizontal_sq = fi[0] * fi[0] + fi[1] * fi[1];
-        const flexbee_real norm = FB_SQRT(horizontal_sq + fi[2] * fi[2]);
-        const flexbee_real cone = FB_SQRT(horizontal_sq) - FB_TAN_ALPHA_MAX * fi[2];
-        if (cone > breach) breach = cone;
-        if (FB_THRUST_MIN - norm > breach) breach = FB_THRUST_MIN - norm;
-        if (norm - FB_THRUST_MAX > breach) breach = norm - FB_THRUST_MAX;
+        const flexbee_real horizontal = fb_hypot(fi[0], fi[1]);
+        const flexbee_real norm = fb_hypot(horizontal, fi[2]);
+        const flexbee_real cone = horizontal - FB_TAN_ALPHA_MAX * fi[2];
+        if (!(norm <= FB_REAL_MAX) || cone != cone || cone > FB_REAL_MAX) overflow = 1; /* inf or NaN */
+        if (cone > cone_max) cone_max = cone;
+        if (norm > norm_max) norm_max = norm;
+        if (norm < norm_min) norm_min = norm;
     }
+    if (overflow || !(cone_max >= -FB_REAL_MAX)) return FB_REAL_MAX; /* numpy: a non-finite max */
+    if (cone_max > breach) breach = cone_max;
+    if (FB_THRUST_MIN - norm_min > breach) breach = FB_THRUST_MIN - norm_min;
+    if (norm_max - FB_THRUST_MAX > breach) breach = norm_max - FB_THRUST_MAX;
     return breach;
 }
 
@@ -169,34 +201,75 @@ static void fb_safe_forces(flexbee_real fz, const flexbee_real *previous, flexbe
     }
 }
 
-/* Soft mixer (mixer.SoftMixer.mix at the nominal length): a straight nozzle keeps the previous azimuth.
- * f = thrust (sin a cos b, sin a sin b, cos a) holds for every output, a in [0, pi]. */
-static void fb_mix(const flexbee_real f[12], const flexbee_real *previous, flexbee_real alpha[4], flexbee_real beta[4],
-                   flexbee_real omega[4], flexbee_real ropes[12]) {
-    int i, k;
+/* Soft mixer (mixer.SoftMixer.mix at the nominal length), the hardware boundary of both allocators: it
+ * never commands a tilt beyond alpha_max or a thrust outside [T_min, T_max]. A force outside the tilt
+ * cone becomes the closest force the cone holds, |f| cos(alpha - alpha_max) on its edge at the same
+ * azimuth (the apex, so straight at T_min, past a right angle: a downward force); a straight nozzle or
+ * one with (next to) no thrust keeps the previous azimuth. out (not f) gets the commands' forces
+ * T (sin a cos b, sin a sin b, cos a), rebuilt for every nozzle when any saturated (as mixer.py).
+ * Returns 1 when it saturated. */
+static int fb_mix(const flexbee_real f[12], const flexbee_real *previous, flexbee_real out[12], flexbee_real alpha[4],
+                  flexbee_real beta[4], flexbee_real omega[4], flexbee_real ropes[12]) {
+    flexbee_real thrust[4];
+    int i, k, saturated = 0;
     for (i = 0; i < 4; i++) {
         const flexbee_real *fi = f + 3 * i;
-        const flexbee_real horizontal = FB_SQRT(fi[0] * fi[0] + fi[1] * fi[1]);
-        const flexbee_real thrust = FB_SQRT(horizontal * horizontal + fi[2] * fi[2]);
+        const flexbee_real horizontal = fb_hypot(fi[0], fi[1]);
+        flexbee_real t = fb_hypot(horizontal, fi[2]);
         flexbee_real a = FB_ATAN2(horizontal, fi[2]);
         flexbee_real b = FB_ATAN2(fi[1], fi[0]);
-        flexbee_real tilt_x, tilt_y;
-        if (horizontal <= FB_STRAIGHT_TOLERANCE * thrust) {
-            /* straight along the axis: up (a = 0), or down (a = pi: only the pinv gives such a force, which
-             * no nozzle produces; the status says a limit is broken, the angles still describe the force) */
-            a = fi[2] < 0 ? (flexbee_real)3.14159265358979323846 : 0;
+        if (horizontal <= FB_STRAIGHT_TOLERANCE * t || t <= FB_NO_THRUST) { /* no direction of its own */
             b = previous != NULL ? FB_ATAN2(previous[3 * i + 1], previous[3 * i]) : 0;
+            a = (fi[2] >= 0 || t <= FB_NO_THRUST) ? 0 : FB_PI;
         }
+        if (a > FB_ALPHA_MAX) { /* outside the cone: its closest point */
+            const flexbee_real along = FB_COS(a - FB_ALPHA_MAX);
+            saturated = 1;
+            t *= along > 0 ? along : 0;
+            a = t <= FB_NO_THRUST ? 0 : FB_ALPHA_MAX;
+        }
+        if (t < FB_THRUST_MIN || t > FB_THRUST_MAX) {
+            saturated = 1;
+            t = fb_clip(t, FB_THRUST_MIN, FB_THRUST_MAX);
+        }
+        thrust[i] = t;
         alpha[i] = a;
         beta[i] = b;
-        omega[i] = FB_SQRT(thrust) / FB_SQRT_THRUST_COEFFICIENT;
-        /* bend tilt vector alpha (cos(beta + pi), sin(beta + pi)) */
-        tilt_x = -a * FB_COS(b);
-        tilt_y = -a * FB_SIN(b);
-        for (k = 0; k < 3; k++)
-            ropes[3 * i + k] = FB_NOZZLE_LENGTH + fb_rope_blocks[6 * i + 2 * k] * tilt_x
-                               + fb_rope_blocks[6 * i + 2 * k + 1] * tilt_y;
+        omega[i] = FB_SQRT(t) / FB_SQRT_THRUST_COEFFICIENT;
+        for (k = 0; k < 3; k++) /* bend tilt vector alpha (cos(beta + pi), sin(beta + pi)) */
+            ropes[3 * i + k] = FB_NOZZLE_LENGTH + fb_rope_blocks[6 * i + 2 * k] * (-a * FB_COS(b))
+                               + fb_rope_blocks[6 * i + 2 * k + 1] * (-a * FB_SIN(b));
     }
+    for (i = 0; i < 4; i++) {
+        if (saturated) {
+            const flexbee_real s = FB_SIN(alpha[i]);
+            out[3 * i] = thrust[i] * (s * FB_COS(beta[i]));
+            out[3 * i + 1] = thrust[i] * (s * FB_SIN(beta[i]));
+            out[3 * i + 2] = thrust[i] * FB_COS(alpha[i]);
+        } else {
+            for (k = 0; k < 3; k++) out[3 * i + k] = f[3 * i + k];
+        }
+    }
+    return saturated;
+}
+
+static int fb_outputs_finite(const flexbee_real f[12], const flexbee_real alpha[4], const flexbee_real beta[4],
+                             const flexbee_real omega[4], const flexbee_real ropes[12]) {
+    return fb_all_finite(f, FB_N) && fb_all_finite(alpha, 4) && fb_all_finite(beta, 4) && fb_all_finite(omega, 4)
+           && fb_all_finite(ropes, 12);
+}
+
+/* The requested forces (finite) to commands, as base.Allocator._allocate: the mixer, and the limit
+ * violation = the larger of the requested forces' breach and the commands' breach. Returns 0 when an
+ * output is not finite (a norm that overflows: the caller writes the safe command). */
+static int fb_command(const flexbee_real requested[12], const flexbee_real *previous, flexbee_real forces[12],
+                      flexbee_real alpha[4], flexbee_real beta[4], flexbee_real omega[4], flexbee_real ropes[12]) {
+    fb_last_limit_violation = fb_limit_violation(requested);
+    if (fb_mix(requested, previous, forces, alpha, beta, omega, ropes)) {
+        const flexbee_real commanded = fb_limit_violation(forces);
+        if (commanded > fb_last_limit_violation) fb_last_limit_violation = commanded;
+    }
+    return fb_outputs_finite(forces, alpha, beta, omega, ropes);
 }
 
 #if FB_RATE_LIMITS
@@ -544,12 +617,6 @@ static int fb_status_of(const flexbee_real w[6], const flexbee_real f[12]) {
     return FB_SQRT(error_sq) <= FB_ATTAINED_TOLERANCE * demand_norm ? FLEXBEE_ALLOC_OK : FLEXBEE_ALLOC_DEGRADED;
 }
 
-static int fb_outputs_finite(const flexbee_real f[12], const flexbee_real alpha[4], const flexbee_real beta[4],
-                             const flexbee_real omega[4], const flexbee_real ropes[12]) {
-    return fb_all_finite(f, FB_N) && fb_all_finite(alpha, 4) && fb_all_finite(beta, 4) && fb_all_finite(omega, 4)
-           && fb_all_finite(ropes, 12);
-}
-
 /* Input checks shared by both allocators: a negative code, or 0 with *usable_previous set. */
 static int fb_check_inputs(const flexbee_real wrench[6], const flexbee_real *previous, const flexbee_real **usable) {
     *usable = NULL;
@@ -562,6 +629,7 @@ static int fb_check_inputs(const flexbee_real wrench[6], const flexbee_real *pre
 int flexbee_alloc(const flexbee_real wrench[6], const flexbee_real previous[12], flexbee_real forces[12],
                   flexbee_real alpha[4], flexbee_real beta[4], flexbee_real omega[4], flexbee_real ropes[12]) {
     const flexbee_real *prev;
+    flexbee_real requested[12];
     int status;
     fb_last_iterations = 0;
     if (FB_METHOD_PINV) /* generated with --method pinv: the paper's allocator behind the same contract */
@@ -569,7 +637,7 @@ int flexbee_alloc(const flexbee_real wrench[6], const flexbee_real previous[12],
     status = fb_check_inputs(wrench, previous, &prev);
     if (status < 0) {
         /* wrench non-finite: previous may still serve; previous non-finite: the straight command */
-        fb_safe_forces(wrench[2], prev, forces);
+        fb_safe_forces(wrench[2], prev, requested);
     } else {
         flexbee_real capped[6];
         int j;
@@ -579,40 +647,39 @@ int flexbee_alloc(const flexbee_real wrench[6], const flexbee_real previous[12],
 #if FB_RATE_LIMITS
         fb_set_rate_box(prev);
 #endif
-        fb_pseudo_inverse(capped, forces);
-        if (!fb_inside_qp(forces)) {
-            if (!FB_SOLVE(capped, forces, forces)) {
-                fb_safe_forces(wrench[2], prev, forces);
+        fb_pseudo_inverse(capped, requested);
+        if (!fb_inside_qp(requested)) {
+            if (!FB_SOLVE(capped, requested, requested)) {
+                fb_safe_forces(wrench[2], prev, requested);
                 status = FLEXBEE_ALLOC_FALLBACK;
-            } else if (fb_limit_violation(forces) > 0) {
-                fb_clip_to_limits(forces);
+            } else if (fb_limit_violation(requested) > 0) {
+                fb_clip_to_limits(requested);
             }
         }
-        if (status != FLEXBEE_ALLOC_FALLBACK) status = fb_status_of(wrench, forces);
     }
-    fb_mix(forces, prev, alpha, beta, omega, ropes);
-    fb_last_limit_violation = fb_limit_violation(forces);
+    /* within the polytope (or the safe command): the mixer's saturation is round-off at most and every
+     * output is finite (the demand was capped) */
+    (void)fb_command(requested, prev, forces, alpha, beta, omega, ropes);
+    if (status == 0) status = fb_status_of(wrench, forces);
     return status;
 }
 
 int flexbee_alloc_pinv(const flexbee_real wrench[6], const flexbee_real previous[12], flexbee_real forces[12],
                        flexbee_real alpha[4], flexbee_real beta[4], flexbee_real omega[4], flexbee_real ropes[12]) {
     const flexbee_real *prev;
+    flexbee_real requested[12];
     int status = fb_check_inputs(wrench, previous, &prev);
     if (status == 0) {
-        fb_pseudo_inverse(wrench, forces);
-        fb_mix(forces, prev, alpha, beta, omega, ropes);
-        if (!fb_outputs_finite(forces, alpha, beta, omega, ropes)) {
-            /* a finite demand so large that its forces or commands overflow flexbee_real (fx = 1e38 in
-             * float: |f|^2 is inf): unusable in this precision, so invalid with the safe command */
-            status = FLEXBEE_ALLOC_INVALID_WRENCH;
-        } else {
-            fb_last_limit_violation = fb_limit_violation(forces);
-            return fb_last_limit_violation > FB_PREVIOUS_TOLERANCE ? FLEXBEE_ALLOC_LIMIT : fb_status_of(wrench, forces);
-        }
+        fb_pseudo_inverse(wrench, requested);
+        /* the commands of A+ w; where they miss the demand (A+ w broke a limit and was saturated):
+         * FLEXBEE_ALLOC_LIMIT, Python's degraded */
+        if (fb_all_finite(requested, FB_N) && fb_command(requested, prev, forces, alpha, beta, omega, ropes))
+            return fb_status_of(wrench, forces) == FLEXBEE_ALLOC_OK ? FLEXBEE_ALLOC_OK : FLEXBEE_ALLOC_LIMIT;
+        /* a finite demand so large that A+ w or a norm overflows flexbee_real (mz = 1e308, or 1e38 in
+         * float): unusable in this precision, so invalid with the safe command (base.py) */
+        status = FLEXBEE_ALLOC_INVALID_WRENCH;
     }
-    fb_safe_forces(wrench[2], prev, forces);
-    fb_mix(forces, prev, alpha, beta, omega, ropes);
-    fb_last_limit_violation = fb_limit_violation(forces);
+    fb_safe_forces(wrench[2], prev, requested);
+    (void)fb_command(requested, prev, forces, alpha, beta, omega, ropes);
     return status;
 }

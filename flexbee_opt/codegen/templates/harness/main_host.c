@@ -1,6 +1,6 @@
 /* Host harness: one demand a line on stdin, "w1 .. w6" or "w1 .. w6 p1 .. p12" (previous forces),
  * "nan"/"inf" allowed. Prints one line a demand:
- *   status iterations forces(12) alpha(4) beta(4) omega(4) ropes(12) servo(12)
+ *   status iterations forces(12) alpha(4) beta(4) omega(4) ropes(12) servo(12) limit_violation
  * Usage: flexbee_alloc_host [--pinv] < demands.txt */
 #include "flexbee_alloc.h"
 #include "print_result.h"

@@ -1,6 +1,6 @@
 /* print_result.h: one result line of the harnesses (host main_host.c and Cortex-M4F m4/main_m4.c
  * print the same format, so their outputs compare line by line):
- *   status iterations forces(12) alpha(4) beta(4) omega(4) ropes(12) servo(12) */
+ *   status iterations forces(12) alpha(4) beta(4) omega(4) ropes(12) servo(12) limit_violation */
 #ifndef FLEXBEE_PRINT_RESULT_H
 #define FLEXBEE_PRINT_RESULT_H
 
@@ -24,7 +24,7 @@ static void flexbee_print_result(int status, int iterations, const flexbee_real 
     flexbee_print_values(omega, 4);
     flexbee_print_values(ropes, 12);
     flexbee_print_values(servo, 12);
-    printf("\n");
+    printf(" %.*g\n", FLEXBEE_PRINT_DIGITS, (double)flexbee_alloc_limit_violation());
 }
 
 #endif /* FLEXBEE_PRINT_RESULT_H */
