@@ -6,7 +6,9 @@
  * wrench (body FLU, [Fx Fy Fz Mx My Mz], N and N m) -> nozzle forces -> (alpha, beta, omega)
  * -> rope lengths; flexbee_alloc_servo() turns rope lengths into servo angles.
  * Method qp: the constrained QP allocator; method pinv: flexbee_alloc() is the paper's pseudo-inverse
- * allocator (flexbee_alloc_pinv(), limits ignored), same contract, for comparing both on the target.
+ * allocator (flexbee_alloc_pinv(), f = A+ w, limits ignored), same contract, for comparing both on the target.
+ * Both end in the same saturating mixer, the hardware boundary: no tilt beyond alpha_max, thrust outside
+ * [T_min, T_max] or servo angle beyond its travel is ever output (docs/codegen.md).
  * No heap; all memory is static (the functions are not reentrant: call them from one thread).
  */
 #ifndef FLEXBEE_ALLOC_H
@@ -26,32 +28,37 @@ typedef @REAL@ flexbee_real;
 #define FLEXBEE_ALLOC_OK 0               /* demand met to relative wrench error <= 1e-3 */
 #define FLEXBEE_ALLOC_DEGRADED 1         /* demand unattainable: met as far as the priorities allow */
 #define FLEXBEE_ALLOC_FALLBACK 2         /* solver did not converge: the safe command was written */
-#define FLEXBEE_ALLOC_LIMIT 3            /* (pinv only) the forces break a nozzle limit by more than round-off,
-                                            e.g. a downward force no nozzle produces; the outputs still agree
-                                            with each other (f = T (sin a cos b, sin a sin b, cos a), a in [0, pi]);
-                                            see flexbee_alloc_limit_violation() */
-#define FLEXBEE_ALLOC_INVALID_WRENCH (-1)   /* a non-finite wrench entry, or (pinv) a demand whose forces or commands
+#define FLEXBEE_ALLOC_LIMIT 3            /* (pinv only; Python pinv's "degraded") the forces A+ w broke a nozzle
+                                            limit (e.g. a downward force no nozzle produces), so the mixer commanded
+                                            the closest ones it can and these miss the demand; the outputs are those
+                                            commands. See flexbee_alloc_limit_violation() */
+#define FLEXBEE_ALLOC_INVALID_WRENCH (-1)   /* a non-finite wrench entry, or (pinv) a demand whose A+ w or norms
                                                are not finite in flexbee_real: the safe command was written */
 #define FLEXBEE_ALLOC_INVALID_PREVIOUS (-2) /* a non-finite previous entry: the safe command was written */
 
 /* Allocate the wrench demand. previous: the last commanded forces (12, nozzle-major) or NULL; it
- * holds a straight nozzle's azimuth and is the first choice of the safe command.
- * Outputs: forces (12) N, nozzle-major (f1x f1y f1z f2x ...); alpha, beta (4) rad; omega (4) rad/s;
+ * holds a straight (or no-thrust) nozzle's azimuth and is the first choice of the safe command.
+ * Outputs: forces (12) N, nozzle-major (f1x f1y f1z f2x ...), the commands' own forces
+ * T (sin a cos b, sin a sin b, cos a); alpha, beta (4) rad; omega (4) rad/s;
  * ropes (12) m, nozzle-major (rope11 rope12 rope13 rope21 ...). Never NaN. */
 int flexbee_alloc(const flexbee_real wrench[6], const flexbee_real previous[12], flexbee_real forces[12],
                   flexbee_real alpha[4], flexbee_real beta[4], flexbee_real omega[4], flexbee_real ropes[12]);
 
-/* The paper's allocator (pseudo-inverse, limits ignored) with the same mixer: the baseline. */
+/* The paper's allocator (f = A+ w, limits ignored) through the same saturating mixer: the baseline, the
+ * twin of Python's make_allocator("pinv"). Returns 0, 3 (LIMIT), -1 or -2. */
 int flexbee_alloc_pinv(const flexbee_real wrench[6], const flexbee_real previous[12], flexbee_real forces[12],
                        flexbee_real alpha[4], flexbee_real beta[4], flexbee_real omega[4], flexbee_real ropes[12]);
 
-/* Servo angles (12) rad of rope lengths (12) m: (s - rope) / reel radius, positive winds in. */
+/* Servo angles (12) rad of rope lengths (12) m: (s - rope) / reel radius, positive winds in, clipped to
+ * +-servo travel (the mixer's ropes keep it up to round-off). */
 void flexbee_alloc_servo(const flexbee_real ropes[12], flexbee_real servo[12]);
 
 /* The wrench (6) the forces (12) give in the allocator's model (the paper's constant A). */
 void flexbee_alloc_achieved(const flexbee_real forces[12], flexbee_real wrench[6]);
 
-/* Largest breach [N] of the tilt cone or thrust band by the last call's output forces (limits.limit_violation). */
+/* Python's limit_violation of the last call [N]: the largest breach of the tilt cone or thrust band by the
+ * forces asked for (A+ w, the QP's answer or the safe command) or by the commands output, whichever is
+ * larger (limits.limit_violation; the type's largest number if the breach overflows). */
 flexbee_real flexbee_alloc_limit_violation(void);
 
 /* Forget the solver history (the warm start's working set): the next flexbee_alloc() starts cold. */
