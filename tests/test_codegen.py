@@ -24,6 +24,7 @@ from flexbee_opt.codegen import output as codegen_output
 from flexbee_opt.codegen import write_demo_demands
 from flexbee_opt.codegen.generator import DEFAULT_DEMO_WRENCHES, count_sets, project_file_names
 from flexbee_opt.codegen.output import MANIFEST_NAME, OutputLocationError
+from flexbee_opt.params import FlexbeeParams
 
 STATUS_CODE = {"ok": 0, "degraded": 1, "fallback": 2}
 HOVER = np.array([0.0, 0.0, 11.76, 0.0, 0.0, 0.0])
@@ -216,6 +217,44 @@ def test_method_pinv_generates_the_papers_allocator_behind_the_same_contract(tmp
         host = tc.run_harness(project.path, np.array(DEFAULT_DEMO_WRENCHES))
         np.testing.assert_array_equal(m4.status, host.status)
         assert relative_error(m4.forces, host.forces).max() <= 1e-5
+
+
+@needs_cc
+def test_no_thrust_nozzle_is_straight_keeping_the_previous_azimuth_as_in_python(tmp_path, reference):
+    # thrust_min = 0 (valid): a nozzle asked for no thrust, or for a force whose closest point in the cone
+    # is the apex (downward), has no direction; both mixers command it straight at the previous azimuth
+    params = FlexbeeParams().with_(thrust_min=0.0)
+    wrenches, _ = reference
+    rng = np.random.default_rng(11)
+    demands = np.vstack([np.zeros(6), [0, 0, -5.0, 0, 0, 0], [0, 0, 0, 0, 0, 0.3], [0, 0, 0, 0.2, 0, 0],
+                         wrenches[::10]])
+    previous = rng.normal(size=(len(demands), 12)) + np.tile([0, 0, 4.0], 4)  # tilted, azimuths all round
+    project = generate_allocator(tmp_path / "pinv_idle", params, method="pinv")
+    tc.make(project.path)
+    c = tc.run_harness(project.path, demands, previous)
+    pinv = make_allocator("pinv", params)
+    py = [pinv.allocate(w, previous=p) for w, p in zip(demands, previous)]
+    assert_c_is_python_pinv(c, py, 1e-9)
+    thrust = params.thrust_coefficient * c.omega ** 2
+    idle = thrust <= 1e-9 * params.thrust_max
+    assert idle[:2].all() and idle.sum() >= 8  # zero demand and the downward one: every nozzle idle
+    held = np.arctan2(previous.reshape(-1, 4, 3)[:, :, 1], previous.reshape(-1, 4, 3)[:, :, 0])
+    np.testing.assert_array_equal(c.alpha[idle], 0.0)
+    # no direction asked for (zero, straight down): the previous azimuth; a force projected onto the apex
+    # keeps its own azimuth, in both (mixer.py); either way the straight nozzle's ropes are nominal
+    np.testing.assert_allclose(c.beta[:2], held[:2], atol=1e-15)
+    np.testing.assert_allclose(c.beta[idle], stack(py, "beta")[idle], atol=1e-15)
+    np.testing.assert_allclose(c.ropes.reshape(-1, 4, 3)[idle], params.nozzle_length, atol=1e-15)
+    assert c.alpha.max() <= params.alpha_max * (1 + 1e-12) and np.abs(c.servo).max() <= params.servo_travel
+    # the qp row (thrust_min = 0, Fz = -5 N: once alpha = 1.87 rad in Python): C and Python agree
+    qp_project = generate_allocator(tmp_path / "qp_idle", params)
+    tc.make(qp_project.path)
+    qp = make_allocator("qp", params, **REFERENCE_OPTIONS)
+    qp_c = tc.run_harness(qp_project.path, demands, previous)
+    qp_py = [qp.allocate(w, previous=p) for w, p in zip(demands, previous)]
+    np.testing.assert_array_equal(qp_c.status, [STATUS_CODE[r.status.value] for r in qp_py])
+    assert np.abs(qp_c.forces - stack(qp_py, "forces")).max() <= 1e-6
+    assert qp_c.alpha.max() <= params.alpha_max * (1 + 1e-12) and np.abs(qp_c.servo).max() <= params.servo_travel
 
 
 @needs_cc
