@@ -245,6 +245,7 @@ def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = Fa
         "FB_STRAIGHT_TOLERANCE": tables.straight_tolerance, "FB_ATTAINED_TOLERANCE": tables.attained_tolerance,
         "FB_PREVIOUS_TOLERANCE": tables.previous_tolerance, "FB_WARM_RADIUS": warm_radius,
         "FB_NO_THRUST": tables.no_thrust, "FB_SERVO_TRAVEL": tables.servo_travel,
+        "FB_SIN_ALPHA_MAX": math.sin(tables.alpha_max), "FB_COS_ALPHA_MAX": math.cos(tables.alpha_max),
         # rate box (qp_problem.nozzle_rate_half_widths), when generated with dt
         "FB_THRUST_STEP": 0.0 if tables.rate_limits is None else tables.rate_limits.thrust_step,
         "FB_TAN_TURN": math.tan(tables.rate_turn), "FB_RADIAL_SHARE": RADIAL_SHARE,

@@ -28,14 +28,12 @@
 #define FB_SIN sinf
 #define FB_COS cosf
 #define FB_REAL_MAX FLT_MAX
-#define FB_HYPOT_DIRECT ((flexbee_real)1e18) /* below this, x^2 + y^2 cannot overflow a float */
 #else
 #define FB_SQRT sqrt
 #define FB_ATAN2 atan2
 #define FB_SIN sin
 #define FB_COS cos
 #define FB_REAL_MAX DBL_MAX
-#define FB_HYPOT_DIRECT 1e150
 #endif
 #define FB_PI ((flexbee_real)3.14159265358979323846)
 
@@ -107,7 +105,7 @@ flexbee_real flexbee_alloc_limit_violation(void) { return fb_last_limit_violatio
 static int fb_all_finite(const flexbee_real *x, int n) {
     int i;
     for (i = 0; i < n; i++)
-        if (!isfinite(x[i])) return 0;
+        if (x[i] - x[i] != 0) return 0; /* inf - inf and NaN - NaN are NaN: isfinite without a libcall */
     return 1;
 }
 
@@ -116,17 +114,21 @@ static flexbee_real fb_clip(flexbee_real x, flexbee_real lo, flexbee_real hi) {
 }
 
 /* sqrt(x^2 + y^2) without overflow up to the type's largest number, as numpy.hypot in mixer.py and
- * limits.py: a demand of 1e200 N (1e38 in float) still gives finite norms, hence the same commands. */
+ * limits.py: a demand of 1e200 N (1e38 in float) still gives finite norms, hence the same commands.
+ * The plain formula unless the squares overflowed (then inf, or NaN from a NaN input: rescaled). */
 static flexbee_real fb_hypot(flexbee_real x, flexbee_real y) {
-    flexbee_real big = x < 0 ? -x : x, small = y < 0 ? -y : y, ratio;
+    const flexbee_real squares = x * x + y * y;
+    flexbee_real big, small;
+    if (squares <= FB_REAL_MAX) return FB_SQRT(squares);
+    big = x < 0 ? -x : x;
+    small = y < 0 ? -y : y;
     if (small > big) {
-        ratio = big;
+        const flexbee_real swap = big;
         big = small;
-        small = ratio;
+        small = swap;
     }
-    if (big <= FB_HYPOT_DIRECT) return FB_SQRT(x * x + y * y);
-    ratio = small / big;
-    return big * FB_SQRT(1 + ratio * ratio);
+    small /= big;
+    return big * FB_SQRT(1 + small * small);
 }
 
 void flexbee_alloc_achieved(const flexbee_real forces[12], flexbee_real wrench[6]) {
@@ -206,70 +208,69 @@ static void fb_safe_forces(flexbee_real fz, const flexbee_real *previous, flexbe
  * cone becomes the closest force the cone holds, |f| cos(alpha - alpha_max) on its edge at the same
  * azimuth (the apex, so straight at T_min, past a right angle: a downward force); a straight nozzle or
  * one with (next to) no thrust keeps the previous azimuth. out (not f) gets the commands' forces
- * T (sin a cos b, sin a sin b, cos a), rebuilt for every nozzle when any saturated (as mixer.py).
- * Returns 1 when it saturated. */
+ * T (sin a cos b, sin a sin b, cos a), f itself for a nozzle that did not saturate (mixer.py rebuilds
+ * every nozzle once one saturated: the same to round-off). The rebuild takes no trigonometry: a is 0,
+ * alpha_max (sin and cos generated) or, when only the thrust was clipped, f's own, so f scaled by T / |f|
+ * (the qp's answers saturate by round-off on many calls). Returns 1 when any nozzle saturated. */
 static int fb_mix(const flexbee_real f[12], const flexbee_real *previous, flexbee_real out[12], flexbee_real alpha[4],
                   flexbee_real beta[4], flexbee_real omega[4], flexbee_real ropes[12]) {
-    flexbee_real thrust[4];
     int i, k, saturated = 0;
     for (i = 0; i < 4; i++) {
         const flexbee_real *fi = f + 3 * i;
         const flexbee_real horizontal = fb_hypot(fi[0], fi[1]);
-        flexbee_real t = fb_hypot(horizontal, fi[2]);
+        const flexbee_real norm = fb_hypot(horizontal, fi[2]);
+        flexbee_real t = norm;
         flexbee_real a = FB_ATAN2(horizontal, fi[2]);
         flexbee_real b = FB_ATAN2(fi[1], fi[0]);
+        flexbee_real cos_b, sin_b;
+        int clipped = 0, on_edge = 0;
         if (horizontal <= FB_STRAIGHT_TOLERANCE * t || t <= FB_NO_THRUST) { /* no direction of its own */
             b = previous != NULL ? FB_ATAN2(previous[3 * i + 1], previous[3 * i]) : 0;
             a = (fi[2] >= 0 || t <= FB_NO_THRUST) ? 0 : FB_PI;
         }
         if (a > FB_ALPHA_MAX) { /* outside the cone: its closest point */
             const flexbee_real along = FB_COS(a - FB_ALPHA_MAX);
-            saturated = 1;
+            clipped = 1;
             t *= along > 0 ? along : 0;
-            a = t <= FB_NO_THRUST ? 0 : FB_ALPHA_MAX;
+            on_edge = t > FB_NO_THRUST;
+            a = on_edge ? FB_ALPHA_MAX : 0;
         }
         if (t < FB_THRUST_MIN || t > FB_THRUST_MAX) {
-            saturated = 1;
+            clipped = 1;
             t = fb_clip(t, FB_THRUST_MIN, FB_THRUST_MAX);
         }
-        thrust[i] = t;
+        cos_b = FB_COS(b);
+        sin_b = FB_SIN(b);
         alpha[i] = a;
         beta[i] = b;
         omega[i] = FB_SQRT(t) / FB_SQRT_THRUST_COEFFICIENT;
         for (k = 0; k < 3; k++) /* bend tilt vector alpha (cos(beta + pi), sin(beta + pi)) */
-            ropes[3 * i + k] = FB_NOZZLE_LENGTH + fb_rope_blocks[6 * i + 2 * k] * (-a * FB_COS(b))
-                               + fb_rope_blocks[6 * i + 2 * k + 1] * (-a * FB_SIN(b));
-    }
-    for (i = 0; i < 4; i++) {
-        if (saturated) {
-            const flexbee_real s = FB_SIN(alpha[i]);
-            out[3 * i] = thrust[i] * (s * FB_COS(beta[i]));
-            out[3 * i + 1] = thrust[i] * (s * FB_SIN(beta[i]));
-            out[3 * i + 2] = thrust[i] * FB_COS(alpha[i]);
+            ropes[3 * i + k] = FB_NOZZLE_LENGTH + fb_rope_blocks[6 * i + 2 * k] * (-a * cos_b)
+                               + fb_rope_blocks[6 * i + 2 * k + 1] * (-a * sin_b);
+        if (clipped && (on_edge || a == 0)) { /* on the cone's edge, or straight */
+            out[3 * i] = on_edge ? t * (FB_SIN_ALPHA_MAX * cos_b) : 0;
+            out[3 * i + 1] = on_edge ? t * (FB_SIN_ALPHA_MAX * sin_b) : 0;
+            out[3 * i + 2] = on_edge ? t * FB_COS_ALPHA_MAX : t;
+        } else if (clipped) { /* only the thrust clipped: the same direction */
+            const flexbee_real scale = t / norm;
+            for (k = 0; k < 3; k++) out[3 * i + k] = fi[k] * scale;
         } else {
-            for (k = 0; k < 3; k++) out[3 * i + k] = f[3 * i + k];
+            for (k = 0; k < 3; k++) out[3 * i + k] = fi[k];
         }
+        saturated |= clipped;
     }
     return saturated;
 }
 
-static int fb_outputs_finite(const flexbee_real f[12], const flexbee_real alpha[4], const flexbee_real beta[4],
-                             const flexbee_real omega[4], const flexbee_real ropes[12]) {
-    return fb_all_finite(f, FB_N) && fb_all_finite(alpha, 4) && fb_all_finite(beta, 4) && fb_all_finite(omega, 4)
-           && fb_all_finite(ropes, 12);
-}
-
 /* The requested forces (finite) to commands, as base.Allocator._allocate: the mixer, and the limit
- * violation = the larger of the requested forces' breach and the commands' breach. Returns 0 when an
- * output is not finite (a norm that overflows: the caller writes the safe command). */
-static int fb_command(const flexbee_real requested[12], const flexbee_real *previous, flexbee_real forces[12],
+ * violation = the larger of the requested forces' breach and the commands' breach. */
+static void fb_command(const flexbee_real requested[12], const flexbee_real *previous, flexbee_real forces[12],
                       flexbee_real alpha[4], flexbee_real beta[4], flexbee_real omega[4], flexbee_real ropes[12]) {
     fb_last_limit_violation = fb_limit_violation(requested);
     if (fb_mix(requested, previous, forces, alpha, beta, omega, ropes)) {
         const flexbee_real commanded = fb_limit_violation(forces);
         if (commanded > fb_last_limit_violation) fb_last_limit_violation = commanded;
     }
-    return fb_outputs_finite(forces, alpha, beta, omega, ropes);
 }
 
 #if FB_RATE_LIMITS
@@ -659,7 +660,7 @@ int flexbee_alloc(const flexbee_real wrench[6], const flexbee_real previous[12],
     }
     /* within the polytope (or the safe command): the mixer's saturation is round-off at most and every
      * output is finite (the demand was capped) */
-    (void)fb_command(requested, prev, forces, alpha, beta, omega, ropes);
+    fb_command(requested, prev, forces, alpha, beta, omega, ropes);
     if (status == 0) status = fb_status_of(wrench, forces);
     return status;
 }
@@ -673,13 +674,17 @@ int flexbee_alloc_pinv(const flexbee_real wrench[6], const flexbee_real previous
         fb_pseudo_inverse(wrench, requested);
         /* the commands of A+ w; where they miss the demand (A+ w broke a limit and was saturated):
          * FLEXBEE_ALLOC_LIMIT, Python's degraded */
-        if (fb_all_finite(requested, FB_N) && fb_command(requested, prev, forces, alpha, beta, omega, ropes))
-            return fb_status_of(wrench, forces) == FLEXBEE_ALLOC_OK ? FLEXBEE_ALLOC_OK : FLEXBEE_ALLOC_LIMIT;
+        if (fb_all_finite(requested, FB_N)) {
+            fb_command(requested, prev, forces, alpha, beta, omega, ropes);
+            /* as base.py: finite forces and thrusts (so omega) make every output finite */
+            if (fb_all_finite(forces, FB_N) && fb_all_finite(omega, 4))
+                return fb_status_of(wrench, forces) == FLEXBEE_ALLOC_OK ? FLEXBEE_ALLOC_OK : FLEXBEE_ALLOC_LIMIT;
+        }
         /* a finite demand so large that A+ w or a norm overflows flexbee_real (mz = 1e308, or 1e38 in
          * float): unusable in this precision, so invalid with the safe command (base.py) */
         status = FLEXBEE_ALLOC_INVALID_WRENCH;
     }
     fb_safe_forces(wrench[2], prev, requested);
-    (void)fb_command(requested, prev, forces, alpha, beta, omega, ropes);
+    fb_command(requested, prev, forces, alpha, beta, omega, ropes);
     return status;
 }
