@@ -310,6 +310,12 @@ def test_clean_under_address_and_undefined_behaviour_sanitizers(double_project, 
     plain = tc.run_harness(double_project.path, demands)
     np.testing.assert_array_equal(sanitized.status, plain.status)
     assert np.abs(sanitized.forces - plain.forces).max() <= 1e-9
+    # the pinv through the saturating mixer, downward and overflowing demands included
+    edge = np.vstack([PINV_EDGE_ROWS[False], demands])
+    sanitized = tc.run_harness(double_project.path, edge, harness=tc.ASAN_HARNESS, pinv=True)
+    plain = tc.run_harness(double_project.path, edge, pinv=True)
+    np.testing.assert_array_equal(sanitized.status, plain.status)
+    assert relative_error(sanitized.forces, plain.forces).max() <= 1e-9
 
 
 @pytest.mark.skipif(not tc.have_m4_tools(),
