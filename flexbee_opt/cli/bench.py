@@ -1,12 +1,13 @@
 """``flexbee bench <target>``: run a benchmark; each target is a function registered by name.
 
-Add a target with the decorator, in this module, importing the benchmark lazily inside the function
-(so ``flexbee --help`` stays fast)::
+A benchmark module whose ``main(quick, out, seed)`` needs nothing more is one line of
+:data:`SIMPLE_TARGETS`; one with options of its own is a function registered with the decorator, in
+this module, importing the benchmark lazily inside the function (so ``flexbee --help`` stays fast)::
 
-    @bench_target("controllers", "closed-loop controller comparison")
-    def _controllers(options: BenchOptions) -> int:
-        from ..bench.controllers import main
-        return main(quick=options.quick, out=options.out, seed=options.seed)
+    @bench_target("perch", "seeded perches ...", arguments=_perch_arguments)
+    def _perch(options: BenchOptions) -> int:
+        from ..bench.perch import main
+        return main(quick=options.quick, out=options.out, seed=options.seed, runs=options.target_args.runs)
 
 Every target gets the same options: ``--quick`` (small sets, for CI and a first look), ``--out DIR``
 (where JSON, markdown and figures go, written atomically; default ``benchmarks/results``, created if
@@ -18,6 +19,7 @@ in ``options.target_args``.
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -59,46 +61,28 @@ def available_targets() -> list[str]:
     return sorted(_TARGETS)
 
 
-@bench_target("allocation", "allocators on seeded demand sets against the SOCP attainable set")
-def _allocation(options: BenchOptions) -> int:
-    from ..bench.allocation import main
-
-    return main(quick=options.quick, out=options.out, seed=options.seed)
-
-
-@bench_target("controllers", "PID vs NMPC in closed loop on every scenario of problems/")
-def _controllers(options: BenchOptions) -> int:
-    from ..bench.controllers import main
-
-    return main(quick=options.quick, out=options.out, seed=options.seed)
-
-
-@bench_target("codegen", "generated C allocator vs C pinv vs Python qp; Cortex-M4F size and stack")
-def _codegen(options: BenchOptions) -> int:
-    from ..bench.codegen import main
-
-    return main(quick=options.quick, out=options.out, seed=options.seed)
+#: Targets whose module's ``main(quick, out, seed)`` takes only the common options: name -> (module, summary).
+SIMPLE_TARGETS = {
+    "allocation": ("allocation", "allocators on seeded demand sets against the SOCP attainable set"),
+    "controllers": ("controllers", "PID vs NMPC in closed loop on every scenario of problems/"),
+    "codegen": ("codegen", "generated C allocator vs C pinv vs Python qp; Cortex-M4F size and stack"),
+    "codegen-routes": ("codegen_routes", "the QP's C routes side by side: OSQP and CasADi qrqp codegen vs the DAQP project"),
+    "allocation-timing": ("allocation_timing", "time per allocate() call of every allocator and QP back-end"),
+    "polytope-cost": ("polytope_cost", "attainable box demands the QP's inner polytope misses, per facets / cap rings"),
+    "campaign": ("campaign", "campaign machinery: flights/hour with 1 and 2 workers, client memory, resume time"),
+    "conditions": ("conditions", "every scenario under lab and outdoor with pid and nmpc, one seeded run each"),
+}
 
 
-@bench_target("codegen-routes", "the QP's C routes side by side: OSQP and CasADi qrqp codegen vs the DAQP project")
-def _codegen_routes(options: BenchOptions) -> int:
-    from ..bench.codegen_routes import main
-
-    return main(quick=options.quick, out=options.out, seed=options.seed)
-
-
-@bench_target("allocation-timing", "time per allocate() call of every allocator and QP back-end")
-def _allocation_timing(options: BenchOptions) -> int:
-    from ..bench.allocation_timing import main
-
-    return main(quick=options.quick, out=options.out, seed=options.seed)
+def _simple_target(module: str) -> Callable[[BenchOptions], int]:
+    def run(options: BenchOptions) -> int:
+        main = importlib.import_module(f"flexbee_opt.bench.{module}").main  # lazily: `flexbee --help` stays fast
+        return main(quick=options.quick, out=options.out, seed=options.seed)
+    return run
 
 
-@bench_target("polytope-cost", "attainable box demands the QP's inner polytope misses, per facets / cap rings")
-def _polytope_cost(options: BenchOptions) -> int:
-    from ..bench.polytope_cost import main
-
-    return main(quick=options.quick, out=options.out, seed=options.seed)
+for _name, (_module, _summary) in SIMPLE_TARGETS.items():
+    bench_target(_name, _summary)(_simple_target(_module))
 
 
 def _nmpc_solver_arguments(parser: argparse.ArgumentParser) -> None:
@@ -160,20 +144,6 @@ def _fuzz(options: BenchOptions) -> int:
         print(f"flexbee bench fuzz: --scale must be > 0, got {scale}", file=sys.stderr)
         return 2
     return main(quick=options.quick, out=options.out, seed=options.seed, scale=scale)
-
-
-@bench_target("campaign", "campaign machinery: flights/hour with 1 and 2 workers, client memory, resume time")
-def _campaign(options: BenchOptions) -> int:
-    from ..bench.campaign import main
-
-    return main(quick=options.quick, out=options.out, seed=options.seed)
-
-
-@bench_target("conditions", "every scenario under lab and outdoor with pid and nmpc, one seeded run each")
-def _conditions(options: BenchOptions) -> int:
-    from ..bench.conditions import main
-
-    return main(quick=options.quick, out=options.out, seed=options.seed)
 
 
 def register(subparsers) -> None:
