@@ -57,7 +57,7 @@ def test_averaged_periodogram_within_20_percent_of_the_analytic_psd_over_a_decad
 
 @pytest.mark.parametrize("dt", [0.005, 0.02, 0.1])
 def test_variance_is_sigma_squared_whatever_dt(dt):
-    # the mistake CONDITIONS.md warns of (unscaled noise) gives a std that is a few % of sigma and moves with dt
+    # the mistake docs/conditions.md warns of (unscaled noise) gives a std that is a few % of sigma and moves with dt
     params = DrydenParameters.low_altitude(altitude=2.0, w20=30 * KNOT, airspeed=4.0)
     samples = DrydenTurbulence(params, dt, heading=0.0, rng=stream(3, "wind")).sample(int(round(400 / dt)))
     duration_per_correlation = 400 / (params.length_u / params.airspeed)

@@ -12,7 +12,7 @@ PARAMS = FlexbeeParams()
 
 
 def test_default_reel_and_travel_reach_exactly_alpha_max():
-    """MODEL.md: a 12.5 mm reel and +-90 deg of servo reach h alpha_max = 19.6 mm of rope."""
+    """docs/conventions.md section 1: a 12.5 mm reel and +-90 deg of servo reach h alpha_max = 19.6 mm of rope."""
     assert PARAMS.reel_radius == 0.0125 and PARAMS.servo_travel == pytest.approx(math.pi / 2)
     assert PARAMS.rope_radius * PARAMS.alpha_max == pytest.approx(PARAMS.reel_radius * PARAMS.servo_travel)
     assert PARAMS.alpha_reachable == pytest.approx(PARAMS.alpha_max, rel=1e-12)
