@@ -471,6 +471,7 @@ def qrqp_runs(problem, folder: Path, references: dict, lengths: dict) -> tuple[l
 # --- the chosen route: the generated DAQP project ---------------------------------------------------
 
 def daqp_runs(folder: Path, wrenches_by_order: dict, references: dict) -> tuple[list, CodeSize, dict]:
+    folder.mkdir(exist_ok=True)  # the generator creates its own folder, never a missing parent
     project = generate_allocator(folder / "double")
     tc.make(project.path, "bench", "host")
     runs = []
