@@ -7,6 +7,7 @@ import json
 import math
 from dataclasses import fields
 
+import numpy as np
 import pytest
 
 from flexbee_opt.allocation import available_allocators
@@ -67,11 +68,11 @@ def test_paper_allocator_meets_every_wrench_but_breaks_limits_on_the_box(report)
     still reports how far the paper's forces broke them."""
     report, _ = report
     box = report.score("pinv", "box")
-    assert box.within_limits <= box.wrench_met < 1.0
+    assert box.within_limits <= box.wrench_met_paper_model < 1.0
     assert box.max_violation > 0.1 and box.within_limits < 1.0
     assert report.score("pinv", "boundary").within_limits < 1.0
     clip = report.score("pinv-clip", "box")
-    assert clip.max_violation <= VIOLATION_TOLERANCE and clip.met <= box.wrench_met
+    assert clip.max_violation <= VIOLATION_TOLERANCE and clip.met_paper_model <= box.wrench_met_paper_model
 
 
 def test_constrained_allocators_never_break_a_limit(report):
@@ -85,9 +86,15 @@ def test_constrained_allocators_never_break_a_limit(report):
 
 
 def test_qp_meets_attainable_demands_where_pinv_breaks_limits(report):
+    """In the paper model both solve, qp keeps the limits where pinv breaks them; in the exact model the
+    plant flies, ``exact`` (which solves that model) meets more than qp: the fixed arm is 0.3-5 % off in moment."""
     report, _ = report
     qp = next(s.label for s in report.specs if s.name == "qp")
-    assert report.score(qp, "box").met > report.score("pinv", "box").met
+    assert report.score(qp, "box").met_paper_model > report.score("pinv", "box").met_paper_model
+    for name in ("box", "boundary"):
+        assert report.score("exact", name).met > report.score(qp, name).met
+        assert report.score(qp, name).met < report.score(qp, name).met_paper_model
+        assert report.score(qp, name).met <= report.score(qp, name).met_exact_model_coarse
 
 
 def test_qp_keeps_moments_before_forces_on_unattainable_demands(report):
@@ -125,8 +132,9 @@ def test_one_checker_one_box_one_coverage_figure(params):
     attainable = attainable_box_demands(AttainabilitySolver(AttainabilityProblem.from_params(params)), 160, seed=2)
     coarse = report.score("qp 8/1", "box")
     assert coarse.attainable == len(attainable)
-    assert coarse.met == coverage(attainable, 8, 1, params) < 1.0
-    assert report.score("qp", "box").met == coverage(attainable, 16, 5, params) > coarse.met
+    assert coarse.met_paper_model == coverage(attainable, 8, 1, params) < 1.0
+    assert report.score("qp", "box").met_paper_model == coverage(attainable, 16, 5, params) > coarse.met_paper_model
+    assert report.score("qp", "box").met == coverage(attainable, 16, 5, params, model="exact")
     assert codegen_bench.coverage is coverage  # the codegen sweep's column is the same function
 
 
@@ -142,3 +150,44 @@ def test_polytope_cost_target_writes_its_table(tmp_path, monkeypatch):
     assert default["rows"] == 384  # docs/allocation.md: 16 facets, 5 rings, 4 nozzles
     assert coarse["attainable_met"] <= default["attainable_met"]
     assert "| 16 | 5 | 384 |" in (tmp_path / "polytope_cost.md").read_text()
+
+
+def exact_model_wrench(params, forces) -> np.ndarray:
+    """Closed form of the plant's wrench (docs/conventions.md), independent of the CasADi one: each
+    nozzle's arm a = s tan(alpha/2) / alpha of its force's own tilt (s/2 when straight), moment d x f
+    with d = (duct centre, -a); no reaction torque (k_q = 0 in the default parameters)."""
+    assert params.reaction_torque_coefficient == 0.0
+    wrench = np.zeros(6)
+    for i, f in enumerate(np.asarray(forces, float).reshape(4, 3)):
+        psi = np.deg2rad(45.0 + 90.0 * i)
+        alpha = math.atan2(math.hypot(f[0], f[1]), f[2])
+        arm = params.nozzle_length * (math.tan(alpha / 2) / alpha if alpha > 1e-9 else 0.5)
+        d = np.array([params.arm_length * math.cos(psi), params.arm_length * math.sin(psi), -arm])
+        wrench += np.concatenate([f, np.cross(d, f)])
+    return wrench
+
+
+def test_benchmark_met_is_wrench_met_on_its_demands(report, params):
+    """The table's "met" (exact model) and "met (paper model)" are wrench_met of each attainable demand
+    against the commanded forces' wrench in that model, and within the limits: recomputed here from fresh
+    allocations, with the exact model's closed form."""
+    from flexbee_opt.analysis import wrench_met
+    from flexbee_opt.analysis.attainable import Verdict
+    from flexbee_opt.effectiveness import effectiveness_matrix_paper
+
+    report, _ = report
+    matrix = effectiveness_matrix_paper(params)
+    for spec in report.specs:
+        allocator = spec.build(params)
+        for demands in report.sets:
+            attainable = demands.wrenches[demands.mask(Verdict.ATTAINABLE)]
+            if not len(attainable):
+                continue
+            results = [allocator.allocate(w) for w in attainable]
+            within = np.array([r.limit_violation <= VIOLATION_TOLERANCE for r in results])
+            exact = np.array([exact_model_wrench(params, r.forces_flat) for r in results])
+            paper = np.array([matrix @ r.forces_flat for r in results])
+            score = report.score(spec.label, demands.name)
+            assert score.met == pytest.approx(np.mean(wrench_met(attainable, exact) & within)), spec.label
+            assert score.met_paper_model == pytest.approx(np.mean(wrench_met(attainable, paper) & within)), spec.label
+            assert score.met_exact_model == score.met

@@ -12,8 +12,11 @@ from .attainable import (
     Verdict,
     hover_wrench,
 )
+from .wrench_tolerance import COARSE_WRENCH_TOLERANCE, DEFAULT_WRENCH_TOLERANCE, WrenchTolerance, wrench_met
 
 __all__ = [
+    "COARSE_WRENCH_TOLERANCE",
+    "DEFAULT_WRENCH_TOLERANCE",
     "RESIDUAL_TOLERANCE",
     "AttainabilityProblem",
     "AttainabilityResult",
@@ -23,5 +26,7 @@ __all__ = [
     "SolverFailed",
     "ThrustFloor",
     "Verdict",
+    "WrenchTolerance",
     "hover_wrench",
+    "wrench_met",
 ]

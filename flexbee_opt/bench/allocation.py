@@ -2,11 +2,20 @@
 
 Per allocator and demand set (see docs/benchmarks.md for the definitions):
 
-- ``met``: share of the attainable demands (SOCP verdict) whose result has relative wrench error
-  <= ATTAINED_TOLERANCE (1e-3) in the allocator's own model *and* breaks no limit by more than
+- ``met``: share of the attainable demands (SOCP verdict) whose commanded forces, under the exact
+  model the plant flies (alpha-dependent arm, the plant's reaction-torque setting:
+  ``Effectiveness.wrench_from_forces_exact``), meet the demand's force and its moment each within
+  their own tolerance (:func:`~flexbee_opt.analysis.wrench_tolerance.wrench_met`, default
+  :class:`~flexbee_opt.analysis.wrench_tolerance.WrenchTolerance`) *and* break no limit by more than
   VIOLATION_TOLERANCE (1e-6 N). ``wrench_met`` and ``within_limits`` are the two halves alone.
-- ``met_exact_model``: the same with the wrench of the commanded forces under the exact model
-  (alpha-dependent arm), i.e. what the real vehicle would get.
+  ``met_exact_model`` is ``met`` again (the key of earlier reports, kept).
+- ``met_paper_model``, ``wrench_met_paper_model``: the same in the paper's model (the constant A,
+  fixed arm 0.5135 s), for every allocator, the exact one included.
+- ``met_exact_model_coarse``: ``met`` with COARSE_WRENCH_TOLERANCE (1 % of each part, same floors):
+  how many paper-model allocations the plant gets close to, when at 1e-3 the fixed arm fails them.
+- ``met_mixed_units``: the rule of earlier reports, kept for comparison: relative wrench error
+  |w - w_a| / max(|w|, 1) <= ATTAINED_TOLERANCE (1e-3, newtons and newton metres added) in the
+  allocator's own model, and no limit broken. It is also what the allocators' ``ok`` status means.
 - ``max_violation`` [N]: the largest limit breach over all the set's demands.
 - ``unattainable_error``: mean |demand - achieved| per axis over the set's unattainable demands.
 - time per call [us]: wall time of ``allocate()`` from Python, median and p99, measured twice.
@@ -32,6 +41,12 @@ import numpy as np
 from ..allocation import ATTAINED_TOLERANCE, Allocator, available_allocators, make_allocator
 from ..analysis.attainable import AttainabilityProblem, AttainabilitySolver, Verdict, hover_wrench
 from ..analysis.demand_sets import DemandSet, DemandSetSizes, WrenchSlice, make_demand_sets, wrench_slice
+from ..analysis.wrench_tolerance import (
+    COARSE_WRENCH_TOLERANCE,
+    DEFAULT_WRENCH_TOLERANCE,
+    WrenchTolerance,
+    wrench_met,
+)
 from ..io_safety import prepare_output_dir, write_text_atomic
 from ..params import FlexbeeParams
 
@@ -89,17 +104,29 @@ class BenchConfig:
 class Calls:
     """Raw per-demand outcomes of one allocator on one set of demands."""
 
-    relative_error: np.ndarray  # (n) own model
-    relative_error_exact: np.ndarray  # (n) exact model
+    demands: np.ndarray  # (n, 6)
+    achieved_exact: np.ndarray  # (n, 6) wrench of the commanded forces, exact model (the plant's)
+    achieved_paper: np.ndarray  # (n, 6) the same in the paper model (constant A)
+    relative_error: np.ndarray  # (n) own model, mixed units (the status rule)
     violation: np.ndarray  # (n) [N]
     error: np.ndarray  # (n, 6) demand - achieved, own model
     seconds: np.ndarray  # (n) wall time of allocate()
     solve_seconds: np.ndarray  # (n) the solver's part of it (AllocationResult.solve_time)
     fallback: np.ndarray  # (n) bool
 
-    def met(self, exact_model: bool = False) -> np.ndarray:
-        error = self.relative_error_exact if exact_model else self.relative_error
-        return (error <= ATTAINED_TOLERANCE) & (self.violation <= VIOLATION_TOLERANCE)
+    def wrench_met(self, model: str = "exact", tolerance: WrenchTolerance = DEFAULT_WRENCH_TOLERANCE) -> np.ndarray:
+        """Force and moment each within ``tolerance`` in the ``exact`` or ``paper`` model."""
+        if model not in ("exact", "paper"):
+            raise ValueError(f"model must be 'exact' or 'paper', got {model!r}")
+        achieved = self.achieved_exact if model == "exact" else self.achieved_paper
+        return np.asarray(wrench_met(self.demands, achieved, tolerance), dtype=bool).reshape(len(self.demands))
+
+    def met(self, model: str = "exact", tolerance: WrenchTolerance = DEFAULT_WRENCH_TOLERANCE) -> np.ndarray:
+        return self.wrench_met(model, tolerance) & (self.violation <= VIOLATION_TOLERANCE)
+
+    def met_mixed_units(self) -> np.ndarray:
+        """The earlier reports' rule (module docstring), own model."""
+        return (self.relative_error <= ATTAINED_TOLERANCE) & (self.violation <= VIOLATION_TOLERANCE)
 
 
 @dataclass(frozen=True)
@@ -111,10 +138,14 @@ class Score:
     demands: int
     attainable: int
     unattainable: int
-    met: float | None
-    wrench_met: float | None
+    met: float | None  # exact model, per-part tolerance (module docstring)
+    wrench_met: float | None  # exact model
     within_limits: float | None
-    met_exact_model: float | None
+    met_exact_model: float | None  # = met (earlier reports' key)
+    met_paper_model: float | None
+    wrench_met_paper_model: float | None
+    met_exact_model_coarse: float | None  # exact model, COARSE_WRENCH_TOLERANCE
+    met_mixed_units: float | None  # earlier reports' rule, own model
     max_violation: float
     unattainable_error: dict[str, float] | None  # axis -> mean |error|
     time_median_us: float
@@ -144,9 +175,10 @@ class SliceScore:
     """An attainable-set slice and the share of its attainable grid points each allocator meets."""
 
     slice: WrenchSlice
-    reached: dict[str, np.ndarray]  # allocator label -> (points, points) bool grid
-    reached_share: dict[str, float]
+    reached: dict[str, np.ndarray]  # allocator label -> (points, points) bool grid, met in the exact model
+    reached_share: dict[str, float]  # exact model
     figure: str | None
+    reached_share_paper_model: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -168,6 +200,8 @@ class BenchReport:
         return {
             "config": {"sizes": asdict(self.config.sizes), "seed": self.config.seed,
                        "slice_points": self.config.slice_points, "attained_tolerance": ATTAINED_TOLERANCE,
+                       "wrench_tolerance": DEFAULT_WRENCH_TOLERANCE.to_json(), "met_model": "exact",
+                       "coarse_wrench_tolerance": COARSE_WRENCH_TOLERANCE.to_json(),
                        "violation_tolerance_N": VIOLATION_TOLERANCE, "depth_edges": list(DEPTH_EDGES)},
             "allocators": [{"label": s.label, "name": s.name, "options": dict(s.options)} for s in self.specs],
             "sets": [{"name": d.name, "description": d.description, "demands": len(d),
@@ -177,7 +211,8 @@ class BenchReport:
             "slices": [{"name": s.slice.name, "axes": [AXES[k] for k in s.slice.axes],
                         "centre": s.slice.centre.tolist(), "points_per_side": int(s.slice.verdicts.shape[0]),
                         **{v.value: int((s.slice.verdicts == v.value).sum()) for v in Verdict},
-                        "reached_share": s.reached_share, "figure": s.figure} for s in self.slices],
+                        "reached_share": s.reached_share, "reached_share_paper_model": s.reached_share_paper_model,
+                        "figure": s.figure} for s in self.slices],
             "claims": {"pinv_within_limits_on_box_attainable": box[0].within_limits if box else None,
                        "model_md_value": 0.44},
             "environment": {"python": platform.python_version(), "machine": platform.machine(),
@@ -201,18 +236,25 @@ def markdown_tables(report: BenchReport) -> str:
                       for d in report.sets)
     lines = [f"Demand sets (seed {report.config.seed}): {sizes}. Run: {report.seconds:.0f} s on {os.cpu_count()} "
              f"CPUs, load average {report.load_average[0]:.1f} at the start, {report.load_average[1]:.1f} at the end.", "",
-             f"Met = relative wrench error <= {ATTAINED_TOLERANCE:g} and no limit broken by more than "
-             f"{VIOLATION_TOLERANCE:g} N, as a share of the SOCP-attainable demands.", "",
-             "| allocator | set | met | wrench met | within limits | met, exact model | max violation [N] "
-             "| median [us] | p99 [us] | fallbacks |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             f"Met = {DEFAULT_WRENCH_TOLERANCE.describe()} (force and moment each within its own tolerance) "
+             f"and no limit broken by more than {VIOLATION_TOLERANCE:g} N, as a share of the SOCP-attainable "
+             "demands. Exact model: the wrench the commanded forces give with the alpha-dependent arm and the "
+             "plant's reaction-torque setting (what the plant flies); paper model: the constant A (fixed arm "
+             f"0.5135 s). Coarse: the same with {COARSE_WRENCH_TOLERANCE.describe()}. Old rule: relative wrench error |w - w_a| / max(|w|, 1) <= {ATTAINED_TOLERANCE:g} "
+             "(N and N m added) in the allocator's own model, the figure of earlier reports.", "",
+             "| allocator | set | met (exact model) | met (paper model) | wrench met (exact) | wrench met (paper) "
+             "| within limits | met (exact, coarse) | old rule (own model) | max violation [N] | median [us] | p99 [us] "
+             "| fallbacks |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in report.scores:
-        lines.append(f"| {s.allocator} | {s.demand_set} | {_percent(s.met)} | {_percent(s.wrench_met)} "
-                     f"| {_percent(s.within_limits)} | {_percent(s.met_exact_model)} | {s.max_violation:.3g} "
+        lines.append(f"| {s.allocator} | {s.demand_set} | {_percent(s.met)} | {_percent(s.met_paper_model)} "
+                     f"| {_percent(s.wrench_met)} | {_percent(s.wrench_met_paper_model)} "
+                     f"| {_percent(s.within_limits)} | {_percent(s.met_exact_model_coarse)} "
+                     f"| {_percent(s.met_mixed_units)} | {s.max_violation:.3g} "
                      f"| {s.time_median_us:.0f} | {s.time_p99_us:.0f} | {s.fallbacks} |")
     edges = (0.0, *DEPTH_EDGES)
     bins = [f"{lo:g}-{hi:g}" for lo, hi in zip(edges, DEPTH_EDGES)] + [f">= {DEPTH_EDGES[-1]:g}"]
-    lines += ["", "Attainable demands missed, by depth (distance from hover as a fraction of the way to the rim):", "",
+    lines += ["", "Attainable demands missed (met, exact model), by depth (distance from hover as a fraction of the way to the rim):", "",
               "| allocator | set | attainable | " + " | ".join(bins) + " |", "|---|---|---|" + "---|" * len(bins)]
     for s in report.scores:
         if s.attainable:
@@ -237,21 +279,26 @@ def markdown_tables(report: BenchReport) -> str:
                          + " | ".join(f"{s.unattainable_error[a]:.3g}" for a in AXES) + " |")
     if report.slices:
         labels = list(report.slices[0].reached_share)
-        lines += ["", "Share of the SOCP-attainable points of each slice that an allocator meets:", "",
+        lines += ["", "Share of the SOCP-attainable points of each slice that an allocator meets, exact model "
+                  "(paper model in brackets):", "",
                   "| slice | attainable points | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
         for s in report.slices:
             lines.append(f"| {s.slice.name} | {int((s.slice.verdicts == Verdict.ATTAINABLE.value).sum())} | "
-                         + " | ".join(_percent(s.reached_share[k]) for k in labels) + " |")
+                         + " | ".join(f"{_percent(s.reached_share[k])} ({_percent(s.reached_share_paper_model.get(k))})"
+                                      for k in labels) + " |")
     return "\n".join(lines) + "\n"
 
 
 def run_calls(allocators: list[Allocator], wrenches: np.ndarray) -> list[Calls]:
     """Every allocator on every demand, taking turns per demand in a rotating order."""
+    wrenches = np.asarray(wrenches, dtype=float)
     n, k = len(wrenches), len(allocators)
-    rel, rel_exact, viol = np.zeros((k, n)), np.zeros((k, n)), np.zeros((k, n))
+    rel, viol = np.zeros((k, n)), np.zeros((k, n))
+    exact, paper = np.zeros((k, n, 6)), np.zeros((k, n, 6))
     err, secs, solve, fallback = np.zeros((k, n, 6)), np.zeros((k, n)), np.zeros((k, n)), np.zeros((k, n), dtype=bool)
     exact_wrench = [a.effectiveness.wrench_from_forces_exact for a in allocators]
     lengths = [a.effectiveness.default_lengths() for a in allocators]
+    matrix_paper = [a.effectiveness.matrix_paper for a in allocators]
     for j, wrench in enumerate(wrenches):
         for step in range(k):
             i = (j + step) % k
@@ -263,9 +310,10 @@ def run_calls(allocators: list[Allocator], wrenches: np.ndarray) -> list[Calls]:
             viol[i, j] = result.limit_violation
             err[i, j] = result.wrench_unallocated
             fallback[i, j] = not result.found
-            achieved_exact = np.asarray(exact_wrench[i](result.forces_flat, lengths[i])).reshape(6)
-            rel_exact[i, j] = np.linalg.norm(wrench - achieved_exact) / max(np.linalg.norm(wrench), 1.0)
-    return [Calls(rel[i], rel_exact[i], viol[i], err[i], secs[i], solve[i], fallback[i]) for i in range(k)]
+            exact[i, j] = np.asarray(exact_wrench[i](result.forces_flat, lengths[i])).reshape(6)
+            paper[i, j] = matrix_paper[i] @ result.forces_flat
+    return [Calls(wrenches, exact[i], paper[i], rel[i], viol[i], err[i], secs[i], solve[i], fallback[i])
+            for i in range(k)]
 
 
 def _share(mask: np.ndarray, among: np.ndarray) -> float | None:
@@ -280,11 +328,15 @@ def score_calls(label: str, demands: DemandSet, calls: Calls) -> Score:
         mean_abs = np.abs(calls.error[unattainable]).mean(axis=0)
         error = {axis: float(v) for axis, v in zip(AXES, mean_abs)}
     micro = calls.seconds * 1e6
+    met = _share(calls.met(), attainable)
     return Score(
         allocator=label, demand_set=demands.name, demands=len(demands), attainable=int(attainable.sum()),
-        unattainable=int(unattainable.sum()), met=_share(calls.met(), attainable),
-        wrench_met=_share(calls.relative_error <= ATTAINED_TOLERANCE, attainable),
-        within_limits=_share(within, attainable), met_exact_model=_share(calls.met(exact_model=True), attainable),
+        unattainable=int(unattainable.sum()), met=met, wrench_met=_share(calls.wrench_met(), attainable),
+        within_limits=_share(within, attainable), met_exact_model=met,
+        met_paper_model=_share(calls.met("paper"), attainable),
+        wrench_met_paper_model=_share(calls.wrench_met("paper"), attainable),
+        met_exact_model_coarse=_share(calls.met(tolerance=COARSE_WRENCH_TOLERANCE), attainable),
+        met_mixed_units=_share(calls.met_mixed_units(), attainable),
         max_violation=float(calls.violation.max()), unattainable_error=error,
         time_median_us=float(np.median(micro)), time_p99_us=float(np.percentile(micro, 99)),
         fallbacks=int(calls.fallback.sum()),
@@ -341,7 +393,10 @@ def score_slices(grids: list[WrenchSlice], specs: list[AllocatorSpec], allocator
         reached = {spec.label: c.met().reshape(grid.verdicts.shape) for (spec, _), c in zip(shown, calls)}
         share = {spec.label: float(c.met()[attainable].mean()) if attainable.any() else 0.0
                  for (spec, _), c in zip(shown, calls)}
-        scored.append(SliceScore(slice=grid, reached=reached, reached_share=share, figure=None))
+        paper = {spec.label: float(c.met("paper")[attainable].mean()) if attainable.any() else 0.0
+                 for (spec, _), c in zip(shown, calls)}
+        scored.append(SliceScore(slice=grid, reached=reached, reached_share=share, figure=None,
+                                 reached_share_paper_model=paper))
     return scored
 
 
@@ -388,8 +443,10 @@ def write_figures(slices: list[SliceScore], out: Path) -> list[SliceScore]:
     written = []
     for k, s in enumerate(slices):
         path = out / f"allocation_slice_{k + 1}_{'_'.join(AXES[a].lower() for a in s.slice.axes)}.png"
-        save_slice_figure(s.slice, s.reached, path, axis_names=AXES)
-        written.append(SliceScore(slice=s.slice, reached=s.reached, reached_share=s.reached_share, figure=path.name))
+        # panel titles say the model the share is in (the exact one, as the table's first column)
+        save_slice_figure(s.slice, {f"{k}, exact model": v for k, v in s.reached.items()}, path, axis_names=AXES)
+        written.append(SliceScore(slice=s.slice, reached=s.reached, reached_share=s.reached_share, figure=path.name,
+                                  reached_share_paper_model=s.reached_share_paper_model))
     return written
 
 

@@ -242,7 +242,7 @@ def precision_rows(tmp: Path, attainable: np.ndarray, m4_tools: bool) -> list[di
             row[f"{name}_forces_share"] = float(np.mean(forces_agree(c.forces, np.array([r.forces_flat for r in results]))))
             compute, _, _ = tc.time_host(project.path, wrenches, repeats=REPEATS)
             row[f"{name}_host"] = asdict(TimeStats.of(f"{priorities} {row['precision']} {name}", compute))
-        row["coverage"] = float(np.mean([meets(python.allocate(w)) for w in attainable]))
+        row["coverage"] = float(np.mean([meets(python.allocate(w), python.effectiveness, "paper") for w in attainable]))
         if m4_tools:
             tc.make(project.path, "m4")
             size = tc.m4_size(project.path)
