@@ -87,7 +87,7 @@ def test_constrained_allocators_never_break_a_limit(report):
 
 def test_qp_meets_attainable_demands_where_pinv_breaks_limits(report):
     """In the paper model both solve, qp keeps the limits where pinv breaks them; in the exact model the
-    plant flies, ``exact`` (which solves that model) meets more than qp: the fixed arm is 0.3-5 % off in moment."""
+    plant flies, ``exact`` (which solves that model) meets more than qp: the fixed arm is 0.06-7 % off in moment."""
     report, _ = report
     qp = next(s.label for s in report.specs if s.name == "qp")
     assert report.score(qp, "box").met_paper_model > report.score("pinv", "box").met_paper_model

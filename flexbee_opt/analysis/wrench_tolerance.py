@@ -74,8 +74,9 @@ class WrenchTolerance:
 #: The benchmarks' tolerance (module docstring).
 DEFAULT_WRENCH_TOLERANCE = WrenchTolerance()
 #: A coarser one the allocation benchmark reports beside it: 1 % of each part, the same floors. The
-#: paper-model allocators' moments in the exact model are off by 0.3-5 % of the demand (the fixed arm
-#: 0.5135 s against a(alpha)), so at 1e-3 they meet almost nothing off hover; 1 % says how many are close.
+#: paper-model allocators' moments in the exact model are off by 0.06-7 % of the demand (qp on the box's
+#: attainable demands, median 0.75 %: the fixed arm 0.5135 s against a(alpha)), so at 1e-3 they meet
+#: almost nothing off hover; 1 % says how many are close.
 COARSE_WRENCH_TOLERANCE = WrenchTolerance(force_relative=1e-2, moment_relative=1e-2)
 
 
