@@ -15,7 +15,7 @@ hover to the inner set's boundary in the same direction (< 1 inside, 1 on the ri
 
 :func:`attainable_box_demands` is the box set's attainable demands alone (the same draws as ``box`` for
 the same seed): the coverage of the polytope-cost and codegen benchmarks, so their "attainable met" is
-the allocation benchmark's box figure.
+the allocation benchmark's box figure in the same model (paper: ``met_paper_model``).
 
 :func:`wrench_slice` is a grid in a plane of two wrench axes through a centre (e.g. Mx-My at hover),
 spanning the attainable set's extent in that plane with a margin, for figures of what allocators reach.

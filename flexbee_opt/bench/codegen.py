@@ -13,7 +13,7 @@ and the trade-off of the QP's polytope size (facets, cap rings) against speed, s
 - the Python ``qp`` allocator (``allocate()`` wall time, default daqp back-end) on a subset;
 - the sweep over (facets, cap_rings): constraints, the fraction of attainable demands met (the
   allocation benchmark's box set and SOCP verdicts, ``demand_sets.attainable_box_demands``; met as
-  there, by the Python qp with those options: ``polytope_cost.coverage``), the C's agreement with
+  there in the paper model, by the Python qp with those options: ``polytope_cost.coverage``), the C's agreement with
   that Python qp, its host
   compute time, and the Cortex-M4F float32 build's flash/RAM: the allocator alone (size probe minus
   the empty probe) and the whole semihosting test image (printf, newlib-nano); worst stack.
