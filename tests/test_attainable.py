@@ -177,3 +177,33 @@ def test_mx_my_slice_at_hover_is_symmetric(solver, params):
     assert attainable[4, 4] and not attainable[0, 0]
     np.testing.assert_array_equal(attainable, attainable[::-1, :])
     np.testing.assert_array_equal(attainable, attainable[:, ::-1])
+
+
+def test_verdicts_use_the_per_part_tolerance_three_orders_tighter(solver, params):
+    """The verdict does not mix units: an attainable verdict's forces meet force and moment each within
+    the benchmarks' WrenchTolerance scaled by 1e-3 (1e-6 relative, floors 1 uN and 0.1 uN m), and an
+    unattainable one's outer residual exceeds the largest error that tolerance allows."""
+    import math
+
+    from flexbee_opt.analysis import DEFAULT_WRENCH_TOLERANCE, wrench_met
+    from flexbee_opt.analysis.attainable import hover_wrench
+
+    tolerance = solver.wrench_tolerance
+    assert tolerance == DEFAULT_WRENCH_TOLERANCE.scaled(1e-3)
+    assert tolerance.force_floor == pytest.approx(1e-6) and tolerance.moment_floor == pytest.approx(1e-7)
+    hover = hover_wrench(params)
+    demands = [hover, hover + [0, 0, 0, 0.3, -0.2, 0.1], hover + [2.0, -1.0, 3.0, 0, 0, 0.05],
+               hover + [0, 0, 0, 3.0, 0, 0], hover + [30.0, 0, 0, 0, 0, 0]]
+    verdicts = []
+    for w in demands:
+        result = solver.check(w)
+        verdicts.append(result.verdict)
+        achieved = solver.problem.matrix @ result.inner.forces.reshape(-1)
+        if result.verdict is Verdict.ATTAINABLE:
+            assert wrench_met(w, achieved, tolerance)
+        if result.verdict is Verdict.UNATTAINABLE:
+            bound = math.hypot(float(tolerance.force_bound(w)), float(tolerance.moment_bound(w)))
+            assert result.outer.residual > bound
+            assert not wrench_met(w, achieved, tolerance)
+    assert verdicts[:3] == [Verdict.ATTAINABLE] * 3
+    assert verdicts[3:] == [Verdict.UNATTAINABLE] * 2  # 3 N m of roll, 30 N sideways: far beyond the rim

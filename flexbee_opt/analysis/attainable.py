@@ -12,7 +12,12 @@ The lower thrust bound ||f|| >= T_min is not convex. It is bracketed by two conv
 
 A demand met by the outer set but not by the inner one is ``ambiguous``; one where Clarabel fails is
 ``undecided`` (with its status). The benchmark leaves both out and reports how many there were. For each set the SOCP minimises the residual ||A f - w||_2,
-so the verdict comes with a distance to the set (in the mixed N, N m units of the wrench).
+so the verdict comes with a distance to the set (in the mixed N, N m units of the wrench). The verdict
+itself does not mix units: a set meets a demand when its closest forces meet force and moment each
+within :func:`~flexbee_opt.analysis.wrench_tolerance.wrench_met`'s tolerance scaled by
+``tolerance / 1e-3`` (default 1e-6 relative, floors 1 uN and 0.1 uN m: three orders tighter than the
+benchmarks' "met"); a set misses it when even the residual's 2-norm exceeds the largest error that
+tolerance allows, sqrt(force bound^2 + moment bound^2).
 
 Two problems share the limits (:class:`AttainabilityProblem` describes them, :class:`AttainabilitySolver`
 solves them): the residual problem above, and the ray problem "largest lambda with
@@ -32,12 +37,13 @@ from scipy import sparse
 
 from ..allocation.limits import NozzleLimits, limit_violation
 from ..effectiveness import effectiveness_matrix_paper
+from .wrench_tolerance import DEFAULT_WRENCH_TOLERANCE, wrench_met
 from ..params import FlexbeeParams
 
 N_NOZZLES = 4
 
-#: A demand is met by a set when the SOCP's residual ||A f - w|| <= RESIDUAL_TOLERANCE * max(||w||, 1),
-#: the same scaling as the allocators' relative wrench error, three orders tighter than their 1e-3.
+#: Relative part of the verdict's per-part tolerance (module docstring), three orders tighter than the
+#: benchmarks' 1e-3 (DEFAULT_WRENCH_TOLERANCE scaled by RESIDUAL_TOLERANCE / 1e-3).
 RESIDUAL_TOLERANCE = 1e-6
 #: The inner set's forces behind an ``attainable`` verdict keep every limit to this [N] (else ``undecided``).
 WITNESS_TOLERANCE = 1e-7
@@ -133,6 +139,7 @@ class AttainabilitySolver:
             raise ValueError(f"tolerance must be positive and finite, got {tolerance!r}")
         self.problem = problem
         self.tolerance = tolerance
+        self.wrench_tolerance = DEFAULT_WRENCH_TOLERANCE.scaled(tolerance / DEFAULT_WRENCH_TOLERANCE.force_relative)
         self.settings = clarabel.DefaultSettings()
         self.settings.verbose = False
         self._limit_rows = {floor: self._limit_block(floor) for floor in ThrustFloor}
@@ -196,7 +203,9 @@ class AttainabilitySolver:
         A bracket Clarabel does not solve makes the verdict ``undecided`` (never a guess), with its status.
         """
         w = _check_vector("wrench", wrench, 6)
-        threshold = self.tolerance * max(float(np.linalg.norm(w)), 1.0)
+        # the largest 2-norm of an error within the per-part tolerance: beyond it no forces of the set meet w
+        largest_met_error = math.hypot(float(self.wrench_tolerance.force_bound(w)),
+                                       float(self.wrench_tolerance.moment_bound(w)))
         distances, failures = {}, []
         for floor in ThrustFloor:
             try:
@@ -208,7 +217,7 @@ class AttainabilitySolver:
         if failures:
             return AttainabilityResult(wrench=w, verdict=Verdict.UNDECIDED, inner=inner, outer=outer,
                                        message="; ".join(failures))
-        if inner.residual <= threshold:
+        if wrench_met(w, self.problem.matrix @ inner.forces.reshape(-1), self.wrench_tolerance):
             # Self-check of the witness: its forces must keep every true limit, the floor included.
             breach = max(limit_violation(inner.forces, self.problem.limits),
                          self.problem.limits.thrust_min - float(inner.forces[:, 2].min()))
@@ -216,7 +225,7 @@ class AttainabilitySolver:
                 return AttainabilityResult(wrench=w, verdict=Verdict.UNDECIDED, inner=inner, outer=outer,
                                            message=f"inner forces break a limit by {breach:.3g} N ({inner.status})")
             verdict = Verdict.ATTAINABLE
-        elif outer.residual > threshold:
+        elif outer.residual > largest_met_error:
             verdict = Verdict.UNATTAINABLE
         else:
             verdict = Verdict.AMBIGUOUS

@@ -62,6 +62,13 @@ class WrenchTolerance:
         return np.maximum(self.moment_relative * np.linalg.norm(_wrenches("demand", demand)[..., 3:], axis=-1),
                           self.moment_floor)
 
+    def scaled(self, factor: float) -> WrenchTolerance:
+        """Every part and floor times ``factor`` (e.g. 1e-3: the SOCP verdict's tolerance, analysis/attainable.py)."""
+        if not (math.isfinite(factor) and factor > 0):
+            raise ValueError(f"factor must be positive and finite, got {factor!r}")
+        return WrenchTolerance(self.force_relative * factor, self.force_floor * factor,
+                               self.moment_relative * factor, self.moment_floor * factor)
+
     def to_json(self) -> dict:
         return {"force_relative": self.force_relative, "force_floor_N": self.force_floor,
                 "moment_relative": self.moment_relative, "moment_floor_Nm": self.moment_floor}
