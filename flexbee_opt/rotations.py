@@ -28,10 +28,15 @@ def rotation_from_quat(q):
 
 
 def quat_multiply_np(q, r) -> np.ndarray:
-    """Hamilton product q (x) r of NumPy 4-vectors."""
-    qw, qv = q[0], np.asarray(q[1:4])
-    rw, rv = r[0], np.asarray(r[1:4])
-    return np.concatenate([[qw * rw - qv @ rv], qw * rv + rw * qv + np.cross(qv, rv)])
+    """Hamilton product q (x) r of NumPy 4-vectors: :func:`quat_multiply` written out on Python floats.
+
+    Written out for speed (the estimator calls it several times per IMU sample; ``np.cross`` made it
+    about 30 us a call, this is about 1 us); tested equal to the CasADi original (tests/test_rotations.py).
+    """
+    qw, qx, qy, qz = np.asarray(q, dtype=float).reshape(4).tolist()
+    rw, rx, ry, rz = np.asarray(r, dtype=float).reshape(4).tolist()
+    return np.array([qw * rw - qx * rx - qy * ry - qz * rz, qw * rx + rw * qx + qy * rz - qz * ry,
+                     qw * ry + rw * qy + qz * rx - qx * rz, qw * rz + rw * qz + qx * ry - qy * rx])
 
 
 def quat_conjugate_np(q) -> np.ndarray:

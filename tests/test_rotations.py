@@ -11,6 +11,8 @@ from flexbee_opt.rotations import (
     balancing_attitude,
     euler_from_quat,
     quat_from_euler,
+    quat_multiply,
+    quat_multiply_np,
     rotation_from_quat,
     rotation_from_quat_np,
 )
@@ -31,6 +33,20 @@ def test_numpy_rotation_is_the_casadi_rotation():
         np.testing.assert_allclose(rotation_from_quat_np(q), casadi, atol=1e-15)
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-14)  # a rotation: orthonormal, det +1
         assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-14)
+
+
+def test_numpy_quaternion_product_is_the_casadi_product():
+    """The written-out twin against the CasADi product, and the product's own facts: the rotation of the
+    product is the product of the rotations, and unit quaternions stay unit."""
+    left, right = _random_quaternions(50, seed=1), _random_quaternions(50, seed=2) * 3.0  # non-unit too
+    for q, r in zip(left, right):
+        casadi = np.array(ca.DM(quat_multiply(ca.DM(q), ca.DM(r)))).ravel()
+        np.testing.assert_allclose(quat_multiply_np(q, r), casadi, atol=1e-12)
+        np.testing.assert_allclose(quat_multiply_np(list(q), tuple(r)), casadi, atol=1e-12)  # any sequence
+        unit = r / np.linalg.norm(r)
+        np.testing.assert_allclose(rotation_from_quat_np(quat_multiply_np(q, unit)),
+                                   rotation_from_quat_np(q) @ rotation_from_quat_np(unit), atol=1e-14)
+        assert np.linalg.norm(quat_multiply_np(q, unit)) == pytest.approx(1.0, abs=1e-14)
 
 
 def test_rotation_of_euler_angles_is_rz_ry_rx():

@@ -30,12 +30,13 @@ N_ERROR = 15
 
 
 def skew(w) -> np.ndarray:
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    x, y, z = np.asarray(w, dtype=float).tolist()
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def rotation(q) -> np.ndarray:
-    """R(q), body to world, of a unit quaternion [w, x, y, z]."""
-    w, x, y, z = q
+    """R(q), body to world, of a unit quaternion [w, x, y, z] (on Python floats: called per IMU sample)."""
+    w, x, y, z = np.asarray(q, dtype=float).tolist()
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
@@ -43,11 +44,12 @@ def rotation(q) -> np.ndarray:
 
 def rotation_log(q) -> np.ndarray:
     """The rotation vector of a unit quaternion (shortest way round)."""
-    q = np.asarray(q, float) * (1.0 if q[0] >= 0 else -1.0)
-    s = float(np.linalg.norm(q[1:4]))
-    if s < 1e-12:
-        return 2.0 * q[1:4]
-    return 2.0 * math.atan2(s, q[0]) * q[1:4] / s
+    w, x, y, z = np.asarray(q, dtype=float).tolist()
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    scale = 2.0 if s < 1e-12 else 2.0 * math.atan2(s, w) / s
+    return np.array([scale * x, scale * y, scale * z])
 
 
 def yaw_of(q) -> float:
@@ -118,6 +120,7 @@ class ErrorStateEkf:
     def __init__(self, settings: EstimatorSettings):
         self.settings = settings
         self.rejected_late = 0  # measurements older than the buffer
+        self._process_noise: dict[float, np.ndarray] = {}  # Q by period: it does not depend on the state
 
     def reset(self, t: float, position, velocity, quaternion, gyro_bias=(0, 0, 0), accel_bias=(0, 0, 0)) -> None:
         q = np.asarray(quaternion, float)
@@ -161,8 +164,11 @@ class ErrorStateEkf:
 
     def nees(self, *truth) -> float:
         """Normalised estimation error squared of the true state ``truth`` (as :meth:`error` takes it)."""
-        e = self.error(*truth)
-        return float(e @ np.linalg.solve(self.covariance, e))
+        return self.nees_of_error(self.error(*truth))
+
+    def nees_of_error(self, error: np.ndarray) -> float:
+        """The NEES of an :meth:`error` vector already computed (the loop logs both)."""
+        return float(error @ np.linalg.solve(self.covariance, error))
 
     # -- prediction ------------------------------------------------------------------------------
     def predict(self, gyro, accel, period: float) -> None:
@@ -194,16 +200,30 @@ class ErrorStateEkf:
         F[V, TH], F[V, BA] = -dt * Rf, -dt * R_mid
         F[TH, TH] = rotation(dq).T
         F[TH, BG] = -dt * np.eye(3)
-        # the sample noise (density / sqrt(dt)) enters over one dt; the biases walk density * sqrt(dt)
-        G = np.zeros((N_ERROR, 6))
-        G[P, 3:6], G[V, 3:6] = -0.5 * dt * dt * R_mid, -dt * R_mid
-        G[TH, 0:3] = -dt * np.eye(3)
-        sample = np.diag(np.repeat([cfg.gyro_noise ** 2 / dt, cfg.accel_noise ** 2 / dt], 3))
-        Q = G @ sample @ G.T
-        Q[BG, BG] += cfg.gyro_bias_noise ** 2 * dt * np.eye(3)
-        Q[BA, BA] += cfg.accel_bias_noise ** 2 * dt * np.eye(3)
-        Pn = F @ Pk @ F.T + Q
+        Pn = F @ Pk @ F.T + self._noise(dt)
         return new, 0.5 * (Pn + Pn.T)
+
+    def _noise(self, dt: float) -> np.ndarray:
+        """Q = G diag(sample) G^T + bias walks over one period ``dt`` (cached by ``dt``).
+
+        G's accelerometer columns are the rotation R_mid times scalars and the noise is isotropic, so
+        R_mid sigma^2 I R_mid^T = sigma^2 I: Q does not depend on the attitude. The sample noise
+        (density / sqrt(dt)) enters over one dt; the biases walk density * sqrt(dt).
+        """
+        Q = self._process_noise.get(dt)
+        if Q is None:
+            cfg, eye = self.settings, np.eye(3)
+            accel, gyro = cfg.accel_noise ** 2 / dt, cfg.gyro_noise ** 2 / dt
+            Q = np.zeros((N_ERROR, N_ERROR))
+            Q[P, P] = (0.5 * dt * dt) ** 2 * accel * eye
+            Q[P, V] = Q[V, P] = 0.5 * dt ** 3 * accel * eye
+            Q[V, V] = dt * dt * accel * eye
+            Q[TH, TH] = dt * dt * gyro * eye
+            Q[BG, BG] = cfg.gyro_bias_noise ** 2 * dt * eye
+            Q[BA, BA] = cfg.accel_bias_noise ** 2 * dt * eye
+            if len(self._process_noise) < 64:  # periods are few (the control period, its pieces)
+                self._process_noise[dt] = Q
+        return Q
 
     # -- updates ---------------------------------------------------------------------------------
     def fuse(self, measurements: list[Measurement]) -> int:

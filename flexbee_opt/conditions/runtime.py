@@ -154,7 +154,8 @@ class FlightConditions:
         ekf.fuse(arrived)
         truth = (x[STATE.position], x[STATE.velocity], x[STATE.quaternion], imu.gyro_bias, imu.accel_bias)
         seen = ekf.estimate_vector()
-        self._rows.append((seen, wind, ekf.error(*truth), ekf.nees(*truth)))
+        error = ekf.error(*truth)
+        self._rows.append((seen, wind, error, ekf.nees_of_error(error)))
         out = x.copy()
         out[0:13] = seen  # actuator states, if any, stay true: the controller's model does not read them
         return out

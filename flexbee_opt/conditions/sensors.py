@@ -159,11 +159,10 @@ class Measurement:
 
 def small_rotation(angles) -> np.ndarray:
     """The unit quaternion of the rotation vector ``angles`` [rad]."""
-    angles = np.asarray(angles, dtype=float)
-    angle = float(np.linalg.norm(angles))
-    if angle < 1e-12:
-        return np.concatenate([[1.0], 0.5 * angles])
-    return np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) * angles / angle])
+    x, y, z = np.asarray(angles, dtype=float).reshape(3).tolist()  # Python floats: called per IMU sample
+    angle = math.sqrt(x * x + y * y + z * z)
+    scale = 0.5 if angle < 1e-12 else math.sin(angle / 2) / angle
+    return np.array([1.0 if angle < 1e-12 else math.cos(angle / 2), scale * x, scale * y, scale * z])
 
 
 class AidingSensor:
