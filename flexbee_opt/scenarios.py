@@ -188,6 +188,13 @@ class ScenarioTrajectory:
                          nozzle_shape=self.schedule.shape_at(t))
 
 
+#: A scenario file's plant integrator when it names none: fixed-step RK4 (4 steps a control period, CasADi
+#: ``rk``), about 12x cheaper a step than cvodes at 1e-10 and within 1e-4 m of it over every scenario of
+#: problems/ under ideal and lab (tests/test_plant.py; docs/flight-cost.md). ``method = "cvodes"`` keeps
+#: the variable-step reference; a plant with a stiff contact (the perch) keeps cvodes (PlantOptions' default).
+SCENARIO_PLANT_METHOD = "rk4"
+
+
 @dataclass(frozen=True)
 class PlantOptions:
     """How the plant is built: integrator (and cvodes' abs/rel ``tolerance``), actuator dynamics, and a
@@ -475,7 +482,7 @@ def _build(table: dict, source: Path) -> Scenario:
     attitude = tuple(_number(f"{where} [attitude] {k}", attitude_table.get(k, 0.0)) * _DEG
                      for k in ("roll_deg", "pitch_deg", "yaw_deg"))
     plant_table = _check_keys(f"{where} [plant]", table.get("plant", {}), "plant")
-    method = _choice(f"{where} [plant] method", plant_table.get("method", "cvodes"), ("cvodes", "rk4"))
+    method = _choice(f"{where} [plant] method", plant_table.get("method", SCENARIO_PLANT_METHOD), ("cvodes", "rk4"))
     plant = PlantOptions(method=method,
                          thrust_lag=_boolean(f"{where} [plant] thrust_lag", plant_table.get("thrust_lag", True)),
                          servo_dynamics=_boolean(f"{where} [plant] servo_dynamics",

@@ -164,3 +164,28 @@ def test_a_second_thread_inside_a_plant_is_refused_and_changes_nothing(params):
     assert plant.history.t.tolist() == alone.history.t.tolist()
     # handing over is not sharing: once the first thread has left, this thread steps it
     np.testing.assert_array_equal(plant.step(u, 0.05), alone.step(u, 0.05))
+
+
+@pytest.mark.parametrize("conditions", ["ideal", "lab"])
+def test_the_scenarios_fixed_step_plant_flies_the_cvodes_flight(params, conditions):
+    """Scenario files default to fixed-step RK4 (scenarios.SCENARIO_PLANT_METHOD) for speed; it must fly the
+    same closed-loop flight as cvodes at 1e-10: same trajectory to micrometres, same RMSE (under lab, with
+    the actuator pipeline's shorter pieces, sensors and the EKF in the loop)."""
+    import dataclasses
+
+    from flexbee_opt.scenarios import SCENARIO_PLANT_METHOD, load_scenario
+    from flexbee_opt.simulation import simulate
+
+    scenario = load_scenario("circle")
+    assert scenario.plant.method == SCENARIO_PLANT_METHOD == "rk4"
+    logs = {method: simulate(dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant, method=method)),
+                             "pid", duration=4.0, params=params, conditions=conditions, seed=0)
+            for method in ("cvodes", "rk4")}
+    fixed, reference = logs["rk4"], logs["cvodes"]
+    assert np.max(np.abs(fixed.position - reference.position)) < 1e-6  # [m]; measured 1e-9 over 15 s
+    assert np.max(np.abs(fixed.quaternion - reference.quaternion)) < 1e-6
+
+    def rmse(log):
+        return np.sqrt(np.mean(np.sum((log.position - log.position_ref) ** 2, axis=1)))
+
+    assert rmse(fixed) == pytest.approx(rmse(reference), rel=1e-5)
