@@ -13,6 +13,7 @@ Threads: a plant carries its state (and CasADi's integrator its workspace) from 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import casadi as ca
@@ -36,29 +37,46 @@ class PlantHistory:
 class Plant:
     """Integrates ``model.f`` with parameters ``p`` (defaults: the model's own mass, inertia, no wind).
 
-    ``rk4_steps`` is the number of RK4 steps per call of :meth:`step`; ``abstol`` and ``reltol`` are
-    cvodes' tolerances.
+    ``rk4_steps`` is the number of RK4 steps per call of :meth:`step`; with ``rk4_max_step`` [s] instead,
+    a call of ``dt`` takes ceil(dt / rk4_max_step) steps (the actuator pipeline's short pieces of a period
+    then cost a step or two, not ``rk4_steps`` each; one integrator per step count, built on first use).
+    ``abstol`` and ``reltol`` are cvodes' tolerances.
     """
 
     def __init__(self, model: FlexbeeModel, p=None, *, method: str = "cvodes", rk4_steps: int = 4,
-                 abstol: float = 1e-10, reltol: float = 1e-10):
+                 abstol: float = 1e-10, reltol: float = 1e-10, rk4_max_step: float | None = None):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         if int(rk4_steps) < 1:
             raise ValueError(f"rk4_steps must be >= 1, got {rk4_steps!r}")
+        if rk4_max_step is not None and not (np.isfinite(rk4_max_step) and rk4_max_step > 0):
+            raise ValueError(f"rk4_max_step must be a positive number of seconds, got {rk4_max_step!r}")
         init_guard(self, "plant")
         self.model, self.method = model, method
         self.p = self._checked("p", model.default_parameters() if p is None else p, model.np)
         x, u, prm, dt = ca.MX.sym("x", model.nx), ca.MX.sym("u", model.nu), ca.MX.sym("p", model.np), ca.MX.sym("dt")
         # Time is scaled to [0, 1] so that dt is an ordinary parameter of one integrator.
         dae = {"x": x, "p": ca.vertcat(u, prm, dt), "ode": dt * model.f(x, u, prm)}
+        self._dae, self._max_step = dae, (None if method == "cvodes" else rk4_max_step)
         if method == "cvodes":
-            options = {"abstol": abstol, "reltol": reltol, "max_num_steps": 100000}
+            self._integrator = ca.integrator("flexbee_plant", "cvodes", dae, 0.0, 1.0,
+                                             {"abstol": abstol, "reltol": reltol, "max_num_steps": 100000})
         else:
-            options = {"number_of_finite_elements": int(rk4_steps), "simplify": True}
-        self._integrator = ca.integrator("flexbee_plant", "cvodes" if method == "cvodes" else "rk", dae, 0.0, 1.0,
-                                         options)
+            self._integrator = self._rk4(int(rk4_steps))
+        self._rk4_by_steps = {}
         self.reset(model.hover_state())
+
+    def _rk4(self, steps: int):
+        return ca.integrator("flexbee_plant", "rk", self._dae, 0.0, 1.0,
+                             {"number_of_finite_elements": steps, "simplify": True})
+
+    def _integrator_for(self, dt: float):
+        if self._max_step is None:
+            return self._integrator
+        steps = max(1, math.ceil(dt / self._max_step * (1 - 1e-9)))  # 0.02 / 0.005 is 4 steps, not 5
+        if steps not in self._rk4_by_steps:
+            self._rk4_by_steps[steps] = self._rk4(steps)
+        return self._rk4_by_steps[steps]
 
     @staticmethod
     def _checked(name: str, value, size: int) -> np.ndarray:
@@ -93,7 +111,7 @@ class Plant:
         u = self._checked("u", u, self.model.nu)
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive finite number, got {dt!r}")
-        result = self._integrator(x0=self.x, p=np.concatenate([u, self.p, [dt]]))
+        result = self._integrator_for(dt)(x0=self.x, p=np.concatenate([u, self.p, [dt]]))
         x_new = np.array(result["xf"]).reshape(-1)
         if not np.all(np.isfinite(x_new)):
             raise FloatingPointError(f"plant step from t={self.t:.4f} s gave a non-finite state; state kept")

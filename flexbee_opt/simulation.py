@@ -38,6 +38,7 @@ from .scenarios import Scenario, check_timing, load_scenario
 
 CONTROLLER_NAMES = ("pid", "nmpc")
 DEFAULT_ALLOCATOR = "pinv"  # the paper's
+RK4_STEPS_PER_PERIOD = 4  # the fixed-step plant's step is at most a quarter period (5 ms at 50 Hz)
 
 
 class ControllerUnavailable(ValueError):
@@ -257,7 +258,8 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
     flight = build_conditions(conditions, scenario, params, seed)
     model = flight.plant_model(scenario)
     plant = Plant(model, flight.plant_parameters(scenario, model), method=scenario.plant.method,
-                  abstol=scenario.plant.tolerance, reltol=scenario.plant.tolerance)
+                  abstol=scenario.plant.tolerance, reltol=scenario.plant.tolerance,
+                  rk4_max_step=dt / RK4_STEPS_PER_PERIOD)  # lab's pieces of a period: a step or two each
     contact = model.contact.world_force_function(model) if model.contact is not None else None
     x = plant.reset(scenario.initial_state(model) if initial_state is None else initial_state)
     controller.reset(flight.reset(x, model.hover_input()), 0.0)

@@ -189,3 +189,25 @@ def test_the_scenarios_fixed_step_plant_flies_the_cvodes_flight(params, conditio
         return np.sqrt(np.mean(np.sum((log.position - log.position_ref) ** 2, axis=1)))
 
     assert rmse(fixed) == pytest.approx(rmse(reference), rel=1e-5)
+
+
+def test_a_bounded_rk4_step_splits_a_call_by_its_length(params):
+    """With rk4_max_step a call takes ceil(dt / max_step) steps: a whole period is exactly the rk4_steps plant
+    (bit for bit), and a period flown as pieces lands where one call lands to RK4's error."""
+    model = FlexbeeModel(params, inputs="forces")
+    fixed, bounded = Plant(model, method="rk4", rk4_steps=4), Plant(model, method="rk4", rk4_max_step=0.005)
+    x0 = _tumbling_state(model)
+    u = np.full(model.nu, 0.3)
+    for plant in (fixed, bounded):
+        plant.reset(x0)
+    np.testing.assert_array_equal(fixed.step(u, 0.02), bounded.step(u, 0.02))
+    whole, pieces = Plant(model, method="rk4", rk4_max_step=0.005), Plant(model, method="rk4", rk4_max_step=0.005)
+    for plant in (whole, pieces):
+        plant.reset(x0)
+    x_whole = whole.step(u, 0.02)
+    for piece in (0.005, 0.001, 0.014):  # what lab's actuator pipeline does to a period: 1 + 1 + 3 steps
+        x_pieces = pieces.step(u, piece)
+    assert pieces.t == pytest.approx(whole.t)
+    np.testing.assert_allclose(x_pieces, x_whole, atol=1e-8)
+    with pytest.raises(ValueError, match="rk4_max_step"):
+        Plant(model, method="rk4", rk4_max_step=0.0)

@@ -71,6 +71,7 @@ SIMPLE_TARGETS = {
     "polytope-cost": ("polytope_cost", "attainable box demands the QP's inner polytope misses, per facets / cap rings"),
     "campaign": ("campaign", "campaign machinery: flights/hour with 1 and 2 workers, client memory, resume time"),
     "conditions": ("conditions", "every scenario under lab and outdoor with pid and nmpc, one seeded run each"),
+    "flight-cost": ("flight_cost", "wall s per simulated s of circle: pid/nmpc x ideal/lab x rk4/cvodes, profiled"),
 }
 
 
