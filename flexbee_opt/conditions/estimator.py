@@ -27,6 +27,11 @@ from .sensors import Measurement, small_rotation
 
 P, V, TH, BG, BA = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15))
 N_ERROR = 15
+#: The constant measurement Jacobians (read-only: shared by every filter)
+_POSE_H, _POSITION_H, _HEIGHT_H = np.zeros((6, N_ERROR)), np.zeros((3, N_ERROR)), np.zeros((1, N_ERROR))
+_POSE_H[0:3, P], _POSE_H[3:6, TH], _POSITION_H[:, P], _HEIGHT_H[0, 2] = np.eye(3), np.eye(3), np.eye(3), 1.0
+for _jacobian in (_POSE_H, _POSITION_H, _HEIGHT_H):
+    _jacobian.flags.writeable = False
 
 
 def skew(w) -> np.ndarray:
@@ -120,7 +125,7 @@ class ErrorStateEkf:
     def __init__(self, settings: EstimatorSettings):
         self.settings = settings
         self.rejected_late = 0  # measurements older than the buffer
-        self._process_noise: dict[float, np.ndarray] = {}  # Q by period: it does not depend on the state
+        self._constant: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # F's fixed blocks and Q by period
 
     def reset(self, t: float, position, velocity, quaternion, gyro_bias=(0, 0, 0), accel_bias=(0, 0, 0)) -> None:
         q = np.asarray(quaternion, float)
@@ -193,36 +198,42 @@ class ErrorStateEkf:
         q = quat_multiply(s.quaternion, dq)
         new = NominalState(s.position + s.velocity * dt + 0.5 * a * dt * dt, s.velocity + a * dt,
                            q / np.linalg.norm(q), s.gyro_bias.copy(), s.accel_bias.copy())
-        F = np.eye(N_ERROR)
+        F, Q = self._constant_parts(dt)
         Rf = R_mid @ skew(f)
-        F[P, V] = dt * np.eye(3)
         F[P, TH], F[P, BA] = -0.5 * dt * dt * Rf, -0.5 * dt * dt * R_mid
         F[V, TH], F[V, BA] = -dt * Rf, -dt * R_mid
         F[TH, TH] = rotation(dq).T
-        F[TH, BG] = -dt * np.eye(3)
-        Pn = F @ Pk @ F.T + self._noise(dt)
+        Pn = F @ Pk @ F.T + Q
         return new, 0.5 * (Pn + Pn.T)
 
+    def _constant_parts(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(a fresh F holding its state-independent blocks: I, dt I, -dt I; Q) for a period ``dt``."""
+        parts = self._constant.get(dt)
+        if parts is None:
+            F = np.eye(N_ERROR)
+            F[P, V] = dt * np.eye(3)
+            F[TH, BG] = -dt * np.eye(3)
+            parts = (F, self._noise(dt))
+            if len(self._constant) < 64:  # periods are few (the control period, its pieces)
+                self._constant[dt] = parts
+        return parts[0].copy(), parts[1]
+
     def _noise(self, dt: float) -> np.ndarray:
-        """Q = G diag(sample) G^T + bias walks over one period ``dt`` (cached by ``dt``).
+        """Q = G diag(sample) G^T + bias walks over one period ``dt``.
 
         G's accelerometer columns are the rotation R_mid times scalars and the noise is isotropic, so
         R_mid sigma^2 I R_mid^T = sigma^2 I: Q does not depend on the attitude. The sample noise
         (density / sqrt(dt)) enters over one dt; the biases walk density * sqrt(dt).
         """
-        Q = self._process_noise.get(dt)
-        if Q is None:
-            cfg, eye = self.settings, np.eye(3)
-            accel, gyro = cfg.accel_noise ** 2 / dt, cfg.gyro_noise ** 2 / dt
-            Q = np.zeros((N_ERROR, N_ERROR))
-            Q[P, P] = (0.5 * dt * dt) ** 2 * accel * eye
-            Q[P, V] = Q[V, P] = 0.5 * dt ** 3 * accel * eye
-            Q[V, V] = dt * dt * accel * eye
-            Q[TH, TH] = dt * dt * gyro * eye
-            Q[BG, BG] = cfg.gyro_bias_noise ** 2 * dt * eye
-            Q[BA, BA] = cfg.accel_bias_noise ** 2 * dt * eye
-            if len(self._process_noise) < 64:  # periods are few (the control period, its pieces)
-                self._process_noise[dt] = Q
+        cfg, eye = self.settings, np.eye(3)
+        accel, gyro = cfg.accel_noise ** 2 / dt, cfg.gyro_noise ** 2 / dt
+        Q = np.zeros((N_ERROR, N_ERROR))
+        Q[P, P] = (0.5 * dt * dt) ** 2 * accel * eye
+        Q[P, V] = Q[V, P] = 0.5 * dt ** 3 * accel * eye
+        Q[V, V] = dt * dt * accel * eye
+        Q[TH, TH] = dt * dt * gyro * eye
+        Q[BG, BG] = cfg.gyro_bias_noise ** 2 * dt * eye
+        Q[BA, BA] = cfg.accel_bias_noise ** 2 * dt * eye
         return Q
 
     # -- updates ---------------------------------------------------------------------------------
@@ -279,18 +290,13 @@ class ErrorStateEkf:
     @staticmethod
     def _innovation(s: NominalState, m: Measurement) -> tuple[np.ndarray, np.ndarray]:
         if m.kind == "pose":
-            H = np.zeros((6, N_ERROR))
-            H[0:3, P], H[3:6, TH] = np.eye(3), np.eye(3)
+            H = _POSE_H
             q_err = quat_multiply(np.array([s.quaternion[0], *-s.quaternion[1:]]), m.value[3:7])
             return H, np.concatenate([m.value[0:3] - s.position, rotation_log(q_err)])
         if m.kind == "position":
-            H = np.zeros((3, N_ERROR))
-            H[:, P] = np.eye(3)
-            return H, m.value - s.position
+            return _POSITION_H, m.value - s.position
         if m.kind == "height":
-            H = np.zeros((1, N_ERROR))
-            H[0, 2] = 1.0
-            return H, np.array([m.value[0] - s.position[2]])
+            return _HEIGHT_H, np.array([m.value[0] - s.position[2]])
         if m.kind == "yaw":
             H = np.zeros((1, N_ERROR))
             yaw, h = yaw_of(s.quaternion), 1e-6
