@@ -68,6 +68,45 @@ def test_quantisation_and_deadband_in_servo_angles():
     assert band.apply(_command(0.3, 0.7, 3.0))[0] == pytest.approx(0.3, abs=1e-12)
 
 
+def _servo_bank_nozzle_by_nozzle(settings, params, commands):
+    """The servo bank written one nozzle at a time (its earlier form): the reference for the vectorised one."""
+    from flexbee_opt.conditions.latency import ROPE_AZIMUTHS
+
+    directions = [np.stack([np.cos(g + ROPE_AZIMUTHS), np.sin(g + ROPE_AZIMUTHS)], axis=1)
+                  for g in params.mount_offsets]
+    scale, held, out = params.rope_radius / params.reel_radius, [None] * 4, []
+    for command in commands:
+        u = np.array(command, dtype=float)
+        for i in range(4):
+            tilt = u[i] * np.array([math.cos(u[4 + i] + math.pi), math.sin(u[4 + i] + math.pi)])
+            angles = scale * (directions[i] @ tilt)
+            if settings.servo_resolution > 0:
+                angles = np.round(angles / settings.servo_resolution) * settings.servo_resolution
+            if held[i] is not None and settings.servo_deadband > 0:
+                angles = np.where(np.abs(angles - held[i]) <= settings.servo_deadband, held[i], angles)
+            held[i] = angles
+            tilt = np.linalg.pinv(directions[i]) @ (angles / scale)
+            u[i] = float(np.hypot(*tilt))
+            if u[i] > 1e-12:
+                u[4 + i] = math.atan2(tilt[1], tilt[0]) - math.pi
+        out.append(u)
+    return out
+
+
+@pytest.mark.parametrize("settings", [LatencySettings(), LatencySettings(servo_resolution=math.radians(0.12)),
+                                      LatencySettings(servo_resolution=math.radians(0.12),
+                                                      servo_deadband=math.radians(0.5))])
+def test_the_vectorised_servo_bank_is_the_nozzle_by_nozzle_one(settings):
+    rng = np.random.default_rng(3)
+    commands = [np.concatenate([rng.uniform(0, 0.6, 4), rng.uniform(-math.pi, math.pi, 4), rng.uniform(2, 4, 4)])
+                for _ in range(40)]
+    commands += [commands[-1] + np.concatenate([np.full(8, 1e-4), np.zeros(4)])]  # a small change: deadband holds
+    commands += [np.concatenate([np.zeros(4), np.full(4, 0.3), np.full(4, 3.0)])]  # straight nozzles keep beta
+    bank = ServoBank(settings, PARAMS)
+    for fast, slow in zip([bank.apply(c) for c in commands], _servo_bank_nozzle_by_nozzle(settings, PARAMS, commands)):
+        np.testing.assert_allclose(fast, slow, atol=1e-12)
+
+
 def test_fan_gains_scale_the_thrust():
     pipe = ActuatorPipeline(LatencySettings(), PARAMS, HOVER, thrust_gains=(1.0, 0.6, 1.0, 1.0))
     u = pipe.segments(0.0, 0.02, _command(0.0, 0.0, 3.0))[0][1]

@@ -112,3 +112,12 @@ def test_hover_stays_put_in_closed_loop_with_the_plant(params, hover_scenario):
     assert np.abs(log.position - HOVER).max() < 1e-9
     assert np.abs(log.euler).max() < 1e-9
     assert not log.saturated.any()
+
+
+def test_the_float_cross_product_is_numpys():
+    from flexbee_opt.control.pid import cross3
+
+    rng = np.random.default_rng(5)
+    for a, b in rng.normal(size=(50, 2, 3)):
+        np.testing.assert_allclose(cross3(a, b), np.cross(a, b), atol=1e-12)
+        assert abs(cross3(a, b) @ a) < 1e-12 and abs(cross3(a, b) @ b) < 1e-12  # perpendicular to both

@@ -66,33 +66,34 @@ class LatencySettings:
 
 
 class ServoBank:
-    """The twelve rope servos' held angles [rad]; :meth:`apply` turns alpha/beta commands into what they hold."""
+    """The twelve rope servos' held angles [rad]; :meth:`apply` turns alpha/beta commands into what they hold.
+
+    The four nozzles at once (arrays 4 x 3 servos): one call per servo frame, so per-nozzle Python loops
+    were most of its cost; tests/test_conditions_actuation.py checks it against the nozzle-by-nozzle form.
+    """
 
     def __init__(self, settings: LatencySettings, params: FlexbeeParams):
         self.settings, self.params = settings, params
-        self._directions = [np.stack([np.cos(g + ROPE_AZIMUTHS), np.sin(g + ROPE_AZIMUTHS)], axis=1)
-                            for g in params.mount_offsets]  # 3 x 2 per nozzle
-        self._inverses = [np.linalg.pinv(d) for d in self._directions]  # least-squares tilt from 3 angles
+        self._directions = np.array([np.stack([np.cos(g + ROPE_AZIMUTHS), np.sin(g + ROPE_AZIMUTHS)], axis=1)
+                                     for g in params.mount_offsets])  # 4 x 3 x 2
+        self._inverses = np.array([np.linalg.pinv(d) for d in self._directions])  # 4 x 2 x 3: least-squares tilt
         self._scale = params.rope_radius / params.reel_radius  # servo angle per unit tilt projection
-        self._held: list[np.ndarray | None] = [None] * 4
+        self._held: np.ndarray | None = None  # 4 x 3
 
     def apply(self, command: np.ndarray) -> np.ndarray:
         s, u = self.settings, np.array(command, dtype=float)
-        for i in range(4):
-            alpha, beta = u[i], u[4 + i]
-            tilt = alpha * np.array([math.cos(beta + math.pi), math.sin(beta + math.pi)])
-            angles = self._scale * (self._directions[i] @ tilt)
-            if s.servo_resolution > 0:
-                angles = np.round(angles / s.servo_resolution) * s.servo_resolution
-            held = self._held[i]
-            if held is not None and s.servo_deadband > 0:
-                angles = np.where(np.abs(angles - held) <= s.servo_deadband, held, angles)
-            self._held[i] = angles
-            tilt = self._inverses[i] @ (angles / self._scale)
-            alpha_held = float(np.hypot(*tilt))
-            u[i] = alpha_held
-            if alpha_held > 1e-12:
-                u[4 + i] = math.atan2(tilt[1], tilt[0]) - math.pi
+        alpha, beta = u[0:4], u[4:8]
+        tilt = alpha[:, None] * np.stack([np.cos(beta + math.pi), np.sin(beta + math.pi)], axis=1)  # 4 x 2
+        angles = self._scale * np.einsum("nij,nj->ni", self._directions, tilt)
+        if s.servo_resolution > 0:
+            angles = np.round(angles / s.servo_resolution) * s.servo_resolution
+        if self._held is not None and s.servo_deadband > 0:
+            angles = np.where(np.abs(angles - self._held) <= s.servo_deadband, self._held, angles)
+        self._held = angles
+        tilt = np.einsum("nij,nj->ni", self._inverses, angles / self._scale)
+        alpha_held = np.hypot(tilt[:, 0], tilt[:, 1])
+        u[4:8] = np.where(alpha_held > 1e-12, np.arctan2(tilt[:, 1], tilt[:, 0]) - math.pi, beta)
+        u[0:4] = alpha_held
         return u
 
 

@@ -82,6 +82,13 @@ class IntegratorState:
     rotation: np.ndarray  # body angular acceleration [rad/s^2]
 
 
+def cross3(a, b) -> np.ndarray:
+    """a x b of 3-vectors on Python floats (``np.cross`` costs about 30 us a call, this about 1 us)."""
+    ax, ay, az = np.asarray(a, dtype=float).tolist()
+    bx, by, bz = np.asarray(b, dtype=float).tolist()
+    return np.array([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
+
+
 def attitude_error(q, q_ref) -> np.ndarray:
     """Rotation vector [rad] (body axes) that turns attitude ``q`` into ``q_ref``, shortest way."""
     error = quat_multiply_np(quat_conjugate_np(q), q_ref)
@@ -168,7 +175,7 @@ class RotationLoop:
         rate_command = np.asarray(g.attitude_p) * attitude_error(q, q_ref) + omega_ref
         self.rate_error = rate_command - omega
         angular_acceleration = np.asarray(g.rate_p) * self.rate_error + self.integral
-        return self.inertia * angular_acceleration + np.cross(omega, self.inertia * omega)
+        return self.inertia * angular_acceleration + cross3(omega, self.inertia * omega)
 
     def integrate(self, unallocated_moment, anti_windup: bool = True) -> None:
         g = self.gains
