@@ -150,6 +150,7 @@ class ActuatorPipeline:
             points |= {f for f in frames if f > t + eps}
         pieces: list[tuple[float, np.ndarray]] = []
         starts = sorted(points)
+        inputs_of_last = None  # (shape, command, gains) objects the last piece was built from
         for j, start in enumerate(starts):
             stop = starts[j + 1] if j + 1 < len(starts) else end
             while len(self._queue) > 1 and self._queue[1][0] <= start + eps:
@@ -157,9 +158,16 @@ class ActuatorPipeline:
             acting = self._queue[0][1]
             if s.servo_pwm_rate == 0 or any(abs(f - start) <= eps for f in frames):
                 self._shape = self._servo_shape(acting)
-            u = np.concatenate([self._shape, self._gains_at(start + eps) * acting[8:12]])
+            gains = self._gains_at(start + eps) if self.fan_faults else self.thrust_gains
+            inputs = (self._shape, acting, gains)
+            if inputs_of_last is not None and all(a is b for a, b in zip(inputs, inputs_of_last)):
+                # the same objects give the same input: extend the last piece without building it again
+                pieces[-1] = (pieces[-1][0] + stop - start, pieces[-1][1])
+                continue
+            u = np.concatenate([self._shape, gains * acting[8:12]])
             if pieces and np.array_equal(pieces[-1][1], u):
                 pieces[-1] = (pieces[-1][0] + stop - start, u)
             else:
                 pieces.append((stop - start, u))
+            inputs_of_last = inputs
         return pieces
