@@ -13,7 +13,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
 
 from ..dynamics import STATE, FlexbeeModel
 from ..params import FlexbeeParams
@@ -44,6 +43,8 @@ class ConditionsLog:
         """Estimate error RMS (position [m], velocity [m/s], attitude [rad]) and the NEES inside its bounds."""
         if self.error is None:
             return {}
+        from scipy.stats import chi2  # here, not at import: scipy.stats costs about a second of every start
+
         low, high = chi2.ppf([(1 - NEES_PROBABILITY) / 2, (1 + NEES_PROBABILITY) / 2], self.error.shape[1])
         rms = lambda block: float(np.sqrt(np.mean(np.sum(self.error[:, block] ** 2, axis=1))))
         return {"estimate_rms_position_m": rms(slice(0, 3)), "estimate_rms_velocity_m_s": rms(slice(3, 6)),
