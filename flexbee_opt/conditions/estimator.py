@@ -27,15 +27,21 @@ from .sensors import Measurement, small_rotation
 
 P, V, TH, BG, BA = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15))
 N_ERROR = 15
+#: The constant measurement Jacobians (read-only: shared by every filter)
+_POSE_H, _POSITION_H, _HEIGHT_H = np.zeros((6, N_ERROR)), np.zeros((3, N_ERROR)), np.zeros((1, N_ERROR))
+_POSE_H[0:3, P], _POSE_H[3:6, TH], _POSITION_H[:, P], _HEIGHT_H[0, 2] = np.eye(3), np.eye(3), np.eye(3), 1.0
+for _jacobian in (_POSE_H, _POSITION_H, _HEIGHT_H):
+    _jacobian.flags.writeable = False
 
 
 def skew(w) -> np.ndarray:
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    x, y, z = np.asarray(w, dtype=float).tolist()
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def rotation(q) -> np.ndarray:
-    """R(q), body to world, of a unit quaternion [w, x, y, z]."""
-    w, x, y, z = q
+    """R(q), body to world, of a unit quaternion [w, x, y, z] (on Python floats: called per IMU sample)."""
+    w, x, y, z = np.asarray(q, dtype=float).tolist()
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
@@ -43,11 +49,12 @@ def rotation(q) -> np.ndarray:
 
 def rotation_log(q) -> np.ndarray:
     """The rotation vector of a unit quaternion (shortest way round)."""
-    q = np.asarray(q, float) * (1.0 if q[0] >= 0 else -1.0)
-    s = float(np.linalg.norm(q[1:4]))
-    if s < 1e-12:
-        return 2.0 * q[1:4]
-    return 2.0 * math.atan2(s, q[0]) * q[1:4] / s
+    w, x, y, z = np.asarray(q, dtype=float).tolist()
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    scale = 2.0 if s < 1e-12 else 2.0 * math.atan2(s, w) / s
+    return np.array([scale * x, scale * y, scale * z])
 
 
 def yaw_of(q) -> float:
@@ -118,6 +125,7 @@ class ErrorStateEkf:
     def __init__(self, settings: EstimatorSettings):
         self.settings = settings
         self.rejected_late = 0  # measurements older than the buffer
+        self._constant: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # F's fixed blocks and Q by period
 
     def reset(self, t: float, position, velocity, quaternion, gyro_bias=(0, 0, 0), accel_bias=(0, 0, 0)) -> None:
         q = np.asarray(quaternion, float)
@@ -161,8 +169,11 @@ class ErrorStateEkf:
 
     def nees(self, *truth) -> float:
         """Normalised estimation error squared of the true state ``truth`` (as :meth:`error` takes it)."""
-        e = self.error(*truth)
-        return float(e @ np.linalg.solve(self.covariance, e))
+        return self.nees_of_error(self.error(*truth))
+
+    def nees_of_error(self, error: np.ndarray) -> float:
+        """The NEES of an :meth:`error` vector already computed (the loop logs both)."""
+        return float(error @ np.linalg.solve(self.covariance, error))
 
     # -- prediction ------------------------------------------------------------------------------
     def predict(self, gyro, accel, period: float) -> None:
@@ -187,23 +198,43 @@ class ErrorStateEkf:
         q = quat_multiply(s.quaternion, dq)
         new = NominalState(s.position + s.velocity * dt + 0.5 * a * dt * dt, s.velocity + a * dt,
                            q / np.linalg.norm(q), s.gyro_bias.copy(), s.accel_bias.copy())
-        F = np.eye(N_ERROR)
+        F, Q = self._constant_parts(dt)
         Rf = R_mid @ skew(f)
-        F[P, V] = dt * np.eye(3)
         F[P, TH], F[P, BA] = -0.5 * dt * dt * Rf, -0.5 * dt * dt * R_mid
         F[V, TH], F[V, BA] = -dt * Rf, -dt * R_mid
         F[TH, TH] = rotation(dq).T
-        F[TH, BG] = -dt * np.eye(3)
-        # the sample noise (density / sqrt(dt)) enters over one dt; the biases walk density * sqrt(dt)
-        G = np.zeros((N_ERROR, 6))
-        G[P, 3:6], G[V, 3:6] = -0.5 * dt * dt * R_mid, -dt * R_mid
-        G[TH, 0:3] = -dt * np.eye(3)
-        sample = np.diag(np.repeat([cfg.gyro_noise ** 2 / dt, cfg.accel_noise ** 2 / dt], 3))
-        Q = G @ sample @ G.T
-        Q[BG, BG] += cfg.gyro_bias_noise ** 2 * dt * np.eye(3)
-        Q[BA, BA] += cfg.accel_bias_noise ** 2 * dt * np.eye(3)
         Pn = F @ Pk @ F.T + Q
         return new, 0.5 * (Pn + Pn.T)
+
+    def _constant_parts(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(a fresh F holding its state-independent blocks: I, dt I, -dt I; Q) for a period ``dt``."""
+        parts = self._constant.get(dt)
+        if parts is None:
+            F = np.eye(N_ERROR)
+            F[P, V] = dt * np.eye(3)
+            F[TH, BG] = -dt * np.eye(3)
+            parts = (F, self._noise(dt))
+            if len(self._constant) < 64:  # periods are few (the control period, its pieces)
+                self._constant[dt] = parts
+        return parts[0].copy(), parts[1]
+
+    def _noise(self, dt: float) -> np.ndarray:
+        """Q = G diag(sample) G^T + bias walks over one period ``dt``.
+
+        G's accelerometer columns are the rotation R_mid times scalars and the noise is isotropic, so
+        R_mid sigma^2 I R_mid^T = sigma^2 I: Q does not depend on the attitude. The sample noise
+        (density / sqrt(dt)) enters over one dt; the biases walk density * sqrt(dt).
+        """
+        cfg, eye = self.settings, np.eye(3)
+        accel, gyro = cfg.accel_noise ** 2 / dt, cfg.gyro_noise ** 2 / dt
+        Q = np.zeros((N_ERROR, N_ERROR))
+        Q[P, P] = (0.5 * dt * dt) ** 2 * accel * eye
+        Q[P, V] = Q[V, P] = 0.5 * dt ** 3 * accel * eye
+        Q[V, V] = dt * dt * accel * eye
+        Q[TH, TH] = dt * dt * gyro * eye
+        Q[BG, BG] = cfg.gyro_bias_noise ** 2 * dt * eye
+        Q[BA, BA] = cfg.accel_bias_noise ** 2 * dt * eye
+        return Q
 
     # -- updates ---------------------------------------------------------------------------------
     def fuse(self, measurements: list[Measurement]) -> int:
@@ -259,18 +290,13 @@ class ErrorStateEkf:
     @staticmethod
     def _innovation(s: NominalState, m: Measurement) -> tuple[np.ndarray, np.ndarray]:
         if m.kind == "pose":
-            H = np.zeros((6, N_ERROR))
-            H[0:3, P], H[3:6, TH] = np.eye(3), np.eye(3)
+            H = _POSE_H
             q_err = quat_multiply(np.array([s.quaternion[0], *-s.quaternion[1:]]), m.value[3:7])
             return H, np.concatenate([m.value[0:3] - s.position, rotation_log(q_err)])
         if m.kind == "position":
-            H = np.zeros((3, N_ERROR))
-            H[:, P] = np.eye(3)
-            return H, m.value - s.position
+            return _POSITION_H, m.value - s.position
         if m.kind == "height":
-            H = np.zeros((1, N_ERROR))
-            H[0, 2] = 1.0
-            return H, np.array([m.value[0] - s.position[2]])
+            return _HEIGHT_H, np.array([m.value[0] - s.position[2]])
         if m.kind == "yaw":
             H = np.zeros((1, N_ERROR))
             yaw, h = yaw_of(s.quaternion), 1e-6
