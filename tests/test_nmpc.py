@@ -73,7 +73,12 @@ def test_hover_is_an_equilibrium(rti, params):
     np.testing.assert_allclose(rti.prediction.x, np.tile(x0, (rti.ocp.N + 1, 1)), atol=1e-6)
 
 
-def test_prediction_matches_the_plant_without_mismatch(params):
+def _ocp_state(controller, body):
+    """The OCP's state: the rigid body and the applied forces, here at rest at their hover values."""
+    return np.concatenate([body, controller.ocp.model.hover_input()])
+
+
+def test_prediction_is_the_shared_model_behind_the_actuator_lag(params):
     controller = NmpcController(params, solver="gn-sqp", solver_options={"tolerance": 1e-6, "max_iterations": 60})
     x0 = controller.ocp.model.hover_state((0.15, -0.1, 0.9))
     x0[3:6] = [0.3, -0.2, 0.1]
@@ -81,21 +86,50 @@ def test_prediction_matches_the_plant_without_mismatch(params):
     x0[10:13] = [0.4, -0.3, 0.2]
     controller.reset(x0)
     assert controller.compute(0.0, x0, Reference(position=HOVER_POSITION)).status == "ok"
-    plan = controller.prediction
-    # the same model the OCP predicts with, integrated by cvodes (variable step, tight tolerances)
+    plan, ocp = controller.prediction, controller.ocp
+    # the OCP's rate (the forces-input model driven by the applied forces, which lag the command),
+    # integrated by cvodes at tight tolerances, against the plan's RK4 (one step per 20 ms interval)
+    import casadi as ca
+
+    z, u = ca.MX.sym("z", ocp.rate.size1_in(0)), ca.MX.sym("u", ocp.rate.size1_in(1))
+    p = ca.DM(controller._prediction_parameters())
+    exact = ca.integrator("exact", "cvodes", {"x": z, "p": u, "ode": ocp.rate(z, u, p)}, 0.0, controller.dt,
+                          {"abstol": 1e-12, "reltol": 1e-12})
+    z_k = np.concatenate([x0, controller.ocp.model.hover_input()])
+    tau = ocp.actuator_time_constant
+    for k in range(ocp.N):
+        command = plan.u[k]
+        z_next = np.asarray(exact(x0=z_k, p=np.append(command, 0.0))["xf"]).ravel()
+        # one RK4 step on the lag (dt / tau = 2/3) is off by about 1e-3 of the command's lead per step;
+        # through the moment arm that is ~1e-3 rad/s of rate and ~1e-4 m/s of velocity, a few um of position
+        gap = np.max(np.abs(command - z_k[13:25]))
+        for block, atol in ((slice(0, 3), 1e-5), (slice(3, 6), 1e-4 * gap), (slice(6, 10), 2e-5 * gap),
+                            (slice(10, 13), 1e-3 * gap)):
+            np.testing.assert_allclose(plan.x[k + 1][block], z_next[block], atol=atol + 1e-9)
+        # the applied forces follow the first-order lag exactly (cvodes = closed form)
+        np.testing.assert_allclose(z_next[13:25], command + (z_k[13:25] - command) * np.exp(-controller.dt / tau),
+                                   atol=1e-9)
+        np.testing.assert_allclose(plan.applied[k + 1], z_next[13:25], atol=2e-3 * np.max(np.abs(command - z_k[13:25])) + 1e-9)
+        z_k = np.concatenate([plan.x[k + 1], plan.applied[k + 1]])
+    # the body part is the shared forces-input model: with the applied forces held, cvodes of it agrees
     forces_plant = Plant(FlexbeeModel(params, inputs="forces", arm="exact"))
-    # and the closed loop's plant: commands through the soft mixer, the exact arm
-    commands_plant = Plant(FlexbeeModel(params))
     forces_plant.reset(x0)
-    commands_plant.reset(x0)
-    for k in range(controller.ocp.N):
-        mixed = controller.mixer.mix(plan.u[k])
-        x_forces = forces_plant.step(plan.u[k], controller.dt)
-        x_commands = commands_plant.step(np.concatenate([mixed.alpha, mixed.beta, mixed.thrust]), controller.dt)
-        # RK4 with one step per 20 ms interval: local error O(dt^5), a few 1e-7 over the horizon
-        np.testing.assert_allclose(plan.x[k + 1], x_forces, atol=2e-6)
-        np.testing.assert_allclose(x_commands, x_forces, atol=1e-9)
+    held = np.concatenate([x0, plan.applied[0]])
+    z_held = np.asarray(exact(x0=held, p=np.append(plan.applied[0], 0.0))["xf"]).ravel()
+    np.testing.assert_allclose(forces_plant.step(plan.applied[0], controller.dt), z_held[0:13], atol=1e-9)
     assert np.max(np.abs(plan.x[1:, 0:3] - plan.x[:-1, 0:3])) > 1e-3  # the plan moves: not a trivial match
+    # along each rope, the commanded horizontal force never leads the applied one by more than the servos'
+    # linear range (lead_max times the vertical force); the plan uses that range (the rows are active)
+    from flexbee_opt.control.ocp import ROPE_AZIMUTHS
+
+    worst = 0.0
+    for k in range(ocp.N):
+        commanded, applied = plan.u[k].reshape(4, 3), plan.applied[k].reshape(4, 3)
+        for i in range(4):
+            angles = params.mount_offsets[i] + ROPE_AZIMUTHS
+            along = np.stack([np.cos(angles), np.sin(angles)], axis=1) @ (commanded[i, 0:2] - applied[i, 0:2])
+            worst = max(worst, float(np.max(np.abs(along)) / (ocp.lead_max * commanded[i, 2])))
+    assert 0.5 < worst <= 1.0 + 1e-6
 
 
 def test_small_step_settles_within_limits(rti, params):
@@ -158,8 +192,9 @@ def test_transition_forces_follow_the_schedule_and_altitude_holds(params):
 
 @pytest.mark.parametrize("solver", ["rti", "ipopt"])
 def test_solver_failure_falls_back_to_the_pid_and_is_logged(params, solver, caplog):
+    # iteration caps neither back-end can meet from this state (the soft attitude limit keeps it feasible)
     controller = NmpcController(params, solver=solver, solver_options={"max_iterations": 30} if solver == "ipopt"
-                                else None, fallback=CascadedPid(params))
+                                else {"qp_max_iterations": 1}, fallback=CascadedPid(params))
     # rolled 60 deg and spinning at 20 rad/s: the 30 deg attitude limit cannot hold one stage later
     x = controller.ocp.model.hover_state(HOVER_POSITION)
     x[6:10] = quat_from_euler(np.radians(60.0), 0.0, 0.0)
@@ -182,14 +217,16 @@ def test_solver_failure_falls_back_to_the_pid_and_is_logged(params, solver, capl
 def test_back_ends_agree_on_the_first_control(params):
     """One problem with active tilt cones, solved to convergence by every back-end."""
     controller = NmpcController(params, solver="gn-sqp", solver_options={"tolerance": 1e-6, "max_iterations": 60})
-    x0 = controller.ocp.model.hover_state(HOVER_POSITION)
-    controller.reset(x0)
+    x0 = _ocp_state(controller, controller.ocp.model.hover_state(HOVER_POSITION))
+    controller.reset(x0[0:13])
     instance, _ = controller._instance(0.0, x0, Reference(position=HOVER_POSITION + [1.0, -0.5, 0.3]))
     guess = controller._guess(x0, instance)
     reference = controller.solver.solve(instance, guess)
     assert reference.success
-    first = reference.w[controller.ocp.input_index(0)].reshape(4, 3)
-    tilt = np.arctan2(np.linalg.norm(first[:, :2], axis=1), first[:, 2])
+    first = reference.w[controller.ocp.input_index(0)][0:12].reshape(4, 3)
+    plan = np.array([reference.w[controller.ocp.input_index(k)][0:12] for k in range(controller.ocp.N)])
+    forces = plan.reshape(-1, 4, 3)
+    tilt = np.arctan2(np.linalg.norm(forces[..., :2], axis=2), forces[..., 2])
     assert np.max(tilt) > params.alpha_max - 1e-4  # the cone is active: a real test of the constraints
     assert set(available_solvers()) >= {"rti", "gn-sqp", "ipopt", "fatrop"}
     for name in available_solvers():
@@ -205,14 +242,16 @@ def test_back_ends_agree_on_the_first_control(params):
         else:
             result = solver.solve(instance, guess)
         assert result.success, name
-        np.testing.assert_allclose(result.w[controller.ocp.input_index(0)], first.reshape(-1), atol=2e-4,
+        np.testing.assert_allclose(result.w[controller.ocp.input_index(0)][0:12], first.reshape(-1), atol=2e-4,
                                    err_msg=name)
+        others = np.array([result.w[controller.ocp.input_index(k)][0:12] for k in range(controller.ocp.N)])
+        np.testing.assert_allclose(others, plan, atol=2e-3, err_msg=name)
 
 
 def test_compiled_functions_match_and_are_cached(params, tmp_path):
     ocp = NmpcOcp(params)
     controller = NmpcController(params, solver="rti")
-    x0 = ocp.model.hover_state(HOVER_POSITION)
+    x0 = _ocp_state(controller, ocp.model.hover_state(HOVER_POSITION))
     instance, _ = controller._instance(0.0, x0, Reference(position=HOVER_POSITION + [0.3, 0.1, -0.1]))
     guess = controller._guess(x0, instance)
     compiled = make_solver("rti", ocp, compiled=True, cache_dir=tmp_path)

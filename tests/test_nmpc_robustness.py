@@ -20,7 +20,8 @@ def _failing_state(controller):
 
 def test_fallback_takes_over_with_the_estimated_disturbance_not_stale_integrators(params):
     pid = CascadedPid(params)
-    controller = NmpcController(params, fallback=pid)
+    # an iteration cap the QP cannot meet from this state makes the solve fail (the QP itself is feasible)
+    controller = NmpcController(params, fallback=pid, solver_options={"qp_max_iterations": 1})
     x = _failing_state(controller)
     controller.reset(x)
     wind = np.array([0.6, -0.4, -1.2])  # what the NMPC has learnt [N, world]
@@ -81,3 +82,110 @@ def test_disturbance_estimate_holds_while_the_nozzles_are_re_aimed(params):
     controller._update_disturbance(controller.dt, x_next)
     np.testing.assert_array_equal(controller.disturbance_estimate, 0.0)
     assert controller.disturbance_holds == 1
+
+
+def _circle_fast_rmse(log):
+    return float(np.sqrt(np.mean(np.sum((log.position - log.position_ref) ** 2, axis=1))))
+
+
+def test_circle_fast_under_lab_flies_without_fallback_or_tumble(params):
+    """The realistic lab flight (EKF estimate, 5 ms delay, servo PWM frames, a drawn vehicle): with ideal
+    actuators in the prediction this tumbled within 0.5 s (68 fallbacks in 3 s); the actuator states keep
+    the loop within what the servos and fans can follow."""
+    from flexbee_opt.simulation import simulate
+
+    log = simulate("circle_fast", "nmpc", duration=2.5, conditions="lab", seed=0)
+    assert all(status == "ok" for status in log.status)
+    assert np.degrees(np.max(np.abs(log.euler[:, 0:2]))) < 5.0
+    assert _circle_fast_rmse(log) < 0.02  # m; measured 0.5-0.7 cm
+
+
+class _NoisyAndLate:
+    """Wraps a controller: Gaussian noise on the state it reads, its command applied one period late."""
+
+    def __init__(self, inner, sigma, seed):
+        self.inner, self.sigma, self.rng = inner, sigma, np.random.default_rng(seed)
+        self.dt, self.name = inner.dt, "nmpc"
+
+    def reset(self, x0, t0=0.0):
+        self.inner.reset(x0, t0)
+        self.pending = None
+
+    def compute(self, t, x, reference):
+        import dataclasses
+
+        from flexbee_opt.rotations import quat_multiply_np
+
+        position, velocity, angle, rate = self.sigma
+        x = np.array(x, dtype=float)
+        x[0:3] += position * self.rng.standard_normal(3)
+        x[3:6] += velocity * self.rng.standard_normal(3)
+        x[6:10] = quat_multiply_np(x[6:10], quat_from_euler(*(angle * self.rng.standard_normal(3))))
+        x[10:13] += rate * self.rng.standard_normal(3)
+        out = self.inner.compute(t, x, reference)
+        previous, self.pending = self.pending, out
+        return out if previous is None else dataclasses.replace(previous, status=out.status)
+
+
+def test_twice_the_issue_noise_and_one_period_late_do_not_break_it(params):
+    """Issue 13's wrapped test at twice its noise (2 mm, 2 cm/s, 0.4 deg, 0.02 rad/s) with the command one
+    period late, the controller told its delay: no fallback, centimetre tracking (main tumbled at 1x)."""
+    from flexbee_opt.scenarios import load_scenario
+    from flexbee_opt.simulation import build_pid, simulate
+
+    scenario = load_scenario("circle_fast")
+    nmpc = NmpcController(params, trajectory=scenario.trajectory(params), fallback=build_pid(scenario, params),
+                          delay=scenario.control_period)
+    wrapped = _NoisyAndLate(nmpc, (2e-3, 2e-2, np.radians(0.4), 2e-2), seed=0)
+    log = simulate(scenario, wrapped, duration=2.5, conditions="ideal", seed=0)
+    assert all(status == "ok" for status in log.status)
+    assert np.degrees(np.max(np.abs(log.euler[:, 0:2]))) < 5.0
+    assert _circle_fast_rmse(log) < 0.03  # m; measured about 1.2 cm
+
+
+def test_soft_attitude_limit_keeps_the_qp_feasible_and_is_exact_inside(params):
+    """Rolled 60 deg and spinning: the hard limit was infeasible (the PID took over); the slack carries the
+    excess and the solve succeeds. From hover the limit can hold: every slack is zero (exact penalty)."""
+    # solved to convergence, so the slack is the nonlinear shortfall (one RTI step gives its linearisation)
+    controller = NmpcController(params, solver="ipopt", solver_options={"max_iterations": 300})
+    x = _failing_state(controller)
+    controller.reset(x)
+    out = controller.compute(0.0, x, Reference(position=HOVER_POSITION))
+    assert out.status == "ok"
+    slack = controller.prediction.slack
+    assert np.max(slack) > 0.1  # R33 short of cos(30 deg) by that much somewhere along the horizon
+    plan = controller.prediction.x
+    body_z = 1 - 2 * (plan[1:-1, 7] ** 2 + plan[1:-1, 8] ** 2)
+    np.testing.assert_allclose(np.maximum(np.cos(controller.ocp.attitude_max) - body_z, 0.0), slack[1:], atol=1e-4)
+    hover = controller.ocp.model.hover_state(HOVER_POSITION)
+    controller.reset(hover)
+    controller.compute(0.0, hover, Reference(position=HOVER_POSITION + [0.3, 0.0, 0.0]))
+    np.testing.assert_allclose(controller.prediction.slack, 0.0, atol=1e-6)
+
+
+def test_moment_estimate_learns_a_centre_of_mass_offset(params):
+    """A 5 mm CoM offset along body x: the weight acts about it, M = -r x F = (0, r m g, 0). The moment
+    estimate converges to it and the attitude holds level; without it the vehicle keeps a tilt."""
+    from flexbee_opt.dynamics import FlexbeeModel
+    from flexbee_opt.plant import Plant
+    from flexbee_opt.rotations import euler_from_quat
+
+    model = FlexbeeModel(params, flight_conditions=True)
+    p = model.default_parameters()
+    offset = 0.005
+    p[model.conditions.com_offset] = [offset, 0.0, 0.0]
+    plant = Plant(model, p)
+    x0 = model.hover_state(HOVER_POSITION)
+    tilts = {}
+    for gain in (0.1, 0.0):
+        controller = NmpcController(params, moment_gain=gain)
+        plant.reset(x0)
+        controller.reset(x0)
+        for k in range(150):
+            out = controller.compute(k * controller.dt, plant.x, Reference(position=HOVER_POSITION))
+            plant.step(out.commands, controller.dt)
+        tilts[gain] = float(np.max(np.abs(euler_from_quat(plant.x[6:10])[0:2])))
+        if gain > 0:
+            np.testing.assert_allclose(controller.moment_estimate, [0.0, offset * params.mass * params.gravity, 0.0],
+                                       atol=2e-3)
+    assert tilts[0.1] < 0.2 * tilts[0.0]

@@ -20,8 +20,13 @@ Warm start: the previous solution shifted by one stage (states, forces and multi
 Gauss-Newton back-ends use the multipliers for the constraint curvature). The first-stage forces go
 through the soft mixer (beta held where a nozzle is straight); tilt and thrust are then saturated
 to the limits (a real-time iteration meets nonlinear limits to first order only; the message says
-when). A constant force disturbance is estimated from the one-step prediction error and fed to the
-model's wind parameter (``disturbance_gain``; 0 turns it off).
+when). A constant world force and a constant body moment disturbance are estimated from the one-step
+prediction error and fed to the model (``disturbance_gain``, ``moment_gain``; 0 turns them off).
+
+Actuators and delay: the OCP's state carries the nozzle forces the actuators apply (there are no
+actuator sensors: the controller runs the prediction's lag model on the commands it has sent, the
+fallback's included), and a command computed at t acts at t + ``delay``: the OCP starts from the
+state predicted at that time under the commands still in flight, with the references of then.
 
 A failed solve (solver status, or a non-finite result) returns the ``fallback`` controller's
 command (or, without one, the last good command), with status ``fallback``; it is logged and
@@ -46,7 +51,7 @@ from ..params import FlexbeeParams
 from ..rotations import balancing_attitude, euler_from_quat, rotation_from_quat_np
 from .base import ControlOutput, Controller, Mode, Reference, Trajectory
 from .nmpc_solvers import Guess, OcpInstance, SolveResult, make_solver
-from .ocp import NU, NX, NmpcOcp, NmpcSettings
+from .ocp import ACTUATOR, N_FORCES, NU, NX, NX_BODY, SLACK, NmpcOcp, NmpcSettings
 from .pid import IntegratorState
 
 log = logging.getLogger(__name__)
@@ -71,12 +76,15 @@ def _largest_turn(forces_a: np.ndarray, forces_b: np.ndarray) -> float:
 
 @dataclass(frozen=True)
 class Prediction:
-    """The last solve's plan: times (N+1), states (N+1 x 13), nozzle forces (N x 12), locked stages (N)."""
+    """The last solve's plan: times (N+1), rigid-body states (N+1 x 13), commanded nozzle forces (N x 12),
+    locked stages (N), the applied forces (N+1 x 12) and the attitude-limit slacks (N)."""
 
     t: np.ndarray
     x: np.ndarray
     u: np.ndarray
     locked: np.ndarray
+    applied: np.ndarray
+    slack: np.ndarray
 
 
 def direction_basis(alpha: np.ndarray, beta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -100,12 +108,16 @@ class NmpcController(Controller):
     ``disturbance_gain`` in [0, 1]: per step, that fraction of the one-step velocity prediction error
     (times mass / dt) is added to an estimated world force, which the prediction model carries in its
     wind parameter: integral action against a constant disturbance or a mass mismatch (0 = off).
+    ``moment_gain`` in [0, 1]: the same for the angular rate's prediction error (times inertia / dt), a body
+    moment disturbance (a CoM offset, a fan's thrust error). ``delay`` [s] >= 0: a command acts this long
+    after the state it is computed from (compute and actuation delay).
     """
 
     def __init__(self, params: FlexbeeParams | None = None, *, trajectory: Trajectory | None = None,
                  fallback: Controller | None = None, solver: str = "rti", solver_options: dict | None = None,
                  settings: NmpcSettings | None = None, model_parameters=None, compiled: bool = False,
-                 cache_dir: str | Path | None = None, disturbance_gain: float = 0.1):
+                 cache_dir: str | Path | None = None, disturbance_gain: float = 0.1, moment_gain: float = 0.1,
+                 delay: float = 0.0):
         self.params = params if params is not None else FlexbeeParams()
         self.ocp = NmpcOcp(self.params, settings)
         self.settings = self.ocp.settings
@@ -123,6 +135,12 @@ class NmpcController(Controller):
         if not 0.0 <= disturbance_gain <= 1.0:
             raise ValueError(f"disturbance_gain must be in [0, 1], got {disturbance_gain!r}")
         self.disturbance_gain = float(disturbance_gain)
+        if not 0.0 <= moment_gain <= 1.0:
+            raise ValueError(f"moment_gain must be in [0, 1], got {moment_gain!r}")
+        self.moment_gain = float(moment_gain)
+        if not (np.isfinite(delay) and delay >= 0.0):
+            raise ValueError(f"delay must be a finite number of seconds >= 0, got {delay!r}")
+        self.delay = float(delay)
         if fallback is not None and not isinstance(fallback, Controller):
             raise ValueError(f"fallback must be a Controller, got {type(fallback).__name__}")
         self.fallback = fallback
@@ -131,7 +149,8 @@ class NmpcController(Controller):
         self.failure_count = 0
         self.prediction: Prediction | None = None
         self._hover_forces = model.hover_input()
-        self._variable_bounds = self.ocp.variable_bounds(model.hover_state())
+        self._tau = self.ocp.actuator_time_constant
+        self._variable_bounds = self.ocp.variable_bounds(np.concatenate([model.hover_state(), self._hover_forces]))
         self._constraint_bounds: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self.reset(model.hover_state())
 
@@ -140,9 +159,13 @@ class NmpcController(Controller):
 
     def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
         self.disturbance_estimate = np.zeros(3)  #: estimated constant world force [N]
+        self.moment_estimate = np.zeros(3)  #: estimated constant body moment [N m]
         self.disturbance_holds = 0  #: steps the estimate was held because the nozzles were being re-aimed
-        self._earlier_forces: np.ndarray | None = None  # the forces applied the period before the last
-        self._previous_step: tuple[float, np.ndarray] | None = None  # (t, x) of the last compute
+        self._earlier_forces: np.ndarray | None = None  # the forces commanded the period before the last
+        self._previous_step: tuple[float, np.ndarray] | None = None  # (t, z) of the last compute (z: 25)
+        # the commands sent, (time it acts [s], forces (12)), oldest first; the hover input before any
+        self._sent: list[tuple[float, np.ndarray]] = [(-np.inf, self._hover_forces.copy())]
+        self._actuator = (float(t0), self._hover_forces.copy())  # the applied-force model: (t, forces)
         self._last: SolveResult | None = None
         self._applied_forces = self._hover_forces.copy()
         self._beta = np.zeros(4)
@@ -154,6 +177,7 @@ class NmpcController(Controller):
 
     # ------------------------------------------------------------------------------------------
     def _references(self, t: float, reference: Reference) -> list[Reference]:
+        """The N + 1 stage references from ``t`` (the time the first command acts) on."""
         if self.trajectory is None:
             return [reference] * (self.ocp.N + 1)
         return [self.trajectory.reference(t + k * self.dt) for k in range(self.ocp.N + 1)]
@@ -184,6 +208,8 @@ class NmpcController(Controller):
         blocks[:, st.force] = np.tile(force_body / 4.0, (1, 4))
         blocks[:, st.lock_e1] = np.tile([1.0, 0.0, 0.0], 4)
         blocks[:, st.lock_e2] = np.tile([0.0, 1.0, 0.0], 4)
+        weights = self.settings.weights
+        blocks[:, st.force_weight] = np.where(locked, weights.locked_force, weights.force)
         stages = np.flatnonzero(locked)
         if stages.size:
             alpha = np.array([refs[k].nozzle_shape.alpha for k in stages], dtype=float)
@@ -198,32 +224,71 @@ class NmpcController(Controller):
         return blocks, locked
 
     def _prediction_parameters(self) -> np.ndarray:
+        """The OCP's model parameters: the vehicle with the estimated wind force, then the moment estimate."""
         p = self.model_parameters.copy()
         p[self.ocp.model.parameters.wind] += self.disturbance_estimate
-        return p
+        return np.concatenate([p, self.moment_estimate])
 
-    def _update_disturbance(self, t: float, x: np.ndarray) -> None:
-        """Integrate the one-step velocity prediction error into the disturbance force estimate."""
-        previous, self._previous_step = self._previous_step, (t, x)
-        if self.disturbance_gain == 0.0 or previous is None or abs(t - previous[0] - self.dt) > 1e-9:
+    def _segments(self, t0: float, t1: float) -> list[tuple[float, np.ndarray]]:
+        """(duration, commanded forces) pieces covering [t0, t1) from the commands sent."""
+        starts = [t0] + [a for a, _ in self._sent if t0 < a < t1 - 1e-12]
+        pieces = []
+        for j, start in enumerate(starts):
+            stop = starts[j + 1] if j + 1 < len(starts) else t1
+            acting = [u for a, u in self._sent if a <= start + 1e-12][-1]
+            pieces.append((stop - start, acting))
+        return pieces
+
+    def _actuator_at(self, t: float) -> np.ndarray:
+        """The applied forces at ``t`` from the lag model run on the commands sent (exact for first order)."""
+        t_model, applied = self._actuator
+        for duration, command in self._segments(t_model, t):
+            applied = command + (applied - command) * np.exp(-duration / self._tau)
+        self._actuator = (t, applied)
+        return applied
+
+    def _predict(self, z: np.ndarray, t0: float, t1: float) -> np.ndarray:
+        """The OCP state (25) at ``t1`` from ``z`` at ``t0`` under the commands sent."""
+        p = self._prediction_parameters()
+        for duration, command in self._segments(t0, t1):
+            if duration > 1e-12:
+                z = np.asarray(self.ocp.advance(z, np.append(command, 0.0), p, duration)).ravel()
+        return z
+
+    def _update_disturbance(self, t: float, z: np.ndarray) -> None:
+        """Integrate the one-step velocity and rate prediction errors into the force and moment estimates."""
+        previous, self._previous_step = self._previous_step, (t, z)
+        if (self.disturbance_gain == 0.0 and self.moment_gain == 0.0) or previous is None \
+                or abs(t - previous[0] - self.dt) > 1e-9:
             return
         earlier, self._earlier_forces = self._earlier_forces, self._applied_forces.copy()
         if earlier is not None and _largest_turn(earlier, self._applied_forces) > SERVO_SETTLED_TURN:
-            # the nozzles were re-aimed: the servos lag the command, the prediction error is theirs, not wind
+            # the nozzles were re-aimed fast: the servos' slew is beyond the lag model, the error is theirs
             self.disturbance_holds += 1
             return
-        predicted = np.asarray(self.ocp.step(previous[1], self._applied_forces, self._prediction_parameters())).ravel()
-        mass = self.model_parameters[self.ocp.model.parameters.mass]
-        innovation = mass * (x[STATE.velocity] - predicted[STATE.velocity]) / self.dt
+        predicted = self._predict(previous[1], previous[0], t)
+        layout = self.ocp.model.parameters
+        mass, inertia = self.model_parameters[layout.mass], self.model_parameters[layout.inertia]
+        innovation = mass * (z[STATE.velocity] - predicted[STATE.velocity]) / self.dt
         # bounded: a disturbance beyond half the weight is a fault, not something to integrate
         bound = 0.5 * mass * self.params.gravity
         self.disturbance_estimate = np.clip(self.disturbance_estimate + self.disturbance_gain * innovation,
                                             -bound, bound)
+        moment = inertia * (z[STATE.angular_velocity] - predicted[STATE.angular_velocity]) / self.dt
+        moment_bound = 0.25 * self.params.thrust_max * self.params.arm_length  # a quarter of one nozzle's
+        self.moment_estimate = np.clip(self.moment_estimate + self.moment_gain * moment, -moment_bound, moment_bound)
+
+    def _send(self, t: float, forces: np.ndarray) -> None:
+        """Remember a command that acts from ``t + delay`` (and forget those that no longer act)."""
+        self._sent.append((t + self.delay, forces.copy()))
+        t_model = self._actuator[0] if self._previous_step is None else min(self._actuator[0], self._previous_step[0])
+        while len(self._sent) > 1 and self._sent[1][0] <= t_model:
+            self._sent.pop(0)
 
     def _instance(self, t: float, x: np.ndarray, reference: Reference) -> tuple[OcpInstance, np.ndarray]:
         ocp, lay = self.ocp, self.ocp.layout
         p = np.zeros(lay.size)
-        p[lay.model], p[lay.previous_force] = self._prediction_parameters(), self._applied_forces
+        p[0:ocp.n_model_parameters], p[lay.previous_force] = self._prediction_parameters(), self._applied_forces
         blocks, locked = self._stage_blocks(self._references(t, reference), x[STATE.quaternion])
         p[lay.stage_block(0).start:] = blocks.reshape(-1)
         lbx, ubx = self._variable_bounds
@@ -241,7 +306,7 @@ class NmpcController(Controller):
         ocp, N = self.ocp, self.ocp.N
         if self._last is None:
             stage_forces = [instance.p[ocp.layout.stage_block(k)][ocp.layout.stage.force] for k in range(N)]
-            w = np.concatenate([np.concatenate([x, f]) for f in stage_forces] + [x])
+            w = np.concatenate([np.concatenate([x, f, [0.0]]) for f in stage_forces] + [x])
             return Guess(w=w)
         return Guess(w=shift(self._last.w, x, ocp), lam_g=shift_constraints(self._last.lam_g, ocp),
                      lam_x=None if self._last.lam_x is None else shift(self._last.lam_x, None, ocp))
@@ -249,13 +314,17 @@ class NmpcController(Controller):
     # ------------------------------------------------------------------------------------------
     def compute(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
         x_full = np.asarray(x, dtype=float).reshape(-1)
-        if x_full.size < NX or not np.all(np.isfinite(x_full[STATE.rigid_body])):
-            raise ValueError(f"x must hold at least {NX} finite state entries, got {x!r}")
-        x = x_full[STATE.rigid_body].copy()
-        x[STATE.quaternion] /= np.linalg.norm(x[STATE.quaternion])
-        self._update_disturbance(t, x)
+        if x_full.size < NX_BODY or not np.all(np.isfinite(x_full[STATE.rigid_body])):
+            raise ValueError(f"x must hold at least {NX_BODY} finite state entries, got {x!r}")
+        body = x_full[STATE.rigid_body].copy()
+        body[STATE.quaternion] /= np.linalg.norm(body[STATE.quaternion])
+        z_now = np.concatenate([body, self._actuator_at(t)])
+        self._update_disturbance(t, z_now)
         started = time.perf_counter()
-        instance, locked = self._instance(t, x, reference)
+        t_acts = t + self.delay
+        x = self._predict(z_now, t, t_acts) if self.delay > 0 else z_now  # where the command will act
+        x[STATE.quaternion] /= np.linalg.norm(x[STATE.quaternion])
+        instance, locked = self._instance(t_acts, x, reference)
         guess = self._guess(x, instance)
         try:
             result = self.solver.solve(instance, guess)
@@ -267,7 +336,7 @@ class NmpcController(Controller):
             problem = "non-finite solution"
         if problem is not None:
             return self._fall_back(t, x_full, reference, problem, result, time.perf_counter() - started)
-        mixed = self.mixer.mix(result.w[ocp.input_index(0)], previous_beta=self._beta)
+        mixed = self.mixer.mix(result.w[ocp.input_index(0)][0:N_FORCES], previous_beta=self._beta)
         # RTI meets the nonlinear limits to first order only: saturate what goes to the actuators
         alpha = np.minimum(mixed.alpha, self.params.alpha_max)
         thrust = np.clip(mixed.thrust, self.params.thrust_min, self.params.thrust_max)
@@ -275,12 +344,14 @@ class NmpcController(Controller):
         commands = np.concatenate([alpha, mixed.beta, thrust])
         forces = forces_from_commands(alpha, mixed.beta, thrust).reshape(-1)
         self._beta, self._applied_forces, self._last = mixed.beta, forces, result
+        self._send(t, forces)
         self._last_good_commands = commands
-        self.prediction = Prediction(
-            t=t + self.dt * np.arange(ocp.N + 1),
-            x=np.array([result.w[ocp.state_index(k)] for k in range(ocp.N + 1)]),
-            u=np.array([result.w[ocp.input_index(k)] for k in range(ocp.N)]), locked=locked)
-        wrench = np.asarray(ocp.model.wrench(x, forces)).ravel()
+        states = np.array([result.w[ocp.state_index(k)] for k in range(ocp.N + 1)])
+        inputs = np.array([result.w[ocp.input_index(k)] for k in range(ocp.N)])
+        self.prediction = Prediction(t=t_acts + self.dt * np.arange(ocp.N + 1), x=states[:, 0:NX_BODY],
+                                     u=inputs[:, 0:N_FORCES], locked=locked, applied=states[:, ACTUATOR],
+                                     slack=inputs[:, SLACK])
+        wrench = np.asarray(ocp.model.wrench(body, forces)).ravel()
         message = f"{self.solver_name}: {result.status}"
         if excess > 0.0:
             message += f"; first-stage limits exceeded by {excess:.2e} (rad or N), saturated"
@@ -321,6 +392,7 @@ class NmpcController(Controller):
         if wrench is None or not np.all(np.isfinite(wrench)):
             wrench = np.asarray(self.ocp.model.wrench(x_full[STATE.rigid_body], forces)).ravel()
         self._applied_forces, self._beta = forces, commands[4:8].copy()
+        self._send(t, forces)
         return ControlOutput(commands=commands, wrench=np.asarray(wrench, dtype=float), mode=reference.mode,
                              allocation=allocation, status="fallback", message=message,
                              solve_time=elapsed if result is None else result.solve_time, iterations=iterations)

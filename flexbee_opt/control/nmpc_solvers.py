@@ -150,7 +150,8 @@ class GaussNewtonSqp(NmpcSolver):
         abs_lam = ocp.abs_multipliers
         hessian = ca.mtimes(jac_r.T, jac_r) + ca.hessian(ocp.constraint_curvature, w)[0]
         qp_data = ca.Function("nmpc_gn_qp", [w, p, abs_lam],
-                              [hessian, ca.mtimes(jac_r.T, ocp.r), ca.jacobian(ocp.g, w), ocp.g, ocp.nlp["f"]],
+                              [hessian, ca.mtimes(jac_r.T, ocp.r) + ca.DM(ocp.linear_cost), ca.jacobian(ocp.g, w),
+                               ocp.g, ocp.nlp["f"]],
                               ["w", "p", "abs_lam"], ["H", "g", "A", "con", "f"])
         merit = ca.Function("nmpc_gn_merit", [w, p], [ocp.nlp["f"], ocp.g], ["w", "p"], ["f", "con"])
         if compiled:

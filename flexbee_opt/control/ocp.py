@@ -1,15 +1,31 @@
 """The NMPC's optimal control problem, described apart from any solver (as acados' AcadosOcp).
 
 Multiple shooting over N stages of length dt on the shared model ``FlexbeeModel(inputs="forces")``
-(state 13, input the twelve nozzle forces in body axes), RK4 over each interval:
+with the actuators in front of it. State (25): the rigid body (13) and the twelve nozzle forces the
+actuators apply now (body axes); input (13): the twelve commanded nozzle forces u and one slack s
+of the attitude limit. The applied forces follow the command with the actuators' lag,
+a' = (u - a) / tau (tau: the slower of fan lag and servo loop), a body moment disturbance M_d
+(a parameter, estimated by the controller) adds J^-1 M_d to the angular acceleration; RK4 over
+each interval:
 
-    min  1/2 sum_k |r_k(x_k, u_k)|^2 + 1/2 |r_N(x_N)|^2
+    min  1/2 sum_k |r_k(x_k, u_k)|^2 + 1/2 |r_N(x_N)|^2 + rho sum_k s_k
     s.t. x_{k+1} = RK4(x_k, u_k),                      k = 0 .. N-1
-         x_0 = measured state
-         per nozzle i: tan^2(alpha_max) f_z^2 - f_x^2 - f_y^2 >= 0    (tilt cone, smooth at f = 0)
-                       T_min <= f_z,  |f|^2 <= T_max^2                 (thrust band)
-                       e1_ik . f_i = 0, e2_ik . f_i = 0 where stage k has a scheduled (locked) shape
-         R33(q_k) = 1 - 2 (q_x^2 + q_y^2) >= cos(attitude_max)         k = 1 .. N (body z tilt)
+         x_0 = the state predicted at the time the first command acts
+         per nozzle i: tan^2(alpha_max) u_z^2 - u_x^2 - u_y^2 >= 0    (tilt cone, smooth at u = 0)
+                       T_min <= u_z,  |u|^2 <= T_max^2                 (thrust band)
+                       e1_ik . u_i = 0, e2_ik . u_i = 0 where stage k has a scheduled (locked) shape
+                       |d_ij . (u_xy - a_xy)| <= lead_max u_z, j = 1..3     (servo slew per rope, linear)
+         R33(q_k) + s_k >= cos(attitude_max), 0 <= s_k                 k = 1 .. N-1 (soft body z tilt)
+
+The slew rows bound how far the commanded thrust direction may lead the applied one along each
+of the nozzle's three ropes (d_ij: rope j's azimuth; a rope's length moves with h d_ij . tilt): within
+``lead_max`` = servo_time_constant x rope speed limit / rope radius the rope servos stay in their
+linear (first-order) range, so the lag model holds and the direction turns at most at the slew
+rate. The rows bound the horizontal force change by lead_max times the commanded vertical force:
+the change of the tilt's tangent while the thrust holds (the tangent overstates the tilt angle by up
+to 27 % at 45 deg: the bound errs on the slow side); linear, so a Gauss-Newton step meets them exactly. The attitude limit is an exact (l1) penalty: with rho above its multiplier the solution is
+the hard-constrained one whenever that exists, and a state beyond the limit still gives a
+feasible QP (every QP is feasible: u = a meets every input row).
 
 The residuals are weighted tracking errors of position, velocity, attitude (twice the vector part of
 q_ref^* (x) q), angular rate and the forces around a reference force (hover or the scheduled
@@ -41,9 +57,14 @@ from ..params import FlexbeeParams
 from ..rk4 import rk4_states
 from ..rotations import quat_multiply, rotation_from_quat
 
-NX, NU = STATE.size, 12  #: the rigid-body state, the twelve nozzle forces
-#: per nozzle: cone, |f|^2, two locked-direction rows
-PATH_ROWS_PER_NOZZLE = 4
+NX_BODY, N_FORCES = STATE.size, 12  #: the rigid-body state, the twelve nozzle forces
+NX = NX_BODY + N_FORCES  #: rigid body, then the applied nozzle forces (actuator states)
+NU = N_FORCES + 1  #: commanded nozzle forces, then the attitude slack
+ACTUATOR = slice(NX_BODY, NX)  #: the applied forces inside the OCP state
+SLACK = N_FORCES  #: the slack's index inside the OCP input
+#: per nozzle: cone, |f|^2, two locked-direction rows, servo slew along each of the three ropes (both signs)
+PATH_ROWS_PER_NOZZLE = 10
+ROPE_AZIMUTHS = np.radians([90.0, 210.0, 330.0])  #: rope j of nozzle i at gamma_i + this (docs/conventions.md)
 
 
 @dataclass(frozen=True)
@@ -55,7 +76,12 @@ class NmpcWeights:
     attitude: float = 200.0  #: on 2 vec(q_ref^* q), about the rotation angle [1/rad^2]
     angular_velocity: float = 2.0  #: [s^2/rad^2]
     force: float = 0.2  #: force minus the reference (hover) force [1/N^2]
-    force_change: float = 0.5  #: stage-0 forces minus the last applied ones [1/N^2]
+    #: the same in stages with a scheduled nozzle shape, where only the thrusts are free and they alone
+    #: turn the body through the fans' lag (0.2 there: a 5 Hz thrust limit cycle under `lab`) [1/N^2]
+    locked_force: float = 1.0
+    force_change: float = 0.5  #: stage-0 forces minus the last commanded ones [1/N^2]
+    attitude_slack: float = 1e3  #: exact (l1) penalty per unit of attitude-limit slack (R33) [1]
+    attitude_slack_quadratic: float = 10.0  #: and a small quadratic one, so the QP Hessian is regular [1]
     terminal_scale: float = 10.0  #: terminal weights = stage weights (states) times this
 
     def __post_init__(self):
@@ -73,6 +99,11 @@ class NmpcSettings:
     rk4_steps: int = 1  #: RK4 steps per shooting interval
     arm: str = "exact"  #: moment arm of the prediction model ("exact" or "paper")
     attitude_max: float | None = None  #: body z tilt limit [rad]; default min(roll_max, pitch_max)
+    #: the applied forces' first-order lag [s]; default the slower of the fan lag and the servo loop
+    actuator_time_constant: float | None = None
+    #: largest lead of a commanded over the applied thrust direction (tangent-vector units) [1];
+    #: default servo_time_constant x servo_rope_rate_max / rope_radius (docs/nmpc.md)
+    lead_max: float | None = None
     weights: NmpcWeights = field(default_factory=NmpcWeights)
 
     def __post_init__(self):
@@ -86,6 +117,10 @@ class NmpcSettings:
             raise ValueError(f"NmpcSettings.arm must be 'exact' or 'paper', got {self.arm!r}")
         if self.attitude_max is not None and not 0.0 < self.attitude_max < math.pi / 2:
             raise ValueError(f"NmpcSettings.attitude_max must be in (0, pi/2) rad, got {self.attitude_max!r}")
+        for name in ("actuator_time_constant", "lead_max"):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value) and value > 0):
+                raise ValueError(f"NmpcSettings.{name} must be a positive number, got {value!r}")
         if not isinstance(self.weights, NmpcWeights):
             raise ValueError(f"NmpcSettings.weights must be NmpcWeights, got {type(self.weights).__name__}")
 
@@ -100,14 +135,17 @@ class StageReference:
     force = slice(13, 25)  #: reference nozzle forces (12)
     lock_e1 = slice(25, 37)  #: per nozzle a unit vector normal to the scheduled thrust direction
     lock_e2 = slice(37, 49)  #: and a second one, normal to both
-    size = 49
+    force_weight = 49  #: the force residual's weight in this stage [1/N^2] (force or locked_force)
+    size = 50
 
 
 class ParameterLayout:
-    """The OCP's parameter vector: model parameters, last applied forces, then N + 1 stage blocks."""
+    """The OCP's parameter vector: model parameters, body moment disturbance, last commanded forces,
+    then N + 1 stage blocks."""
 
     model = slice(0, PARAMETERS.size)
-    previous_force = slice(PARAMETERS.size, PARAMETERS.size + 12)
+    moment = slice(PARAMETERS.size, PARAMETERS.size + 3)  #: body moment disturbance [N m]
+    previous_force = slice(PARAMETERS.size + 3, PARAMETERS.size + 15)
     stage = StageReference()
 
     def __init__(self, horizon: int):
@@ -150,20 +188,45 @@ class NmpcOcp:
         attitude_max = s.attitude_max if s.attitude_max is not None else min(self.params.roll_max,
                                                                            self.params.pitch_max)
         self.attitude_max = float(attitude_max)
+        prm = self.params
+        self.actuator_time_constant = float(s.actuator_time_constant if s.actuator_time_constant is not None
+                                            else max(prm.motor_time_constant, prm.servo_time_constant))
+        self.lead_max = float(s.lead_max if s.lead_max is not None
+                              else prm.servo_time_constant * prm.servo_rope_rate_max / prm.rope_radius)
+        self.n_model_parameters = self.layout.moment.stop  #: model p and the moment disturbance
+        self.rate = self._rate()
         self.step = self._rk4_step()
+        self.advance = self._advance()
         self._build()
 
     # ------------------------------------------------------------------------------------------
+    def _rate(self) -> ca.Function:
+        """z' of the prediction: the shared model driven by the applied forces, the moment disturbance,
+        and the applied forces' lag behind the command (the slack does not enter)."""
+        z, u, p = ca.SX.sym("z", NX), ca.SX.sym("u", NU), ca.SX.sym("p", self.n_model_parameters)
+        body, applied, p_model = z[0:NX_BODY], z[ACTUATOR], p[self.layout.model]
+        body_rate = self.model.f(body, applied, p_model)
+        inertia = p_model[self.model.parameters.inertia]
+        disturbance = ca.vertcat(ca.SX.zeros(10), p[self.layout.moment] / inertia)
+        zdot = ca.vertcat(body_rate + disturbance, (u[0:N_FORCES] - applied) / self.actuator_time_constant)
+        return ca.Function("nmpc_rate", [z, u, p], [zdot], ["z", "u", "p"], ["zdot"])
+
     def _rk4_step(self) -> ca.Function:
-        x, u, p = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", self.model.np)
+        x, u, p = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", self.n_model_parameters)
         steps = self.settings.rk4_steps
-        xk = rk4_states(self.model.f, x, (u, p), self.dt / steps, steps)[-1]
+        xk = rk4_states(self.rate, x, (u, p), self.dt / steps, steps)[-1]
         return ca.Function("nmpc_rk4_step", [x, u, p], [xk], ["x", "u", "p"], ["x_next"])
+
+    def _advance(self) -> ca.Function:
+        """The same prediction over a given time h [s] (the delay, the last period): RK4 steps of at most dt / 2."""
+        x, u, p, h = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", self.n_model_parameters), ca.SX.sym("h")
+        xk = rk4_states(self.rate, x, (u, p), h / 2, 2)[-1]
+        return ca.Function("nmpc_advance", [x, u, p, h], [xk], ["x", "u", "p", "h"], ["x_next"])
 
     def _stage_functions(self):
         w, st = self.settings.weights, self.layout.stage
         x, u = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
-        ref, u_prev = ca.SX.sym("ref", st.size), ca.SX.sym("u_prev", NU)
+        ref, u_prev = ca.SX.sym("ref", st.size), ca.SX.sym("u_prev", N_FORCES)
         q, q_ref = x[STATE.quaternion], ref[st.attitude]
         q_ref_conj = ca.vertcat(q_ref[0], -q_ref[1:4])
         attitude_error = 2 * quat_multiply(q_ref_conj, q)[1:4]
@@ -173,65 +236,74 @@ class NmpcOcp:
             math.sqrt(w.attitude) * attitude_error,
             math.sqrt(w.angular_velocity) * (x[STATE.angular_velocity] - ref[st.angular_velocity]),
         )
-        force_residual = math.sqrt(w.force) * (u - ref[st.force])
+        command = u[0:N_FORCES]
+        force_residual = ca.vertcat(ca.sqrt(ref[st.force_weight]) * (command - ref[st.force]),
+                                    math.sqrt(w.attitude_slack_quadratic) * u[SLACK])
         stage = ca.Function("nmpc_stage_residual", [x, u, ref], [ca.vertcat(state_residual, force_residual)])
         first = ca.Function("nmpc_first_residual", [x, u, ref, u_prev],
-                            [ca.vertcat(state_residual, force_residual, math.sqrt(w.force_change) * (u - u_prev))])
+                            [ca.vertcat(state_residual, force_residual,
+                                        math.sqrt(w.force_change) * (command - u_prev))])
         terminal = ca.Function("nmpc_terminal_residual", [x, ref], [math.sqrt(w.terminal_scale) * state_residual])
 
         rows = []
         for i in range(N_NOZZLES):
-            f = u[3 * i:3 * i + 3]
+            f, a = u[3 * i:3 * i + 3], x[ACTUATOR][3 * i:3 * i + 3]
             tan_sq = math.tan(self.params.alpha_max) ** 2
+            lead = f[0:2] - a[0:2]
+            ropes = self.params.mount_offsets[i] + ROPE_AZIMUTHS
             rows += [tan_sq * f[2] ** 2 - f[0] ** 2 - f[1] ** 2, ca.sumsqr(f),
                      ca.dot(ref[st.lock_e1][3 * i:3 * i + 3], f), ca.dot(ref[st.lock_e2][3 * i:3 * i + 3], f)]
+            along = [math.cos(angle) * lead[0] + math.sin(angle) * lead[1] for angle in ropes]
+            rows += [self.lead_max * f[2] - sign * row for row in along for sign in (1.0, -1.0)]  # >= 0
         body_z_up = rotation_from_quat(q)[2, 2]  # R33 = 1 - 2 (q_x^2 + q_y^2)
-        path = ca.Function("nmpc_path", [x, u, ref], [ca.vertcat(*rows, body_z_up)])
-        terminal_path = ca.Function("nmpc_terminal_path", [x], [body_z_up])
+        path = ca.Function("nmpc_path", [x, u, ref], [ca.vertcat(*rows, body_z_up + u[SLACK])])
         # The convex part of each path row's curvature, weighted by |multiplier|: for an active cone
         # (lower bound) -lam d2(cone) = |lam| diag(2, 2, -2 tan^2): keep the horizontal 2 |lam|;
-        # thrust cap: 2 |lam| I; attitude: 4 |lam| on q_x, q_y. The lock rows are linear.
+        # thrust cap: 2 |lam| I; attitude: 4 |lam| on q_x, q_y. The lock rows are linear; the slew row's
+        # curvature is indefinite and left out.
         weights = ca.SX.sym("abs_lam", PATH_ROWS_PER_NOZZLE * N_NOZZLES + 1)
         curvature = weights[-1] * 2 * (q[1] ** 2 + q[2] ** 2)
         for i in range(N_NOZZLES):
             f, row = u[3 * i:3 * i + 3], PATH_ROWS_PER_NOZZLE * i
             curvature += weights[row] * (f[0] ** 2 + f[1] ** 2) + weights[row + 1] * ca.sumsqr(f)
         path_curvature = ca.Function("nmpc_path_curvature", [x, u, weights], [curvature])
-        terminal_curvature = ca.Function("nmpc_terminal_curvature", [x, weights[-1]],
-                                         [weights[-1] * 2 * (q[1] ** 2 + q[2] ** 2)])
-        return stage, first, terminal, path, terminal_path, path_curvature, terminal_curvature
+        return stage, first, terminal, path, path_curvature
 
     def _build(self):
         N, lay = self.N, self.layout
-        stage_res, first_res, terminal_res, path, terminal_path, path_curv, terminal_curv = self._stage_functions()
+        stage_res, first_res, terminal_res, path, path_curv = self._stage_functions()
         p = ca.MX.sym("p", lay.size)
         xs = [ca.MX.sym(f"x{k}", NX) for k in range(N + 1)]
         us = [ca.MX.sym(f"u{k}", NU) for k in range(N)]
-        p_model, u_prev = p[lay.model], p[lay.previous_force]
+        p_model, u_prev = p[0:self.n_model_parameters], p[lay.previous_force]
         variables, gaps_and_paths, residuals = [], [], []
         for k in range(N):
             ref = p[lay.stage_block(k)]
             variables += [xs[k], us[k]]
             gaps_and_paths += [xs[k + 1] - self.step(xs[k], us[k], p_model), path(xs[k], us[k], ref)]
             residuals.append(first_res(xs[k], us[k], ref, u_prev) if k == 0 else stage_res(xs[k], us[k], ref))
-        variables.append(xs[N])
-        gaps_and_paths.append(terminal_path(xs[N]))
+        variables.append(xs[N])  # x_N has no input, so no slack: its attitude is left to the cost
         # sum_j |lam_j| c_j(w): the convex constraint curvature a Gauss-Newton Hessian may add
         ng_path = N_NOZZLES * PATH_ROWS_PER_NOZZLE + 1
-        self.abs_multipliers = ca.MX.sym("abs_lam_g", N * (NX + ng_path) + 1)
+        self.abs_multipliers = ca.MX.sym("abs_lam_g", N * (NX + ng_path))
         curvature = 0
         for k in range(N):
             start = k * (NX + ng_path) + NX
             curvature += path_curv(xs[k], us[k], self.abs_multipliers[start:start + ng_path])
-        self.constraint_curvature = curvature + terminal_curv(xs[N], self.abs_multipliers[-1])
+        self.constraint_curvature = curvature
         residuals.append(terminal_res(xs[N], p[lay.stage_block(N)]))
         self.w = ca.vertcat(*variables)
         self.p = p
         self.r = ca.vertcat(*residuals)
         self.g = ca.vertcat(*gaps_and_paths)
-        self.nlp = {"x": self.w, "p": p, "f": 0.5 * ca.sumsqr(self.r), "g": self.g}
-        self.structure = OcpStructure(nx=[NX] * (N + 1), nu=[NU] * N + [0], ng=[ng_path] * N + [1])
         self.n_w, self.n_g = self.w.numel(), self.g.numel()
+        # the exact penalty: a linear cost on the slacks (f = 1/2 |r|^2 + linear_cost . w)
+        linear = np.zeros(self.n_w)
+        for k in range(N):
+            linear[self.input_index(k).start + SLACK] = self.settings.weights.attitude_slack
+        self.linear_cost = linear
+        self.nlp = {"x": self.w, "p": p, "f": 0.5 * ca.sumsqr(self.r) + ca.dot(ca.DM(linear), self.w), "g": self.g}
+        self.structure = OcpStructure(nx=[NX] * (N + 1), nu=[NU] * N + [0], ng=[ng_path] * N + [0])
         self._ng_path = ng_path
 
     # ------------------------------------------------------------------------------------------
@@ -244,14 +316,16 @@ class NmpcOcp:
         return slice(start, start + NU)
 
     def variable_bounds(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """lbx, ubx: x_0 fixed to the measurement, forces in the thrust box, other states free."""
+        """lbx, ubx: x_0 fixed, forces in the thrust box, slacks in [0, 2] (R33 >= -1: 2 always suffices;
+        stage 0's is 0, its row is not imposed), other states free."""
         prm = self.params
         lbx, ubx = np.full(self.n_w, -np.inf), np.full(self.n_w, np.inf)
         lbx[self.state_index(0)] = ubx[self.state_index(0)] = x0
-        force_lb = np.tile([-prm.thrust_max, -prm.thrust_max, prm.thrust_min], N_NOZZLES)
-        force_ub = np.full(NU, prm.thrust_max)
+        force_lb = np.append(np.tile([-prm.thrust_max, -prm.thrust_max, prm.thrust_min], N_NOZZLES), 0.0)
+        force_ub = np.append(np.full(N_FORCES, prm.thrust_max), 2.0)
         for k in range(self.N):
             lbx[self.input_index(k)], ubx[self.input_index(k)] = force_lb, force_ub
+        ubx[self.input_index(0).start + SLACK] = 0.0
         return lbx, ubx
 
     def constraint_bounds(self, locked: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -264,14 +338,13 @@ class NmpcOcp:
             lbg.append(np.zeros(NX))
             ubg.append(np.zeros(NX))
             lock_bound = 0.0 if locked[k] else prm.thrust_max
-            stage_lb = np.tile([0.0, 0.0, -lock_bound, -lock_bound], N_NOZZLES)
-            stage_ub = np.tile([cone_ub, t_max_sq, lock_bound, lock_bound], N_NOZZLES)
+            lead_ub = 3.0 * self.lead_max * prm.thrust_max + 4.0 * prm.thrust_max  # never active
+            stage_lb = np.tile([0.0, 0.0, -lock_bound, -lock_bound] + [0.0] * 6, N_NOZZLES)
+            stage_ub = np.tile([cone_ub, t_max_sq, lock_bound, lock_bound] + [lead_ub] * 6, N_NOZZLES)
             # x_0 is the measurement: the attitude limit starts at stage 1 (R33 >= -1 always holds).
             attitude_lb = -1.0 if k == 0 else math.cos(self.attitude_max)
             lbg.append(np.append(stage_lb, attitude_lb))
-            ubg.append(np.append(stage_ub, 1.0))
-        lbg.append(np.array([math.cos(self.attitude_max)]))
-        ubg.append(np.array([1.0]))
+            ubg.append(np.append(stage_ub, 3.0))  # R33 + slack <= 1 + 2
         return np.concatenate(lbg), np.concatenate(ubg)
 
     def fingerprint(self) -> str:
