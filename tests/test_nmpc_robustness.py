@@ -189,3 +189,16 @@ def test_moment_estimate_learns_a_centre_of_mass_offset(params):
             np.testing.assert_allclose(controller.moment_estimate, [0.0, offset * params.mass * params.gravity, 0.0],
                                        atol=2e-3)
     assert tilts[0.1] < 0.2 * tilts[0.0]
+
+
+def test_robustness_benchmark_pairs_flights_by_seed():
+    """The paired ratio is taken seed by seed: NMPC exactly half the PID on every seed gives 0.5 with a CI of
+    zero width, whatever the spread of the RMSE over seeds."""
+    from flexbee_opt.bench.nmpc_robustness import Flight, summarise
+
+    rmse = np.linspace(0.005, 0.02, 6)
+    flights = [Flight("circle_fast", "pid", k, r, 1.0, 0, False, 1.0, 1.0) for k, r in enumerate(rmse)]
+    # the NMPC's flights listed in reverse seed order: pairing by list position would give other ratios
+    flights += [Flight("circle_fast", "nmpc", k, r / 2, 1.0, 0, False, 1.0, 1.0) for k, r in reversed(list(enumerate(rmse)))]
+    row = summarise(flights, "circle_fast")
+    assert row["ratio_median"] == 0.5 and row["ratio_ci95"] == [0.5, 0.5]

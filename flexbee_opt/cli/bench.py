@@ -128,6 +128,27 @@ def _nmpc_solvers(options: BenchOptions) -> int:
                 json_path=extra.json)
 
 
+def _nmpc_robustness_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seeds", type=int, help="seeds per scenario (default 20; --quick: 3 of 3 s)")
+    parser.add_argument("--conditions", default="lab", help="conditions preset (default lab)")
+    parser.add_argument("--scenarios", nargs="+", help="default: circle_fast, transition and the stress set")
+    parser.add_argument("--jobs", type=int, default=1, help="flights in parallel processes (default 1)")
+
+
+@bench_target("nmpc-robustness", "NMPC vs PID over seeds under lab: paired RMSE ratio, bootstrap CI, fallbacks",
+              arguments=_nmpc_robustness_arguments)
+def _nmpc_robustness(options: BenchOptions) -> int:
+    from ..bench.nmpc_robustness import main
+
+    extra = options.target_args
+    try:
+        return main(quick=options.quick, out=options.out, seed=options.seed, seeds=extra.seeds,
+                    conditions=extra.conditions, scenarios=extra.scenarios, jobs=extra.jobs)
+    except ValueError as error:
+        print(f"flexbee bench nmpc-robustness: {error}", file=sys.stderr)
+        return 2
+
+
 def _perch_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=int, default=None, help="number of seeded perches (default 50; --quick: 5)")
 

@@ -29,6 +29,11 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("FLEXBEE_OPT_CACHE", Path.home() / ".cache" / "flexbee-opt"))
 
 
+def compiler_available() -> bool:
+    """True when the C compiler the cache builds with is on PATH."""
+    return shutil.which(COMPILER) is not None
+
+
 def _compile_source(source: str, stem: str, cache_dir: Path | None) -> Path:
     """The shared library of C ``source``, from the cache when this exact source was built before."""
     if shutil.which(COMPILER) is None:

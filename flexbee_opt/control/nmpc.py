@@ -50,11 +50,15 @@ from ..dynamics import STATE
 from ..params import FlexbeeParams
 from ..rotations import balancing_attitude, euler_from_quat, rotation_from_quat_np
 from .base import ControlOutput, Controller, Mode, Reference, Trajectory
+from .compiled import compiler_available
 from .nmpc_solvers import Guess, OcpInstance, SolveResult, make_solver
 from .ocp import ACTUATOR, N_FORCES, NU, NX, NX_BODY, SLACK, NmpcOcp, NmpcSettings
 from .pid import IntegratorState
 
 log = logging.getLogger(__name__)
+
+#: Back-ends compiled by default when a C compiler is present (their build takes ~20 s once, then cached).
+AUTO_COMPILED_SOLVERS = ("rti", "gn-sqp")
 
 #: Modes in which a reference's nozzle shape is a hard schedule for the prediction.
 SCHEDULED_MODES = (Mode.TRANSITION, Mode.LOCKED, Mode.PERCHED)
@@ -104,7 +108,9 @@ class NmpcController(Controller):
 
     ``model_parameters``: the prediction model's p = [mass, Ixx, Iyy, Izz, wind(3)] (default: the
     nominal vehicle, no wind). ``solver_options``: the back-end's options (e.g. ``max_iterations``).
-    ``compiled``: run the OCP's functions as C compiled with gcc -O2, cached in ``cache_dir``.
+    ``compiled``: run the OCP's functions as C compiled with gcc -O2, cached in ``cache_dir``; None (the
+    default) compiles the Gauss-Newton back-ends (rti, gn-sqp: one build of ~20 s, then cached) wherever the C
+    compiler is on PATH, and runs ipopt/fatrop (a minute per build) and machines without one uncompiled.
     ``disturbance_gain`` in [0, 1]: per step, that fraction of the one-step velocity prediction error
     (times mass / dt) is added to an estimated world force, which the prediction model carries in its
     wind parameter: integral action against a constant disturbance or a mass mismatch (0 = off).
@@ -115,7 +121,7 @@ class NmpcController(Controller):
 
     def __init__(self, params: FlexbeeParams | None = None, *, trajectory: Trajectory | None = None,
                  fallback: Controller | None = None, solver: str = "rti", solver_options: dict | None = None,
-                 settings: NmpcSettings | None = None, model_parameters=None, compiled: bool = False,
+                 settings: NmpcSettings | None = None, model_parameters=None, compiled: bool | None = None,
                  cache_dir: str | Path | None = None, disturbance_gain: float = 0.1, moment_gain: float = 0.1,
                  delay: float = 0.0):
         self.params = params if params is not None else FlexbeeParams()
@@ -123,7 +129,10 @@ class NmpcController(Controller):
         self.settings = self.ocp.settings
         self.dt = self.ocp.dt
         self.solver_name = solver
-        self.solver = make_solver(solver, self.ocp, solver_options, compiled=compiled,
+        if compiled is None:
+            compiled = solver in AUTO_COMPILED_SOLVERS and compiler_available()
+        self.compiled = bool(compiled)
+        self.solver = make_solver(solver, self.ocp, solver_options, compiled=self.compiled,
                                   cache_dir=None if cache_dir is None else Path(cache_dir))
         model = self.ocp.model
         p = model.default_parameters() if model_parameters is None else np.asarray(model_parameters, dtype=float)
