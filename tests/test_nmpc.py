@@ -109,7 +109,7 @@ def test_prediction_is_the_shared_model_behind_the_actuator_lag(params):
         # the applied forces follow the first-order lag exactly (cvodes = closed form)
         np.testing.assert_allclose(z_next[13:25], command + (z_k[13:25] - command) * np.exp(-controller.dt / tau),
                                    atol=1e-9)
-        np.testing.assert_allclose(plan.applied[k + 1], z_next[13:25], atol=2e-3 * np.max(np.abs(command - z_k[13:25])) + 1e-9)
+        np.testing.assert_allclose(plan.applied[k + 1], z_next[13:25], atol=2e-3 * gap + 1e-9)
         z_k = np.concatenate([plan.x[k + 1], plan.applied[k + 1]])
     # the body part is the shared forces-input model: with the applied forces held, cvodes of it agrees
     forces_plant = Plant(FlexbeeModel(params, inputs="forces", arm="exact"))

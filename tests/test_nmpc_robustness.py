@@ -199,6 +199,7 @@ def test_robustness_benchmark_pairs_flights_by_seed():
     rmse = np.linspace(0.005, 0.02, 6)
     flights = [Flight("circle_fast", "pid", k, r, 1.0, 0, False, 1.0, 1.0) for k, r in enumerate(rmse)]
     # the NMPC's flights listed in reverse seed order: pairing by list position would give other ratios
-    flights += [Flight("circle_fast", "nmpc", k, r / 2, 1.0, 0, False, 1.0, 1.0) for k, r in reversed(list(enumerate(rmse)))]
+    flights += [Flight("circle_fast", "nmpc", k, r / 2, 1.0, 0, False, 1.0, 1.0)
+                for k, r in reversed(list(enumerate(rmse)))]
     row = summarise(flights, "circle_fast")
     assert row["ratio_median"] == 0.5 and row["ratio_ci95"] == [0.5, 0.5]

@@ -93,7 +93,8 @@ def markdown(rows: list[dict], conditions: str) -> str:
         lines.append(f"| {r['scenario']} | {r['seeds']} | {100 * r['pid_rmse_median_m']:.3f} | "
                      f"{100 * r['nmpc_rmse_median_m']:.3f} | {r['ratio_median']:.2f} | "
                      f"[{r['ratio_ci95'][0]:.2f}, {r['ratio_ci95'][1]:.2f}] | {r['nmpc_fallbacks']} "
-                     f"({r['nmpc_flights_with_fallback']}) | {r['plant_failures']['pid']}/{r['plant_failures']['nmpc']} | "
+                     f"({r['nmpc_flights_with_fallback']}) | "
+                     f"{r['plant_failures']['pid']}/{r['plant_failures']['nmpc']} | "
                      f"{r['max_tilt_deg']['pid']:.1f}/{r['max_tilt_deg']['nmpc']:.1f} | "
                      f"{r['nmpc_wall_per_simulated_s']:.2f} |")
     return "\n".join(lines) + "\n"

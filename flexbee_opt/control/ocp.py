@@ -23,9 +23,11 @@ of the nozzle's three ropes (d_ij: rope j's azimuth; a rope's length moves with 
 linear (first-order) range, so the lag model holds and the direction turns at most at the slew
 rate. The rows bound the horizontal force change by lead_max times the commanded vertical force:
 the change of the tilt's tangent while the thrust holds (the tangent overstates the tilt angle by up
-to 27 % at 45 deg: the bound errs on the slow side); linear, so a Gauss-Newton step meets them exactly. The attitude limit is an exact (l1) penalty: with rho above its multiplier the solution is
+to 27 % at 45 deg: the bound errs on the slow side); linear, so a Gauss-Newton step meets them exactly.
+The attitude limit is an exact (l1) penalty: with rho above its multiplier the solution is
 the hard-constrained one whenever that exists, and a state beyond the limit still gives a
-feasible QP (every QP is feasible: u = a meets every input row).
+feasible QP: every QP is feasible (u = a meets every row of a free stage, whose applied forces obey the
+input limits; scheduled stages drop the lead rows, whose direction is the schedule's).
 
 The residuals are weighted tracking errors of position, velocity, attitude (twice the vector part of
 q_ref^* (x) q), angular rate and the forces around a reference force (hover or the scheduled
@@ -339,7 +341,10 @@ class NmpcOcp:
             ubg.append(np.zeros(NX))
             lock_bound = 0.0 if locked[k] else prm.thrust_max
             lead_ub = 3.0 * self.lead_max * prm.thrust_max + 4.0 * prm.thrust_max  # never active
-            stage_lb = np.tile([0.0, 0.0, -lock_bound, -lock_bound] + [0.0] * 6, N_NOZZLES)
+            # a scheduled stage's direction is the schedule's (the servos follow the shape, not the command),
+            # and a lead bound there could contradict the lock rows: inactive
+            lead_lb = -lead_ub if locked[k] else 0.0
+            stage_lb = np.tile([0.0, 0.0, -lock_bound, -lock_bound] + [lead_lb] * 6, N_NOZZLES)
             stage_ub = np.tile([cone_ub, t_max_sq, lock_bound, lock_bound] + [lead_ub] * 6, N_NOZZLES)
             # x_0 is the measurement: the attitude limit starts at stage 1 (R33 >= -1 always holds).
             attitude_lb = -1.0 if k == 0 else math.cos(self.attitude_max)
