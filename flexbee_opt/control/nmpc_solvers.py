@@ -66,6 +66,9 @@ class GaussNewtonOptions:
     hpipm_mode: str = "balance"  #: HPIPM's speed_abs | speed | balance | robust
     hpipm_inf: float = 1e3  #: HPIPM does not converge with its default 1e8 for free variables
     line_search: bool = True  #: backtracking on an l1 merit function (off for real-time iteration)
+    #: HPIPM's stationarity/equality/inequality/complementarity residual limit; None: HPIPM's own (1e-8).
+    #: RTI takes 1e-6: 11 instead of 15 interior point iterations, the step within 6e-4 (docs/nmpc.md)
+    hpipm_tolerance: float | None = None
 
 
 @dataclass(frozen=True)
@@ -161,7 +164,16 @@ class GaussNewtonSqp(NmpcSolver):
         s, o = ocp.structure, self.options
         self._qp = ca.conic("nmpc_qp", "hpipm", {"h": H_sp, "a": A_sp}, {
             "N": ocp.N, "nx": s.nx, "nu": s.nu, "ng": s.ng, "inf": o.hpipm_inf,
-            "error_on_fail": False, "hpipm": {"mode": o.hpipm_mode, "iter_max": o.qp_max_iterations}})
+            "error_on_fail": False, "hpipm": {"mode": o.hpipm_mode, "iter_max": o.qp_max_iterations,
+                                              **self._tolerances(o.hpipm_tolerance)}})
+
+    @staticmethod
+    def _tolerances(tolerance: float | None) -> dict:
+        if tolerance is None:
+            return {}
+        if not (np.isfinite(tolerance) and tolerance > 0):
+            raise ValueError(f"hpipm_tolerance must be a positive number, got {tolerance!r}")
+        return {key: float(tolerance) for key in ("res_g_max", "res_b_max", "res_d_max", "res_m_max")}
 
     @staticmethod
     def _violation(con, instance) -> float:
@@ -214,7 +226,7 @@ class GaussNewtonSqp(NmpcSolver):
 @register_solver
 class RealTimeIteration(GaussNewtonSqp):
     name = "rti"
-    default_options: ClassVar[dict] = {"max_iterations": 1, "line_search": False}
+    default_options: ClassVar[dict] = {"max_iterations": 1, "line_search": False, "hpipm_tolerance": 1e-6}
 
 
 # --- interior point NLP solvers ------------------------------------------------------------------
