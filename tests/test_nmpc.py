@@ -79,7 +79,9 @@ def _ocp_state(controller, body):
 
 
 def test_prediction_is_the_shared_model_behind_the_actuator_lag(params):
-    controller = NmpcController(params, solver="gn-sqp", solver_options={"tolerance": 1e-6, "max_iterations": 60})
+    # actuator states over the whole horizon here (by default only the first stages carry them)
+    controller = NmpcController(params, solver="gn-sqp", solver_options={"tolerance": 1e-6, "max_iterations": 60},
+                                settings=NmpcSettings(actuator_stages=None), compiled=False)
     x0 = controller.ocp.model.hover_state((0.15, -0.1, 0.9))
     x0[3:6] = [0.3, -0.2, 0.1]
     x0[6:10] = quat_from_euler(0.05, -0.08, 0.1)
@@ -215,8 +217,10 @@ def test_solver_failure_falls_back_to_the_pid_and_is_logged(params, solver, capl
 
 
 def test_back_ends_agree_on_the_first_control(params):
-    """One problem with active tilt cones, solved to convergence by every back-end."""
-    controller = NmpcController(params, solver="gn-sqp", solver_options={"tolerance": 1e-6, "max_iterations": 60})
+    """One problem with active tilt cones, solved to convergence by every back-end (actuator states on every
+    stage: with the default 6, gn-sqp needs more than 60 iterations from this cold start)."""
+    controller = NmpcController(params, solver="gn-sqp", solver_options={"tolerance": 1e-6, "max_iterations": 60},
+                                settings=NmpcSettings(actuator_stages=None), compiled=False)
     x0 = _ocp_state(controller, controller.ocp.model.hover_state(HOVER_POSITION))
     controller.reset(x0[0:13])
     instance, _ = controller._instance(0.0, x0, Reference(position=HOVER_POSITION + [1.0, -0.5, 0.3]))
@@ -262,6 +266,23 @@ def test_compiled_functions_match_and_are_cached(params, tmp_path):
     plain = controller.solver.solve(instance, guess).w
     np.testing.assert_allclose(compiled.solve(instance, guess).w, plain, atol=1e-9)
     np.testing.assert_allclose(again.solve(instance, guess).w, plain, atol=1e-9)
+
+
+def test_stages_beyond_the_actuator_stages_take_the_command_as_applied(params):
+    """With K actuator stages the plan's applied forces lag the command up to stage K and equal it after; the
+    warm start carries the plan across the change of state size (a closed loop of steps stays on the plan)."""
+    controller = NmpcController(params, settings=NmpcSettings(actuator_stages=4), compiled=False)
+    plant = Plant(FlexbeeModel(params))
+    x0 = plant.model.hover_state(HOVER_POSITION)
+    plant.reset(x0)
+    controller.reset(x0)
+    outputs = run_closed_loop(controller, plant, lambda t: Reference(position=HOVER_POSITION + [0.2, 0.0, 0.0]), 30)
+    assert all(out.status == "ok" for out in outputs)
+    plan = controller.prediction
+    assert controller.ocp.structure.nx == [25] * 4 + [13] * (controller.ocp.N - 3)
+    np.testing.assert_allclose(plan.applied[4:-1], plan.u[4:], atol=1e-12)
+    assert np.max(np.abs(plan.applied[1:4] - plan.u[1:4])) > 1e-4  # the lag is there before stage K
+    assert np.linalg.norm(plant.x[0:3] - HOVER_POSITION - [0.2, 0.0, 0.0]) < 0.1  # on its way to the target
 
 
 def test_bad_names_and_options_are_reported(params):

@@ -315,7 +315,8 @@ class NmpcController(Controller):
         ocp, N = self.ocp, self.ocp.N
         if self._last is None:
             stage_forces = [instance.p[ocp.layout.stage_block(k)][ocp.layout.stage.force] for k in range(N)]
-            w = np.concatenate([np.concatenate([x, f, [0.0]]) for f in stage_forces] + [x])
+            w = np.concatenate([np.concatenate([x[0:ocp.nx_stage[k]], f, [0.0]]) for k, f in enumerate(stage_forces)]
+                               + [x[0:ocp.nx_stage[N]]])
             return Guess(w=w)
         return Guess(w=shift(self._last.w, x, ocp), lam_g=shift_constraints(self._last.lam_g, ocp),
                      lam_x=None if self._last.lam_x is None else shift(self._last.lam_x, None, ocp))
@@ -355,8 +356,10 @@ class NmpcController(Controller):
         self._beta, self._applied_forces, self._last = mixed.beta, forces, result
         self._send(t, forces)
         self._last_good_commands = commands
-        states = np.array([result.w[ocp.state_index(k)] for k in range(ocp.N + 1)])
         inputs = np.array([result.w[ocp.input_index(k)] for k in range(ocp.N)])
+        # stages without actuator states take their command as applied (the last stage: the last command)
+        states = np.array([np.concatenate([result.w[ocp.state_index(k)], inputs[min(k, ocp.N - 1), 0:N_FORCES]])[0:NX]
+                           for k in range(ocp.N + 1)])
         self.prediction = Prediction(t=t_acts + self.dt * np.arange(ocp.N + 1), x=states[:, 0:NX_BODY],
                                      u=inputs[:, 0:N_FORCES], locked=locked, applied=states[:, ACTUATOR],
                                      slack=inputs[:, SLACK])
@@ -407,20 +410,42 @@ class NmpcController(Controller):
                              solve_time=elapsed if result is None else result.solve_time, iterations=iterations)
 
 
+def _fit(values: np.ndarray, size: int, fill: np.ndarray) -> np.ndarray:
+    """``values`` cut to ``size`` or completed from ``fill`` (a stage that gains or loses actuator states)."""
+    return values[0:size] if values.size >= size else np.concatenate([values, fill[0:size - values.size]])
+
+
 def shift(w: np.ndarray, x0: np.ndarray | None, ocp: NmpcOcp) -> np.ndarray:
-    """Stage-ordered vector moved one stage ahead (last stage repeated); x_0 replaced by ``x0``."""
-    stage, end = NX + NU, ocp.N * (NX + NU)
-    last_input = w[end - NU:end]
-    shifted = np.concatenate([w[stage:end], w[end:], last_input, w[end:]])
+    """Stage-ordered vector moved one stage ahead (last stage repeated); x_0 replaced by ``x0``. A stage that
+    gains actuator states from a body-only one takes its input's forces as applied."""
+    N = ocp.N
+    states = [w[ocp.state_index(k)] for k in range(N + 1)]
+    inputs = [w[ocp.input_index(k)] for k in range(N)]
+    parts = []
+    for k in range(N):
+        source = min(k + 1, N - 1)
+        parts += [_fit(states[k + 1], ocp.nx_stage[k], inputs[source]), inputs[source]]
+    parts.append(_fit(states[N], ocp.nx_stage[N], inputs[N - 1]))
+    shifted = np.concatenate(parts)
     if x0 is not None:
-        shifted[0:NX] = x0
+        shifted[ocp.state_index(0)] = x0
     return shifted
 
 
 def shift_constraints(lam_g: np.ndarray | None, ocp: NmpcOcp) -> np.ndarray | None:
-    """Constraint multipliers (stage blocks of gap + path rows, then the terminal rows) shifted one stage."""
+    """Constraint multipliers (stage blocks of gap + path rows) shifted one stage; gap multipliers of a stage
+    whose state size changes are cut or completed with zeros."""
     if lam_g is None:
         return None
-    block = NX + ocp.structure.ng[0]
-    body = lam_g[:ocp.N * block]
-    return np.concatenate([body[block:], body[-block:], lam_g[ocp.N * block:]])
+    N, ng = ocp.N, ocp.structure.ng[0]
+    blocks, start = [], 0
+    for k in range(N):
+        size = ocp.nx_stage[k + 1] + ng
+        blocks.append(lam_g[start:start + size])
+        start += size
+    parts = []
+    for k in range(N):
+        source = blocks[min(k + 1, N - 1)]
+        gap, path = source[:-ng], source[-ng:]
+        parts += [_fit(gap, ocp.nx_stage[k + 1], np.zeros(NX)), path]
+    return np.concatenate(parts + [lam_g[start:]])

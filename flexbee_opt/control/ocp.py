@@ -106,6 +106,10 @@ class NmpcSettings:
     #: largest lead of a commanded over the applied thrust direction (tangent-vector units) [1];
     #: default servo_time_constant x servo_rope_rate_max / rope_radius (docs/nmpc.md)
     lead_max: float | None = None
+    #: stages 0 .. K-1 carry the applied forces (and the slew rows); from stage K on the prediction takes
+    #: the command as applied (13 states: HPIPM's cost per stage is about a third). None: every stage.
+    #: 6 (0.12 s, four fan time constants): docs/nmpc.md (2 was too few: 18 fallbacks on lab circle_fast)
+    actuator_stages: int | None = 6
     weights: NmpcWeights = field(default_factory=NmpcWeights)
 
     def __post_init__(self):
@@ -123,6 +127,10 @@ class NmpcSettings:
             value = getattr(self, name)
             if value is not None and not (np.isfinite(value) and value > 0):
                 raise ValueError(f"NmpcSettings.{name} must be a positive number, got {value!r}")
+        if self.actuator_stages is not None and (int(self.actuator_stages) != self.actuator_stages
+                                                 or not 1 <= self.actuator_stages <= self.horizon + 1):
+            raise ValueError(f"NmpcSettings.actuator_stages must be an integer in [1, horizon + 1], "
+                             f"got {self.actuator_stages!r}")
         if not isinstance(self.weights, NmpcWeights):
             raise ValueError(f"NmpcSettings.weights must be NmpcWeights, got {type(self.weights).__name__}")
 
@@ -275,25 +283,39 @@ class NmpcOcp:
         N, lay = self.N, self.layout
         stage_res, first_res, terminal_res, path, path_curv = self._stage_functions()
         p = ca.MX.sym("p", lay.size)
-        xs = [ca.MX.sym(f"x{k}", NX) for k in range(N + 1)]
+        K = N + 1 if self.settings.actuator_stages is None else int(self.settings.actuator_stages)
+        self.actuator_stages = K
+        self.nx_stage = [NX if k < K else NX_BODY for k in range(N + 1)]
+        xs = [ca.MX.sym(f"x{k}", self.nx_stage[k]) for k in range(N + 1)]
         us = [ca.MX.sym(f"u{k}", NU) for k in range(N)]
         p_model, u_prev = p[0:self.n_model_parameters], p[lay.previous_force]
+
+        def full(k, x, u):
+            """The 25-state of stage k: a body-only stage's applied forces are its command."""
+            return x if self.nx_stage[k] == NX else ca.vertcat(x, u[0:N_FORCES])
+
+        def step(k):
+            z_next = self.step(full(k, xs[k], us[k]), us[k], p_model)
+            return z_next if self.nx_stage[k + 1] == NX else z_next[0:NX_BODY]
+
         variables, gaps_and_paths, residuals = [], [], []
         for k in range(N):
-            ref = p[lay.stage_block(k)]
+            ref, z = p[lay.stage_block(k)], full(k, xs[k], us[k])
             variables += [xs[k], us[k]]
-            gaps_and_paths += [xs[k + 1] - self.step(xs[k], us[k], p_model), path(xs[k], us[k], ref)]
-            residuals.append(first_res(xs[k], us[k], ref, u_prev) if k == 0 else stage_res(xs[k], us[k], ref))
+            gaps_and_paths += [xs[k + 1] - step(k), path(z, us[k], ref)]
+            residuals.append(first_res(z, us[k], ref, u_prev) if k == 0 else stage_res(z, us[k], ref))
         variables.append(xs[N])  # x_N has no input, so no slack: its attitude is left to the cost
         # sum_j |lam_j| c_j(w): the convex constraint curvature a Gauss-Newton Hessian may add
         ng_path = N_NOZZLES * PATH_ROWS_PER_NOZZLE + 1
-        self.abs_multipliers = ca.MX.sym("abs_lam_g", N * (NX + ng_path))
-        curvature = 0
+        self.abs_multipliers = ca.MX.sym("abs_lam_g", sum(self.nx_stage[1:]) + N * ng_path)
+        curvature, start = 0, 0
         for k in range(N):
-            start = k * (NX + ng_path) + NX
-            curvature += path_curv(xs[k], us[k], self.abs_multipliers[start:start + ng_path])
+            start += self.nx_stage[k + 1]
+            curvature += path_curv(full(k, xs[k], us[k]), us[k], self.abs_multipliers[start:start + ng_path])
+            start += ng_path
         self.constraint_curvature = curvature
-        residuals.append(terminal_res(xs[N], p[lay.stage_block(N)]))
+        x_terminal = xs[N] if self.nx_stage[N] == NX else ca.vertcat(xs[N], ca.MX.zeros(N_FORCES))
+        residuals.append(terminal_res(x_terminal, p[lay.stage_block(N)]))
         self.w = ca.vertcat(*variables)
         self.p = p
         self.r = ca.vertcat(*residuals)
@@ -305,16 +327,16 @@ class NmpcOcp:
             linear[self.input_index(k).start + SLACK] = self.settings.weights.attitude_slack
         self.linear_cost = linear
         self.nlp = {"x": self.w, "p": p, "f": 0.5 * ca.sumsqr(self.r) + ca.dot(ca.DM(linear), self.w), "g": self.g}
-        self.structure = OcpStructure(nx=[NX] * (N + 1), nu=[NU] * N + [0], ng=[ng_path] * N + [0])
+        self.structure = OcpStructure(nx=list(self.nx_stage), nu=[NU] * N + [0], ng=[ng_path] * N + [0])
         self._ng_path = ng_path
 
     # ------------------------------------------------------------------------------------------
     def state_index(self, k: int) -> slice:
-        start = k * (NX + NU)
-        return slice(start, start + NX)
+        start = sum(self.nx_stage[:k]) + k * NU
+        return slice(start, start + self.nx_stage[k])
 
     def input_index(self, k: int) -> slice:
-        start = k * (NX + NU) + NX
+        start = sum(self.nx_stage[:k + 1]) + k * NU
         return slice(start, start + NU)
 
     def variable_bounds(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -337,8 +359,8 @@ class NmpcOcp:
         cone_ub = math.tan(prm.alpha_max) ** 2 * t_max_sq
         lbg, ubg = [], []
         for k in range(N):
-            lbg.append(np.zeros(NX))
-            ubg.append(np.zeros(NX))
+            lbg.append(np.zeros(self.nx_stage[k + 1]))
+            ubg.append(np.zeros(self.nx_stage[k + 1]))
             lock_bound = 0.0 if locked[k] else prm.thrust_max
             lead_ub = 3.0 * self.lead_max * prm.thrust_max + 4.0 * prm.thrust_max  # never active
             # a scheduled stage's direction is the schedule's (the servos follow the shape, not the command),
