@@ -128,9 +128,9 @@ class NmpcSettings:
             if value is not None and not (np.isfinite(value) and value > 0):
                 raise ValueError(f"NmpcSettings.{name} must be a positive number, got {value!r}")
         if self.actuator_stages is not None and (int(self.actuator_stages) != self.actuator_stages
-                                                 or not 1 <= self.actuator_stages <= self.horizon + 1):
-            raise ValueError(f"NmpcSettings.actuator_stages must be an integer in [1, horizon + 1], "
-                             f"got {self.actuator_stages!r}")
+                                                 or self.actuator_stages < 1):
+            raise ValueError(f"NmpcSettings.actuator_stages must be an integer >= 1 (beyond the horizon: every "
+                             f"stage), got {self.actuator_stages!r}")
         if not isinstance(self.weights, NmpcWeights):
             raise ValueError(f"NmpcSettings.weights must be NmpcWeights, got {type(self.weights).__name__}")
 
@@ -283,7 +283,7 @@ class NmpcOcp:
         N, lay = self.N, self.layout
         stage_res, first_res, terminal_res, path, path_curv = self._stage_functions()
         p = ca.MX.sym("p", lay.size)
-        K = N + 1 if self.settings.actuator_stages is None else int(self.settings.actuator_stages)
+        K = N + 1 if self.settings.actuator_stages is None else min(int(self.settings.actuator_stages), N + 1)
         self.actuator_stages = K
         self.nx_stage = [NX if k < K else NX_BODY for k in range(N + 1)]
         xs = [ca.MX.sym(f"x{k}", self.nx_stage[k]) for k in range(N + 1)]
