@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
 from pathlib import Path
@@ -34,12 +35,17 @@ def _same(a: Path, b: Path) -> bool:
         return False
 
 
+def _refuse_inputs(path: Path, inputs: tuple[Path | None, ...], message: str) -> None:
+    """OutputError(``message`` formatted with path and source) when ``path`` is one of ``inputs``."""
+    for source in inputs:
+        if source is not None and _same(path, Path(source)):
+            raise OutputError(message.format(path=path, source=source))
+
+
 def check_output_file(path: Path, inputs: tuple[Path | None, ...] = ()) -> Path:
     """``path`` may be written as a file: its folder exists, it is no folder and no input."""
     path = Path(path)
-    for source in inputs:
-        if source is not None and _same(path, Path(source)):
-            raise OutputError(f"output {path} is the input {source}: refusing to overwrite it")
+    _refuse_inputs(path, inputs, "output {path} is the input {source}: refusing to overwrite it")
     if path.is_dir():
         raise OutputError(f"output {path} is a folder, expected a file name")
     parent = path.parent
@@ -53,9 +59,7 @@ def check_output_file(path: Path, inputs: tuple[Path | None, ...] = ()) -> Path:
 def check_output_dir(path: Path, inputs: tuple[Path | None, ...] = ()) -> Path:
     """``path`` may hold output files: a folder, or a new name in an existing folder (then created)."""
     path = Path(path)
-    for source in inputs:
-        if source is not None and _same(path, Path(source)):
-            raise OutputError(f"output folder {path} is the input {source}")
+    _refuse_inputs(path, inputs, "output folder {path} is the input {source}")
     if path.exists() and not path.is_dir():
         raise OutputError(f"output {path} is a file, not a folder")
     if not path.exists() and not path.parent.is_dir():
@@ -118,6 +122,24 @@ class AtomicFile:
             self.commit()
         else:
             self.discard()
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path, suffix: str = ".part"):
+    """A temporary path beside ``path`` for writers that take a file name (e.g. matplotlib's animation
+    writers): renamed onto ``path`` (with the user's default file mode) when the block succeeds, removed
+    when it raises."""
+    path = Path(path)
+    descriptor, temporary = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=suffix, dir=path.parent)
+    os.close(descriptor)
+    temporary = Path(temporary)
+    try:
+        yield temporary
+        os.chmod(temporary, 0o666 & ~_umask())  # mkstemp's file is private (0600); the output is not
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
 
 
 def write_text_atomic(path: Path, text: str) -> Path:

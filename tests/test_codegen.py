@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import re
 import shutil
 import subprocess
@@ -20,7 +21,6 @@ from flexbee_opt.allocation.qp_problem import polytope_vertices
 from flexbee_opt.cli import main as cli_main
 from flexbee_opt.codegen import EMBEDDED_PROFILE, AllocatorTables, generate_allocator
 from flexbee_opt.codegen import toolchain as tc
-from flexbee_opt.codegen import output as codegen_output
 from flexbee_opt.codegen import write_demo_demands
 from flexbee_opt.codegen.generator import DEFAULT_DEMO_WRENCHES, count_sets, project_file_names
 from flexbee_opt.codegen.output import MANIFEST_NAME, OutputLocationError
@@ -610,15 +610,15 @@ def test_generated_files_are_written_atomically(tmp_path, monkeypatch):
             raise OSError(28, "No space left on device")
         return real_replace(source, target)
 
-    real_replace = codegen_output.os.replace
-    monkeypatch.setattr(codegen_output.os, "replace", failing_replace)
+    real_replace = os.replace  # the generator writes through flexbee_opt.io_safety, which renames with os.replace
+    monkeypatch.setattr(os, "replace", failing_replace)
     with pytest.raises(OSError, match="No space"):
         generate_allocator(project.path, float32=True)
     monkeypatch.undo()
     for name, data in before.items():
         current = (project.path / name).read_bytes()
         assert current == data or name in {Path(c).relative_to(project.path).as_posix() for c in calls[:2]}, name
-    assert not [p for p in project.path.rglob("*") if p.name.endswith(".tmp")]
+    assert not [p for p in project.path.rglob("*") if p.name.endswith((".tmp", ".part"))]
 
 
 def test_cli_missing_params_file_exits_2_with_one_line(tmp_path, capsys):

@@ -258,11 +258,7 @@ def _scenario(where: str, name: str, base_dir: Path) -> str:
 def _controllers(where: str, value) -> tuple[str, ...]:
     from ..simulation import CONTROLLER_NAMES, nmpc_available
 
-    names = _names(where, "controllers", value)
-    for name in names:
-        if name not in CONTROLLER_NAMES:
-            raise SpecError(f"{where}: key 'controllers': unknown controller {name!r}; "
-                            f"available: {', '.join(CONTROLLER_NAMES)}")
+    names = _choices(where, "controllers", value, "controller", CONTROLLER_NAMES)
     if "nmpc" in names:
         ok, why = nmpc_available()
         if not ok:
@@ -273,21 +269,20 @@ def _controllers(where: str, value) -> tuple[str, ...]:
 def _allocators(where: str, value) -> tuple[str, ...]:
     from ..allocation import available_allocators
 
-    names = _names(where, "allocators", value)
-    for name in names:
-        if name not in available_allocators():
-            raise SpecError(f"{where}: key 'allocators': unknown allocator {name!r}; "
-                            f"available: {', '.join(available_allocators())}")
-    return tuple(names)
+    return tuple(_choices(where, "allocators", value, "allocator", available_allocators()))
 
 
 def _conditions(where: str, value) -> tuple[str, ...]:
-    names = _names(where, "conditions", value)
+    return tuple(_choices(where, "conditions", value, "conditions", CONDITION_NAMES))
+
+
+def _choices(where: str, key: str, value, kind: str, allowed) -> list[str]:
+    """The names of ``key``, each one of ``allowed`` (else SpecError naming it and listing the allowed)."""
+    names = _names(where, key, value)
     for name in names:
-        if name not in CONDITION_NAMES:
-            raise SpecError(f"{where}: key 'conditions': unknown conditions {name!r}; "
-                            f"available: {', '.join(CONDITION_NAMES)}")
-    return tuple(names)
+        if name not in allowed:
+            raise SpecError(f"{where}: key '{key}': unknown {kind} {name!r}; available: {', '.join(allowed)}")
+    return names
 
 
 def _integer(where: str, value, minimum: int) -> int:

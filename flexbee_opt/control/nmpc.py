@@ -52,7 +52,7 @@ from ..rotations import balancing_attitude, euler_from_quat, rotation_from_quat_
 from .base import ControlOutput, Controller, Mode, Reference, Trajectory
 from .compiled import compiler_available
 from .nmpc_solvers import Guess, OcpInstance, SolveResult, make_solver
-from .ocp import ACTUATOR, N_FORCES, NU, NX, NX_BODY, SLACK, NmpcOcp, NmpcSettings
+from .ocp import ACTUATOR, N_FORCES, NX, NX_BODY, SLACK, NmpcOcp, NmpcSettings
 from .pid import IntegratorState
 
 log = logging.getLogger(__name__)

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import csv
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,6 +19,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.animation import FuncAnimation, PillowWriter
 
+from ..io_safety import atomic_path
 from ..params import FlexbeeParams
 from ..rotations import rotation_from_quat_np
 from .vehicle import draw_vehicle
@@ -106,10 +105,6 @@ class _CommentedPillowWriter(PillowWriter):
                              duration=int(1000 / self.fps), loop=0, comment=self.comment, optimize=True)
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def frame_rows(t: np.ndarray, fps: float, speed: float = 1.0) -> np.ndarray:
@@ -197,16 +192,9 @@ def animate_flight(log_csv: Path, out: Path, *, params: FlexbeeParams | None = N
         return ()
 
     animation = FuncAnimation(fig, draw, frames=list(rows), blit=False, repeat=False)
-    handle = tempfile.NamedTemporaryFile(dir=out.parent, prefix=f".{out.stem}.", suffix=".gif", delete=False)
-    handle.close()
     try:
-        animation.save(handle.name, writer=_CommentedPillowWriter(fps=fps), dpi=dpi)
-        os.chmod(handle.name, 0o666 & ~_umask())  # a temporary file is private (0600); the GIF is not
-        os.replace(handle.name, out)
-    except BaseException:
-        if os.path.exists(handle.name):
-            os.unlink(handle.name)
-        raise
+        with atomic_path(out, suffix=".gif") as temporary:
+            animation.save(str(temporary), writer=_CommentedPillowWriter(fps=fps), dpi=dpi)
     finally:
         plt.close(fig)
     return len(rows)

@@ -449,6 +449,19 @@ void flexbee_alloc_reset(void) {
     for (row = 0; row < FB_NC; row++) ws_sense[row] = 0;
 }
 
+/* DAQP's iterate and counters cleared for a new solve (the working set in ws_sense is kept: a warm start) */
+static void fb_fresh_workspace(void) {
+    int i;
+    for (i = 0; i < FB_N; i++) {
+        ws_u[i] = 0;
+        ws_prox_mask[i] = 0;
+    }
+    reset_daqp_workspace(&fb_work);
+    fb_work.state = 0;
+    fb_work.n_prox = 0;
+    fb_work.soft_slack = 0;
+}
+
 #if !FB_HIERARCHY
 /* The QP by DAQP. Cold start (FB_WARM_START 0): the same answer for the same demand whatever came
  * before. Warm start (1): from the last solve's working set when the demand is near it (above), fewer
@@ -496,14 +509,7 @@ static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_for
     if (!(FB_WARM_START && fb_near_last_solve(pinv_forces)))
         for (row = 0; row < FB_NC; row++) ws_sense[row] = 0;
     if (FB_PINV_START) fb_pinv_working_set(pinv_forces);
-    for (i = 0; i < FB_N; i++) {
-        ws_u[i] = 0;
-        ws_prox_mask[i] = 0;
-    }
-    reset_daqp_workspace(&fb_work);
-    fb_work.state = 0;
-    fb_work.n_prox = 0;
-    fb_work.soft_slack = 0;
+    fb_fresh_workspace();
     /* warm start: the working set of the last solve (its constraints are still marked active in sense) */
     if ((FB_WARM_START || FB_PINV_START) && daqp_activate_constraints(&fb_work) != 1) {
         for (i = 0; i < FB_NC; i++) ws_sense[i] = 0;
@@ -558,14 +564,7 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
             for (i = 0; i < fb_level_count[level]; i++) ws_sense[fb_level_rows[level][i]] = DAQP_ACTIVE;
         }
         fb_work.m = end;
-        for (i = 0; i < FB_N; i++) {
-            ws_u[i] = 0;
-            ws_prox_mask[i] = 0;
-        }
-        reset_daqp_workspace(&fb_work);
-        fb_work.state = 0;
-        fb_work.n_prox = 0;
-        fb_work.soft_slack = 0;
+        fb_fresh_workspace();
         if (daqp_activate_constraints(&fb_work) != 1) {
             for (row = 0; row < end; row++) ws_sense[row] &= DAQP_SOFT;
             reset_daqp_workspace(&fb_work);
