@@ -50,7 +50,10 @@ def rotation_from_quat_np(q) -> np.ndarray:
     and is tested equal to it (tests/test_rotations.py).
     """
     q = np.asarray(q, dtype=float)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    if q.shape == (4,):  # one quaternion on Python floats (the estimator's per-IMU-sample call): ~2 us
+        w, x, y, z = q.tolist()
+    else:
+        w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     matrix = np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..rotations import quat_multiply_np as quat_multiply
+from ..rotations import rotation_from_quat_np
 from .sensors import Measurement, small_rotation
 
 P, V, TH, BG, BA = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15))
@@ -39,12 +40,8 @@ def skew(w) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
-def rotation(q) -> np.ndarray:
-    """R(q), body to world, of a unit quaternion [w, x, y, z] (on Python floats: called per IMU sample)."""
-    w, x, y, z = np.asarray(q, dtype=float).tolist()
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+#: R(q), body to world (the one rotation matrix of the package, its single-quaternion fast path)
+rotation = rotation_from_quat_np
 
 
 def rotation_log(q) -> np.ndarray:
