@@ -79,6 +79,18 @@ class PathPoint:
     acceleration: np.ndarray
 
 
+def ramped_travel(t: float, rate: float, ramp_time: float) -> tuple[float, float, float]:
+    """Distance, rate and its derivative at ``t`` of a motion whose rate ramps from rest to ``rate`` over
+    ``ramp_time`` with a minimum-jerk profile, then stays (the circle's angle, the line's distance)."""
+    if ramp_time > 0 and t < ramp_time:
+        s = max(t, 0.0) / ramp_time
+        # rate (10 s^3 - 15 s^4 + 6 s^5); its integral over [0, s] is 2.5 s^4 - 3 s^5 + s^6
+        travel = rate * ramp_time * (2.5 * s ** 4 - 3 * s ** 5 + s ** 6)
+        now = rate * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
+        return travel, now, rate * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / ramp_time
+    return rate * (0.5 * ramp_time + t - ramp_time), rate, 0.0
+
+
 @dataclass(frozen=True)
 class HoverPath:
     position: np.ndarray
@@ -102,16 +114,7 @@ class CirclePath:
     start_angle: float = 0.0
 
     def _angle(self, t: float) -> tuple[float, float, float]:
-        rate = self.speed / self.radius
-        if self.ramp_time > 0 and t < self.ramp_time:
-            s = max(t, 0.0) / self.ramp_time
-            # speed = v (10 s^3 - 15 s^4 + 6 s^5); its integral over [0, s] is 2.5 s^4 - 3 s^5 + s^6
-            angle = rate * self.ramp_time * (2.5 * s ** 4 - 3 * s ** 5 + s ** 6)
-            angle_rate = rate * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
-            angle_acceleration = rate * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / self.ramp_time
-        else:
-            angle = rate * (0.5 * self.ramp_time + t - self.ramp_time)
-            angle_rate, angle_acceleration = rate, 0.0
+        angle, angle_rate, angle_acceleration = ramped_travel(t, self.speed / self.radius, self.ramp_time)
         return angle + self.start_angle, angle_rate, angle_acceleration
 
     def point(self, t: float) -> PathPoint:
@@ -137,14 +140,7 @@ class LinePath:
     ramp_time: float = 2.0
 
     def point(self, t: float) -> PathPoint:
-        v, T = self.speed, self.ramp_time
-        if T > 0 and t < T:
-            s = max(t, 0.0) / T
-            distance = v * T * (2.5 * s ** 4 - 3 * s ** 5 + s ** 6)
-            speed = v * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
-            acceleration = v * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / T
-        else:
-            distance, speed, acceleration = v * (0.5 * T + t - T), v, 0.0
+        distance, speed, acceleration = ramped_travel(t, self.speed, self.ramp_time)
         d = self.direction
         return PathPoint(self.start_position + distance * d, speed * d, acceleration * d)
 
