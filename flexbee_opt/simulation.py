@@ -256,6 +256,9 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
         raise ValueError(f"controller period dt = {controller_dt} s differs from the scenario's control_period = {dt} s")
     trajectory = scenario.trajectory(params)
     flight = build_conditions(conditions, scenario, params, seed)
+    adopt_delay = getattr(controller, "adopt_command_delay", None)  # Controller has it; a duck-typed one may not
+    if adopt_delay is not None:
+        adopt_delay(flight.command_delay)  # the NMPC predicts to when its command acts
     model = flight.plant_model(scenario)
     plant = Plant(model, flight.plant_parameters(scenario, model), method=scenario.plant.method,
                   abstol=scenario.plant.tolerance, reltol=scenario.plant.tolerance,

@@ -79,6 +79,13 @@ class FlightConditions:
         return self.settings.name
 
     # -- plant -----------------------------------------------------------------------------------
+    @property
+    def command_delay(self) -> float:
+        """How long after the state it reads a command acts [s], when that is known in advance: the compute
+        delay (0 when the delay is the controller's measured solve time, known only after the solve)."""
+        latency = self.settings.latency
+        return 0.0 if latency.measured_solve_time else float(latency.compute_delay)
+
     def plant_model(self, scenario) -> FlexbeeModel:
         """The plant of ``scenario``: its own model under ``ideal``, else the drawn vehicle with the conditions
         terms, with the scenario's contact with the world if it has one (a perch's pipe)."""

@@ -111,6 +111,11 @@ class Controller(ABC):
     def compute(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
         """The command to hold over [t, t + dt)."""
 
+    def adopt_command_delay(self, delay: float) -> None:
+        """The flight's command delay [s] (its commands act this long after the state they read), which
+        :func:`~flexbee_opt.simulation.simulate` passes on; controllers that predict across it use it, unless
+        given their own. The others ignore it."""
+
 
 def _rebuild(cls, args, options):
     """Unpickling: a fresh controller from the recorded constructor arguments."""

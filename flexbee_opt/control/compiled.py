@@ -3,7 +3,11 @@
 CasADi's ``jit`` option recompiles at every construction (minutes at -O3 for an NMPC); here the
 generated C source itself is hashed (with the compiler command and the CasADi version), so an
 unchanged problem loads its library from the cache in milliseconds and any change to the problem
-gives a new file. Cache directory: ``$FLEXBEE_OPT_CACHE`` or ``~/.cache/flexbee-opt``.
+gives a new file. :func:`cached_functions` goes one step further for the NMPC: its library is named
+by a key that determines the source (the problem's parameters and settings, the CasADi version and
+a digest of this package's own code, :func:`package_digest`), so a hit skips building the
+derivatives and generating the C (0.5 s a controller, which a campaign pays per flight).
+Cache directory: ``$FLEXBEE_OPT_CACHE`` or ``~/.cache/flexbee-opt``.
 
 Loading a shared library runs its code, so the cache is trusted only as far as it is checked: the
 folder must be the user's own and not writable by group or others (created 0700; else
@@ -21,6 +25,8 @@ import stat
 import subprocess
 import tempfile
 import time
+from collections.abc import Callable, Sequence
+from functools import lru_cache
 from pathlib import Path
 
 import casadi as ca
@@ -75,19 +81,20 @@ def compiler_available() -> bool:
     return shutil.which(COMPILER) is not None
 
 
-def _compile_source(source: str, stem: str, cache_dir: Path | None) -> Path:
-    """The shared library of C ``source``, from the cache when this exact source was built before."""
+def _library_path(stem: str, digest_text: str, cache_dir: Path | None) -> Path:
+    cache = check_cache_dir(Path(cache_dir) if cache_dir is not None else default_cache_dir())
+    digest = hashlib.sha256("\n".join([digest_text, COMPILER, *COMPILER_FLAGS, ca.__version__]).encode()).hexdigest()
+    return cache / f"{stem}_{digest[:20]}.so"
+
+
+def _build_library(source: str, stem: str, library: Path) -> Path:
+    """Compile C ``source`` into ``library`` (atomically, with its checksum record)."""
     if shutil.which(COMPILER) is None:
         raise RuntimeError(f"compiling the NMPC needs the C compiler {COMPILER!r} on PATH")
-    cache = check_cache_dir(Path(cache_dir) if cache_dir is not None else default_cache_dir())
-    digest = hashlib.sha256("\n".join([source, COMPILER, *COMPILER_FLAGS, ca.__version__]).encode()).hexdigest()[:20]
-    library = cache / f"{stem}_{digest}.so"
-    if _trusted(library):
-        return library
     if library.exists():
         log.warning("rebuilding %s: its checksum does not match the one recorded at build", library)
     started = time.perf_counter()
-    with tempfile.TemporaryDirectory(dir=cache) as build:
+    with tempfile.TemporaryDirectory(dir=library.parent) as build:
         c_file = Path(build) / f"{stem}.c"
         c_file.write_text(source)
         partial = Path(build) / library.name
@@ -101,13 +108,54 @@ def _compile_source(source: str, stem: str, cache_dir: Path | None) -> Path:
     return library
 
 
-def compile_functions(functions: list[ca.Function], stem: str, cache_dir: Path | None = None) -> list[ca.Function]:
-    """The same functions, loaded from one compiled (and cached) shared library."""
+def _compile_source(source: str, stem: str, cache_dir: Path | None) -> Path:
+    """The shared library of C ``source``, from the cache when this exact source was built before."""
+    if shutil.which(COMPILER) is None:
+        raise RuntimeError(f"compiling the NMPC needs the C compiler {COMPILER!r} on PATH")
+    library = _library_path(stem, source, cache_dir)
+    return library if _trusted(library) else _build_library(source, stem, library)
+
+
+def _generate(functions: Sequence[ca.Function], stem: str) -> str:
     generator = ca.CodeGenerator(f"{stem}.c", {"with_header": False})
     for function in functions:
         generator.add(function)
-    library = _compile_source(generator.dump(), stem, cache_dir)
+    return generator.dump()
+
+
+def compile_functions(functions: list[ca.Function], stem: str, cache_dir: Path | None = None) -> list[ca.Function]:
+    """The same functions, loaded from one compiled (and cached) shared library."""
+    library = _compile_source(_generate(functions, stem), stem, cache_dir)
     return [ca.external(function.name(), str(library)) for function in functions]
+
+
+@lru_cache(maxsize=1)
+def package_digest() -> str:
+    """SHA-256 of this package's Python sources: any change to the code that builds the expressions
+    gives a new key (the generated C of an unchanged key is the same)."""
+    root = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.relative_to(root).as_posix().encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def cached_functions(stem: str, key: str, names: Sequence[str], build: Callable[[], list[ca.Function]],
+                     cache_dir: Path | None = None) -> list[ca.Function]:
+    """Functions ``names`` from the library cached under ``key``; on a miss ``build()`` makes them (in that
+    order) and they are compiled under that name. ``key`` must determine the functions: it is combined with
+    :func:`package_digest`, the compiler command and the CasADi version."""
+    if shutil.which(COMPILER) is None:
+        raise RuntimeError(f"compiling the NMPC needs the C compiler {COMPILER!r} on PATH")
+    library = _library_path(stem, f"key:{key}:{package_digest()}", cache_dir)
+    if not _trusted(library):
+        functions = build()
+        found = [function.name() for function in functions]
+        if found != list(names):
+            raise ValueError(f"cached_functions({stem!r}): build() gave {found}, expected {list(names)}")
+        _build_library(_generate(functions, stem), stem, library)
+    return [ca.external(name, str(library)) for name in names]
 
 
 def compiled_nlpsol(name: str, plugin: str, nlp: dict, options: dict, compiled_options: dict,

@@ -132,6 +132,9 @@ class FaultInformed(Controller):
         self.allocator.inform(t)
         return self.controller.compute(t, x, reference)
 
+    def adopt_command_delay(self, delay: float) -> None:
+        self.controller.adopt_command_delay(delay)
+
 
 def fault_informed_pid(scenario, params: FlexbeeParams, faults, *, base: str = "qp") -> FaultInformed:
     """The ``pid`` stack of ``scenario`` whose allocator is told of ``faults`` (see the module docstring)."""

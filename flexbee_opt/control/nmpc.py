@@ -47,6 +47,7 @@ import numpy as np
 
 from ..allocation import SoftMixer, forces_from_commands
 from ..dynamics import STATE
+from ..effectiveness import N_NOZZLES
 from ..params import FlexbeeParams
 from ..rotations import balancing_attitude, euler_from_quat, rotation_from_quat_np
 from .base import ControlOutput, Controller, Mode, Reference, Trajectory
@@ -116,14 +117,16 @@ class NmpcController(Controller):
     wind parameter: integral action against a constant disturbance or a mass mismatch (0 = off).
     ``moment_gain`` in [0, 1]: the same for the angular rate's prediction error (times inertia / dt), a body
     moment disturbance (a CoM offset, a fan's thrust error). ``delay`` [s] >= 0: a command acts this long
-    after the state it is computed from (compute and actuation delay).
+    after the state it is computed from (compute and actuation delay); None (the default): the flight's,
+    which :func:`~flexbee_opt.simulation.simulate` passes on (the conditions' compute delay, 5 ms under
+    ``lab``), else 0.
     """
 
     def __init__(self, params: FlexbeeParams | None = None, *, trajectory: Trajectory | None = None,
                  fallback: Controller | None = None, solver: str = "rti", solver_options: dict | None = None,
                  settings: NmpcSettings | None = None, model_parameters=None, compiled: bool | None = None,
                  cache_dir: str | Path | None = None, disturbance_gain: float = 0.1, moment_gain: float = 0.1,
-                 delay: float = 0.0):
+                 delay: float | None = None):
         self.params = params if params is not None else FlexbeeParams()
         self.ocp = NmpcOcp(self.params, settings)
         self.settings = self.ocp.settings
@@ -147,9 +150,8 @@ class NmpcController(Controller):
         if not 0.0 <= moment_gain <= 1.0:
             raise ValueError(f"moment_gain must be in [0, 1], got {moment_gain!r}")
         self.moment_gain = float(moment_gain)
-        if not (np.isfinite(delay) and delay >= 0.0):
-            raise ValueError(f"delay must be a finite number of seconds >= 0, got {delay!r}")
-        self.delay = float(delay)
+        self._delay_given = delay is not None
+        self.delay = self._checked_delay(0.0 if delay is None else delay)
         if fallback is not None and not isinstance(fallback, Controller):
             raise ValueError(f"fallback must be a Controller, got {type(fallback).__name__}")
         self.fallback = fallback
@@ -162,6 +164,17 @@ class NmpcController(Controller):
         self._variable_bounds = self.ocp.variable_bounds(np.concatenate([model.hover_state(), self._hover_forces]))
         self._constraint_bounds: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self.reset(model.hover_state())
+
+    @staticmethod
+    def _checked_delay(delay) -> float:
+        if not (isinstance(delay, (int, float, np.floating)) and np.isfinite(delay) and delay >= 0.0):
+            raise ValueError(f"delay must be a finite number of seconds >= 0, got {delay!r}")
+        return float(delay)
+
+    def adopt_command_delay(self, delay: float) -> None:
+        """The flight's command delay, used unless the controller was built with its own ``delay``."""
+        if not self._delay_given:
+            self.delay = self._checked_delay(delay)
 
     def set_trajectory(self, trajectory: Trajectory | None) -> None:
         self.trajectory = trajectory
@@ -181,6 +194,7 @@ class NmpcController(Controller):
         self._last_good_commands = np.concatenate([np.zeros(8), np.full(4, self.params.hover_thrust)])
         self.prediction = None
         self._fallback_t: float | None = None  # time of the fallback's last use (consecutive: it stays warm)
+        self._reference_cache: tuple[Trajectory | None, dict] = (None, {})  # (trajectory, stage key -> Reference)
         if self.fallback is not None:
             self.fallback.reset(x0, t0)
 
@@ -189,7 +203,13 @@ class NmpcController(Controller):
         """The N + 1 stage references from ``t`` (the time the first command acts) on."""
         if self.trajectory is None:
             return [reference] * (self.ocp.N + 1)
-        return [self.trajectory.reference(t + k * self.dt) for k in range(self.ocp.N + 1)]
+        # consecutive periods share N of their N + 1 stage times: evaluate the trajectory once per time
+        keys = [round((t + k * self.dt) / self.dt * 1e6) for k in range(self.ocp.N + 1)]
+        known = self._reference_cache if self._reference_cache[0] is self.trajectory else (self.trajectory, {})
+        cache = {key: known[1][key] if key in known[1] else self.trajectory.reference(t + k * self.dt)
+                 for k, key in enumerate(keys)}
+        self._reference_cache = (self.trajectory, cache)
+        return list(cache.values())
 
     def _stage_blocks(self, refs: list[Reference], q_now: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The N + 1 stage parameter blocks (rows) and which stages have a scheduled nozzle shape."""
@@ -432,20 +452,32 @@ def shift(w: np.ndarray, x0: np.ndarray | None, ocp: NmpcOcp) -> np.ndarray:
     return shifted
 
 
+def _path_multipliers(path: np.ndarray, rows_from: int, rows_to: int) -> np.ndarray:
+    """A stage's path multipliers in another stage's row layout (per nozzle: the common rows kept, slew rows
+    cut or zero), then the attitude row."""
+    nozzles = path[:-1].reshape(N_NOZZLES, rows_from)
+    common = min(rows_from, rows_to)
+    moved = np.zeros((N_NOZZLES, rows_to))
+    moved[:, :common] = nozzles[:, :common]
+    return np.append(moved.reshape(-1), path[-1])
+
+
 def shift_constraints(lam_g: np.ndarray | None, ocp: NmpcOcp) -> np.ndarray | None:
     """Constraint multipliers (stage blocks of gap + path rows) shifted one stage; gap multipliers of a stage
-    whose state size changes are cut or completed with zeros."""
+    whose state size changes are cut or completed with zeros, and its path rows mapped by name."""
     if lam_g is None:
         return None
-    N, ng = ocp.N, ocp.structure.ng[0]
+    N = ocp.N
     blocks, start = [], 0
     for k in range(N):
-        size = ocp.nx_stage[k + 1] + ng
+        size = ocp.nx_stage[k + 1] + ocp.ng_stage[k]
         blocks.append(lam_g[start:start + size])
         start += size
     parts = []
     for k in range(N):
-        source = blocks[min(k + 1, N - 1)]
-        gap, path = source[:-ng], source[-ng:]
-        parts += [_fit(gap, ocp.nx_stage[k + 1], np.zeros(NX)), path]
+        source = min(k + 1, N - 1)
+        block = blocks[source]
+        gap, path = block[:-ocp.ng_stage[source]], block[-ocp.ng_stage[source]:]
+        parts += [_fit(gap, ocp.nx_stage[k + 1], np.zeros(NX)),
+                  _path_multipliers(path, ocp.rows_per_nozzle(source), ocp.rows_per_nozzle(k))]
     return np.concatenate(parts + [lam_g[start:]])

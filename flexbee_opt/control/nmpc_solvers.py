@@ -22,7 +22,7 @@ from typing import ClassVar
 import casadi as ca
 import numpy as np
 
-from .compiled import compile_functions, compiled_nlpsol
+from .compiled import cached_functions, compiled_nlpsol
 from .ocp import NmpcOcp
 
 
@@ -148,17 +148,12 @@ class GaussNewtonSqp(NmpcSolver):
     def __init__(self, ocp, options, *, compiled, cache_dir):
         super().__init__(ocp, options, compiled=compiled, cache_dir=cache_dir)
         self.options = _options(GaussNewtonOptions, self.name, {**self.default_options, **(options or {})})
-        w, p = ocp.w, ocp.p
-        jac_r = ca.jacobian(ocp.r, w)
-        abs_lam = ocp.abs_multipliers
-        hessian = ca.mtimes(jac_r.T, jac_r) + ca.hessian(ocp.constraint_curvature, w)[0]
-        qp_data = ca.Function("nmpc_gn_qp", [w, p, abs_lam],
-                              [hessian, ca.mtimes(jac_r.T, ocp.r) + ca.DM(ocp.linear_cost), ca.jacobian(ocp.g, w),
-                               ocp.g, ocp.nlp["f"]],
-                              ["w", "p", "abs_lam"], ["H", "g", "A", "con", "f"])
-        merit = ca.Function("nmpc_gn_merit", [w, p], [ocp.nlp["f"], ocp.g], ["w", "p"], ["f", "con"])
-        if compiled:
-            qp_data, merit = compile_functions([qp_data, merit], f"nmpc_gn_qp_{ocp.fingerprint()}", cache_dir)
+        names = ["nmpc_gn_qp", "nmpc_gn_merit"]
+        if compiled:  # a cache hit loads the library without deriving anything (docs/nmpc.md, speed)
+            qp_data, merit = cached_functions(f"nmpc_gn_qp_{ocp.fingerprint()}", ocp.fingerprint(), names,
+                                              lambda: self._functions(ocp), cache_dir)
+        else:
+            qp_data, merit = self._functions(ocp)
         self._qp_data, self._merit = qp_data, merit
         H_sp, A_sp = qp_data.sparsity_out(0), qp_data.sparsity_out(2)
         s, o = ocp.structure, self.options
@@ -166,6 +161,20 @@ class GaussNewtonSqp(NmpcSolver):
             "N": ocp.N, "nx": s.nx, "nu": s.nu, "ng": s.ng, "inf": o.hpipm_inf,
             "error_on_fail": False, "hpipm": {"mode": o.hpipm_mode, "iter_max": o.qp_max_iterations,
                                               **self._tolerances(o.hpipm_tolerance)}})
+
+    @staticmethod
+    def _functions(ocp: NmpcOcp) -> list[ca.Function]:
+        """The QP data (Gauss-Newton Hessian, gradient, constraint Jacobian and values, cost) and the merit's
+        cost and constraints, as functions of the iterate w, the parameters p and |multipliers|."""
+        w, p = ocp.w, ocp.p
+        jac_r = ca.jacobian(ocp.r, w)
+        hessian = ca.mtimes(jac_r.T, jac_r) + ca.hessian(ocp.constraint_curvature, w)[0]
+        qp_data = ca.Function("nmpc_gn_qp", [w, p, ocp.abs_multipliers],
+                              [hessian, ca.mtimes(jac_r.T, ocp.r) + ca.DM(ocp.linear_cost), ca.jacobian(ocp.g, w),
+                               ocp.g, ocp.nlp["f"]],
+                              ["w", "p", "abs_lam"], ["H", "g", "A", "con", "f"])
+        merit = ca.Function("nmpc_gn_merit", [w, p], [ocp.nlp["f"], ocp.g], ["w", "p"], ["f", "con"])
+        return [qp_data, merit]
 
     @staticmethod
     def _tolerances(tolerance: float | None) -> dict:

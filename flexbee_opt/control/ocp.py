@@ -66,6 +66,9 @@ ACTUATOR = slice(NX_BODY, NX)  #: the applied forces inside the OCP state
 SLACK = N_FORCES  #: the slack's index inside the OCP input
 #: per nozzle: cone, |f|^2, two locked-direction rows, servo slew along each of the three ropes (both signs)
 PATH_ROWS_PER_NOZZLE = 10
+#: the same in a stage without actuator states: no slew rows (its command is its applied force, so they read
+#: lead_max f_z >= 0 and never bind; dropping them cuts HPIPM's work on those stages, docs/nmpc.md)
+BODY_PATH_ROWS_PER_NOZZLE = 4
 ROPE_AZIMUTHS = np.radians([90.0, 210.0, 330.0])  #: rope j of nozzle i at gamma_i + this (docs/conventions.md)
 
 
@@ -255,28 +258,37 @@ class NmpcOcp:
                                         math.sqrt(w.force_change) * (command - u_prev))])
         terminal = ca.Function("nmpc_terminal_residual", [x, ref], [math.sqrt(w.terminal_scale) * state_residual])
 
-        rows = []
-        for i in range(N_NOZZLES):
-            f, a = u[3 * i:3 * i + 3], x[ACTUATOR][3 * i:3 * i + 3]
-            tan_sq = math.tan(self.params.alpha_max) ** 2
-            lead = f[0:2] - a[0:2]
-            ropes = self.params.mount_offsets[i] + ROPE_AZIMUTHS
-            rows += [tan_sq * f[2] ** 2 - f[0] ** 2 - f[1] ** 2, ca.sumsqr(f),
-                     ca.dot(ref[st.lock_e1][3 * i:3 * i + 3], f), ca.dot(ref[st.lock_e2][3 * i:3 * i + 3], f)]
-            along = [math.cos(angle) * lead[0] + math.sin(angle) * lead[1] for angle in ropes]
-            rows += [self.lead_max * f[2] - sign * row for row in along for sign in (1.0, -1.0)]  # >= 0
         body_z_up = rotation_from_quat(q)[2, 2]  # R33 = 1 - 2 (q_x^2 + q_y^2)
-        path = ca.Function("nmpc_path", [x, u, ref], [ca.vertcat(*rows, body_z_up + u[SLACK])])
+        tan_sq = math.tan(self.params.alpha_max) ** 2
+
+        def path_rows(with_slew: bool) -> ca.Function:
+            rows = []
+            for i in range(N_NOZZLES):
+                f, a = u[3 * i:3 * i + 3], x[ACTUATOR][3 * i:3 * i + 3]
+                rows += [tan_sq * f[2] ** 2 - f[0] ** 2 - f[1] ** 2, ca.sumsqr(f),
+                         ca.dot(ref[st.lock_e1][3 * i:3 * i + 3], f), ca.dot(ref[st.lock_e2][3 * i:3 * i + 3], f)]
+                if with_slew:
+                    lead = f[0:2] - a[0:2]
+                    ropes = self.params.mount_offsets[i] + ROPE_AZIMUTHS
+                    along = [math.cos(angle) * lead[0] + math.sin(angle) * lead[1] for angle in ropes]
+                    rows += [self.lead_max * f[2] - sign * row for row in along for sign in (1.0, -1.0)]  # >= 0
+            return ca.Function("nmpc_path" if with_slew else "nmpc_body_path", [x, u, ref],
+                               [ca.vertcat(*rows, body_z_up + u[SLACK])])
+
         # The convex part of each path row's curvature, weighted by |multiplier|: for an active cone
         # (lower bound) -lam d2(cone) = |lam| diag(2, 2, -2 tan^2): keep the horizontal 2 |lam|;
         # thrust cap: 2 |lam| I; attitude: 4 |lam| on q_x, q_y. The lock rows are linear; the slew row's
         # curvature is indefinite and left out.
-        weights = ca.SX.sym("abs_lam", PATH_ROWS_PER_NOZZLE * N_NOZZLES + 1)
-        curvature = weights[-1] * 2 * (q[1] ** 2 + q[2] ** 2)
-        for i in range(N_NOZZLES):
-            f, row = u[3 * i:3 * i + 3], PATH_ROWS_PER_NOZZLE * i
-            curvature += weights[row] * (f[0] ** 2 + f[1] ** 2) + weights[row + 1] * ca.sumsqr(f)
-        path_curvature = ca.Function("nmpc_path_curvature", [x, u, weights], [curvature])
+        def curvature_of(rows_per_nozzle: int) -> ca.Function:
+            weights = ca.SX.sym("abs_lam", rows_per_nozzle * N_NOZZLES + 1)
+            curvature = weights[-1] * 2 * (q[1] ** 2 + q[2] ** 2)
+            for i in range(N_NOZZLES):
+                f, row = u[3 * i:3 * i + 3], rows_per_nozzle * i
+                curvature += weights[row] * (f[0] ** 2 + f[1] ** 2) + weights[row + 1] * ca.sumsqr(f)
+            return ca.Function(f"nmpc_path_curvature_{rows_per_nozzle}", [x, u, weights], [curvature])
+
+        path = {True: path_rows(True), False: path_rows(False)}
+        path_curvature = {True: curvature_of(PATH_ROWS_PER_NOZZLE), False: curvature_of(BODY_PATH_ROWS_PER_NOZZLE)}
         return stage, first, terminal, path, path_curvature
 
     def _build(self):
@@ -302,17 +314,18 @@ class NmpcOcp:
         for k in range(N):
             ref, z = p[lay.stage_block(k)], full(k, xs[k], us[k])
             variables += [xs[k], us[k]]
-            gaps_and_paths += [xs[k + 1] - step(k), path(z, us[k], ref)]
+            gaps_and_paths += [xs[k + 1] - step(k), path[self.has_actuator(k)](z, us[k], ref)]
             residuals.append(first_res(z, us[k], ref, u_prev) if k == 0 else stage_res(z, us[k], ref))
         variables.append(xs[N])  # x_N has no input, so no slack: its attitude is left to the cost
         # sum_j |lam_j| c_j(w): the convex constraint curvature a Gauss-Newton Hessian may add
-        ng_path = N_NOZZLES * PATH_ROWS_PER_NOZZLE + 1
-        self.abs_multipliers = ca.MX.sym("abs_lam_g", sum(self.nx_stage[1:]) + N * ng_path)
+        self.ng_stage = [self.path_rows(k) for k in range(N)]
+        self.abs_multipliers = ca.MX.sym("abs_lam_g", sum(self.nx_stage[1:]) + sum(self.ng_stage))
         curvature, start = 0, 0
         for k in range(N):
             start += self.nx_stage[k + 1]
-            curvature += path_curv(full(k, xs[k], us[k]), us[k], self.abs_multipliers[start:start + ng_path])
-            start += ng_path
+            curvature += path_curv[self.has_actuator(k)](full(k, xs[k], us[k]), us[k],
+                                                         self.abs_multipliers[start:start + self.ng_stage[k]])
+            start += self.ng_stage[k]
         self.constraint_curvature = curvature
         x_terminal = xs[N] if self.nx_stage[N] == NX else ca.vertcat(xs[N], ca.MX.zeros(N_FORCES))
         residuals.append(terminal_res(x_terminal, p[lay.stage_block(N)]))
@@ -327,10 +340,20 @@ class NmpcOcp:
             linear[self.input_index(k).start + SLACK] = self.settings.weights.attitude_slack
         self.linear_cost = linear
         self.nlp = {"x": self.w, "p": p, "f": 0.5 * ca.sumsqr(self.r) + ca.dot(ca.DM(linear), self.w), "g": self.g}
-        self.structure = OcpStructure(nx=list(self.nx_stage), nu=[NU] * N + [0], ng=[ng_path] * N + [0])
-        self._ng_path = ng_path
+        self.structure = OcpStructure(nx=list(self.nx_stage), nu=[NU] * N + [0], ng=list(self.ng_stage) + [0])
 
     # ------------------------------------------------------------------------------------------
+    def has_actuator(self, k: int) -> bool:
+        """Stage k carries the applied forces (and so the servo slew rows)."""
+        return self.nx_stage[k] == NX
+
+    def rows_per_nozzle(self, k: int) -> int:
+        return PATH_ROWS_PER_NOZZLE if self.has_actuator(k) else BODY_PATH_ROWS_PER_NOZZLE
+
+    def path_rows(self, k: int) -> int:
+        """Stage k's path constraints: its nozzles' rows, then the attitude limit."""
+        return N_NOZZLES * self.rows_per_nozzle(k) + 1
+
     def state_index(self, k: int) -> slice:
         start = sum(self.nx_stage[:k]) + k * NU
         return slice(start, start + self.nx_stage[k])
@@ -366,8 +389,9 @@ class NmpcOcp:
             # a scheduled stage's direction is the schedule's (the servos follow the shape, not the command),
             # and a lead bound there could contradict the lock rows: inactive
             lead_lb = -lead_ub if locked[k] else 0.0
-            stage_lb = np.tile([0.0, 0.0, -lock_bound, -lock_bound] + [lead_lb] * 6, N_NOZZLES)
-            stage_ub = np.tile([cone_ub, t_max_sq, lock_bound, lock_bound] + [lead_ub] * 6, N_NOZZLES)
+            slew = self.rows_per_nozzle(k) - BODY_PATH_ROWS_PER_NOZZLE
+            stage_lb = np.tile([0.0, 0.0, -lock_bound, -lock_bound] + [lead_lb] * slew, N_NOZZLES)
+            stage_ub = np.tile([cone_ub, t_max_sq, lock_bound, lock_bound] + [lead_ub] * slew, N_NOZZLES)
             # x_0 is the measurement: the attitude limit starts at stage 1 (R33 >= -1 always holds).
             attitude_lb = -1.0 if k == 0 else math.cos(self.attitude_max)
             lbg.append(np.append(stage_lb, attitude_lb))
