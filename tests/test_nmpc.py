@@ -11,8 +11,8 @@ import pytest
 from flexbee_opt.allocation import forces_from_commands
 from flexbee_opt.control.base import Mode, Reference
 from flexbee_opt.shapes import NozzleShape
-from flexbee_opt.control.nmpc import NmpcController, direction_basis
-from flexbee_opt.control.nmpc_solvers import Guess, available_solvers, make_solver
+from flexbee_opt.control.nmpc import NmpcController, direction_basis, shift, shift_constraints
+from flexbee_opt.control.nmpc_solvers import Guess, SolveResult, available_solvers, make_solver
 from flexbee_opt.control.ocp import NmpcOcp, NmpcSettings, NmpcWeights
 from flexbee_opt.control.pid import CascadedPid
 from flexbee_opt.dynamics import FlexbeeModel
@@ -335,3 +335,19 @@ def test_disturbance_estimate_removes_the_offset_of_wind_and_mass_mismatch(param
     without.reset(x0)
     run_closed_loop(without, plant, lambda t: Reference(position=HOVER_POSITION), steps=200)
     assert np.linalg.norm(plant.x[0:3] - HOVER_POSITION) > 5e-3  # the offset the estimate removes
+
+
+def test_the_warm_start_gathers_equal_the_reference_shift(params):
+    """The precomputed index gathers of the warm start give shift() / shift_constraints() exactly, across the
+    change of state size and of path rows at the last actuator stage."""
+    controller = NmpcController(params, compiled=False)
+    ocp, rng = controller.ocp, np.random.default_rng(0)
+    w, lam_g, lam_x = rng.normal(size=ocp.n_w), rng.normal(size=ocp.n_g), rng.normal(size=ocp.n_w)
+    controller._last = SolveResult(w=w, lam_g=lam_g, lam_x=lam_x, success=True, status="", iterations=1,
+                                   solve_time=0.0)
+    x0 = rng.normal(size=ocp.nx_stage[0])
+    guess = controller._guess(x0, None)
+    np.testing.assert_array_equal(guess.w, shift(w, x0, ocp))
+    np.testing.assert_array_equal(guess.lam_g, shift_constraints(lam_g, ocp))
+    np.testing.assert_array_equal(guess.lam_x, shift(lam_x, None, ocp))
+    assert ocp.ng_stage[ocp.actuator_stages - 1] == 41 and ocp.ng_stage[ocp.actuator_stages] == 17

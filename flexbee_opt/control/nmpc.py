@@ -163,6 +163,9 @@ class NmpcController(Controller):
         self._tau = self.ocp.actuator_time_constant
         self._variable_bounds = self.ocp.variable_bounds(np.concatenate([model.hover_state(), self._hover_forces]))
         self._constraint_bounds: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        # the warm start's shift as index gathers (shift of the indices themselves; -1: a multiplier set to 0)
+        self._w_shift = shift(np.arange(self.ocp.n_w, dtype=float), None, self.ocp).astype(int)
+        self._lam_shift = shift_constraints(np.arange(1, self.ocp.n_g + 1, dtype=float), self.ocp).astype(int) - 1
         self.reset(model.hover_state())
 
     @staticmethod
@@ -338,8 +341,11 @@ class NmpcController(Controller):
             w = np.concatenate([np.concatenate([x[0:ocp.nx_stage[k]], f, [0.0]]) for k, f in enumerate(stage_forces)]
                                + [x[0:ocp.nx_stage[N]]])
             return Guess(w=w)
-        return Guess(w=shift(self._last.w, x, ocp), lam_g=shift_constraints(self._last.lam_g, ocp),
-                     lam_x=None if self._last.lam_x is None else shift(self._last.lam_x, None, ocp))
+        w = self._last.w[self._w_shift]  # shift() and shift_constraints() as precomputed gathers
+        w[ocp.state_index(0)] = x
+        lam_g = None if self._last.lam_g is None else np.where(self._lam_shift >= 0,
+                                                               self._last.lam_g[self._lam_shift], 0.0)
+        return Guess(w=w, lam_g=lam_g, lam_x=None if self._last.lam_x is None else self._last.lam_x[self._w_shift])
 
     # ------------------------------------------------------------------------------------------
     def compute(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
