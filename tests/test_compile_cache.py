@@ -62,3 +62,9 @@ def test_a_cache_of_another_user_is_refused(tmp_path, monkeypatch):
     monkeypatch.setattr(compiled.os, "getuid", lambda: os.stat(cache).st_uid + 1)
     with pytest.raises(UnsafeCache, match="belongs to uid"):
         build(cache)
+
+
+def test_an_empty_cache_variable_means_the_default_not_the_working_folder(monkeypatch, tmp_path):
+    monkeypatch.setenv("FLEXBEE_OPT_CACHE", "")
+    monkeypatch.setenv("HOME", str(tmp_path))
+    assert compiled.default_cache_dir() == tmp_path / ".cache" / "flexbee-opt"

@@ -73,7 +73,8 @@ def _trusted(library: Path) -> bool:
 
 
 def default_cache_dir() -> Path:
-    return Path(os.environ.get("FLEXBEE_OPT_CACHE", Path.home() / ".cache" / "flexbee-opt"))
+    """``$FLEXBEE_OPT_CACHE``, or ``~/.cache/flexbee-opt`` when it is unset or empty (not the working folder)."""
+    return Path(os.environ.get("FLEXBEE_OPT_CACHE") or Path.home() / ".cache" / "flexbee-opt")
 
 
 def compiler_available() -> bool:
