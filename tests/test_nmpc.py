@@ -218,9 +218,12 @@ def test_solver_failure_falls_back_to_the_pid_and_is_logged(params, solver, capl
 
 def test_back_ends_agree_on_the_first_control(params):
     """One problem with active tilt cones, solved to convergence by every back-end (actuator states on every
-    stage: with the default 6, gn-sqp needs more than 60 iterations from this cold start)."""
+    stage: with the default 6, gn-sqp needs more than 60 iterations from this cold start). The lead bound is the
+    servo loop's 0.02 s one: with the default (the lag model's 0.03 s) fatrop does not converge from this cold
+    start (301 iterations, mu_init 1e-2..1; gn-sqp converges in 23; docs/nmpc.md)."""
+    lead = params.servo_time_constant * params.servo_rope_rate_max / params.rope_radius
     controller = NmpcController(params, solver="gn-sqp", solver_options={"tolerance": 1e-6, "max_iterations": 60},
-                                settings=NmpcSettings(actuator_stages=None), compiled=False)
+                                settings=NmpcSettings(actuator_stages=None, lead_max=lead), compiled=False)
     x0 = _ocp_state(controller, controller.ocp.model.hover_state(HOVER_POSITION))
     controller.reset(x0[0:13])
     instance, _ = controller._instance(0.0, x0, Reference(position=HOVER_POSITION + [1.0, -0.5, 0.3]))

@@ -19,7 +19,7 @@ each interval:
 
 The slew rows bound how far the commanded thrust direction may lead the applied one along each
 of the nozzle's three ropes (d_ij: rope j's azimuth; a rope's length moves with h d_ij . tilt): within
-``lead_max`` = servo_time_constant x rope speed limit / rope radius the rope servos stay in their
+``lead_max`` = actuator_time_constant x rope speed limit / rope radius the rope servos stay in their
 linear (first-order) range, so the lag model holds and the direction turns at most at the slew
 rate. The rows bound the horizontal force change by lead_max times the commanded vertical force:
 the change of the tilt's tangent while the thrust holds (the tangent overstates the tilt angle by up
@@ -107,7 +107,7 @@ class NmpcSettings:
     #: the applied forces' first-order lag [s]; default the slower of the fan lag and the servo loop
     actuator_time_constant: float | None = None
     #: largest lead of a commanded over the applied thrust direction (tangent-vector units) [1];
-    #: default servo_time_constant x servo_rope_rate_max / rope_radius (docs/nmpc.md)
+    #: default actuator_time_constant x servo_rope_rate_max / rope_radius (docs/nmpc.md)
     lead_max: float | None = None
     #: stages 0 .. K-1 carry the applied forces (and the slew rows); from stage K on the prediction takes
     #: the command as applied (13 states: HPIPM's cost per stage is about a third). None: every stage.
@@ -204,8 +204,10 @@ class NmpcOcp:
         prm = self.params
         self.actuator_time_constant = float(s.actuator_time_constant if s.actuator_time_constant is not None
                                             else max(prm.motor_time_constant, prm.servo_time_constant))
+        # the applied direction turns at lead / tau: with the lag model's tau the slew rate is reached at the
+        # bound (the servo loop's 0.02 s instead made it 2/3 of it: 10.6 cm on lab circle_limit, 2.1 with this)
         self.lead_max = float(s.lead_max if s.lead_max is not None
-                              else prm.servo_time_constant * prm.servo_rope_rate_max / prm.rope_radius)
+                              else self.actuator_time_constant * prm.servo_rope_rate_max / prm.rope_radius)
         self.n_model_parameters = self.layout.moment.stop  #: model p and the moment disturbance
         self.rate = self._rate()
         self.step = self._rk4_step()
