@@ -8,8 +8,10 @@ never stops a campaign. The same :func:`fly` feeds ``flexbee campaign replay``.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import inspect
+import logging
 import os
 import platform
 import subprocess
@@ -111,13 +113,27 @@ def fly(spec: CampaignSpec, key: FlightKey) -> FlightResult:
     parameters = spec.sampled_parameters(key.seed)
     started = time.perf_counter()
     try:
-        metrics = compute_metrics(fly_log(spec, key))
+        with _quiet_fallbacks():
+            metrics = compute_metrics(fly_log(spec, key))
     except Exception as error:  # noqa: BLE001 -- any failure of one flight is recorded, not propagated
         text = "".join(traceback.format_exception_only(type(error), error)).strip()
         where = traceback.extract_tb(error.__traceback__)[-1]
         return FlightResult(key, parameters, None, time.perf_counter() - started,
                             STATUS_ERROR, f"{text} (at {Path(where.filename).name}:{where.lineno})", provenance)
     return FlightResult(key, parameters, metrics, time.perf_counter() - started, STATUS_OK, None, provenance)
+
+
+@contextlib.contextmanager
+def _quiet_fallbacks():
+    """The NMPC's warning at each step it hands to the PID, silenced: the table counts them (steps_fallback),
+    and a campaign's thousands of flights would bury the workers' output in them."""
+    logger = logging.getLogger("flexbee_opt.control.nmpc")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
 
 
 def worker_provenance(load_1min: float) -> Provenance:

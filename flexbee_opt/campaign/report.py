@@ -16,11 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io_safety import write_text_atomic
+from ..io_safety import check_output_file, write_text_atomic
 from .figures import cdf_figure, heatmap_axes, heatmap_figure
-from .spec import CampaignSpec, load_spec
+from .spec import CampaignSpec, OutcomeCriteria, load_spec, scenario_name
 from .stats import HEADLINE_METRICS, CampaignStats, FlightTable, Interval, MetricSummary, campaign_stats
 from .store import SPEC_FILE, StoreError, read_results
+from .tables import campaign_tables, check_references, default_reference_allocator, write_tables
 
 REPORT_DIR = "_report"
 FIGURE_METRIC = "rmse_position_m"
@@ -34,14 +35,20 @@ def load_campaign(directory: Path) -> tuple[CampaignSpec, FlightTable]:
     return spec, FlightTable(read_results(directory, spec), spec)
 
 
-def write_report(directory: Path, *, resamples: int = 2000) -> list[Path]:
-    """Compute the statistics of DIR and write DIR/_report/*; return the files written."""
+def write_report(directory: Path, *, resamples: int = 2000, tables: Path | None = None,
+                 reference_controller: str = "pid", reference_allocator: str | None = None) -> list[Path]:
+    """Compute the statistics of DIR and write DIR/_report/* (the README's tables too: _report/tables.md,
+    and ``tables`` with its .json beside it when given); return the files written."""
     if resamples < 100:
         raise ValueError(f"--resamples must be >= 100 for a 95 % interval, got {resamples}")
     directory = Path(directory)
+    if tables is not None:
+        _check_tables_path(Path(tables), directory)
     spec, flights = load_campaign(directory)
     if len(flights) == 0:
         raise StoreError(f"{directory} holds no results yet")
+    if reference_allocator is not None or reference_controller != "pid":
+        check_references(spec, reference_controller, reference_allocator or default_reference_allocator(spec))
     result = campaign_stats(flights, resamples=resamples)
     out = directory / REPORT_DIR
     out.mkdir(exist_ok=True)
@@ -53,7 +60,24 @@ def write_report(directory: Path, *, resamples: int = 2000) -> list[Path]:
     write_text_atomic(written[1], _cells_csv(result))
     write_text_atomic(written[2], _comparisons_csv(result))
     write_text_atomic(written[3], markdown(spec, flights, result, figures))
+    readme = campaign_tables(spec, flights, result, title=f"Campaign {directory.name}",
+                             provenance=provenance_lines(flights), spec_lines=spec_lines(spec),
+                             controller=reference_controller, allocator=reference_allocator, resamples=resamples)
+    written += write_tables(out / "tables.md", readme, _finite)
+    if tables is not None:
+        written += write_tables(Path(tables), readme, _finite)
     return written + figures
+
+
+def _check_tables_path(path: Path, directory: Path) -> None:
+    """--tables: a markdown file in an existing folder, not among the results (the dataset would read it)."""
+    if path.suffix != ".md":
+        raise ValueError(f"--tables {path}: expected a markdown file name (.md); its numbers go beside it as .json")
+    check_output_file(path)
+    check_output_file(path.with_suffix(".json"))
+    if directory.resolve() in (path.resolve().parent, path.with_suffix(".json").resolve().parent):
+        raise ValueError(f"--tables {path}: not inside the results folder {directory} (only results may be "
+                         f"there; the report writes {directory / REPORT_DIR / 'tables.md'} itself)")
 
 
 # --------------------------------------------------------------------------------------------------- machine-readable
@@ -125,8 +149,8 @@ def _summary_cell(m: MetricSummary) -> str:
     return f"{_g(m.median)}{ci} / {_g(m.p95)}"
 
 
-def _spec_lines(spec: CampaignSpec) -> list[str]:
-    lines = [f"- scenarios: {', '.join(Path(s).stem if s.endswith('.toml') else s for s in spec.scenarios)}",
+def spec_lines(spec: CampaignSpec) -> list[str]:
+    lines = [f"- scenarios: {', '.join(scenario_name(s) for s in spec.scenarios)}",
              f"- controllers: {', '.join(spec.controllers)}; allocators: {', '.join(spec.allocators)}",
              f"- conditions: {', '.join(spec.conditions)}; seeds {spec.seeds.start}.."
              f"{spec.seeds.start + spec.seeds.count - 1}",
@@ -134,14 +158,18 @@ def _spec_lines(spec: CampaignSpec) -> list[str]:
     lines += [f"- sweep {a.name}: {', '.join(f'{v:g}' for v in a.values)}" for a in spec.sweep]
     lines += [f"- parameter {p.name}: {type(p.distribution).__name__.replace('Distribution', '').lower()} "
               + ", ".join(f"{k} = {v:g}" for k, v in asdict(p.distribution).items()) for p in spec.parameters]
-    o = spec.outcome
-    lines.append(f"- success: max position error <= {o.success_position_error_m:g} m and max attitude error <= "
-                 f"{o.success_attitude_error_deg:g} deg; crash: the flight raised, or > {o.crash_position_error_m:g} m"
-                 f" or > {o.crash_attitude_error_deg:g} deg")
+    lines.append(f"- {outcome_rule(spec.outcome)}")
+    lines += [f"- {scenario_name(s)}: {outcome_rule(o)}" for s, o in spec.scenario_outcomes]
     return lines
 
 
-def _provenance_lines(flights: FlightTable) -> list[str]:
+def outcome_rule(o: OutcomeCriteria) -> str:
+    return (f"success: max position error <= {o.success_position_error_m:g} m and max attitude error <= "
+            f"{o.success_attitude_error_deg:g} deg; crash: the flight raised, or > {o.crash_position_error_m:g} m"
+            f" or > {o.crash_attitude_error_deg:g} deg")
+
+
+def provenance_lines(flights: FlightTable) -> list[str]:
     lines = []
     for column in ("package_version", "git_commit", "casadi_version", "daqp_version", "host"):
         if flights.has(column):
@@ -164,10 +192,10 @@ def _provenance_lines(flights: FlightTable) -> list[str]:
 def markdown(spec: CampaignSpec, flights: FlightTable, result: CampaignStats, figures: list[Path]) -> str:
     expected = len(spec.flights())
     raised = int((~flights.ok).sum())
-    lines = ["# Campaign report", "", *_spec_lines(spec), "",
+    lines = ["# Campaign report", "", *spec_lines(spec), "",
              f"{len(flights)} of {expected} flights stored" + (" (incomplete: `flexbee campaign run --resume` "
                                                               "flies the rest)" if len(flights) < expected else "")
-             + f"; {raised} raised.", "", "## Provenance", "", *_provenance_lines(flights), ""]
+             + f"; {raised} raised.", "", "## Provenance", "", *provenance_lines(flights), ""]
     lines += ["## Outcomes per cell", "", "Rates with their 95 % (Wilson) interval.", "",
               "| cell | flights | success | crash | raised | NMPC without fallback |", "|---|---|---|---|---|---|"]
     for c in result.cells:

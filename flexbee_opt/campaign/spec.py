@@ -15,6 +15,7 @@ Top-level keys (a contract of issue 14; more may be added)::
     inertia_error = {distribution = "normal", mean = 0.0, std = 0.05}
     [nmpc]                                 # optional: compiled = true (default), solver = "rti"
     [outcome]                              # optional: success / crash thresholds of the report
+    [outcome.saturation_steps]             # optional: one scenario's own thresholds (the others inherited)
 
 Sweep and parameter names are the overrides of :mod:`flexbee_opt.campaign.overrides`. Errors name the
 file and the bad key.
@@ -26,7 +27,7 @@ import itertools
 import math
 import sys
 import zlib
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -114,6 +115,14 @@ class OutcomeCriteria:
     crash_attitude_error_deg: float = 90.0  # beyond this attitude error [deg] the vehicle tumbled
 
 
+THRESHOLD_KEYS = tuple(f.name for f in fields(OutcomeCriteria))
+
+
+def scenario_name(scenario: str) -> str:
+    """A scenario as tables name it: its name, or a file's stem."""
+    return Path(scenario).stem if scenario.endswith(".toml") else scenario
+
+
 @dataclass(frozen=True)
 class FlightKey:
     """What identifies a flight: everything else of its row follows from it and the spec."""
@@ -142,6 +151,12 @@ class CampaignSpec:
     parameters: tuple[ParameterDistribution, ...] = ()
     nmpc: NmpcOptions = field(default_factory=NmpcOptions)
     outcome: OutcomeCriteria = field(default_factory=OutcomeCriteria)
+    # [outcome.NAME]: a scenario's own thresholds, e.g. a step reference whose max error includes the step itself
+    scenario_outcomes: tuple[tuple[str, OutcomeCriteria], ...] = ()
+
+    def outcome_for(self, scenario: str) -> OutcomeCriteria:
+        """The thresholds the report applies to ``scenario`` (as listed in ``scenarios``)."""
+        return dict(self.scenario_outcomes).get(scenario, self.outcome)
 
     def sweep_points(self) -> list[Overrides]:
         names = [axis.name for axis in self.sweep]
@@ -176,7 +191,9 @@ class CampaignSpec:
                                                for f in fields(p.distribution)}} for p in self.parameters}
         table["nmpc"] = {k: v for k, v in (("compiled", self.nmpc.compiled), ("solver", self.nmpc.solver))
                          if v is not None}
-        table["outcome"] = {f.name: getattr(self.outcome, f.name) for f in fields(self.outcome)}
+        table["outcome"] = {name: getattr(self.outcome, name) for name in THRESHOLD_KEYS}
+        for scenario, criteria in self.scenario_outcomes:  # every threshold written: nothing left to inherit
+            table["outcome"][scenario] = {name: getattr(criteria, name) for name in THRESHOLD_KEYS}
         return tomli_w.dumps(table)
 
 
@@ -214,13 +231,14 @@ def parse_spec(table: dict, *, base_dir: Path, where: str = "campaign spec") -> 
     duration = table.get("duration")
     if duration is not None:
         duration = _positive(f"{where}: key 'duration'", duration)
+    scenarios = tuple(_scenario(where, s, base_dir) for s in _names(where, "scenarios", table["scenarios"]))
+    outcome, scenario_outcomes = _outcome(where, table.get("outcome", {}), scenarios)
     return CampaignSpec(
-        scenarios=tuple(_scenario(where, s, base_dir) for s in _names(where, "scenarios", table["scenarios"])),
-        controllers=_controllers(where, table["controllers"]),
+        scenarios=scenarios, controllers=_controllers(where, table["controllers"]),
         allocators=_allocators(where, table.get("allocators", [DEFAULT_ALLOCATOR])),
         conditions=_conditions(where, table.get("conditions", [default_conditions()])),
         seeds=_seeds(where, table["seeds"]), duration=duration, sweep=sweep, parameters=parameters,
-        nmpc=_nmpc(where, table.get("nmpc", {})), outcome=_outcome(where, table.get("outcome", {})))
+        nmpc=_nmpc(where, table.get("nmpc", {})), outcome=outcome, scenario_outcomes=scenario_outcomes)
 
 
 def default_conditions() -> str:
@@ -380,10 +398,32 @@ def _nmpc(where: str, value) -> NmpcOptions:
     return NmpcOptions(compiled=compiled, solver=solver)
 
 
-def _outcome(where: str, value) -> OutcomeCriteria:
+def _outcome(where: str, value, scenarios: tuple[str, ...]
+             ) -> tuple[OutcomeCriteria, tuple[tuple[str, OutcomeCriteria], ...]]:
+    """[outcome]'s thresholds, and its sub-tables [outcome.NAME]: a listed scenario's own thresholds
+    (NAME as listed in ``scenarios``, or a listed file's stem), the others inherited from [outcome]."""
     table = _table(where, "outcome", value)
-    allowed = [f.name for f in fields(OutcomeCriteria)]
-    unknown = sorted(set(table) - set(allowed))
+    thresholds = {k: v for k, v in table.items() if not isinstance(v, dict)}
+    common = OutcomeCriteria(**_thresholds(where, "outcome", thresholds))
+    by_name = {s: s for s in scenarios} | {Path(s).stem: s for s in scenarios if s.endswith(".toml")}
+    own = []
+    for name, entry in table.items():
+        if not isinstance(entry, dict):
+            continue
+        if name not in by_name:
+            raise SpecError(f"{where}: key 'outcome.{name}': {name!r} is neither a threshold "
+                            f"({', '.join(THRESHOLD_KEYS)}) nor a scenario of key 'scenarios' "
+                            f"({', '.join(by_name)})")
+        own.append((by_name[name], replace(common, **_thresholds(where, f"outcome.{name}", entry))))
+    repeated = sorted({s for s, _ in own if [t for t, _ in own].count(s) > 1})
+    if repeated:
+        raise SpecError(f"{where}: key 'outcome': scenario(s) {', '.join(repeated)} given twice (name and stem)")
+    return common, tuple(sorted(own, key=lambda item: scenarios.index(item[0])))
+
+
+def _thresholds(where: str, key: str, table: dict) -> dict[str, float]:
+    unknown = sorted(set(table) - set(THRESHOLD_KEYS))
     if unknown:
-        raise SpecError(f"{where}: key 'outcome': unknown key(s) {', '.join(unknown)}; allowed: {', '.join(allowed)}")
-    return OutcomeCriteria(**{k: _positive(f"{where}: key 'outcome.{k}'", v) for k, v in table.items()})
+        raise SpecError(f"{where}: key {key!r}: unknown key(s) {', '.join(unknown)}; allowed: "
+                        f"{', '.join(THRESHOLD_KEYS)}" + (" and a scenario's own table" if key == "outcome" else ""))
+    return {k: _positive(f"{where}: key '{key}.{k}'", v) for k, v in table.items()}

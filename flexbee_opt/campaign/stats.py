@@ -24,7 +24,7 @@ import pyarrow.compute as pc
 from scipy import stats
 
 from .flight import STATUS_OK
-from .spec import CampaignSpec, FlightKey, OutcomeCriteria, Overrides
+from .spec import CampaignSpec, FlightKey, OutcomeCriteria, Overrides, scenario_name
 from .store import TIMING_COLUMNS, metric_fields, row_keys
 
 #: Metrics the paired comparisons and the markdown tables show (all numeric metrics are in the JSON/CSV).
@@ -49,8 +49,7 @@ class CellKey:
 
     def label(self) -> str:
         swept = "".join(f" {name}={value:g}" for name, value in self.sweep)
-        scenario = Path(self.scenario).stem if self.scenario.endswith(".toml") else self.scenario
-        return f"{scenario} {self.controller}/{self.allocator} {self.conditions}{swept}"
+        return f"{scenario_name(self.scenario)} {self.controller}/{self.allocator} {self.conditions}{swept}"
 
 
 @dataclass(frozen=True)
@@ -187,17 +186,23 @@ class FlightTable:
         return tuple(n for n in names if self.has(n))
 
 
-def outcomes(flights: FlightTable, criteria: OutcomeCriteria) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(success, crash, raised) per row."""
+def outcomes(flights: FlightTable, criteria: OutcomeCriteria | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(success, crash, raised) per row, by ``criteria`` or else by the spec's thresholds of each row's scenario."""
     raised = ~flights.ok
     position = flights.values("max_position_error_m")
     attitude = flights.values("max_attitude_error_deg")
+    per_row = [criteria or flights.spec.outcome_for(key.scenario) for key in flights.keys]
+
+    def threshold(name: str) -> np.ndarray:
+        return np.array([getattr(c, name) for c in per_row], dtype=float)
+
     with np.errstate(invalid="ignore"):
-        lost = ~np.isfinite(position) | ~np.isfinite(attitude) | (position > criteria.crash_position_error_m) | (
-            attitude > criteria.crash_attitude_error_deg)
+        lost = ~np.isfinite(position) | ~np.isfinite(attitude) | (position > threshold("crash_position_error_m")) | (
+            attitude > threshold("crash_attitude_error_deg"))
         crash = raised | lost
-        success = ~crash & (position <= criteria.success_position_error_m) & (
-            attitude <= criteria.success_attitude_error_deg)
+        success = ~crash & (position <= threshold("success_position_error_m")) & (
+            attitude <= threshold("success_attitude_error_deg"))
     return success, crash, raised
 
 
@@ -278,7 +283,7 @@ def campaign_stats(flights: FlightTable, *, resamples: int = 2000, seed: int = 0
     spec = flights.spec
     metrics = flights.metric_names()
     sharing = nmpc_sharing(flights)
-    success, crash, raised = outcomes(flights, spec.outcome)
+    success, crash, raised = outcomes(flights)
     fallback = flights.values("steps_fallback") if flights.has("steps_fallback") else np.zeros(len(flights))
     by_cell: dict[CellKey, list[int]] = {}
     for i, key in enumerate(flights.keys):
@@ -323,41 +328,67 @@ def _compare(factor, a, b, context, rows_a, rows_b, columns, rng, resamples) -> 
     return out
 
 
-def _controller_pairs(flights, columns, rng, resamples) -> list[Comparison]:
+def _controller_pairs(flights, columns, rng, resamples, pairs=None) -> list[Comparison]:
+    """Controller A vs B on the same seeds, under the same allocator; ``pairs``: (A, B) names, default PID vs NMPC."""
     spec = flights.spec
-    if not {"pid", "nmpc"} <= set(spec.controllers):
-        return []
+    pairs = [p for p in (pairs if pairs is not None else [("pid", "nmpc")]) if set(p) <= set(spec.controllers)]
     groups: dict[tuple, dict] = {}
     for i, key in enumerate(flights.keys):
         groups.setdefault((key.scenario, key.allocator, key.conditions, key.sweep), {})[(key.controller, key.seed)] = i
     out = []
     for (scenario, allocator, conditions, sweep), group in groups.items():
-        rows_a, rows_b = _paired_rows(flights, group, "pid", "nmpc")
-        context = CellKey(scenario, "*", allocator, conditions, sweep).label()
-        out += _compare("controller", "pid", "nmpc", context, rows_a, rows_b, columns, rng, resamples)
+        for a, b in pairs:
+            rows_a, rows_b = _paired_rows(flights, group, a, b)
+            context = CellKey(scenario, "*", allocator, conditions, sweep).label()
+            out += _compare("controller", a, b, context, rows_a, rows_b, columns, rng, resamples)
     return out
 
 
-def _allocator_pairs(flights, columns, fallback, rng, resamples) -> list[Comparison]:
+def _allocator_pairs(flights, columns, fallback, rng, resamples, pairs=None) -> list[Comparison]:
+    """Allocator A vs B on the same seeds, under the same controller; ``pairs``: (A, B) names, default every pair
+    of the listed allocators in the spec's order."""
     spec = flights.spec
+    if pairs is None:
+        pairs = [(a, b) for ia, a in enumerate(spec.allocators) for b in spec.allocators[ia + 1:]]
     groups: dict[tuple, dict] = {}
     for i, key in enumerate(flights.keys):
         groups.setdefault((key.scenario, key.controller, key.conditions, key.sweep), {})[(key.allocator, key.seed)] = i
     out = []
     for (scenario, controller, conditions, sweep), group in groups.items():
-        for ia, a in enumerate(spec.allocators):
-            for b in spec.allocators[ia + 1:]:
-                rows_a, rows_b = _paired_rows(flights, group, a, b)
-                if controller == "nmpc":  # a pair where neither ran the fallback is one flight twice
-                    kept = [(i, j) for i, j in zip(rows_a, rows_b) if fallback[i] > 0 or fallback[j] > 0]
-                    rows_a, rows_b = [i for i, _ in kept], [j for _, j in kept]
-                    if not rows_a:
-                        continue
-                context = CellKey(scenario, controller, "*", conditions, sweep).label()
-                out += _compare("allocator", a, b, context, rows_a, rows_b, columns, rng, resamples)
+        for a, b in pairs:
+            rows_a, rows_b = _paired_rows(flights, group, a, b)
+            if controller == "nmpc":  # a pair where neither ran the fallback is one flight twice
+                rows_a, rows_b = fallback_pairs(rows_a, rows_b, fallback)
+                if not rows_a:
+                    continue
+            context = CellKey(scenario, controller, "*", conditions, sweep).label()
+            out += _compare("allocator", a, b, context, rows_a, rows_b, columns, rng, resamples)
     return out
 
 
+def fallback_pairs(rows_a: list[int], rows_b: list[int], fallback: np.ndarray) -> tuple[list[int], list[int]]:
+    """The NMPC pairs where the fallback (and so the allocator) ran in at least one of the two flights."""
+    kept = [(i, j) for i, j in zip(rows_a, rows_b) if fallback[i] > 0 or fallback[j] > 0]
+    return [i for i, _ in kept], [j for _, j in kept]
+
+
+def reference_comparisons(flights: FlightTable, *, controller: str = "pid", allocator: str, resamples: int = 2000,
+                          seed: int = 0) -> tuple[Comparison, ...]:
+    """Every other controller against ``controller`` and every other allocator against ``allocator``: A = the
+    other, B = the reference, so each ratio reads "A's median in units of the reference's" (same seeds, as
+    :func:`campaign_stats`'s comparisons, the NMPC's same-flight pairs left out of the allocator ones)."""
+    spec = flights.spec
+    rng = np.random.default_rng(seed)
+    columns = {name: flights.values(name) for name in HEADLINE_METRICS if flights.has(name)}
+    fallback = flights.values("steps_fallback") if flights.has("steps_fallback") else np.zeros(len(flights))
+    controllers = [(c, controller) for c in spec.controllers if c != controller] if controller in spec.controllers \
+        else []
+    allocators = [(a, allocator) for a in spec.allocators if a != allocator] if allocator in spec.allocators else []
+    return tuple(_controller_pairs(flights, columns, rng, resamples, controllers)
+                 + _allocator_pairs(flights, columns, fallback, rng, resamples, allocators))
+
+
 __all__ = ["CampaignStats", "CellKey", "CellStats", "Comparison", "FlightTable", "Interval",
-           "MetricSummary", "NmpcSharing", "Rate", "campaign_stats", "nmpc_sharing", "outcomes", "ratio_ci",
+           "MetricSummary", "NmpcSharing", "Rate", "campaign_stats", "fallback_pairs", "nmpc_sharing", "outcomes",
+           "ratio_ci", "reference_comparisons",
            "summarize", "wilson"]

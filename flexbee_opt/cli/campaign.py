@@ -32,6 +32,14 @@ def register(subparsers) -> None:
     report_parser = actions.add_parser("report", help="statistics, paired comparisons and figures of a campaign")
     report_parser.add_argument("dir", type=Path, help="results folder of `flexbee campaign run`")
     report_parser.add_argument("--resamples", type=int, default=2000, help="bootstrap resamples (default 2000)")
+    report_parser.add_argument("--tables", type=Path, default=None, metavar="PATH.md",
+                               help="also write the README's tables there (markdown, and PATH.json with their "
+                                    "numbers); DIR/_report/tables.md is written in any case")
+    report_parser.add_argument("--reference-controller", default="pid",
+                               help="the controller the others are compared with (default pid)")
+    report_parser.add_argument("--reference-allocator", default=None,
+                               help="the allocator the others are compared with (default pinv if flown, else the "
+                                    "first listed)")
     report_parser.set_defaults(func=report)
 
     replay_parser = actions.add_parser("replay", help="fly one stored flight again; write its log.csv")
@@ -73,7 +81,9 @@ def report(args: argparse.Namespace) -> int:
     from ..campaign.store import StoreError
 
     try:
-        written = write_report(args.dir, resamples=args.resamples)
+        written = write_report(args.dir, resamples=args.resamples, tables=args.tables,
+                               reference_controller=args.reference_controller,
+                               reference_allocator=args.reference_allocator)
     except (SpecError, StoreError, ValueError) as error:
         print(f"flexbee campaign report: {error}", file=sys.stderr)
         return 2
