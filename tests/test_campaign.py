@@ -248,6 +248,10 @@ def test_report_cells_comparisons_and_figures(campaign, tmp_path):
     assert len(lines) == 2 and all("| 3 | 1 | [1, 1] | no difference shown" in line for line in lines)
     assert "mass_error" in report and "Flights that raised" in report
     assert ds.dataset(out).to_table().num_rows == 16  # the report folder is not read as results
+    # the README's tables of the same flights: qp against the reference pinv, which it equals away from the limits
+    tables = (out / "_report" / "tables.md").read_text()
+    same = "`qp`'s median position RMSE equals `pinv`'s on every seed (identical flights: no difference shown)"
+    assert tables.count(same) == 2 and "over 3 paired seeds, 1 seed left out where a flight raised" in tables
 
 
 def test_resume_of_a_finished_campaign_flies_nothing(campaign):

@@ -3,10 +3,12 @@
 - Per cell (scenario, controller, allocator, conditions, sweep point): each metric's median, p95 and a
   bootstrap 95 % confidence interval of the median (``scipy.stats.bootstrap``, percentile method,
   seeded), over the flights that finished; success, crash and raise rates with their 95 % binomial
-  (Wilson) intervals. Outcomes follow the spec's ``[outcome]`` thresholds (:class:`OutcomeCriteria`).
+  (Wilson) intervals. Outcomes follow the spec's ``[outcome]`` thresholds (:class:`OutcomeCriteria`), or a
+  scenario's own ``[outcome.NAME]``.
 - Paired comparisons on the same seeds: PID vs NMPC (same allocator) and every pair of allocators
   (same controller), as the ratio of medians A / B with a paired bootstrap 95 % CI; a CI that
-  contains 1 is "no difference shown".
+  contains 1 is "no difference shown". :func:`reference_comparisons` gives the same against a reference
+  (the README's tables, :mod:`flexbee_opt.campaign.tables`: NMPC / PID, each allocator / the reference one).
 - NMPC flights whose fallback never ran (``steps_fallback == 0``) are the same flight whatever
   allocator is listed: they are found, checked identical, counted once where flights are pooled,
   and left out of the NMPC's allocator comparisons.
@@ -16,7 +18,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -390,5 +391,4 @@ def reference_comparisons(flights: FlightTable, *, controller: str = "pid", allo
 
 __all__ = ["CampaignStats", "CellKey", "CellStats", "Comparison", "FlightTable", "Interval",
            "MetricSummary", "NmpcSharing", "Rate", "campaign_stats", "fallback_pairs", "nmpc_sharing", "outcomes",
-           "ratio_ci", "reference_comparisons",
-           "summarize", "wilson"]
+           "ratio_ci", "reference_comparisons", "summarize", "wilson"]
