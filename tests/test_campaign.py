@@ -250,7 +250,7 @@ def test_report_cells_comparisons_and_figures(campaign, tmp_path):
     assert ds.dataset(out).to_table().num_rows == 16  # the report folder is not read as results
     # the README's tables of the same flights: qp against the reference pinv, which it equals away from the limits
     tables = (out / "_report" / "tables.md").read_text()
-    same = "`qp`'s median position RMSE equals `pinv`'s on every seed (identical flights: no difference shown)"
+    same = "`qp`'s median position RMSE equals `pinv`'s (the same value on every seed: identical flights, no difference"
     assert tables.count(same) == 2 and "over 3 paired seeds, 1 seed left out where a flight raised" in tables
 
 

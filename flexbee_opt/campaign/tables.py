@@ -125,7 +125,8 @@ class PairedComparison:
             basis = (f"over the {_seeds(pairs, 'seed')} where the PID fallback ran under either allocator (the "
                      f"other {self.same_flight} fly the same NMPC flight under both and are left out)")
         if self.seeds > self.finished:
-            basis += f", {_seeds(self.seeds - self.finished, 'seed')} left out where a flight raised (counted as crashes)"
+            left = _seeds(self.seeds - self.finished, "seed")
+            basis += f", {left} left out where a flight raised (counted as crashes)"
         parts = [_phrase(label, self.metrics[m], b) for m, label, _, _ in TABLE_METRICS if m in self.metrics]
         return f"{where}, {basis}: {a}'s median " + "; its median ".join(parts) + "."
 
@@ -152,7 +153,7 @@ def _phrase(label: str, c: Comparison, reference: str) -> str:
     if c.ci is None:
         return f"{label} ratio to {reference} is {_ratio(c.ratio)} ({verdict(c)})"
     if c.identical:
-        return f"{label} equals {reference} on every seed (identical flights: no difference shown)"
+        return f"{label} equals {reference} (the same value on every seed: identical flights, no difference shown)"
     return (f"{label} is {_ratio(c.ratio)}x {reference} (95 % CI {_ratio(c.ci.low)} to {_ratio(c.ci.high)}: "
             f"{verdict(c)})")
 
@@ -170,7 +171,8 @@ def paired_comparisons(flights: FlightTable, *, controller: str, allocator: str,
     for (factor, a, b, context), metrics in grouped.items():
         cell, group = contexts[(factor, context)]
         seeds = sorted({s for (v, s) in group if v == a} & {s for (v, s) in group if v == b})
-        both = [(group[(a, s)], group[(b, s)]) for s in seeds if flights.ok[group[(a, s)]] and flights.ok[group[(b, s)]]]
+        both = [(group[(a, s)], group[(b, s)]) for s in seeds]
+        both = [(i, j) for i, j in both if flights.ok[i] and flights.ok[j]]
         same = 0
         if factor == "allocator" and cell.controller == "nmpc":
             kept, _ = fallback_pairs([i for i, _ in both], [j for _, j in both], fallback)
@@ -190,14 +192,13 @@ def _contexts(flights: FlightTable) -> dict[tuple, tuple[CellKey, dict]]:
     return out
 
 
-def nmpc_without_allocator_comparison(flights: FlightTable, made: list[PairedComparison], allocator: str
-                                      ) -> list[CellKey]:
+def nmpc_without_allocator_comparison(flights: FlightTable, made: list[PairedComparison]) -> list[CellKey]:
     """NMPC contexts with several allocators where no seed ran the fallback: nothing to compare, one flight."""
     if "nmpc" not in flights.spec.controllers or len(flights.spec.allocators) < 2:
         return []
     compared = {p.cell for p in made if p.factor == "allocator"}
     contexts = {CellKey(k.scenario, "nmpc", "*", k.conditions, k.sweep) for k in flights.keys if k.controller == "nmpc"}
-    return sorted(contexts - compared, key=lambda c: c.label()) if allocator in flights.spec.allocators else []
+    return sorted(contexts - compared, key=lambda c: c.label())
 
 
 # --------------------------------------------------------------------------------------------------- layout
@@ -322,7 +323,7 @@ def campaign_tables(spec: CampaignSpec, flights: FlightTable, result: CampaignSt
              "controller and flying) and the median 1-minute load average at the flights' start (wall times "
              "compare only at similar load).", "", *cells_table(spec, result, costs), "",
              "## Flight cost", "", *cost_table(flights), ""]
-    untouched = nmpc_without_allocator_comparison(flights, pairs, allocator)
+    untouched = nmpc_without_allocator_comparison(flights, pairs)
     if result.nmpc.groups:
         lines += [f"NMPC flights that never ran the PID fallback are one flight whichever allocator is listed: "
                   f"{result.nmpc.groups} (cell, seed) pairs, {result.nmpc.rows} rows; each allocator's NMPC row "
