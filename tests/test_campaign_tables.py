@@ -174,6 +174,8 @@ def test_too_few_pairs_decide_nothing_but_identical_flights_still_do(tmp_path):
     assert attitude["ci"]["low"] == pytest.approx(2.0) and attitude["verdict"].startswith("too few pairs")
     pid = comparison(data, "allocator", "qp", "circle pid/* lab")["metrics"]["rmse_position_m"]
     assert pid["verdict"] == "no difference shown (identical flights)"
+    nmpc = comparison(data, "controller", "nmpc", "circle */pinv lab")["metrics"]["rmse_position_m"]
+    assert nmpc["ci"]["low"] < 1.0 < nmpc["ci"]["high"] and nmpc["verdict"] == "no difference shown (too few pairs)"
 
 
 def test_scenario_outcome_thresholds(tmp_path):

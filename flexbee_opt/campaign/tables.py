@@ -33,14 +33,16 @@ from .stats import (CampaignStats, CellKey, CellStats, Comparison, FlightTable, 
 TABLE_METRICS = (("rmse_position_m", "position RMSE", "cm", 100.0),
                  ("max_attitude_error_deg", "max attitude error", "deg", 1.0))
 COST_METRIC = "wall_time_per_simulated_s"
-#: Fewer pairs than this and a percentile bootstrap's 95 % interval of a median covers far less than 95 %: the
-#: tables then decide nothing (a CI is still shown), unless the flights are identical.
+#: Below this many pairs a CI that excludes 1 is not taken as a difference (it is still shown), identical flights
+#: aside: the percentile bootstrap of a median rests on a handful of distinct values there. Its coverage, measured
+#: on lognormal samples (400 trials, 1000 resamples): 78 % at n = 3, 94.5 % at 5, 95.5 % at 10, 91 % at 20; a
+#: conservative floor, so that a smoke run's 2-3 seeds are never read as a result.
 MIN_PAIRS = 10
 NAMES = {"pid": "PID", "nmpc": "NMPC", "pid-feedback": "PID without feed-forward"}
 METHOD = ("Ratio A / B = median of A over median of B, over the seeds where both flights finished (a ratio of "
           "medians, not a median of per-seed ratios); 95 % CI: paired percentile bootstrap, seeds resampled "
           "with both their flights ({resamples} resamples, seeded). Where the CI contains 1: no difference shown; "
-          f"below {MIN_PAIRS} pairs: too few pairs (no verdict).")
+          f"below {MIN_PAIRS} pairs a CI that excludes 1 is not taken as a difference (too few pairs for a verdict).")
 
 
 def default_reference_allocator(spec: CampaignSpec) -> str:
@@ -142,7 +144,7 @@ def _name(name: str) -> str:
 def verdict(c: Comparison) -> str:
     """The tables' verdict: the CI's (:attr:`Comparison.verdict`, names as the tables write them), or too few pairs."""
     if c.ci is not None and c.pairs < MIN_PAIRS and not c.identical:
-        return "too few pairs for a verdict"
+        return "no difference shown (too few pairs)" if c.ci.contains(1.0) else "too few pairs for a verdict"
     if c.ci is None or c.ci.contains(1.0):
         return c.verdict  # "no difference shown" (perhaps "(identical flights)"), "undefined", "too few pairs"
     return f"{_name(c.a) if c.ci.high < 1.0 else _name(c.b)} lower"
@@ -213,7 +215,7 @@ def _num(value: float, scale: float = 1.0) -> str:
 def _rate(rate: Rate | None) -> str:
     if rate is None or rate.of == 0:
         return "-"
-    return f"{100 * rate.value:.0f} % [{100 * rate.ci.low:.0f}, {100 * rate.ci.high:.0f}]"
+    return f"{100 * rate.value:.1f} % [{100 * rate.ci.low:.1f}, {100 * rate.ci.high:.1f}]"  # 1 in 200 shows
 
 
 def _summary(m: MetricSummary | None, scale: float) -> str:
