@@ -35,9 +35,9 @@ def register(subparsers) -> None:
     report_parser.add_argument("--tables", type=Path, default=None, metavar="PATH.md",
                                help="also write the README's tables there (markdown, and PATH.json with their "
                                     "numbers); DIR/_report/tables.md is written in any case")
-    report_parser.add_argument("--reference-controller", default="pid",
+    report_parser.add_argument("--reference-controller", default="pid", metavar="NAME",
                                help="the controller the others are compared with (default pid)")
-    report_parser.add_argument("--reference-allocator", default=None,
+    report_parser.add_argument("--reference-allocator", default=None, metavar="NAME",
                                help="the allocator the others are compared with (default pinv if flown, else the "
                                     "first listed)")
     report_parser.set_defaults(func=report)
