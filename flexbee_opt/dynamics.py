@@ -84,10 +84,14 @@ class FlexbeeModel:
     whose ``body_wrench(model, x, u)`` is added to the nozzles' wrench; None leaves the model as is.
     ``flight_conditions``: p grows by :class:`ConditionsParameterLayout` (airspeed drag, CoM offset, a time
     constant per fan; :mod:`flexbee_opt.conditions`); off, the model is exactly the ideal one.
+    ``arm_parameter``: the duct arm l becomes the last entry of p (``arm_index``; default_parameters puts
+    params.arm_length there) instead of a constant of the expressions, so the drawn vehicles of every seed share
+    one expression and one compiled plant (:mod:`flexbee_opt.plant_compiled`); same values, same arithmetic.
     """
 
     def __init__(self, params: FlexbeeParams | None = None, *, inputs: str = "commands", arm: str = "exact",
-                 thrust_lag: bool = False, servo_dynamics: bool = False, contact=None, flight_conditions: bool = False):
+                 thrust_lag: bool = False, servo_dynamics: bool = False, contact=None, flight_conditions: bool = False,
+                 arm_parameter: bool = False):
         if inputs not in INPUT_KINDS:
             raise ValueError(f"inputs must be one of {INPUT_KINDS}, got {inputs!r}")
         if arm not in ARM_MODELS:
@@ -112,8 +116,11 @@ class FlexbeeModel:
         self.conditions = ConditionsParameterLayout() if flight_conditions else None
         self.nx, self.nu = size, 12
         self.np = self.conditions.size if flight_conditions else self.parameters.size
+        self.arm_index = self.np if arm_parameter else None
+        self.np += 1 if arm_parameter else 0
         x, u, p = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu), ca.SX.sym("p", self.np)
-        wrench, actuator_rates = self._wrench_and_actuators(x, u)
+        arm_length = p[self.arm_index] if arm_parameter else None
+        wrench, actuator_rates = self._wrench_and_actuators(x, u, arm_length)
         if contact is not None:
             wrench = wrench + contact.body_wrench(self, x, u)
         total = wrench  # flight conditions add p-dependent terms, kept out of ``self.wrench`` (x, u only)
@@ -121,13 +128,15 @@ class FlexbeeModel:
             total, actuator_rates = self._conditions_terms(x, u, p, wrench, actuator_rates)
         xdot = ca.vertcat(rigid_body_rates(x, total, p, self.params.gravity), actuator_rates)
         self.f = ca.Function("flexbee_dynamics", [x, u, p], [xdot], ["x", "u", "p"], ["xdot"])
+        if arm_parameter:  # the wrench of x and u alone: this model's own arm in place of the symbol
+            wrench = ca.substitute(wrench, arm_length, self.params.arm_length)
         self.wrench = ca.Function("flexbee_wrench", [x, u], [wrench], ["x", "u"], ["w"])
 
     # ------------------------------------------------------------------------------------------
-    def _wrench_and_actuators(self, x, u):
+    def _wrench_and_actuators(self, x, u, arm_length=None):
         prm = self.params
         if self.inputs == "forces":
-            return nozzle_wrench(prm, arm=self.arm, reaction_torque=True, forces=u), ca.SX(0, 1)
+            return nozzle_wrench(prm, arm=self.arm, reaction_torque=True, forces=u, arm_length=arm_length), ca.SX(0, 1)
         alpha_cmd, beta_cmd, thrust_cmd = u[0:4], u[4:8], u[8:12]
         rates = []
         thrust = thrust_cmd
@@ -152,7 +161,7 @@ class FlexbeeModel:
                 tilts.append(svpn.tilt_vector(alpha_cmd[i], beta_cmd[i] + math.pi))
                 lengths.append(prm.nozzle_length)
         wrench = nozzle_wrench(prm, arm=self.arm, reaction_torque=True, tilts=ca.vertcat(*tilts), thrusts=thrust,
-                               lengths=lengths)
+                               lengths=lengths, arm_length=arm_length)
         return wrench, (ca.vertcat(*rates) if rates else ca.SX(0, 1))
 
     def _conditions_terms(self, x, u, p, wrench, actuator_rates):
@@ -180,6 +189,8 @@ class FlexbeeModel:
         p[self.parameters.wind] = wind
         if self.conditions is not None:  # still air, no drag, CoM at the centre, the nominal fans
             p[self.conditions.fan_time_constants] = prm.motor_time_constant
+        if self.arm_index is not None:
+            p[self.arm_index] = prm.arm_length
         return p
 
     def hover_input(self) -> np.ndarray:

@@ -40,7 +40,7 @@ def command_tilts(alpha, beta):
 
 
 def nozzle_wrench(params: FlexbeeParams, *, arm: str, reaction_torque: bool, forces=None, tilts=None,
-                  thrusts=None, lengths=None):
+                  thrusts=None, lengths=None, arm_length=None):
     """The body wrench (6) of the four nozzles: the one place it is assembled (CasADi expression).
 
     Give either ``forces`` (12; each nozzle's bend is its force's own tilt, its thrust |f_i|) or
@@ -50,6 +50,8 @@ def nozzle_wrench(params: FlexbeeParams, *, arm: str, reaction_torque: bool, for
     k_q sigma_i T_i about body z (the fans sit in fixed ducts, so their axis is body z whatever the
     nozzle does; nothing is added while k_q = 0). There is no default for either choice, so no caller
     drops the fan torque by omission. Moments are d_i x f_i about the centre of mass, d_i = p_i - a_i e_z.
+    ``arm_length``: l of the duct centres p_i instead of params.arm_length, e.g. a CasADi symbol so that one
+    expression (one compiled plant) serves every drawn arm; the products l cos psi_i are the same either way.
     """
     if arm not in ARMS:
         raise ValueError(f"arm must be one of {ARMS}, got {arm!r}")
@@ -67,12 +69,16 @@ def nozzle_wrench(params: FlexbeeParams, *, arm: str, reaction_torque: bool, for
         thrusts = [ca.norm_2(forces[3 * i:3 * i + 3]) for i in range(N_NOZZLES)]
         exact_arm = [svpn.arm_exact_from_force(forces[3 * i:3 * i + 3], lengths[i]) for i in range(N_NOZZLES)]
     arms = exact_arm if arm == "exact" else [params.arm_paper] * N_NOZZLES
-    centres = duct_centres(params)
+    if arm_length is None:
+        centres = duct_centres(params)
+    else:
+        psi = np.asarray(params.nozzle_azimuths)
+        centres = [[arm_length * float(np.cos(a)), arm_length * float(np.sin(a))] for a in psi]
     force_sum = 0
     moment_sum = 0
     for i in range(N_NOZZLES):
         f_i = forces[3 * i:3 * i + 3]
-        d_i = ca.vertcat(centres[i, 0], centres[i, 1], -arms[i])
+        d_i = ca.vertcat(centres[i][0], centres[i][1], -arms[i])
         force_sum = force_sum + f_i
         moment_sum = moment_sum + ca.cross(d_i, f_i)
     if reaction_torque and params.reaction_torque_coefficient > 0:

@@ -20,6 +20,7 @@ import casadi as ca
 import numpy as np
 
 from .concurrency import exclusive, init_guard
+from . import plant_compiled
 from .dynamics import FlexbeeModel
 
 METHODS = ("cvodes", "rk4")
@@ -41,10 +42,15 @@ class Plant:
     a call of ``dt`` takes ceil(dt / rk4_max_step) steps (the actuator pipeline's short pieces of a period
     then cost a step or two, not ``rk4_steps`` each; one integrator per step count, built on first use).
     ``abstol`` and ``reltol`` are cvodes' tolerances.
+
+    ``compiled`` (rk4 only): the same RK4 steps as generated C, a whole :meth:`advance` in one call
+    (:mod:`flexbee_opt.plant_compiled`; equal to CasADi's ``rk`` to round-off). None (default): when a C compiler
+    is on PATH; False: CasADi's ``rk`` integrator; True: compiled or an error.
     """
 
     def __init__(self, model: FlexbeeModel, p=None, *, method: str = "cvodes", rk4_steps: int = 4,
-                 abstol: float = 1e-10, reltol: float = 1e-10, rk4_max_step: float | None = None):
+                 abstol: float = 1e-10, reltol: float = 1e-10, rk4_max_step: float | None = None,
+                 compiled: bool | None = None):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         if int(rk4_steps) < 1:
@@ -58,7 +64,10 @@ class Plant:
         # Time is scaled to [0, 1] so that dt is an ordinary parameter of one integrator.
         dae = {"x": x, "p": ca.vertcat(u, prm, dt), "ode": dt * model.f(x, u, prm)}
         self._dae, self._max_step = dae, (None if method == "cvodes" else rk4_max_step)
-        if method == "cvodes":
+        self._rk4_steps, self._integrator, self._compiled = int(rk4_steps), None, None
+        if method == "rk4" and (compiled or (compiled is None and plant_compiled.available())):
+            self._compiled = plant_compiled.CompiledRk4(model)
+        elif method == "cvodes":
             self._integrator = ca.integrator("flexbee_plant", "cvodes", dae, 0.0, 1.0,
                                              {"abstol": abstol, "reltol": reltol, "max_num_steps": 100000})
         else:
@@ -66,14 +75,24 @@ class Plant:
         self._rk4_by_steps = {}
         self.reset(model.hover_state())
 
+    @property
+    def compiled(self) -> bool:
+        """True when the plant runs the compiled RK4 (see the class docstring)."""
+        return self._compiled is not None
+
     def _rk4(self, steps: int):
         return ca.integrator("flexbee_plant", "rk", self._dae, 0.0, 1.0,
                              {"number_of_finite_elements": steps, "simplify": True})
 
+    def _steps_for(self, dt: float) -> int:
+        if self._max_step is None:
+            return self._rk4_steps
+        return max(1, math.ceil(dt / self._max_step * (1 - 1e-9)))  # 0.02 / 0.005 is 4 steps, not 5
+
     def _integrator_for(self, dt: float):
         if self._max_step is None:
             return self._integrator
-        steps = max(1, math.ceil(dt / self._max_step * (1 - 1e-9)))  # 0.02 / 0.005 is 4 steps, not 5
+        steps = self._steps_for(dt)
         if steps not in self._rk4_by_steps:
             self._rk4_by_steps[steps] = self._rk4(steps)
         return self._rk4_by_steps[steps]
@@ -108,20 +127,83 @@ class Plant:
     @exclusive
     def step(self, u, dt: float) -> np.ndarray:
         """Hold input ``u`` for ``dt`` seconds; return the new state."""
-        u = self._checked("u", u, self.model.nu)
-        if not (np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be a positive finite number, got {dt!r}")
-        result = self._integrator_for(dt)(x0=self.x, p=np.concatenate([u, self.p, [dt]]))
-        x_new = np.array(result["xf"]).reshape(-1)
+        return self._advance([(dt, u)])
+
+    @exclusive
+    def advance(self, pieces) -> np.ndarray:
+        """Hold each (duration [s], input) of ``pieces`` in turn (a control period cut by the actuator pipeline);
+        return the final state. The same as :meth:`step` piece by piece; the compiled plant does it in one call.
+        A piece that fails keeps the state (and history) of the pieces before it."""
+        return self._advance(pieces)
+
+    def _advance(self, pieces) -> np.ndarray:
+        checked = []
+        for dt, u in pieces:
+            if not (np.isfinite(dt) and dt > 0):
+                raise ValueError(f"dt must be a positive finite number, got {dt!r}")
+            checked.append((float(dt), self._checked("u", u, self.model.nu)))
+        if not checked:
+            raise ValueError("advance needs at least one (duration, input) piece")
+        if self._compiled is None:
+            for dt, u in checked:
+                x = self._integrate(u, dt)
+            return x
+        return self._integrate_compiled(checked)
+
+    def _integrate_compiled(self, pieces) -> np.ndarray:
+        c = self._compiled
+        c.p[:] = self.p
+        queue = [(dt, u, self._steps_for(dt)) for dt, u in pieces]
+        while queue:
+            c.x[:] = self.x
+            column, ends = 0, []  # ends: (column of the piece's last sub-step, duration, input)
+            while queue and column + queue[0][2] <= plant_compiled.MAX_SUBSTEPS:
+                dt, u, steps = queue.pop(0)
+                c.u[:, column:column + steps] = u[:, None]
+                c.h[column:column + steps] = dt / steps
+                c.renormalise[column:column + steps - 1] = 0.0
+                c.renormalise[column + steps - 1] = 1.0
+                column += steps
+                ends.append((column - 1, dt, u))
+            if not ends:  # a piece longer than one call: its own sub-steps, renormalised at its end only
+                x = self._integrate_long_piece(*queue.pop(0))
+                continue
+            states = c.run(column)
+            for j, dt, u in ends:
+                x = self._accept(states[:, j].copy(), u, dt)
+        return x
+
+    def _integrate_long_piece(self, dt: float, u: np.ndarray, steps: int) -> np.ndarray:
+        c, state = self._compiled, self.x
+        for first in range(0, steps, plant_compiled.MAX_SUBSTEPS):
+            n = min(plant_compiled.MAX_SUBSTEPS, steps - first)
+            c.x[:] = state
+            c.u[:, :n] = u[:, None]
+            c.h[:n] = dt / steps
+            c.renormalise[:n] = 0.0
+            state = c.run(n)[:, n - 1].copy()
+        if np.all(np.isfinite(state)):
+            quaternion = self.model.state.quaternion
+            state[quaternion] /= np.linalg.norm(state[quaternion])
+        return self._accept(state, u, dt)
+
+    def _accept(self, x_new: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+        """Take a piece's end state (already renormalised) as the plant's, or refuse a non-finite one."""
         if not np.all(np.isfinite(x_new)):
             raise FloatingPointError(f"plant step from t={self.t:.4f} s gave a non-finite state; state kept")
-        quaternion = self.model.state.quaternion
-        x_new[quaternion] /= np.linalg.norm(x_new[quaternion])
         self.x, self.t = x_new, self.t + dt
         self._t.append(self.t)
         self._x.append(x_new.copy())
         self._u.append(u.copy())
         return x_new.copy()
+
+    def _integrate(self, u: np.ndarray, dt: float) -> np.ndarray:
+        result = self._integrator_for(dt)(x0=self.x, p=np.concatenate([u, self.p, [dt]]))
+        x_new = np.array(result["xf"]).reshape(-1)
+        if np.all(np.isfinite(x_new)):
+            quaternion = self.model.state.quaternion
+            x_new[quaternion] /= np.linalg.norm(x_new[quaternion])
+        return self._accept(x_new, u, dt)
 
     @property
     def history(self) -> PlantHistory:

@@ -97,8 +97,9 @@ class FlightConditions:
     def model_for(self, thrust_lag: bool = True, servo_dynamics: bool = True, contact=None) -> FlexbeeModel:
         """The plant model for a loop without a :class:`~flexbee_opt.scenarios.Scenario` (e.g. the perch)."""
         params = self.params if self.settings.ideal else self.vehicle.params
+        drawn = not self.settings.ideal  # the arm a parameter: one expression (one compiled plant) for every draw
         return FlexbeeModel(params, inputs="commands", thrust_lag=thrust_lag, servo_dynamics=servo_dynamics,
-                            contact=contact, flight_conditions=not self.settings.ideal)
+                            contact=contact, flight_conditions=drawn, arm_parameter=drawn)
 
     def plant_parameters(self, scenario, model: FlexbeeModel) -> np.ndarray:
         """The plant's p: the drawn vehicle times the scenario's mismatch scales, its wind force, drag, CoM, fans."""
@@ -193,10 +194,7 @@ class FlightConditions:
         plant.set_parameters(p)
         pieces = (self._pipeline.segments(t, dt, command, solve_time) if self._pipeline is not None
                   else [(dt, np.asarray(command, float))])
-        x = None
-        for duration, u in pieces:
-            x = plant.step(u, duration)
-        return x
+        return plant.advance(pieces)
 
     def log(self) -> ConditionsLog:
         estimate = np.array([r[0] for r in self._rows]).reshape(-1, 13)

@@ -124,9 +124,14 @@ def _generate(functions: Sequence[ca.Function], stem: str) -> str:
     return generator.dump()
 
 
+def compile_library(functions: Sequence[ca.Function], stem: str, cache_dir: Path | None = None) -> Path:
+    """The path of one compiled (and cached, checksum-verified) shared library holding ``functions``."""
+    return _compile_source(_generate(functions, stem), stem, cache_dir)
+
+
 def compile_functions(functions: list[ca.Function], stem: str, cache_dir: Path | None = None) -> list[ca.Function]:
     """The same functions, loaded from one compiled (and cached) shared library."""
-    library = _compile_source(_generate(functions, stem), stem, cache_dir)
+    library = compile_library(functions, stem, cache_dir)
     return [ca.external(function.name(), str(library)) for function in functions]
 
 
