@@ -217,8 +217,9 @@ class PlantFailure(RuntimeError):
 def saturate_commands(commands: np.ndarray, params: FlexbeeParams) -> tuple[np.ndarray, bool]:
     """The command the actuators can follow: tilt in [0, alpha_max], thrust in [T_min, T_max]."""
     u = np.array(commands, dtype=float)
-    u[0:4] = np.clip(u[0:4], 0.0, params.alpha_max)
-    u[8:12] = np.clip(u[8:12], params.thrust_min, params.thrust_max)
+    # minimum(maximum()): np.clip's values (NaN included) without its wrapper's cost on the hot path
+    u[0:4] = np.minimum(np.maximum(u[0:4], 0.0), params.alpha_max)
+    u[8:12] = np.minimum(np.maximum(u[8:12], params.thrust_min), params.thrust_max)
     return u, bool(np.any(np.abs(u - commands) > 1e-9))
 
 

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import native
 from ..rotations import quat_multiply_np as quat_multiply
 from ..rotations import rotation_from_quat_np
 from .sensors import Measurement, small_rotation
@@ -107,6 +108,14 @@ class NominalState:
                             self.gyro_bias.copy(), self.accel_bias.copy())
 
 
+def _nominal_vector(s: NominalState) -> np.ndarray:
+    return np.concatenate([s.position, s.velocity, s.quaternion, s.gyro_bias, s.accel_bias])
+
+
+def _nominal_state(v: np.ndarray) -> NominalState:
+    return NominalState(v[0:3], v[3:6], v[6:10], v[10:13], v[13:16])
+
+
 @dataclass
 class _Record:
     t: float
@@ -119,10 +128,21 @@ class ErrorStateEkf:
     """``reset`` at a first estimate, then per control step ``predict(gyro, accel, period)`` and
     ``fuse(measurements, now)`` with whatever has arrived. Not thread-safe: one filter per flight."""
 
-    def __init__(self, settings: EstimatorSettings):
+    def __init__(self, settings: EstimatorSettings, *, compiled: bool | None = None):
         self.settings = settings
         self.rejected_late = 0  # measurements older than the buffer
         self._constant: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # F's fixed blocks and Q by period
+        # compiled: the same propagation and update as C kernels (estimator_native; equal to round-off).
+        # None: when a C compiler is on PATH; False: NumPy (the reference the kernels are tested against)
+        self._kernels = None
+        if compiled or (compiled is None and native.available()):
+            from .estimator_native import EkfKernels
+
+            self._kernels = EkfKernels()
+
+    @property
+    def compiled(self) -> bool:
+        return self._kernels is not None
 
     def reset(self, t: float, position, velocity, quaternion, gyro_bias=(0, 0, 0), accel_bias=(0, 0, 0)) -> None:
         q = np.asarray(quaternion, float)
@@ -186,6 +206,10 @@ class ErrorStateEkf:
             self._history.popleft()
 
     def _propagate(self, s: NominalState, Pk: np.ndarray, gyro, accel, dt: float):
+        if self._kernels is not None:
+            nominal, Pn = self._kernels.run_propagate(_nominal_vector(s), Pk, gyro, accel, dt, self.settings.gravity,
+                                                      self._constant_parts(dt)[1])
+            return _nominal_state(nominal), Pn
         cfg = self.settings
         w = gyro - s.gyro_bias
         f = accel - s.accel_bias
@@ -270,6 +294,9 @@ class ErrorStateEkf:
 
     def _update(self, s: NominalState, Pk: np.ndarray, m: Measurement):
         H, residual = self._innovation(s, m)
+        if self._kernels is not None:
+            nominal, Pn = self._kernels.run_update(_nominal_vector(s), Pk, H, residual, m.sigma)
+            return _nominal_state(nominal), Pn
         Rm = np.diag(np.asarray(m.sigma, float) ** 2)
         S = H @ Pk @ H.T + Rm
         K = np.linalg.solve(S, H @ Pk).T

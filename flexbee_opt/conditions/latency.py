@@ -150,17 +150,19 @@ class ActuatorPipeline:
             points |= {f for f in frames if f > t + eps}
         pieces: list[tuple[float, np.ndarray]] = []
         starts = sorted(points)
-        inputs_of_last = None  # (shape, command, gains) objects the last piece was built from
+        last_shape = last_acting = last_gains = None  # the objects the last piece was built from
+        frame, n_frames = 0, len(frames)  # frames and starts both ascend: one pass finds the starts on a frame
         for j, start in enumerate(starts):
             stop = starts[j + 1] if j + 1 < len(starts) else end
             while len(self._queue) > 1 and self._queue[1][0] <= start + eps:
                 self._queue.popleft()
             acting = self._queue[0][1]
-            if s.servo_pwm_rate == 0 or any(abs(f - start) <= eps for f in frames):
+            while frame < n_frames and frames[frame] < start - eps:
+                frame += 1
+            if s.servo_pwm_rate == 0 or (frame < n_frames and frames[frame] <= start + eps):
                 self._shape = self._servo_shape(acting)
             gains = self._gains_at(start + eps) if self.fan_faults else self.thrust_gains
-            inputs = (self._shape, acting, gains)
-            if inputs_of_last is not None and all(a is b for a, b in zip(inputs, inputs_of_last)):
+            if self._shape is last_shape and acting is last_acting and gains is last_gains:
                 # the same objects give the same input: extend the last piece without building it again
                 pieces[-1] = (pieces[-1][0] + stop - start, pieces[-1][1])
                 continue
@@ -169,5 +171,5 @@ class ActuatorPipeline:
                 pieces[-1] = (pieces[-1][0] + stop - start, u)
             else:
                 pieces.append((stop - start, u))
-            inputs_of_last = inputs
+            last_shape, last_acting, last_gains = self._shape, acting, gains
         return pieces

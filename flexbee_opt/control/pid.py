@@ -104,8 +104,8 @@ def attitude_error(q, q_ref) -> np.ndarray:
 def limit_tilt(q_ref, params: FlexbeeParams) -> np.ndarray:
     """The reference attitude with roll and pitch clipped to ``roll_max`` and ``pitch_max``."""
     roll, pitch, yaw = euler_from_quat(q_ref)
-    roll = float(np.clip(roll, -params.roll_max, params.roll_max))
-    pitch = float(np.clip(pitch, -params.pitch_max, params.pitch_max))
+    roll = min(max(float(roll), -params.roll_max), params.roll_max)  # np.clip's value, without its cost
+    pitch = min(max(float(pitch), -params.pitch_max), params.pitch_max)
     return quat_from_euler(roll, pitch, yaw)
 
 
@@ -115,7 +115,7 @@ def integrate_with_anti_windup(integral, error, gain, dt, unallocated, limit, en
     if enabled:
         frozen = (np.abs(unallocated) > SATURATION_TOLERANCE) & (np.sign(unallocated) == np.sign(increment))
         increment = np.where(frozen, 0.0, increment)
-    return np.clip(integral + increment, -limit, limit)
+    return np.minimum(np.maximum(integral + increment, -limit), limit)  # np.clip's value, without its cost
 
 
 class TranslationLoop:
@@ -262,7 +262,7 @@ class CascadedPid(Controller):
         force_world = prm.mass * (acceleration + np.array([0.0, 0.0, prm.gravity]))
         wanted = R.T @ force_world
         limited = wanted.copy()
-        limited[2] = np.clip(limited[2], 4 * prm.thrust_min, 4 * prm.thrust_max)
+        limited[2] = min(max(limited[2], 4 * prm.thrust_min), 4 * prm.thrust_max)
         horizontal = np.hypot(limited[0], limited[1])
         horizontal_max = self.horizontal_ratio * limited[2]
         if horizontal > horizontal_max:  # keep the demand inside the nozzles' tilt cone
