@@ -102,9 +102,8 @@ class Plant:
         array = np.asarray(value, dtype=float).reshape(-1)
         if array.size != size:
             raise ValueError(f"{name} must have {size} entries, got {array.size}")
-        bad = np.flatnonzero(~np.isfinite(array))
-        if bad.size:
-            raise ValueError(f"{name} has non-finite entries at indices {bad.tolist()}")
+        if not np.isfinite(array).all():
+            raise ValueError(f"{name} has non-finite entries at indices {np.flatnonzero(~np.isfinite(array)).tolist()}")
         return array
 
     @exclusive

@@ -273,9 +273,14 @@ class ErrorStateEkf:
         self.rejected_late += len(measurements) - len(pending)
         if not pending:
             return 0
-        # the record each measurement belongs to: the last one at or before its time of validity
-        times = np.array([r.t for r in history])
-        slots = [int(np.searchsorted(times, m.t + tol, side="right")) - 1 for m in pending]
+        # the record each measurement belongs to: the last one at or before its time of validity (searched from
+        # the newest: a measurement is a few records old; the filter above keeps every one at or after record 0)
+        slots = []
+        for m in pending:
+            i = len(history) - 1
+            while i > 0 and history[i].t > m.t + tol:
+                i -= 1
+            slots.append(i)
         first = slots[0]
         record = history[first]
         state, covariance = record.state, record.covariance

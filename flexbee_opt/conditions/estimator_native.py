@@ -2,7 +2,7 @@
 
 The same formulas as :class:`~flexbee_opt.conditions.estimator.ErrorStateEkf`'s ``_propagate`` and ``_update``
 (Sola 2017; the mid-period rotation, F's blocks, Q from ``_noise``, the Joseph form and the attitude-error reset),
-written once more in CasADi MX so that one call does what took about forty NumPy calls on 3-vectors and 15 x 15
+written once more in CasADi SX (straight-line C once generated) so that one call does what took about forty NumPy calls on 3-vectors and 15 x 15
 matrices. The nominal state travels as one 16-vector (position, velocity, quaternion, gyro bias, accel bias).
 Only the summation order of the products differs, so the estimates agree to round-off
 (tests/test_conditions_estimator_native.py checks both against each other over a flight).
@@ -42,9 +42,9 @@ def _unit(q):
 
 def propagate_function() -> ca.Function:
     """(s, P, gyro, accel, dt, gravity, Q) -> (s+, P+): one IMU sample over ``dt``."""
-    s, P = ca.MX.sym("s", N_NOMINAL), ca.MX.sym("P", N_ERROR, N_ERROR)
-    gyro, accel, dt, gravity = ca.MX.sym("gyro", 3), ca.MX.sym("accel", 3), ca.MX.sym("dt"), ca.MX.sym("gravity")
-    Q = ca.MX.sym("Q", N_ERROR, N_ERROR)
+    s, P = ca.SX.sym("s", N_NOMINAL), ca.SX.sym("P", N_ERROR, N_ERROR)
+    gyro, accel, dt, gravity = ca.SX.sym("gyro", 3), ca.SX.sym("accel", 3), ca.SX.sym("dt"), ca.SX.sym("gravity")
+    Q = ca.SX.sym("Q", N_ERROR, N_ERROR)
     position, velocity, q, gyro_bias, accel_bias = s[0:3], s[3:6], s[6:10], s[10:13], s[13:16]
     w, f = gyro - gyro_bias, accel - accel_bias
     dq = _small_rotation(w * dt)
@@ -53,7 +53,7 @@ def propagate_function() -> ca.Function:
     new = ca.vertcat(position + velocity * dt + 0.5 * a * dt * dt, velocity + a * dt, _unit(quat_multiply(q, dq)),
                      gyro_bias, accel_bias)
     Rf = ca.mtimes(R_mid, _skew(f))
-    zero, eye = ca.MX(3, 3), ca.MX.eye(3)
+    zero, eye = ca.SX(3, 3), ca.SX.eye(3)
     F = ca.blockcat([[eye, dt * eye, -0.5 * dt * dt * Rf, zero, -0.5 * dt * dt * R_mid],
                      [zero, eye, -dt * Rf, zero, -dt * R_mid],
                      [zero, zero, rotation_from_quat(dq).T, -dt * eye, zero],
@@ -65,17 +65,17 @@ def propagate_function() -> ca.Function:
 
 def update_function(rows: int) -> ca.Function:
     """(s, P, H (rows x 15), residual, sigma) -> (s+, P+): Joseph-form update and the attitude-error reset."""
-    s, P = ca.MX.sym("s", N_NOMINAL), ca.MX.sym("P", N_ERROR, N_ERROR)
-    H, residual, sigma = ca.MX.sym("H", rows, N_ERROR), ca.MX.sym("residual", rows), ca.MX.sym("sigma", rows)
+    s, P = ca.SX.sym("s", N_NOMINAL), ca.SX.sym("P", N_ERROR, N_ERROR)
+    H, residual, sigma = ca.SX.sym("H", rows, N_ERROR), ca.SX.sym("residual", rows), ca.SX.sym("sigma", rows)
     Rm = ca.diag(sigma ** 2)
     S = ca.mtimes([H, P, H.T]) + Rm
-    K = ca.solve(S, ca.mtimes(H, P), "qr").T
+    K = ca.solve(S, ca.mtimes(H, P)).T  # SX: a symbolic QR of the m x m S
     dx = ca.mtimes(K, residual)
-    IKH = ca.MX.eye(N_ERROR) - ca.mtimes(K, H)
+    IKH = ca.SX.eye(N_ERROR) - ca.mtimes(K, H)
     Pn = ca.mtimes([IKH, P, IKH.T]) + ca.mtimes([K, Rm, K.T])
     new = ca.vertcat(s[0:3] + dx[0:3], s[3:6] + dx[3:6], _unit(quat_multiply(s[6:10], _small_rotation(dx[6:9]))),
                      s[10:13] + dx[9:12], s[13:16] + dx[12:15])
-    zero, eye = ca.MX(3, 3), ca.MX.eye(3)
+    zero, eye = ca.SX(3, 3), ca.SX.eye(3)
     G = ca.blockcat([[eye, zero, zero, zero, zero], [zero, eye, zero, zero, zero],
                      [zero, zero, eye - 0.5 * _skew(dx[6:9]), zero, zero], [zero, zero, zero, eye, zero],
                      [zero, zero, zero, zero, eye]])

@@ -171,6 +171,7 @@ class AidingSensor:
     def __init__(self, name: str, spec: AidingSpec, rng: np.random.Generator):
         self.name, self.spec, self._rng = name, spec, rng
         self._next_sample = 0.0
+        self._position_sigma, self._angle_sigma = np.asarray(spec.position_sigma), np.asarray(spec.angle_sigma)
 
     def sample(self, t: float, position, quaternion, yaw: float) -> Measurement | None:
         """A measurement of the true state at ``t`` when one falls due and no dropout covers ``t``, else None.
@@ -183,8 +184,8 @@ class AidingSensor:
         while self._next_sample <= t + 1e-9:
             self._next_sample += period
         s, rng = self.spec, self._rng
-        noise_p = np.asarray(s.position_sigma) * rng.standard_normal(3)
-        noise_a = np.asarray(s.angle_sigma) * rng.standard_normal(3)
+        noise_p = self._position_sigma * rng.standard_normal(3)
+        noise_a = self._angle_sigma * rng.standard_normal(3)
         if any(d.covers(t) for d in s.dropouts):
             return None
         if s.kind == "pose":
