@@ -79,18 +79,26 @@ class ServoBank:
         self._inverses = np.array([np.linalg.pinv(d) for d in self._directions])  # 4 x 2 x 3: least-squares tilt
         self._scale = params.rope_radius / params.reel_radius  # servo angle per unit tilt projection
         self._held: np.ndarray | None = None  # 4 x 3
+        # the two products above written out term by term (einsum's order, without its per-call cost)
+        self._direction_columns = [self._directions[:, :, j].copy() for j in range(2)]  # 4 x 3 each
+        self._inverse_columns = [self._inverses[:, :, k].copy() for k in range(3)]  # 4 x 2 each
 
     def apply(self, command: np.ndarray) -> np.ndarray:
         s, u = self.settings, np.array(command, dtype=float)
         alpha, beta = u[0:4], u[4:8]
-        tilt = alpha[:, None] * np.stack([np.cos(beta + math.pi), np.sin(beta + math.pi)], axis=1)  # 4 x 2
-        angles = self._scale * np.einsum("nij,nj->ni", self._directions, tilt)
+        bend = beta + math.pi
+        tilt_x, tilt_y = (alpha * np.cos(bend))[:, None], (alpha * np.sin(bend))[:, None]
+        d_x, d_y = self._direction_columns
+        angles = self._scale * (d_x * tilt_x + d_y * tilt_y)  # 4 x 3
         if s.servo_resolution > 0:
             angles = np.round(angles / s.servo_resolution) * s.servo_resolution
         if self._held is not None and s.servo_deadband > 0:
             angles = np.where(np.abs(angles - self._held) <= s.servo_deadband, self._held, angles)
         self._held = angles
-        tilt = np.einsum("nij,nj->ni", self._inverses, angles / self._scale)
+        projections = angles / self._scale
+        i_0, i_1, i_2 = self._inverse_columns
+        # (0 + 2) + 1: the order einsum sums three terms in here (bit-identical; tests/test_conditions_actuation.py)
+        tilt = (i_0 * projections[:, 0:1] + i_2 * projections[:, 2:3]) + i_1 * projections[:, 1:2]  # 4 x 2
         alpha_held = np.hypot(tilt[:, 0], tilt[:, 1])
         u[4:8] = np.where(alpha_held > 1e-12, np.arctan2(tilt[:, 1], tilt[:, 0]) - math.pi, beta)
         u[0:4] = alpha_held

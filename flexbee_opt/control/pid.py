@@ -245,6 +245,15 @@ class CascadedPid(Controller):
         self.rotation.reset()
         self._previous = None
 
+    def _limited_attitude(self, attitude) -> np.ndarray:
+        """:func:`limit_tilt` of the reference attitude, kept while the attitude is the same (it usually is: a
+        scenario holds one), as its Euler round trip cost more than the rest of the attitude loop."""
+        key = tuple(np.asarray(attitude, dtype=float).tolist())
+        cached = getattr(self, "_limited", None)
+        if cached is None or cached[0] != key:
+            cached = self._limited = (key, limit_tilt(attitude, self.params))
+        return cached[1].copy()
+
     def integrators(self) -> IntegratorState:
         return IntegratorState(self.translation.integral.copy(), self.rotation.integral.copy())
 
@@ -267,7 +276,7 @@ class CascadedPid(Controller):
         horizontal_max = self.horizontal_ratio * limited[2]
         if horizontal > horizontal_max:  # keep the demand inside the nozzles' tilt cone
             limited[0:2] *= horizontal_max / horizontal
-        q_ref = limit_tilt(reference.attitude, prm)
+        q_ref = self._limited_attitude(reference.attitude)
         moment = self.rotation.moment(q, omega, q_ref, reference.angular_velocity)
         wrench = np.concatenate([limited, moment])
         cut = np.concatenate([wanted - limited, np.zeros(3)])
