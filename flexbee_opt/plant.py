@@ -138,7 +138,7 @@ class Plant:
     def _advance(self, pieces) -> np.ndarray:
         checked = []
         for dt, u in pieces:
-            if not (np.isfinite(dt) and dt > 0):
+            if not (math.isfinite(dt) and dt > 0):
                 raise ValueError(f"dt must be a positive finite number, got {dt!r}")
             checked.append((float(dt), self._checked("u", u, self.model.nu)))
         if not checked:
@@ -168,8 +168,9 @@ class Plant:
                 x = self._integrate_long_piece(*queue.pop(0))
                 continue
             states = c.run(column)
+            finite = bool(np.isfinite(states).all())  # else _accept refuses the first non-finite piece
             for j, dt, u in ends:
-                x = self._accept(states[:, j].copy(), u, dt)
+                x = self._accept(states[:, j].copy(), u, dt, finite)
         return x
 
     def _integrate_long_piece(self, dt: float, u: np.ndarray, steps: int) -> np.ndarray:
@@ -181,14 +182,15 @@ class Plant:
             c.h[:n] = dt / steps
             c.renormalise[:n] = 0.0
             state = c.run(n)[:, n - 1].copy()
-        if np.all(np.isfinite(state)):
+        if np.isfinite(state).all():
             quaternion = self.model.state.quaternion
             state[quaternion] /= np.linalg.norm(state[quaternion])
         return self._accept(state, u, dt)
 
-    def _accept(self, x_new: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
-        """Take a piece's end state (already renormalised) as the plant's, or refuse a non-finite one."""
-        if not np.all(np.isfinite(x_new)):
+    def _accept(self, x_new: np.ndarray, u: np.ndarray, dt: float, finite: bool = False) -> np.ndarray:
+        """Take a piece's end state (already renormalised) as the plant's, or refuse a non-finite one
+        (``finite``: already checked)."""
+        if not (finite or np.isfinite(x_new).all()):
             raise FloatingPointError(f"plant step from t={self.t:.4f} s gave a non-finite state; state kept")
         self.x, self.t = x_new, self.t + dt
         self._t.append(self.t)
@@ -199,7 +201,7 @@ class Plant:
     def _integrate(self, u: np.ndarray, dt: float) -> np.ndarray:
         result = self._integrator_for(dt)(x0=self.x, p=np.concatenate([u, self.p, [dt]]))
         x_new = np.array(result["xf"]).reshape(-1)
-        if np.all(np.isfinite(x_new)):
+        if np.isfinite(x_new).all():
             quaternion = self.model.state.quaternion
             x_new[quaternion] /= np.linalg.norm(x_new[quaternion])
         return self._accept(x_new, u, dt)

@@ -119,8 +119,8 @@ def _nominal_state(v: np.ndarray) -> NominalState:
 @dataclass
 class _Record:
     t: float
-    state: NominalState
-    covariance: np.ndarray
+    state: NominalState | None  # None: predicted but not yet propagated (ErrorStateEkf._newest)
+    covariance: np.ndarray | None
     imu: tuple[np.ndarray, np.ndarray, float] | None = None  # the sample over [t, t + period)
 
 
@@ -160,11 +160,23 @@ class ErrorStateEkf:
 
     @property
     def state(self) -> NominalState:
-        return self._history[-1].state
+        return self._newest().state
 
     @property
     def covariance(self) -> np.ndarray:
-        return self._history[-1].covariance
+        return self._newest().covariance
+
+    def _newest(self) -> _Record:
+        """The newest record, propagated now if :meth:`predict` left it pending. A prediction is computed when
+        read, so the one a delayed measurement is about to replace (the usual case under ``lab``: the pose of
+        the previous step arrives each step) is never computed twice; the arithmetic is the same."""
+        newest = self._history[-1]
+        if newest.state is None:
+            previous = self._history[-2]
+            gyro, accel, period = previous.imu
+            newest.state, newest.covariance = self._propagate(previous.state, previous.covariance, gyro, accel,
+                                                              period)
+        return newest
 
     @property
     def angular_rate(self) -> np.ndarray:
@@ -196,13 +208,14 @@ class ErrorStateEkf:
     def predict(self, gyro, accel, period: float) -> None:
         """Advance by ``period`` [s] with the IMU's mean rate ``gyro`` [rad/s] and specific force ``accel``."""
         gyro, accel = np.asarray(gyro, float), np.asarray(accel, float)
-        last = self._history[-1]
+        last = self._newest()  # so that only the newest record is ever pending
         last.imu = (gyro, accel, float(period))
-        state, covariance = self._propagate(last.state, last.covariance, gyro, accel, period)
-        self._history.append(_Record(last.t + period, state, covariance))
+        self._history.append(_Record(last.t + period, None, None))  # propagated when read (_newest)
         self._last_gyro = gyro
-        self._last_rate = gyro - state.gyro_bias
+        self._last_rate = gyro - last.state.gyro_bias  # the propagation carries the biases over unchanged
         while self._history[-1].t - self._history[0].t > self.settings.buffer_time + 1e-9:
+            if len(self._history) == 2:  # the pending record's predecessor is about to go: propagate first
+                self._newest()
             self._history.popleft()
 
     def _propagate(self, s: NominalState, Pk: np.ndarray, gyro, accel, dt: float):
@@ -263,7 +276,7 @@ class ErrorStateEkf:
         if not measurements:
             return 0
         if not self.settings.delay_compensation:
-            last = self._history[-1]
+            last = self._newest()
             for m in measurements:
                 last.state, last.covariance = self._update(last.state, last.covariance, m)
             return len(measurements)
@@ -282,7 +295,7 @@ class ErrorStateEkf:
                 i -= 1
             slots.append(i)
         first = slots[0]
-        record = history[first]
+        record = history[first] if first < len(history) - 1 else self._newest()
         state, covariance = record.state, record.covariance
         j = 0
         for i in range(first, len(history)):
