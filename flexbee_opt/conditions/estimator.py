@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import native
+from ..rotations import quat_conjugate_np as quat_conjugate
 from ..rotations import quat_multiply_np as quat_multiply
 from ..rotations import rotation_from_quat_np
 from .sensors import Measurement, small_rotation
@@ -191,7 +192,7 @@ class ErrorStateEkf:
     def error(self, position, velocity, quaternion, gyro_bias, accel_bias) -> np.ndarray:
         """The 15-vector true minus estimate (the attitude as the local rotation vector)."""
         s = self.state
-        q_err = quat_multiply(np.array([s.quaternion[0], *-s.quaternion[1:]]), np.asarray(quaternion, float))
+        q_err = quat_multiply(quat_conjugate(s.quaternion), np.asarray(quaternion, float))
         return np.concatenate([np.asarray(position) - s.position, np.asarray(velocity) - s.velocity,
                                rotation_log(q_err), np.asarray(gyro_bias) - s.gyro_bias,
                                np.asarray(accel_bias) - s.accel_bias])
@@ -333,7 +334,7 @@ class ErrorStateEkf:
     def _innovation(s: NominalState, m: Measurement) -> tuple[np.ndarray, np.ndarray]:
         if m.kind == "pose":
             H = _POSE_H
-            q_err = quat_multiply(np.array([s.quaternion[0], *-s.quaternion[1:]]), m.value[3:7])
+            q_err = quat_multiply(quat_conjugate(s.quaternion), m.value[3:7])
             return H, np.concatenate([m.value[0:3] - s.position, rotation_log(q_err)])
         if m.kind == "position":
             return _POSITION_H, m.value - s.position

@@ -175,7 +175,7 @@ class ActuatorPipeline:
                 pieces[-1] = (pieces[-1][0] + stop - start, pieces[-1][1])
                 continue
             u = np.concatenate([self._shape, gains * acting[8:12]])
-            if pieces and np.array_equal(pieces[-1][1], u):
+            if pieces and (pieces[-1][1] == u).all():  # np.array_equal (same shapes), without its overhead
                 pieces[-1] = (pieces[-1][0] + stop - start, u)
             else:
                 pieces.append((stop - start, u))

@@ -16,6 +16,7 @@ import numpy as np
 
 from ..dynamics import STATE, FlexbeeModel
 from ..params import FlexbeeParams
+from ..rotations import quat_conjugate_np as quat_conjugate
 from ..rotations import quat_multiply_np as quat_multiply
 from .estimator import ErrorStateEkf, rotation, rotation_log
 from .latency import ActuatorPipeline
@@ -174,7 +175,7 @@ class FlightConditions:
         and the velocity increment seen through the mid-period attitude (what a delta-angle / delta-velocity
         IMU integrates, in the form the EKF's prediction uses)."""
         q0 = previous[6:10]
-        rate = rotation_log(quat_multiply(np.array([q0[0], *-q0[1:]]), x[STATE.quaternion])) / dt
+        rate = rotation_log(quat_multiply(quat_conjugate(q0), x[STATE.quaternion])) / dt
         R_mid = rotation(quat_multiply(q0, small_rotation(0.5 * rate * dt)))
         acceleration = (x[STATE.velocity] - previous[STATE.velocity]) / dt + np.array([0.0, 0.0, self.params.gravity])
         return rate, R_mid.T @ acceleration

@@ -70,11 +70,12 @@ class Imu:
         force over it; then the biases walk on by one period."""
         s, rng = self.spec, self._rng
         root = math.sqrt(period)
-        gyro = np.asarray(angular_rate, float) + self.gyro_bias + s.gyro_noise_density / root * rng.standard_normal(3)
-        accel = (np.asarray(specific_force, float) + self.accel_bias
-                 + s.accel_noise_density / root * rng.standard_normal(3))
-        self.gyro_bias = self.gyro_bias + s.gyro_bias_random_walk * root * rng.standard_normal(3)
-        self.accel_bias = self.accel_bias + s.accel_bias_random_walk * root * rng.standard_normal(3)
+        # one draw of 12: the same numbers as four draws of 3 in this order (a Generator fills sequentially)
+        n = rng.standard_normal(12)
+        gyro = np.asarray(angular_rate, float) + self.gyro_bias + s.gyro_noise_density / root * n[0:3]
+        accel = np.asarray(specific_force, float) + self.accel_bias + s.accel_noise_density / root * n[3:6]
+        self.gyro_bias = self.gyro_bias + s.gyro_bias_random_walk * root * n[6:9]
+        self.accel_bias = self.accel_bias + s.accel_bias_random_walk * root * n[9:12]
         return gyro, accel
 
     def raw(self, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -184,8 +185,8 @@ class AidingSensor:
         while self._next_sample <= t + 1e-9:
             self._next_sample += period
         s, rng = self.spec, self._rng
-        noise_p = self._position_sigma * rng.standard_normal(3)
-        noise_a = self._angle_sigma * rng.standard_normal(3)
+        n = rng.standard_normal(6)  # the same numbers as two draws of 3
+        noise_p, noise_a = self._position_sigma * n[0:3], self._angle_sigma * n[3:6]
         if any(d.covers(t) for d in s.dropouts):
             return None
         if s.kind == "pose":
