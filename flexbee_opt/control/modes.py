@@ -258,7 +258,7 @@ class ModeManager(Controller):
             # a contact that holds the vehicle (grip, perch, release) is no disturbance to learn
             self.active.hold_disturbance_estimate(reference.contact)
         output = self.active.compute(t, x, reference)
-        return replace(output, mode=self.mode)
+        return output if output.mode == self.mode else replace(output, mode=self.mode)  # replace costs ~10 us
 
 
 def _name(controller: Controller) -> str:
