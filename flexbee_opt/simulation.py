@@ -225,7 +225,8 @@ def saturate_commands(commands: np.ndarray, params: FlexbeeParams) -> tuple[np.n
 
 def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, allocator: str = DEFAULT_ALLOCATOR,
              duration: float | None = None, params: FlexbeeParams | None = None, progress: bool = False,
-             initial_state: np.ndarray | None = None, conditions="lab", seed: int = 0) -> FlightLog:
+             initial_state: np.ndarray | None = None, conditions="lab", seed: int = 0,
+             compiled: bool | None = None) -> FlightLog:
     """Fly ``scenario`` with ``controller`` (a name or a ready :class:`Controller`) and return the log.
 
     ``scenario``: a name or :class:`Scenario`, or anything with its flight interface (e.g. the perch's
@@ -239,6 +240,11 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
     ``initial_state``: the plant's x0 instead of the scenario's (a hover at the path's start), e.g. for a step.
 
     ``progress``: show a tqdm bar (the CLI turns it on for runs of more than a few seconds).
+
+    ``compiled``: the fixed-step plant and the EKF as compiled C kernels (:mod:`flexbee_opt.plant_compiled`,
+    :mod:`flexbee_opt.conditions.estimator_native`; equal to the reference methods to round-off, about 1e-11 m over
+    a flight; docs/flight-cost.md). None (default): when a C compiler is on PATH; False: CasADi's ``rk`` and the
+    NumPy filter (the reference). cvodes plants are never compiled.
     """
     scenario = load_scenario(scenario) if isinstance(scenario, str) else scenario
     params = params if params is not None else FlexbeeParams()
@@ -256,14 +262,15 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
     if abs(controller_dt - dt) > 1e-12:
         raise ValueError(f"controller period dt = {controller_dt} s differs from the scenario's control_period = {dt} s")
     trajectory = scenario.trajectory(params)
-    flight = build_conditions(conditions, scenario, params, seed)
+    flight = build_conditions(conditions, scenario, params, seed, compiled=compiled)
     adopt_delay = getattr(controller, "adopt_command_delay", None)  # Controller has it; a duck-typed one may not
     if adopt_delay is not None:
         adopt_delay(flight.command_delay)  # the NMPC predicts to when its command acts
     model = flight.plant_model(scenario)
     plant = Plant(model, flight.plant_parameters(scenario, model), method=scenario.plant.method,
                   abstol=scenario.plant.tolerance, reltol=scenario.plant.tolerance,
-                  rk4_max_step=dt / RK4_STEPS_PER_PERIOD)  # lab's pieces of a period: a step or two each
+                  rk4_max_step=dt / RK4_STEPS_PER_PERIOD,  # lab's pieces of a period: a step or two each
+                  compiled=compiled)
     contact = model.contact.world_force_function(model) if model.contact is not None else None
     x = plant.reset(scenario.initial_state(model) if initial_state is None else initial_state)
     controller.reset(flight.reset(x, model.hover_input()), 0.0)

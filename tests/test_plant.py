@@ -131,7 +131,8 @@ def test_a_second_thread_inside_a_plant_is_refused_and_changes_nothing(params):
     from flexbee_opt.concurrency import ConcurrentUseError
 
     model = FlexbeeModel(params, inputs="forces")
-    plant, alone = Plant(model, method="rk4"), Plant(model, method="rk4")
+    # CasADi's rk (compiled=False): its integrator object is what this test holds the first thread inside
+    plant, alone = Plant(model, method="rk4", compiled=False), Plant(model, method="rk4", compiled=False)
     x0 = _tumbling_state(model)
     plant.reset(x0)
     alone.reset(x0)

@@ -10,7 +10,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from flexbee_opt import FlexbeeModel, Plant, native, plant_compiled
+from flexbee_opt import FlexbeeModel, Plant, native
 from flexbee_opt.conditions.estimator import ErrorStateEkf, EstimatorSettings
 from flexbee_opt.conditions.runtime import FlightConditions
 from flexbee_opt.conditions.presets import load_conditions
@@ -126,13 +126,10 @@ def test_every_lab_seed_flies_one_plant_expression(params):
 
 
 @needs_compiler
-def test_lab_flight_compiled_and_uncompiled_agree(params, monkeypatch):
+def test_lab_flight_compiled_and_uncompiled_agree(params):
     """The compiled plant and EKF against CasADi's rk and the NumPy filter: the same flight to 1e-9 m."""
-    flights = {}
-    for compiled in (True, False):
-        monkeypatch.setattr(native, "available", lambda compiled=compiled: compiled)
-        monkeypatch.setattr(plant_compiled, "available", lambda compiled=compiled: compiled)
-        flights[compiled] = simulate("circle", "pid", conditions="lab", seed=2, duration=4.0)
+    flights = {compiled: simulate("circle", "pid", conditions="lab", seed=2, duration=4.0, compiled=compiled)
+               for compiled in (True, False)}
     fast, reference = flights[True], flights[False]
     assert np.max(np.abs(fast.state[:, 0:3] - reference.state[:, 0:3])) < 1e-9
     assert np.max(np.abs(fast.conditions_log.estimate - reference.conditions_log.estimate)) < 1e-9

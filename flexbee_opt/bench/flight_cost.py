@@ -4,11 +4,13 @@
     python benchmarks/bench_flight_cost.py [--quick] [--seed 0] [--out benchmarks/results]
 
 Side by side in one run (the machine is shared, so only rows of the same run compare): ``pid`` and ``nmpc``
-under ``ideal`` and ``lab``, each on the fixed-step RK4 plant (the scenario's default) and on cvodes at 1e-10
-(the reference it replaced), and the plant alone (the PID's ideal flight's commands replayed through a fresh
+under ``ideal`` and ``lab``, each on the fixed-step RK4 plant with the compiled kernels (the default: plant and EKF
+as C, docs/flight-cost.md), on the same plant and filter uncompiled (CasADi's rk, the NumPy EKF: the reference
+the kernels are tested against, and the code before them) and on cvodes at 1e-10, and the plant alone (the PID's ideal flight's commands replayed through a fresh
 plant, no controller). Each flight is flown ``repeats`` times; the table gives the fastest and the median
 (wall time of the loop only: building the controller or loading the NMPC's compiled library is left out).
-Then one PID flight under ``lab`` is profiled (cProfile) and split into where the time goes. The load average
+Then one PID flight under ``lab`` is profiled (cProfile), compiled and uncompiled, and split into where the
+time goes. The load average
 is recorded before and after. Writes ``flight_cost.json`` and ``flight_cost.md`` (atomically).
 """
 
@@ -36,12 +38,14 @@ from . import write_report
 SCENARIO = "circle"
 CONTROLLERS = ("pid", "nmpc")
 CONDITIONS = ("ideal", "lab")
-PLANTS = ("rk4", "cvodes")
+#: (label, plant method, compiled kernels): the default (compiled RK4 plant and EKF), the same flight on the
+#: reference methods (CasADi's rk integrator, the NumPy EKF: the code before the kernels) and on cvodes
+PLANTS = (("rk4", "rk4", None), ("rk4 uncompiled", "rk4", False), ("cvodes", "cvodes", None))
 NMPC_OPTIONS = {"compiled": True}  # as the controller and conditions benchmarks
 GOAL_PID_LAB = 0.02  # wall s per simulated s (issue 14: 50x real time)
 #: Where the time of a flight goes: component -> the functions (file suffix, name) whose cumulative time it is.
 COMPONENTS = {
-    "plant integration": [("plant.py", "step")],
+    "plant integration": [("plant.py", "step"), ("plant.py", "advance")],
     "estimator (EKF predict, fuse)": [("estimator.py", "predict"), ("estimator.py", "fuse")],
     "estimator logging (error, NEES)": [("estimator.py", "error"), ("estimator.py", "nees_of_error")],
     "sensors (IMU, pose)": [("sensors.py", "measure"), ("sensors.py", "sample"), ("runtime.py", "_imu_truth")],
@@ -58,19 +62,22 @@ def _scenario(plant: str):
     return dataclasses.replace(scenario, plant=dataclasses.replace(scenario.plant, method=plant))
 
 
-def fly(controller: str, conditions: str, plant: str, seed: int, duration: float, params: FlexbeeParams):
+def fly(controller: str, conditions: str, plant: str, seed: int, duration: float, params: FlexbeeParams,
+        compiled: bool | None = None):
     """One flight; the controller is built before the clock starts."""
     scenario = _scenario(plant)
     ready = build_controller(controller, scenario, params, nmpc_options=NMPC_OPTIONS if controller == "nmpc" else None)
-    return simulate(scenario, ready, params=params, duration=duration, conditions=conditions, seed=seed)
+    return simulate(scenario, ready, params=params, duration=duration, conditions=conditions, seed=seed,
+                    compiled=compiled)
 
 
-def plant_alone(commands: np.ndarray, dt: float, plant: str, params: FlexbeeParams) -> float:
+def plant_alone(commands: np.ndarray, dt: float, plant: str, params: FlexbeeParams,
+                compiled: bool | None = None) -> float:
     """Wall seconds per simulated second of the plant stepped through ``commands`` (one per period), alone."""
     scenario = _scenario(plant)
     model = scenario.plant_model(params)
     integrator = Plant(model, scenario.plant_parameters(model), method=plant, abstol=scenario.plant.tolerance,
-                       reltol=scenario.plant.tolerance)
+                       reltol=scenario.plant.tolerance, compiled=compiled)
     integrator.reset(scenario.initial_state(model))
     start = time.perf_counter()
     for u in commands:
@@ -78,13 +85,13 @@ def plant_alone(commands: np.ndarray, dt: float, plant: str, params: FlexbeePara
     return (time.perf_counter() - start) / (len(commands) * dt)
 
 
-def where_time_goes(seed: int, duration: float, params: FlexbeeParams) -> dict:
+def where_time_goes(seed: int, duration: float, params: FlexbeeParams, compiled: bool | None = None) -> dict:
     """cProfile of one PID flight under ``lab`` (default plant): each component's share of the loop."""
     scenario = load_scenario(SCENARIO)
     ready = build_controller("pid", scenario, params)
     profile = cProfile.Profile()
     profile.enable()
-    log = simulate(scenario, ready, params=params, duration=duration, conditions="lab", seed=seed)
+    log = simulate(scenario, ready, params=params, duration=duration, conditions="lab", seed=seed, compiled=compiled)
     profile.disable()
     stats = pstats.Stats(profile).stats  # (file, line, name) -> (calls, primitive calls, own, cumulative, callers)
     loop = max(cumulative for (file, _, name), (_, _, _, cumulative, _) in stats.items()
@@ -97,8 +104,9 @@ def where_time_goes(seed: int, duration: float, params: FlexbeeParams) -> dict:
     shares["other (loop glue, command clipping, conditions' wind)"] = {
         "profiled_s": loop - sum(v["profiled_s"] for v in shares.values()),
         "share": 1.0 - sum(v["share"] for v in shares.values())}
+    kernels = "compiled kernels" if compiled is not False else "uncompiled (CasADi rk, NumPy EKF)"
     return {"flight": f"{SCENARIO} pid lab seed {seed}, {log.simulated_time:g} s, default plant "
-                      f"({scenario.plant.method})", "profiled_loop_s": loop, "components": shares}
+                      f"({scenario.plant.method}), {kernels}", "profiled_loop_s": loop, "components": shares}
 
 
 def run_benchmark(seed: int = 0, *, quick: bool = False) -> dict:
@@ -112,10 +120,10 @@ def run_benchmark(seed: int = 0, *, quick: bool = False) -> dict:
             rows.append({"controller": controller, "skipped": why})
             continue
         for conditions in CONDITIONS:
-            for plant in PLANTS:
+            for plant, method, compiled in PLANTS:
                 walls, log = [], None
                 for _ in range(repeats):
-                    log = fly(controller, conditions, plant, seed, duration, params)
+                    log = fly(controller, conditions, method, seed, duration, params, compiled)
                     walls.append(log.wall_time / log.simulated_time)
                 e = log.position - log.position_ref
                 rows.append({"controller": controller, "conditions": conditions, "plant": plant,
@@ -124,10 +132,12 @@ def run_benchmark(seed: int = 0, *, quick: bool = False) -> dict:
                              "rmse_position_m": float(np.sqrt(np.mean(np.sum(e ** 2, axis=1)))),
                              "load_average_1min": os.getloadavg()[0]})
                 print(f"  {controller} {conditions} {plant}: {min(walls):.4f} s/s", flush=True)
-                if controller == "pid" and conditions == "ideal" and plant == PLANTS[0]:
+                if controller == "pid" and conditions == "ideal" and plant == PLANTS[0][0]:
                     commands, dt = log.commands, log.dt
-    alone = {plant: min(plant_alone(commands, dt, plant, params) for _ in range(repeats)) for plant in PLANTS}
-    return {"rows": rows, "plant_alone": alone, "profile": where_time_goes(seed, duration, params)}
+    alone = {plant: min(plant_alone(commands, dt, method, params, compiled) for _ in range(repeats))
+             for plant, method, compiled in PLANTS}
+    return {"rows": rows, "plant_alone": alone, "profile": where_time_goes(seed, duration, params),
+            "profile_uncompiled": where_time_goes(seed, duration, params, compiled=False)}
 
 
 def markdown(result: dict, seed: int, quick: bool, load: tuple[float, float]) -> str:
@@ -145,12 +155,16 @@ def markdown(result: dict, seed: int, quick: bool, load: tuple[float, float]) ->
         lines.append(f"| {r['controller']} | {r['conditions']} | {r['plant']} | {r['wall_per_sim_min']:.4f} | "
                      f"{r['wall_per_sim_median']:.4f} | {1 / r['wall_per_sim_min']:.0f} | {alone[r['plant']]:.4f} | "
                      f"{r['rmse_position_m'] * 100:.4f} | {r['load_average_1min']:.2f} |")
-    profile = result["profile"]
-    lines += ["", f"Where the time goes: {profile['flight']}, cProfile (its overhead inflates small Python "
-                  f"calls; shares, not seconds, are the figure). Profiled loop {profile['profiled_loop_s']:.2f} s.", "",
-              "| component | profiled [s] | share |", "|---|---|---|"]
-    for component, v in sorted(profile["components"].items(), key=lambda kv: -kv[1]["share"]):
-        lines.append(f"| {component} | {v['profiled_s']:.3f} | {v['share'] * 100:.0f} % |")
+    before, after = result["profile_uncompiled"], result["profile"]
+    lines += ["", f"Where the time goes: {SCENARIO} pid lab seed {seed}, cProfile (its overhead inflates small Python "
+                  f"calls; shares, not seconds, are the figure), with the compiled kernels (profiled loop "
+                  f"{after['profiled_loop_s']:.2f} s) and without them (CasADi rk, NumPy EKF: "
+                  f"{before['profiled_loop_s']:.2f} s).", "",
+              "| component | compiled [s] | share | uncompiled [s] | share |", "|---|---|---|---|---|"]
+    for component, v in sorted(after["components"].items(), key=lambda kv: -kv[1]["share"]):
+        b = before["components"][component]
+        lines.append(f"| {component} | {v['profiled_s']:.3f} | {v['share'] * 100:.0f} % | {b['profiled_s']:.3f} | "
+                     f"{b['share'] * 100:.0f} % |")
     lines += ["", f"Goal (issue 14): pid under lab <= {GOAL_PID_LAB} s/s."]
     if quick:
         lines += ["", "(--quick: 3 s flights, one repeat.)"]

@@ -56,24 +56,27 @@ class ConditionsLog:
 class FlightConditions:
     """The conditions of one flight (see the module docstring)."""
 
-    def __init__(self, settings: ConditionsSettings, params: FlexbeeParams, dt: float, seed: int = 0):
+    def __init__(self, settings: ConditionsSettings, params: FlexbeeParams, dt: float, seed: int = 0, *,
+                 compiled: bool | None = None):
         self.settings, self.params, self.dt, self.seed = settings, params, float(dt), check_seed(seed)
         self.vehicle = draw_vehicle(settings.uncertainty, params, stream(seed, "vehicle"))
         self._wind = WindField(settings.wind, dt, seed) if settings.wind.active else None
         self._imu = Imu(settings.imu, stream(seed, "sensor:imu")) if settings.estimated else None
         self._aiding = [AidingSensor(name, spec, stream(seed, f"sensor:{name}"))
                         for name, spec in settings.aiding.items()]
-        self._ekf = ErrorStateEkf(settings.estimator_settings(params.gravity)) if settings.estimated else None
+        self._ekf = (ErrorStateEkf(settings.estimator_settings(params.gravity), compiled=compiled)
+                     if settings.estimated else None)
         self._pipeline = None
         self._base_parameters: np.ndarray | None = None  # set by plant_parameters
         self._rows: list[tuple] = []
 
     @classmethod
     def for_scenario(cls, conditions: str | ConditionsSettings, scenario, params: FlexbeeParams,
-                     seed: int = 0) -> "FlightConditions":
-        """The preset ``conditions`` with ``scenario``'s own condition tables (if it has any) on top."""
+                     seed: int = 0, *, compiled: bool | None = None) -> "FlightConditions":
+        """The preset ``conditions`` with ``scenario``'s own condition tables (if it has any) on top; ``compiled``:
+        the estimator's kernels (:class:`~flexbee_opt.conditions.estimator.ErrorStateEkf`)."""
         tables = getattr(scenario, "conditions_tables", None) or {}
-        return cls(load_conditions(conditions, tables), params, scenario.control_period, seed)
+        return cls(load_conditions(conditions, tables), params, scenario.control_period, seed, compiled=compiled)
 
     @property
     def name(self) -> str:
@@ -206,7 +209,7 @@ class FlightConditions:
 
 
 def build_conditions(conditions: str | ConditionsSettings | None, scenario, params: FlexbeeParams,
-                     seed: int = 0) -> FlightConditions:
+                     seed: int = 0, *, compiled: bool | None = None) -> FlightConditions:
     """``simulate``'s entry point: ``None`` means the default preset (``lab``)."""
     return FlightConditions.for_scenario(DEFAULT_CONDITIONS if conditions is None else conditions, scenario, params,
-                                         seed)
+                                         seed, compiled=compiled)
