@@ -220,7 +220,7 @@ def saturate_commands(commands: np.ndarray, params: FlexbeeParams) -> tuple[np.n
     # minimum(maximum()): np.clip's values (NaN included) without its wrapper's cost on the hot path
     u[0:4] = np.minimum(np.maximum(u[0:4], 0.0), params.alpha_max)
     u[8:12] = np.minimum(np.maximum(u[8:12], params.thrust_min), params.thrust_max)
-    return u, bool(np.any(np.abs(u - commands) > 1e-9))
+    return u, bool((np.abs(u - commands) > 1e-9).any())
 
 
 def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, allocator: str = DEFAULT_ALLOCATOR,
