@@ -28,6 +28,7 @@ from .uncertainty import draw_vehicle
 from .wind import WindField
 
 NEES_PROBABILITY = 0.95
+NEES_BATCH = 50  # steps whose NEES is computed in one stacked solve
 
 
 @dataclass(frozen=True)
@@ -130,6 +131,7 @@ class FlightConditions:
     def reset(self, x0: np.ndarray, initial_command: np.ndarray, t0: float = 0.0) -> np.ndarray:
         """Start the flight at the true state ``x0``; returns what the controller reads at ``t0``."""
         self._rows = []
+        self._nees_pending: list[tuple[int, np.ndarray, np.ndarray]] = []  # (row, covariance, error)
         self._previous = None
         self._pending: list[Measurement] = []
         if not self.settings.latency.ideal or np.any(self.vehicle.thrust_gains != 1.0) or self.settings.fan_faults:
@@ -168,7 +170,11 @@ class FlightConditions:
         truth = (x[STATE.position], x[STATE.velocity], x[STATE.quaternion], imu.gyro_bias, imu.accel_bias)
         seen = ekf.estimate_vector()
         error = ekf.error(*truth)
-        self._rows.append((seen, wind, error, ekf.nees_of_error(error)))
+        # the NEES is only logged: computed in batches (one LAPACK call for many steps, the same numbers)
+        self._nees_pending.append((len(self._rows), ekf.covariance, error))
+        self._rows.append([seen, wind, error, None])
+        if len(self._nees_pending) >= NEES_BATCH:
+            self._flush_nees()
         out = x.copy()
         out[0:13] = seen  # actuator states, if any, stay true: the controller's model does not read them
         return out
@@ -200,7 +206,20 @@ class FlightConditions:
                   else [(dt, np.asarray(command, float))])
         return plant.advance(pieces)
 
+    def _flush_nees(self) -> None:
+        """The NEES of the steps waiting for it: error^T P^-1 error by one stacked solve (each matrix is solved by the
+        same LAPACK routine as alone; the filter never changes a covariance it has handed out)."""
+        if not self._nees_pending:
+            return
+        rows, covariances, errors = zip(*self._nees_pending)
+        errors = np.array(errors)
+        solved = np.linalg.solve(np.array(covariances), errors[:, :, None])[:, :, 0]
+        for row, error, x in zip(rows, errors, solved):
+            self._rows[row][3] = float(error @ x)
+        self._nees_pending = []
+
     def log(self) -> ConditionsLog:
+        self._flush_nees()
         estimate = np.array([r[0] for r in self._rows]).reshape(-1, 13)
         wind = np.array([r[1] for r in self._rows]).reshape(-1, 3)
         if self._ekf is None:
