@@ -17,6 +17,7 @@ The two loops are classes of their own because the locked-nozzle controller uses
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -110,15 +111,48 @@ def limit_tilt(q_ref, params: FlexbeeParams) -> np.ndarray:
 
 
 def integrate_with_anti_windup(integral, error, gain, dt, unallocated, limit, enabled: bool) -> np.ndarray:
-    """One step of I += K_i e dt, frozen on axes whose demand was cut in the direction I pushes."""
-    increment = gain * error * dt
-    if enabled:
-        frozen = (np.abs(unallocated) > SATURATION_TOLERANCE) & (np.sign(unallocated) == np.sign(increment))
-        increment = np.where(frozen, 0.0, increment)
-    return np.minimum(np.maximum(integral + increment, -limit), limit)  # np.clip's value, without its cost
+    """One step of I += K_i e dt, frozen on axes whose demand was cut in the direction I pushes.
+
+    Per axis on Python floats (the NumPy form's ten calls on 3-vectors cost more than the arithmetic): the same
+    products, comparisons and clipping, NaN included (a NaN never freezes an axis and stays NaN)."""
+    out = []
+    for i_k, e_k, k_k, u_k, l_k in zip(np.asarray(integral, float).tolist(), np.asarray(error, float).tolist(),
+                                       np.asarray(gain, float).tolist(), np.asarray(unallocated, float).tolist(),
+                                       np.asarray(limit, float).tolist()):
+        increment = k_k * e_k * dt
+        if enabled and abs(u_k) > SATURATION_TOLERANCE and _sign(u_k) == _sign(increment):
+            increment = 0.0
+        out.append(min(max(i_k + increment, -l_k), l_k))  # np.clip's value
+    return np.array(out)
 
 
-class TranslationLoop:
+def _sign(value: float) -> float:
+    """np.sign of a float (NaN for NaN, so it equals nothing)."""
+    return value if value != value else float((value > 0) - (value < 0))
+
+
+def gain_arrays(gains) -> dict[str, np.ndarray]:
+    """Each field of a gains dataclass (tuples of 3) as a read-only float array (built once per gains object)."""
+    arrays = {}
+    for field in dataclasses.fields(gains):
+        array = np.asarray(getattr(gains, field.name), dtype=float)
+        array.flags.writeable = False
+        arrays[field.name] = array
+    return arrays
+
+
+class _GainArrays:
+    """``self._g``: the loop's gains as arrays, rebuilt only when ``self.gains`` is another object."""
+
+    @property
+    def _g(self) -> dict[str, np.ndarray]:
+        cached = getattr(self, "_gain_cache", None)
+        if cached is None or cached[0] is not self.gains:
+            cached = self._gain_cache = (self.gains, gain_arrays(self.gains))
+        return cached[1]
+
+
+class TranslationLoop(_GainArrays):
     """Position P -> velocity PI -> world acceleration command (without gravity)."""
 
     def __init__(self, gains: TranslationGains, dt: float, acceleration_feedforward: bool = False):
@@ -137,22 +171,22 @@ class TranslationLoop:
         self.integral = np.clip(np.asarray(value, dtype=float), -limit, limit)
 
     def acceleration(self, position, velocity, reference: Reference) -> np.ndarray:
-        g = self.gains
-        velocity_command = reference.velocity + np.asarray(g.position_p) * (reference.position - position)
+        g = self._g
+        velocity_command = reference.velocity + g["position_p"] * (reference.position - position)
         self.velocity_error = velocity_command - velocity
-        command = np.asarray(g.velocity_p) * self.velocity_error + self.integral
+        command = g["velocity_p"] * self.velocity_error + self.integral
         if self.acceleration_feedforward:
             command = command + reference.acceleration
         return command
 
     def integrate(self, unallocated_acceleration, anti_windup: bool = True) -> None:
-        g = self.gains
-        self.integral = integrate_with_anti_windup(self.integral, self.velocity_error, np.asarray(g.velocity_i),
-                                                   self.dt, unallocated_acceleration, np.asarray(g.integral_limit),
+        g = self._g
+        self.integral = integrate_with_anti_windup(self.integral, self.velocity_error, g["velocity_i"],
+                                                   self.dt, unallocated_acceleration, g["integral_limit"],
                                                    anti_windup)
 
 
-class RotationLoop:
+class RotationLoop(_GainArrays):
     """Quaternion attitude error P -> body rate PI -> body moment (with the gyroscopic term)."""
 
     def __init__(self, gains: RotationGains, inertia, dt: float):
@@ -171,16 +205,16 @@ class RotationLoop:
         self.integral = np.clip(np.asarray(value, dtype=float), -limit, limit)
 
     def moment(self, q, omega, q_ref, omega_ref) -> np.ndarray:
-        g = self.gains
-        rate_command = np.asarray(g.attitude_p) * attitude_error(q, q_ref) + omega_ref
+        g = self._g
+        rate_command = g["attitude_p"] * attitude_error(q, q_ref) + omega_ref
         self.rate_error = rate_command - omega
-        angular_acceleration = np.asarray(g.rate_p) * self.rate_error + self.integral
+        angular_acceleration = g["rate_p"] * self.rate_error + self.integral
         return self.inertia * angular_acceleration + cross3(omega, self.inertia * omega)
 
     def integrate(self, unallocated_moment, anti_windup: bool = True) -> None:
-        g = self.gains
-        self.integral = integrate_with_anti_windup(self.integral, self.rate_error, np.asarray(g.rate_i), self.dt,
-                                                   unallocated_moment / self.inertia, np.asarray(g.integral_limit),
+        g = self._g
+        self.integral = integrate_with_anti_windup(self.integral, self.rate_error, g["rate_i"], self.dt,
+                                                   unallocated_moment / self.inertia, g["integral_limit"],
                                                    anti_windup)
 
 
