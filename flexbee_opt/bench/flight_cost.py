@@ -1,7 +1,7 @@
 """Flight cost: wall seconds per simulated second of one flight of ``circle``, per controller (issue 14).
 
-    flexbee bench flight-cost [--quick] [--seed 0] [--out benchmarks/results]
-    python benchmarks/bench_flight_cost.py [--quick] [--seed 0] [--out benchmarks/results]
+    flexbee bench flight-cost [--quick] [--seed 0] [--out benchmarks/results] [--baseline CHECKOUT]
+    python benchmarks/bench_flight_cost.py [--quick] [--seed 0] [--out benchmarks/results] [--baseline CHECKOUT]
 
 Side by side in one run (the machine is shared, so only rows of the same run compare): ``pid`` and ``nmpc``
 under ``ideal`` and ``lab``, each on the fixed-step RK4 plant with the compiled kernels (the default: plant and EKF
@@ -18,11 +18,14 @@ from __future__ import annotations
 
 import cProfile
 import dataclasses
+import json
 import logging
 import os
 import platform
 import pstats
 import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -85,6 +88,40 @@ def plant_alone(commands: np.ndarray, dt: float, plant: str, params: FlexbeePara
     return (time.perf_counter() - start) / (len(commands) * dt)
 
 
+#: One PID flight of the baseline tree, in a process of its own (its package on PYTHONPATH): prints the loop's wall
+#: seconds per simulated second and the position RMSE as JSON. Only API every version has is used.
+_BASELINE_FLIGHT = """
+import json, sys
+import numpy as np
+from flexbee_opt.params import FlexbeeParams
+from flexbee_opt.scenarios import load_scenario
+from flexbee_opt.simulation import build_controller, simulate
+conditions, seed, duration = sys.argv[1], int(sys.argv[2]), (float(sys.argv[3]) if sys.argv[3] != "None" else None)
+params, scenario = FlexbeeParams(), load_scenario("circle")
+log = simulate(scenario, build_controller("pid", scenario, params), params=params, duration=duration,
+               conditions=conditions, seed=seed)
+e = log.position - log.position_ref
+print(json.dumps({"wall_per_sim": log.wall_time / log.simulated_time,
+                  "rmse_position_m": float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))}))
+"""
+
+
+def baseline_flight(baseline: Path, conditions: str, seed: int, duration: float | None) -> dict:
+    """The PID flight of ``circle`` flown by the package in ``baseline`` (a checkout, e.g. a worktree of main)."""
+    env = {**os.environ, "PYTHONPATH": str(baseline)}
+    done = subprocess.run([sys.executable, "-c", _BASELINE_FLIGHT, conditions, str(seed), str(duration)], env=env,
+                          capture_output=True, text=True, check=True, cwd=str(baseline))
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _commit(path: Path) -> str:
+    try:
+        return subprocess.run(["git", "-C", str(path), "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
 def where_time_goes(seed: int, duration: float, params: FlexbeeParams, compiled: bool | None = None) -> dict:
     """cProfile of one PID flight under ``lab`` (default plant): each component's share of the loop."""
     scenario = load_scenario(SCENARIO)
@@ -109,7 +146,7 @@ def where_time_goes(seed: int, duration: float, params: FlexbeeParams, compiled:
                       f"({scenario.plant.method}), {kernels}", "profiled_loop_s": loop, "components": shares}
 
 
-def run_benchmark(seed: int = 0, *, quick: bool = False) -> dict:
+def run_benchmark(seed: int = 0, *, quick: bool = False, baseline: Path | None = None) -> dict:
     params = FlexbeeParams()
     duration = 3.0 if quick else None
     repeats = 1 if quick else 3
@@ -120,6 +157,21 @@ def run_benchmark(seed: int = 0, *, quick: bool = False) -> dict:
             rows.append({"controller": controller, "skipped": why})
             continue
         for conditions in CONDITIONS:
+            if baseline is not None and controller == "pid":  # the baseline's flight interleaved with this tree's
+                walls, this, base = [], [], None
+                for _ in range(repeats):
+                    base = baseline_flight(baseline, conditions, seed, duration)
+                    walls.append(base["wall_per_sim"])
+                    log = fly(controller, conditions, "rk4", seed, duration, params)
+                    this.append(log.wall_time / log.simulated_time)
+                rows.append({"controller": controller, "conditions": conditions,
+                             "plant": f"baseline {_commit(baseline)} (interleaved with rk4: {min(this):.4f})",
+                             "simulated_s": log.simulated_time, "wall_per_sim_min": min(walls),
+                             "wall_per_sim_median": statistics.median(walls), "repeats": repeats,
+                             "interleaved_rk4_min": min(this), "rmse_position_m": base["rmse_position_m"],
+                             "load_average_1min": os.getloadavg()[0], "baseline": str(baseline)})
+                print(f"  {controller} {conditions} baseline: {min(walls):.4f} s/s (this tree {min(this):.4f})",
+                      flush=True)
             for plant, method, compiled in PLANTS:
                 walls, log = [], None
                 for _ in range(repeats):
@@ -153,7 +205,8 @@ def markdown(result: dict, seed: int, quick: bool, load: tuple[float, float]) ->
             lines.append(f"| {r['controller']} | | | | | | | | skipped: {r['skipped']} |")
             continue
         lines.append(f"| {r['controller']} | {r['conditions']} | {r['plant']} | {r['wall_per_sim_min']:.4f} | "
-                     f"{r['wall_per_sim_median']:.4f} | {1 / r['wall_per_sim_min']:.0f} | {alone[r['plant']]:.4f} | "
+                     f"{r['wall_per_sim_median']:.4f} | {1 / r['wall_per_sim_min']:.0f} | "
+                     f"{alone[r['plant']] if r['plant'] in alone else float('nan'):.4f} | "
                      f"{r['rmse_position_m'] * 100:.4f} | {r['load_average_1min']:.2f} |")
     before, after = result["profile_uncompiled"], result["profile"]
     lines += ["", f"Where the time goes: {SCENARIO} pid lab seed {seed}, cProfile (its overhead inflates small Python "
@@ -171,13 +224,19 @@ def markdown(result: dict, seed: int, quick: bool, load: tuple[float, float]) ->
     return "\n".join(lines) + "\n"
 
 
-def main(quick: bool = False, out: Path = Path("benchmarks/results"), seed: int = 0) -> int:
-    """Run, print the JSON and the table, write ``flight_cost.json`` and ``flight_cost.md`` into ``out``."""
+def main(quick: bool = False, out: Path = Path("benchmarks/results"), seed: int = 0,
+         baseline: Path | None = None) -> int:
+    """Run, print the JSON and the table, write ``flight_cost.json`` and ``flight_cost.md`` into ``out``.
+
+    ``baseline``: a checkout of the package (e.g. ``git worktree add /tmp/base main``) whose PID flights are flown
+    in processes of their own, interleaved with this tree's, and tabled beside them."""
     out = Path(out)
+    if baseline is not None and not (Path(baseline) / "flexbee_opt" / "__init__.py").is_file():
+        raise ValueError(f"--baseline {baseline}: no flexbee_opt package there")
     prepare_output_dir(out)
     logging.getLogger("flexbee_opt.control.nmpc").setLevel(logging.ERROR)
     started, load_before = time.perf_counter(), os.getloadavg()[0]
-    result = run_benchmark(seed, quick=quick)
+    result = run_benchmark(seed, quick=quick, baseline=None if baseline is None else Path(baseline).resolve())
     load = (load_before, os.getloadavg()[0])
     report = {"benchmark": "flight_cost", "quick": quick, "seed": seed, "scenario": SCENARIO,
               "unit": "wall seconds per simulated second", "nmpc_options": NMPC_OPTIONS,

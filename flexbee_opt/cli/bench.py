@@ -71,7 +71,6 @@ SIMPLE_TARGETS = {
     "polytope-cost": ("polytope_cost", "attainable box demands the QP's inner polytope misses, per facets / cap rings"),
     "campaign": ("campaign", "campaign machinery: flights/hour with 1 and 2 workers, client memory, resume time"),
     "conditions": ("conditions", "every scenario under lab and outdoor with pid and nmpc, one seeded run each"),
-    "flight-cost": ("flight_cost", "wall s per simulated s of circle: pid/nmpc x ideal/lab x rk4/cvodes, profiled"),
 }
 
 
@@ -112,6 +111,24 @@ def _nmpc_solvers(options: BenchOptions) -> int:
     return main(quick=options.quick, out=options.out, seed=options.seed, solvers=extra.solvers, speed=extra.speed,
                 circle_duration=extra.circle_duration, wind=tuple(extra.wind), compiled=not extra.no_compile,
                 json_path=extra.json)
+
+
+def _flight_cost_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--baseline", type=Path, metavar="CHECKOUT",
+                        help="a checkout of the package (e.g. a worktree of main) whose PID flights are flown "
+                             "interleaved with this tree's, in processes of their own, and tabled beside them")
+
+
+@bench_target("flight-cost", "wall s per simulated s of circle: pid/nmpc x ideal/lab x compiled/uncompiled rk4/cvodes, "
+              "profiled", arguments=_flight_cost_arguments)
+def _flight_cost(options: BenchOptions) -> int:
+    from ..bench.flight_cost import main
+
+    try:
+        return main(quick=options.quick, out=options.out, seed=options.seed, baseline=options.target_args.baseline)
+    except ValueError as error:
+        print(f"flexbee bench flight-cost: {error}", file=sys.stderr)
+        return 2
 
 
 def _nmpc_robustness_arguments(parser: argparse.ArgumentParser) -> None:
