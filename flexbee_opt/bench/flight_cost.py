@@ -165,7 +165,8 @@ def run_benchmark(seed: int = 0, *, quick: bool = False, baseline: Path | None =
                     log = fly(controller, conditions, "rk4", seed, duration, params)
                     this.append(log.wall_time / log.simulated_time)
                 rows.append({"controller": controller, "conditions": conditions,
-                             "plant": f"baseline {_commit(baseline)} (interleaved with rk4: {min(this):.4f})",
+                             "plant": f"baseline {baseline.name} @ {_commit(baseline)} (interleaved with rk4: "
+                                      f"{min(this):.4f})",
                              "simulated_s": log.simulated_time, "wall_per_sim_min": min(walls),
                              "wall_per_sim_median": statistics.median(walls), "repeats": repeats,
                              "interleaved_rk4_min": min(this), "rmse_position_m": base["rmse_position_m"],
