@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import logging
+import subprocess
 import threading
 from pathlib import Path
 
@@ -22,6 +24,7 @@ import numpy as np
 
 from .control.compiled import compile_library, compiler_available
 
+log = logging.getLogger(__name__)
 _C_INT = ctypes.c_longlong  # casadi_int of the generated code (checked against each library)
 _DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 _LIBRARIES: dict[str, tuple[Path, list]] = {}  # key -> (library, functions), so a process generates each set of functions once
@@ -31,6 +34,23 @@ _LOCK = threading.Lock()
 def available() -> bool:
     """True when kernels can be compiled here (the compile cache's C compiler is on PATH)."""
     return compiler_available()
+
+
+def kernels_or_none(build, compiled: bool | None, what: str):
+    """``build()`` when ``compiled`` is True (its errors raise) or None with a compiler on PATH; None otherwise.
+
+    With ``compiled=None`` a build that fails (an unsafe cache folder, a compiler error) is logged as a warning and
+    the caller runs its reference method instead: the same answers at the old cost, never a failed flight."""
+    if compiled is False or (compiled is None and not available()):
+        return None
+    try:
+        return build()
+    except (OSError, RuntimeError, subprocess.CalledProcessError) as error:
+        if compiled:
+            raise
+        log.warning("%s: compiled kernels unavailable (%s: %s); running the uncompiled reference", what,
+                    type(error).__name__, error)
+        return None
 
 
 def library(key: str, stem: str, build, cache_dir: Path | None = None) -> tuple[Path, list[ca.Function]]:

@@ -20,7 +20,7 @@ import casadi as ca
 import numpy as np
 
 from .concurrency import exclusive, init_guard
-from . import plant_compiled
+from . import native, plant_compiled
 from .dynamics import FlexbeeModel
 
 METHODS = ("cvodes", "rk4")
@@ -45,7 +45,8 @@ class Plant:
 
     ``compiled`` (rk4 only): the same RK4 steps as generated C, a whole :meth:`advance` in one call
     (:mod:`flexbee_opt.plant_compiled`; equal to CasADi's ``rk`` to round-off). None (default): when a C compiler
-    is on PATH; False: CasADi's ``rk`` integrator; True: compiled or an error.
+    is on PATH (a build that fails there is logged and falls back); False: CasADi's ``rk`` integrator; True:
+    compiled or an error.
     """
 
     def __init__(self, model: FlexbeeModel, p=None, *, method: str = "cvodes", rk4_steps: int = 4,
@@ -65,12 +66,12 @@ class Plant:
         dae = {"x": x, "p": ca.vertcat(u, prm, dt), "ode": dt * model.f(x, u, prm)}
         self._dae, self._max_step = dae, (None if method == "cvodes" else rk4_max_step)
         self._rk4_steps, self._integrator, self._compiled = int(rk4_steps), None, None
-        if method == "rk4" and (compiled or (compiled is None and plant_compiled.available())):
-            self._compiled = plant_compiled.CompiledRk4(model)
-        elif method == "cvodes":
+        if method == "rk4":
+            self._compiled = native.kernels_or_none(lambda: plant_compiled.CompiledRk4(model), compiled, "plant")
+        if method == "cvodes":
             self._integrator = ca.integrator("flexbee_plant", "cvodes", dae, 0.0, 1.0,
                                              {"abstol": abstol, "reltol": reltol, "max_num_steps": 100000})
-        else:
+        elif self._compiled is None:
             self._integrator = self._rk4(int(rk4_steps))
         self._rk4_by_steps = {}
         self.reset(model.hover_state())

@@ -53,11 +53,6 @@ def substep_chain(substep: ca.Function, model, steps: int) -> ca.Function:
 STEM = "flexbee_plant_rk4"
 
 
-def available() -> bool:
-    """True when the compiled plant can be built here (a C compiler on PATH)."""
-    return native.available()
-
-
 class CompiledRk4:
     """The chained RK4 sub-steps of one model as native kernels sharing one set of buffers: write the start
     state, the inputs, p and the sub-steps' lengths and renormalisation flags, then :meth:`run` (one per plant;

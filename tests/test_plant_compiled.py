@@ -169,3 +169,25 @@ def test_ekf_kernels_follow_the_numpy_filter(params):
         fast, reference = filters
         np.testing.assert_allclose(fast.estimate_vector(), reference.estimate_vector(), rtol=0, atol=1e-11)
         np.testing.assert_allclose(fast.covariance, reference.covariance, rtol=1e-9, atol=1e-18)
+
+
+def test_an_unusable_cache_falls_back_to_the_reference_plant_unless_compiled_is_required(params, tmp_path, monkeypatch,
+                                                                                          caplog):
+    """compiled=None never fails a flight for want of kernels: a cache others may write is refused (its libraries
+    cannot be trusted), the plant runs CasADi's rk with a warning; compiled=True raises the refusal."""
+    from flexbee_opt.control.compiled import UnsafeCache
+
+    unsafe = tmp_path / "cache"
+    unsafe.mkdir()
+    unsafe.chmod(0o777)
+    monkeypatch.setenv("FLEXBEE_OPT_CACHE", str(unsafe))
+    monkeypatch.setattr(native, "_LIBRARIES", {})  # nothing built in this process yet
+    model = _lab_model(params)
+    with caplog.at_level("WARNING", logger="flexbee_opt.native"):
+        plant = Plant(model, method="rk4", rk4_max_step=0.005)
+    assert not plant.compiled and "uncompiled reference" in caplog.text
+    reference = Plant(model, method="rk4", rk4_max_step=0.005, compiled=False)
+    u = model.hover_input()
+    np.testing.assert_array_equal(plant.advance([(0.005, u), (0.015, u)]), reference.advance([(0.005, u), (0.015, u)]))
+    with pytest.raises(UnsafeCache):
+        Plant(model, method="rk4", rk4_max_step=0.005, compiled=True)

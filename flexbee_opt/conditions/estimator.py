@@ -109,6 +109,12 @@ class NominalState:
                             self.gyro_bias.copy(), self.accel_bias.copy())
 
 
+def _ekf_kernels():
+    from .estimator_native import EkfKernels  # here: generating its C is only for filters that use it
+
+    return EkfKernels()
+
+
 def _nominal_vector(s: NominalState) -> np.ndarray:
     return np.concatenate([s.position, s.velocity, s.quaternion, s.gyro_bias, s.accel_bias])
 
@@ -135,11 +141,7 @@ class ErrorStateEkf:
         self._constant: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # F's fixed blocks and Q by period
         # compiled: the same propagation and update as C kernels (estimator_native; equal to round-off).
         # None: when a C compiler is on PATH; False: NumPy (the reference the kernels are tested against)
-        self._kernels = None
-        if compiled or (compiled is None and native.available()):
-            from .estimator_native import EkfKernels
-
-            self._kernels = EkfKernels()
+        self._kernels = native.kernels_or_none(_ekf_kernels, compiled, "estimator")
 
     @property
     def compiled(self) -> bool:
