@@ -1,7 +1,9 @@
 """The one simulation plant every controller and benchmark runs against.
 
 A CasADi ``integrator`` over one control period, the period itself a parameter so one integrator
-serves any ``dt``: SUNDIALS cvodes (variable step, default) or fixed-step RK4 (CasADi's ``rk``).
+serves any ``dt``: SUNDIALS cvodes (variable step, default) or fixed-step RK4 (CasADi's ``rk``, or the same steps
+as compiled C when a compiler is on PATH: :mod:`flexbee_opt.plant_compiled`, a whole :meth:`Plant.advance` of a
+control period's pieces in one call).
 After each step the quaternion is renormalised (the ODE keeps it unit only up to integration error).
 Non-finite inputs raise ``ValueError`` before the state is touched; a step whose result is not
 finite raises ``FloatingPointError`` and leaves the state as it was.
