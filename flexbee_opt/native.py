@@ -56,7 +56,7 @@ def kernels_or_none(build, compiled: bool | None, what: str):
 def library(key: str, stem: str, build, cache_dir: Path | None = None) -> tuple[Path, list[ca.Function]]:
     """The shared library of the functions ``build()`` returns, and those functions: generated once per process
     for ``key`` (e.g. a digest of the expressions) and compiled once per machine (the cache hashes the C source)."""
-    digest = hashlib.sha256(f"{stem}\n{key}".encode()).hexdigest()
+    digest = hashlib.sha256(f"{stem}\n{key}\n{cache_dir}".encode()).hexdigest()
     with _LOCK:
         if digest not in _LIBRARIES:
             functions = build()
