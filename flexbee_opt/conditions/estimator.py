@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import native
+from ..rotations import quat_conjugate_np as quat_conjugate
 from ..rotations import quat_multiply_np as quat_multiply
 from ..rotations import rotation_from_quat_np
 from .sensors import Measurement, small_rotation
@@ -107,11 +109,25 @@ class NominalState:
                             self.gyro_bias.copy(), self.accel_bias.copy())
 
 
+def _ekf_kernels():
+    from .estimator_native import EkfKernels  # here: generating its C is only for filters that use it
+
+    return EkfKernels()
+
+
+def _nominal_vector(s: NominalState) -> np.ndarray:
+    return np.concatenate([s.position, s.velocity, s.quaternion, s.gyro_bias, s.accel_bias])
+
+
+def _nominal_state(v: np.ndarray) -> NominalState:
+    return NominalState(v[0:3], v[3:6], v[6:10], v[10:13], v[13:16])
+
+
 @dataclass
 class _Record:
     t: float
-    state: NominalState
-    covariance: np.ndarray
+    state: NominalState | None  # None: predicted but not yet propagated (ErrorStateEkf._newest)
+    covariance: np.ndarray | None
     imu: tuple[np.ndarray, np.ndarray, float] | None = None  # the sample over [t, t + period)
 
 
@@ -119,10 +135,17 @@ class ErrorStateEkf:
     """``reset`` at a first estimate, then per control step ``predict(gyro, accel, period)`` and
     ``fuse(measurements, now)`` with whatever has arrived. Not thread-safe: one filter per flight."""
 
-    def __init__(self, settings: EstimatorSettings):
+    def __init__(self, settings: EstimatorSettings, *, compiled: bool | None = None):
         self.settings = settings
         self.rejected_late = 0  # measurements older than the buffer
         self._constant: dict[float, tuple[np.ndarray, np.ndarray]] = {}  # F's fixed blocks and Q by period
+        # compiled: the same propagation and update as C kernels (estimator_native; equal to round-off).
+        # None: when a C compiler is on PATH; False: NumPy (the reference the kernels are tested against)
+        self._kernels = native.kernels_or_none(_ekf_kernels, compiled, "estimator")
+
+    @property
+    def compiled(self) -> bool:
+        return self._kernels is not None
 
     def reset(self, t: float, position, velocity, quaternion, gyro_bias=(0, 0, 0), accel_bias=(0, 0, 0)) -> None:
         q = np.asarray(quaternion, float)
@@ -140,11 +163,23 @@ class ErrorStateEkf:
 
     @property
     def state(self) -> NominalState:
-        return self._history[-1].state
+        return self._newest().state
 
     @property
     def covariance(self) -> np.ndarray:
-        return self._history[-1].covariance
+        return self._newest().covariance
+
+    def _newest(self) -> _Record:
+        """The newest record, propagated now if :meth:`predict` left it pending. A prediction is computed when
+        read, so the one a delayed measurement is about to replace (the usual case under ``lab``: the pose of
+        the previous step arrives each step) is never computed twice; the arithmetic is the same."""
+        newest = self._history[-1]
+        if newest.state is None:
+            previous = self._history[-2]
+            gyro, accel, period = previous.imu
+            newest.state, newest.covariance = self._propagate(previous.state, previous.covariance, gyro, accel,
+                                                              period)
+        return newest
 
     @property
     def angular_rate(self) -> np.ndarray:
@@ -159,7 +194,7 @@ class ErrorStateEkf:
     def error(self, position, velocity, quaternion, gyro_bias, accel_bias) -> np.ndarray:
         """The 15-vector true minus estimate (the attitude as the local rotation vector)."""
         s = self.state
-        q_err = quat_multiply(np.array([s.quaternion[0], *-s.quaternion[1:]]), np.asarray(quaternion, float))
+        q_err = quat_multiply(quat_conjugate(s.quaternion), np.asarray(quaternion, float))
         return np.concatenate([np.asarray(position) - s.position, np.asarray(velocity) - s.velocity,
                                rotation_log(q_err), np.asarray(gyro_bias) - s.gyro_bias,
                                np.asarray(accel_bias) - s.accel_bias])
@@ -176,16 +211,21 @@ class ErrorStateEkf:
     def predict(self, gyro, accel, period: float) -> None:
         """Advance by ``period`` [s] with the IMU's mean rate ``gyro`` [rad/s] and specific force ``accel``."""
         gyro, accel = np.asarray(gyro, float), np.asarray(accel, float)
-        last = self._history[-1]
+        last = self._newest()  # so that only the newest record is ever pending
         last.imu = (gyro, accel, float(period))
-        state, covariance = self._propagate(last.state, last.covariance, gyro, accel, period)
-        self._history.append(_Record(last.t + period, state, covariance))
+        self._history.append(_Record(last.t + period, None, None))  # propagated when read (_newest)
         self._last_gyro = gyro
-        self._last_rate = gyro - state.gyro_bias
+        self._last_rate = gyro - last.state.gyro_bias  # the propagation carries the biases over unchanged
         while self._history[-1].t - self._history[0].t > self.settings.buffer_time + 1e-9:
+            if len(self._history) == 2:  # the pending record's predecessor is about to go: propagate first
+                self._newest()
             self._history.popleft()
 
     def _propagate(self, s: NominalState, Pk: np.ndarray, gyro, accel, dt: float):
+        if self._kernels is not None:
+            nominal, Pn = self._kernels.run_propagate(_nominal_vector(s), Pk, gyro, accel, dt, self.settings.gravity,
+                                                      self._constant_parts(dt)[1])
+            return _nominal_state(nominal), Pn
         cfg = self.settings
         w = gyro - s.gyro_bias
         f = accel - s.accel_bias
@@ -239,7 +279,7 @@ class ErrorStateEkf:
         if not measurements:
             return 0
         if not self.settings.delay_compensation:
-            last = self._history[-1]
+            last = self._newest()
             for m in measurements:
                 last.state, last.covariance = self._update(last.state, last.covariance, m)
             return len(measurements)
@@ -249,11 +289,16 @@ class ErrorStateEkf:
         self.rejected_late += len(measurements) - len(pending)
         if not pending:
             return 0
-        # the record each measurement belongs to: the last one at or before its time of validity
-        times = np.array([r.t for r in history])
-        slots = [int(np.searchsorted(times, m.t + tol, side="right")) - 1 for m in pending]
+        # the record each measurement belongs to: the last one at or before its time of validity (searched from
+        # the newest: a measurement is a few records old; the filter above keeps every one at or after record 0)
+        slots = []
+        for m in pending:
+            i = len(history) - 1
+            while i > 0 and history[i].t > m.t + tol:
+                i -= 1
+            slots.append(i)
         first = slots[0]
-        record = history[first]
+        record = history[first] if first < len(history) - 1 else self._newest()
         state, covariance = record.state, record.covariance
         j = 0
         for i in range(first, len(history)):
@@ -270,6 +315,9 @@ class ErrorStateEkf:
 
     def _update(self, s: NominalState, Pk: np.ndarray, m: Measurement):
         H, residual = self._innovation(s, m)
+        if self._kernels is not None:
+            nominal, Pn = self._kernels.run_update(_nominal_vector(s), Pk, H, residual, m.sigma)
+            return _nominal_state(nominal), Pn
         Rm = np.diag(np.asarray(m.sigma, float) ** 2)
         S = H @ Pk @ H.T + Rm
         K = np.linalg.solve(S, H @ Pk).T
@@ -288,7 +336,7 @@ class ErrorStateEkf:
     def _innovation(s: NominalState, m: Measurement) -> tuple[np.ndarray, np.ndarray]:
         if m.kind == "pose":
             H = _POSE_H
-            q_err = quat_multiply(np.array([s.quaternion[0], *-s.quaternion[1:]]), m.value[3:7])
+            q_err = quat_multiply(quat_conjugate(s.quaternion), m.value[3:7])
             return H, np.concatenate([m.value[0:3] - s.position, rotation_log(q_err)])
         if m.kind == "position":
             return _POSITION_H, m.value - s.position

@@ -79,18 +79,26 @@ class ServoBank:
         self._inverses = np.array([np.linalg.pinv(d) for d in self._directions])  # 4 x 2 x 3: least-squares tilt
         self._scale = params.rope_radius / params.reel_radius  # servo angle per unit tilt projection
         self._held: np.ndarray | None = None  # 4 x 3
+        # the two products above written out term by term (einsum's order, without its per-call cost)
+        self._direction_columns = [self._directions[:, :, j].copy() for j in range(2)]  # 4 x 3 each
+        self._inverse_columns = [self._inverses[:, :, k].copy() for k in range(3)]  # 4 x 2 each
 
     def apply(self, command: np.ndarray) -> np.ndarray:
         s, u = self.settings, np.array(command, dtype=float)
         alpha, beta = u[0:4], u[4:8]
-        tilt = alpha[:, None] * np.stack([np.cos(beta + math.pi), np.sin(beta + math.pi)], axis=1)  # 4 x 2
-        angles = self._scale * np.einsum("nij,nj->ni", self._directions, tilt)
+        bend = beta + math.pi
+        tilt_x, tilt_y = (alpha * np.cos(bend))[:, None], (alpha * np.sin(bend))[:, None]
+        d_x, d_y = self._direction_columns
+        angles = self._scale * (d_x * tilt_x + d_y * tilt_y)  # 4 x 3
         if s.servo_resolution > 0:
             angles = np.round(angles / s.servo_resolution) * s.servo_resolution
         if self._held is not None and s.servo_deadband > 0:
             angles = np.where(np.abs(angles - self._held) <= s.servo_deadband, self._held, angles)
         self._held = angles
-        tilt = np.einsum("nij,nj->ni", self._inverses, angles / self._scale)
+        projections = angles / self._scale
+        i_0, i_1, i_2 = self._inverse_columns
+        # (0 + 2) + 1: the order einsum sums three terms in here (bit-identical; tests/test_conditions_actuation.py)
+        tilt = (i_0 * projections[:, 0:1] + i_2 * projections[:, 2:3]) + i_1 * projections[:, 1:2]  # 4 x 2
         alpha_held = np.hypot(tilt[:, 0], tilt[:, 1])
         u[4:8] = np.where(alpha_held > 1e-12, np.arctan2(tilt[:, 1], tilt[:, 0]) - math.pi, beta)
         u[0:4] = alpha_held
@@ -150,24 +158,26 @@ class ActuatorPipeline:
             points |= {f for f in frames if f > t + eps}
         pieces: list[tuple[float, np.ndarray]] = []
         starts = sorted(points)
-        inputs_of_last = None  # (shape, command, gains) objects the last piece was built from
+        last_shape = last_acting = last_gains = None  # the objects the last piece was built from
+        frame, n_frames = 0, len(frames)  # frames and starts both ascend: one pass finds the starts on a frame
         for j, start in enumerate(starts):
             stop = starts[j + 1] if j + 1 < len(starts) else end
             while len(self._queue) > 1 and self._queue[1][0] <= start + eps:
                 self._queue.popleft()
             acting = self._queue[0][1]
-            if s.servo_pwm_rate == 0 or any(abs(f - start) <= eps for f in frames):
+            while frame < n_frames and frames[frame] < start - eps:
+                frame += 1
+            if s.servo_pwm_rate == 0 or (frame < n_frames and frames[frame] <= start + eps):
                 self._shape = self._servo_shape(acting)
             gains = self._gains_at(start + eps) if self.fan_faults else self.thrust_gains
-            inputs = (self._shape, acting, gains)
-            if inputs_of_last is not None and all(a is b for a, b in zip(inputs, inputs_of_last)):
+            if self._shape is last_shape and acting is last_acting and gains is last_gains:
                 # the same objects give the same input: extend the last piece without building it again
                 pieces[-1] = (pieces[-1][0] + stop - start, pieces[-1][1])
                 continue
             u = np.concatenate([self._shape, gains * acting[8:12]])
-            if pieces and np.array_equal(pieces[-1][1], u):
+            if pieces and (pieces[-1][1] == u).all():  # np.array_equal (same shapes), without its overhead
                 pieces[-1] = (pieces[-1][0] + stop - start, u)
             else:
                 pieces.append((stop - start, u))
-            inputs_of_last = inputs
+            last_shape, last_acting, last_gains = self._shape, acting, gains
         return pieces

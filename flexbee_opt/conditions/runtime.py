@@ -16,6 +16,7 @@ import numpy as np
 
 from ..dynamics import STATE, FlexbeeModel
 from ..params import FlexbeeParams
+from ..rotations import quat_conjugate_np as quat_conjugate
 from ..rotations import quat_multiply_np as quat_multiply
 from .estimator import ErrorStateEkf, rotation, rotation_log
 from .latency import ActuatorPipeline
@@ -27,6 +28,7 @@ from .uncertainty import draw_vehicle
 from .wind import WindField
 
 NEES_PROBABILITY = 0.95
+NEES_BATCH = 50  # steps whose NEES is computed in one stacked solve
 
 
 @dataclass(frozen=True)
@@ -55,24 +57,27 @@ class ConditionsLog:
 class FlightConditions:
     """The conditions of one flight (see the module docstring)."""
 
-    def __init__(self, settings: ConditionsSettings, params: FlexbeeParams, dt: float, seed: int = 0):
+    def __init__(self, settings: ConditionsSettings, params: FlexbeeParams, dt: float, seed: int = 0, *,
+                 compiled: bool | None = None):
         self.settings, self.params, self.dt, self.seed = settings, params, float(dt), check_seed(seed)
         self.vehicle = draw_vehicle(settings.uncertainty, params, stream(seed, "vehicle"))
         self._wind = WindField(settings.wind, dt, seed) if settings.wind.active else None
         self._imu = Imu(settings.imu, stream(seed, "sensor:imu")) if settings.estimated else None
         self._aiding = [AidingSensor(name, spec, stream(seed, f"sensor:{name}"))
                         for name, spec in settings.aiding.items()]
-        self._ekf = ErrorStateEkf(settings.estimator_settings(params.gravity)) if settings.estimated else None
+        self._ekf = (ErrorStateEkf(settings.estimator_settings(params.gravity), compiled=compiled)
+                     if settings.estimated else None)
         self._pipeline = None
         self._base_parameters: np.ndarray | None = None  # set by plant_parameters
         self._rows: list[tuple] = []
 
     @classmethod
     def for_scenario(cls, conditions: str | ConditionsSettings, scenario, params: FlexbeeParams,
-                     seed: int = 0) -> "FlightConditions":
-        """The preset ``conditions`` with ``scenario``'s own condition tables (if it has any) on top."""
+                     seed: int = 0, *, compiled: bool | None = None) -> "FlightConditions":
+        """The preset ``conditions`` with ``scenario``'s own condition tables (if it has any) on top; ``compiled``:
+        the estimator's kernels (:class:`~flexbee_opt.conditions.estimator.ErrorStateEkf`)."""
         tables = getattr(scenario, "conditions_tables", None) or {}
-        return cls(load_conditions(conditions, tables), params, scenario.control_period, seed)
+        return cls(load_conditions(conditions, tables), params, scenario.control_period, seed, compiled=compiled)
 
     @property
     def name(self) -> str:
@@ -97,8 +102,9 @@ class FlightConditions:
     def model_for(self, thrust_lag: bool = True, servo_dynamics: bool = True, contact=None) -> FlexbeeModel:
         """The plant model for a loop without a :class:`~flexbee_opt.scenarios.Scenario` (e.g. the perch)."""
         params = self.params if self.settings.ideal else self.vehicle.params
+        drawn = not self.settings.ideal  # the arm a parameter: one expression (one compiled plant) for every draw
         return FlexbeeModel(params, inputs="commands", thrust_lag=thrust_lag, servo_dynamics=servo_dynamics,
-                            contact=contact, flight_conditions=not self.settings.ideal)
+                            contact=contact, flight_conditions=drawn, arm_parameter=drawn)
 
     def plant_parameters(self, scenario, model: FlexbeeModel) -> np.ndarray:
         """The plant's p: the drawn vehicle times the scenario's mismatch scales, its wind force, drag, CoM, fans."""
@@ -125,6 +131,7 @@ class FlightConditions:
     def reset(self, x0: np.ndarray, initial_command: np.ndarray, t0: float = 0.0) -> np.ndarray:
         """Start the flight at the true state ``x0``; returns what the controller reads at ``t0``."""
         self._rows = []
+        self._nees_pending: list[tuple[int, np.ndarray, np.ndarray]] = []  # (row, covariance, error)
         self._previous = None
         self._pending: list[Measurement] = []
         if not self.settings.latency.ideal or np.any(self.vehicle.thrust_gains != 1.0) or self.settings.fan_faults:
@@ -163,7 +170,11 @@ class FlightConditions:
         truth = (x[STATE.position], x[STATE.velocity], x[STATE.quaternion], imu.gyro_bias, imu.accel_bias)
         seen = ekf.estimate_vector()
         error = ekf.error(*truth)
-        self._rows.append((seen, wind, error, ekf.nees_of_error(error)))
+        # the NEES is only logged: computed in batches (one LAPACK call for many steps, the same numbers)
+        self._nees_pending.append((len(self._rows), ekf.covariance, error))
+        self._rows.append([seen, wind, error, None])
+        if len(self._nees_pending) >= NEES_BATCH:
+            self._flush_nees()
         out = x.copy()
         out[0:13] = seen  # actuator states, if any, stay true: the controller's model does not read them
         return out
@@ -173,7 +184,7 @@ class FlightConditions:
         and the velocity increment seen through the mid-period attitude (what a delta-angle / delta-velocity
         IMU integrates, in the form the EKF's prediction uses)."""
         q0 = previous[6:10]
-        rate = rotation_log(quat_multiply(np.array([q0[0], *-q0[1:]]), x[STATE.quaternion])) / dt
+        rate = rotation_log(quat_multiply(quat_conjugate(q0), x[STATE.quaternion])) / dt
         R_mid = rotation(quat_multiply(q0, small_rotation(0.5 * rate * dt)))
         acceleration = (x[STATE.velocity] - previous[STATE.velocity]) / dt + np.array([0.0, 0.0, self.params.gravity])
         return rate, R_mid.T @ acceleration
@@ -193,12 +204,22 @@ class FlightConditions:
         plant.set_parameters(p)
         pieces = (self._pipeline.segments(t, dt, command, solve_time) if self._pipeline is not None
                   else [(dt, np.asarray(command, float))])
-        x = None
-        for duration, u in pieces:
-            x = plant.step(u, duration)
-        return x
+        return plant.advance(pieces)
+
+    def _flush_nees(self) -> None:
+        """The NEES of the steps waiting for it: error^T P^-1 error by one stacked solve (each matrix is solved by the
+        same LAPACK routine as alone; the filter never changes a covariance it has handed out)."""
+        if not self._nees_pending:
+            return
+        rows, covariances, errors = zip(*self._nees_pending)
+        errors = np.array(errors)
+        solved = np.linalg.solve(np.array(covariances), errors[:, :, None])[:, :, 0]
+        for row, error, x in zip(rows, errors, solved):
+            self._rows[row][3] = float(error @ x)
+        self._nees_pending = []
 
     def log(self) -> ConditionsLog:
+        self._flush_nees()
         estimate = np.array([r[0] for r in self._rows]).reshape(-1, 13)
         wind = np.array([r[1] for r in self._rows]).reshape(-1, 3)
         if self._ekf is None:
@@ -207,7 +228,7 @@ class FlightConditions:
 
 
 def build_conditions(conditions: str | ConditionsSettings | None, scenario, params: FlexbeeParams,
-                     seed: int = 0) -> FlightConditions:
+                     seed: int = 0, *, compiled: bool | None = None) -> FlightConditions:
     """``simulate``'s entry point: ``None`` means the default preset (``lab``)."""
     return FlightConditions.for_scenario(DEFAULT_CONDITIONS if conditions is None else conditions, scenario, params,
-                                         seed)
+                                         seed, compiled=compiled)

@@ -70,11 +70,12 @@ class Imu:
         force over it; then the biases walk on by one period."""
         s, rng = self.spec, self._rng
         root = math.sqrt(period)
-        gyro = np.asarray(angular_rate, float) + self.gyro_bias + s.gyro_noise_density / root * rng.standard_normal(3)
-        accel = (np.asarray(specific_force, float) + self.accel_bias
-                 + s.accel_noise_density / root * rng.standard_normal(3))
-        self.gyro_bias = self.gyro_bias + s.gyro_bias_random_walk * root * rng.standard_normal(3)
-        self.accel_bias = self.accel_bias + s.accel_bias_random_walk * root * rng.standard_normal(3)
+        # one draw of 12: the same numbers as four draws of 3 in this order (a Generator fills sequentially)
+        n = rng.standard_normal(12)
+        gyro = np.asarray(angular_rate, float) + self.gyro_bias + s.gyro_noise_density / root * n[0:3]
+        accel = np.asarray(specific_force, float) + self.accel_bias + s.accel_noise_density / root * n[3:6]
+        self.gyro_bias = self.gyro_bias + s.gyro_bias_random_walk * root * n[6:9]
+        self.accel_bias = self.accel_bias + s.accel_bias_random_walk * root * n[9:12]
         return gyro, accel
 
     def raw(self, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -171,6 +172,7 @@ class AidingSensor:
     def __init__(self, name: str, spec: AidingSpec, rng: np.random.Generator):
         self.name, self.spec, self._rng = name, spec, rng
         self._next_sample = 0.0
+        self._position_sigma, self._angle_sigma = np.asarray(spec.position_sigma), np.asarray(spec.angle_sigma)
 
     def sample(self, t: float, position, quaternion, yaw: float) -> Measurement | None:
         """A measurement of the true state at ``t`` when one falls due and no dropout covers ``t``, else None.
@@ -183,8 +185,8 @@ class AidingSensor:
         while self._next_sample <= t + 1e-9:
             self._next_sample += period
         s, rng = self.spec, self._rng
-        noise_p = np.asarray(s.position_sigma) * rng.standard_normal(3)
-        noise_a = np.asarray(s.angle_sigma) * rng.standard_normal(3)
+        n = rng.standard_normal(6)  # the same numbers as two draws of 3
+        noise_p, noise_a = self._position_sigma * n[0:3], self._angle_sigma * n[3:6]
         if any(d.covers(t) for d in s.dropouts):
             return None
         if s.kind == "pose":
