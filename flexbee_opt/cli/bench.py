@@ -135,6 +135,33 @@ def _nmpc_robustness(options: BenchOptions) -> int:
         return 2
 
 
+def _nmpc_peers_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--acados-python", metavar="PYTHON",
+                        help="the Python of a venv with acados (docs/nmpc.md says how to make it); without it only "
+                             "the project's NMPC runs")
+    parser.add_argument("--scenarios", nargs="+", help="scenarios of problems/ (default circle_fast)")
+    parser.add_argument("--duration", type=float, help="[s] of each scenario (default 5; --quick: 1)")
+    parser.add_argument("--conditions", default="lab", help="conditions preset (default lab)")
+    parser.add_argument("--no-compile", action="store_true", help="run our NMPC's CasADi functions uncompiled")
+
+
+@bench_target("nmpc-peers", "the project's NMPC vs acados on the same OCP: whole step and solve timed, ratios",
+              arguments=_nmpc_peers_arguments)
+def _nmpc_peers(options: BenchOptions) -> int:
+    from ..bench.nmpc_peers import DEFAULT_SCENARIOS, PeerError, check_options, main
+
+    extra = options.target_args
+    scenarios = extra.scenarios or list(DEFAULT_SCENARIOS)
+    try:
+        check_options(extra.acados_python, scenarios, extra.duration, extra.conditions)
+        return main(quick=options.quick, out=options.out, seed=options.seed, acados_python=extra.acados_python,
+                    scenarios=scenarios, duration=extra.duration, conditions=extra.conditions,
+                    compiled=not extra.no_compile)
+    except (ValueError, PeerError) as error:
+        print(f"flexbee bench nmpc-peers: {error}", file=sys.stderr)
+        return 2
+
+
 def _perch_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=int, default=None, help="number of seeded perches (default 50; --quick: 5)")
 
