@@ -23,7 +23,8 @@ solution in our layout and the timings:
 
 - ``step_s``: the whole Python step: setting every stage's parameters (and the bounds when they
   changed) and x0, ``solve()``, reading u0, shifting the guess one stage;
-- ``solve_s``: ``solve()`` alone, wall clock; ``time_tot``: acados' own total time of that solve.
+- ``solve_s``: ``solve()`` alone, wall clock; ``time_tot``, ``time_lin``, ``time_qp``: acados' own timers
+  of that solve (total, linearization, QP).
 
 Reading the rest of the solution for the reply (the controller's prediction) is not timed.
 
@@ -52,6 +53,8 @@ from pathlib import Path
 import numpy as np
 
 PROTOCOL = 1
+#: acados' own timers of the last solve [s]: total, linearization (the QP data), QP (condensing and HPIPM)
+ACADOS_TIMES = ("time_tot", "time_lin", "time_qp")
 
 
 # --- framing, shared with nmpc_peers: a 4-byte length, a JSON header, then float64 arrays -----------
@@ -145,6 +148,7 @@ def build_solver(spec: dict, folder: Path):
     o.integrator_type = "DISCRETE"
     o.nlp_solver_type = spec.get("nlp_solver", "SQP_RTI")  # "SQP" (iterated to convergence): for cross-checks
     o.nlp_solver_max_iter = spec.get("nlp_max_iterations", 100)
+    o.tol = spec.get("nlp_tolerance", 1e-6)
     o.hessian_approx = "GAUSS_NEWTON"
     o.qp_solver = "PARTIAL_CONDENSING_HPIPM"
     o.qp_solver_cond_N = N
@@ -214,7 +218,7 @@ class Peer:
                 solver.set(k, "u", solver.get(k + 1, "u"))
         done = time.perf_counter()
         header = {"status": int(status), "step_s": (before_reading - started) + (done - after_reading),
-                  "solve_s": solve_s, "time_tot": float(np.ravel(solver.get_stats("time_tot"))[0]),
+                  "solve_s": solve_s, **{key: float(np.ravel(solver.get_stats(key))[0]) for key in ACADOS_TIMES},
                   "qp_iterations": int(np.sum(solver.get_stats("qp_iter")))}
         return header, {"w": w, "u0": u0}
 

@@ -60,7 +60,7 @@ from ..conditions.presets import available_conditions
 from ..control.base import ControlOutput, Controller, Reference
 from ..control.compiled import check_cache_dir, default_cache_dir
 from ..control.nmpc import NmpcController
-from ..control.nmpc_solvers import Guess, NmpcSolver, OcpInstance, SolveResult
+from ..control.nmpc_solvers import Guess, NmpcSolver, OcpInstance, SolveResult, make_solver
 from ..control.ocp import N_FORCES, NU, NX, SLACK, NmpcOcp, NmpcSettings
 from ..io_safety import write_text_atomic
 from ..metrics import compute_metrics
@@ -68,7 +68,8 @@ from ..params import FlexbeeParams
 from ..scenarios import available_scenarios, load_scenario
 from ..simulation import build_pid, simulate
 from . import write_report
-from .acados_peer import PROTOCOL, read_message, write_message
+from .acados_peer import ACADOS_TIMES, PROTOCOL, read_message, write_message
+from .nmpc_solvers import stats_ms
 
 PEER_SCRIPT = Path(__file__).with_name("acados_peer.py")
 DEFAULT_SCENARIOS = ("circle_fast",)
@@ -172,7 +173,7 @@ class AcadosPeerSolver(NmpcSolver):
             raise
         self.build_s, self.info = ready.get("build_s", 0.0), ready
         self._bounds: tuple[np.ndarray, np.ndarray] | None = None
-        self.timings: dict[str, list[float]] = {"step_s": [], "solve_s": [], "time_tot": [], "qp_iterations": []}
+        self.timings: dict[str, list[float]] = {key: [] for key in ("step_s", "solve_s", *ACADOS_TIMES, "qp_iterations")}
 
     def _receive(self) -> tuple[dict, dict]:
         try:
@@ -237,11 +238,6 @@ class StepTimer(Controller):
         return out
 
 
-def _stats_ms(seconds) -> dict:
-    ms = 1e3 * np.asarray(seconds, dtype=float)
-    return {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99)), "max": float(np.max(ms))}
-
-
 def _controller(params: FlexbeeParams, scenario, actuator_stages: int | None, compiled: bool) -> NmpcController:
     controller = NmpcController(params, trajectory=scenario.trajectory(params),
                                 settings=NmpcSettings(dt=scenario.control_period, actuator_stages=actuator_stages),
@@ -255,8 +251,8 @@ def _fly(label: str, controller: NmpcController, scenario, duration: float, cond
     timer = StepTimer(controller)
     log = simulate(scenario, timer, duration=duration, conditions=conditions, seed=seed)
     metrics = compute_metrics(log)
-    row = {"solver": label, "steps": metrics.steps, "step_ms": _stats_ms(timer.seconds),
-           "solve_ms": _stats_ms(log.solve_time), "rmse_position_cm": 100 * metrics.rmse_position_m,
+    row = {"solver": label, "steps": metrics.steps, "step_ms": stats_ms(timer.seconds),
+           "solve_ms": stats_ms(log.solve_time), "rmse_position_cm": 100 * metrics.rmse_position_m,
            "max_attitude_error_deg": metrics.max_attitude_error_deg, "fallbacks": metrics.steps_fallback,
            "wall_per_simulated_s": metrics.wall_time_per_simulated_s}
     return row, log
@@ -284,8 +280,8 @@ def _compare(ours: tuple[dict, object], acados: tuple[dict, object], peer: Acado
     """acados' row from the peer's own timings, and how close the two flights are."""
     row, (ours_row, ours_log), acados_log = acados[0], ours, acados[1]
     row["compute_ms_pipe_included"] = row["step_ms"]
-    row["step_ms"], row["solve_ms"] = _stats_ms(peer.timings["step_s"]), _stats_ms(peer.timings["solve_s"])
-    row["time_tot_ms"] = _stats_ms(peer.timings["time_tot"])
+    row["step_ms"], row["solve_ms"] = stats_ms(peer.timings["step_s"]), stats_ms(peer.timings["solve_s"])
+    row.update({f"{key}_ms": stats_ms(peer.timings[key]) for key in ACADOS_TIMES})
     row["qp_iterations_median"] = float(np.median(peer.timings["qp_iterations"]))
     row["build_s"] = peer.build_s
     first = [forces_from_commands(c[0:4], c[4:8], c[8:12]) for c in (ours_log.commands[0], acados_log.commands[0])]
@@ -294,6 +290,48 @@ def _compare(ours: tuple[dict, object], acados: tuple[dict, object], peer: Acado
     # forces, not beta: a nearly straight nozzle's beta is not defined by its force
     return {"ratios": _ratios(ours_row, row), "first_command_force_difference_n": float(np.abs(first[0] - first[1]).max()),
             "largest_distance_between_flights_cm": float(100 * apart.max())}
+
+
+class _FirstProblem(NmpcSolver):
+    """Passes every solve on to ``inner`` and keeps the first one's instance and guess."""
+
+    name = "first-problem"
+
+    def __init__(self, inner: NmpcSolver):
+        super().__init__(inner.ocp, None, compiled=inner.compiled, cache_dir=inner.cache_dir)
+        self.inner, self.first = inner, None
+
+    def solve(self, instance: OcpInstance, guess: Guess) -> SolveResult:
+        if self.first is None:
+            self.first = (instance, guess)
+        return self.inner.solve(instance, guess)
+
+
+def converged_agreement(params: FlexbeeParams, scenario, compiled: bool, acados_python: Path,
+                        peer_folder: Path) -> dict:
+    """The first period's OCP (the controller's, at the scenario's start) solved to convergence by our gn-sqp and
+    by acados' SQP from the same cold guess: the same problem has the same solution and cost."""
+    controller = _controller(params, scenario, None, compiled)
+    recorder = controller.solver = _FirstProblem(controller.solver)
+    x0 = scenario.initial_state(scenario.plant_model(params))
+    controller.reset(x0)
+    controller.compute(0.0, x0, scenario.trajectory(params).reference(0.0))
+    instance, guess = recorder.first
+    ocp, cold = controller.ocp, Guess(w=guess.w)
+    ours = make_solver("gn-sqp", ocp, {"max_iterations": 50, "tolerance": 1e-9}, compiled=compiled).solve(instance, cold)
+    spec = {**peer_spec(ocp, "balance", 50, 1e-8), "nlp_solver": "SQP", "nlp_max_iterations": 50,
+            "nlp_tolerance": 1e-9}
+    peer = AcadosPeerSolver(ocp, acados_python, spec, peer_folder)
+    try:
+        acados = peer.solve(instance, cold)
+    finally:
+        peer.close()
+    cost = ca.Function("nmpc_cost", [ocp.w, ocp.p], [ocp.nlp["f"]])
+    u0 = ocp.input_index(0)
+    return {"ours_status": ours.status, "ours_iterations": ours.iterations, "acados_status": acados.status,
+            "u0_difference_n": float(np.max(np.abs(ours.w[u0] - acados.w[u0]))),
+            "solution_difference": float(np.max(np.abs(ours.w - acados.w))),
+            "cost_ours": float(cost(ours.w, instance.p)), "cost_acados": float(cost(acados.w, instance.p))}
 
 
 def fly_scenario(name: str, duration: float, conditions: str, seed: int, params: FlexbeeParams, compiled: bool,
@@ -313,7 +351,8 @@ def fly_scenario(name: str, duration: float, conditions: str, seed: int, params:
     rows = [ours[0]] + ([] if acados is None else [acados[0]]) + [default]
     result = {"scenario": name, "rows": rows, "acados": None}
     if acados is not None:
-        result["acados"] = {**_compare(ours, acados, peer), "ratios_default_stages": _ratios(default, acados[0])}
+        result["acados"] = {**_compare(ours, acados, peer), "ratios_default_stages": _ratios(default, acados[0]),
+                            "converged": converged_agreement(params, scenario, compiled, acados_python, peer_folder)}
     return result
 
 
@@ -343,9 +382,15 @@ def markdown(report: dict) -> str:
         a, acados_row = result["acados"], result["rows"][1]
         lines.append(f"- {result['scenario']}: the first command's nozzle forces (same state, same cold guess) of ours "
                      f"and acados differ by {a['first_command_force_difference_n']:.1e} N; the two flights stay within "
-                     f"{a['largest_distance_between_flights_cm']:.3f} cm of each other; acados' own time_tot median "
-                     f"{acados_row['time_tot_ms']['median']:.2f} ms, its compute() through the pipe "
+                     f"{a['largest_distance_between_flights_cm']:.3f} cm of each other; acados' own timers (median): total "
+                     f"{acados_row['time_tot_ms']['median']:.2f} ms, linearization {acados_row['time_lin_ms']['median']:.2f} "
+                     f"ms, QP {acados_row['time_qp_ms']['median']:.2f} ms; its compute() through the pipe "
                      f"{acados_row['compute_ms_pipe_included']['median']:.2f} ms.")
+        c = a["converged"]
+        lines.append(f"  Solved to convergence from the first period's cold guess (ours gn-sqp: {c['ours_status']}, "
+                     f"{c['ours_iterations']} iterations; acados SQP: {c['acados_status']}): u0 differs by "
+                     f"{c['u0_difference_n']:.1e} N, the whole solution by {c['solution_difference']:.1e}; cost "
+                     f"{c['cost_ours']:.7g} vs {c['cost_acados']:.7g}.")
     return "\n".join(lines) + "\n"
 
 

@@ -62,6 +62,12 @@ def check_options(solvers: Sequence[str], speed: float, circle_duration: float |
         raise ValueError(f"circle_duration must be positive and finite [s], got {circle_duration!r}")
 
 
+def stats_ms(seconds) -> dict:
+    """{median, p99, max} in milliseconds of times given in seconds."""
+    ms = 1e3 * np.asarray(seconds, dtype=float)
+    return {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99)), "max": float(np.max(ms))}
+
+
 def circle_at(speed: float) -> Scenario:
     """``problems/circle.toml`` with the path's speed set to ``speed`` [m/s]."""
     if not (np.isfinite(speed) and speed > 0):
@@ -104,13 +110,9 @@ def fly(solver: str, scenario: Scenario, duration: float, params: FlexbeeParams,
         altitude_errors.append(abs(x[layout.position][2] - after.position[2]))
         attitude_errors.append(float(quat_error_angle(x[layout.quaternion], after.attitude)))
 
-    def stats(values):
-        ms = 1e3 * np.asarray(values)
-        return {"median": float(np.median(ms)), "p99": float(np.percentile(ms, 99)), "max": float(np.max(ms))}
-
     return {"solver": solver if lookahead else f"{solver} (no look-ahead)", "options": options or {},
             "compiled": compiled, "build_s": build_time,
-            "steps": len(wall), "step_ms": stats(wall), "solve_ms": stats(solve),
+            "steps": len(wall), "step_ms": stats_ms(wall), "solve_ms": stats_ms(solve),
             "iterations_median": float(np.median(iterations)), "iterations_max": int(np.max(iterations)),
             "fallbacks": int(fallbacks), "rmse_position_m": float(np.sqrt(np.mean(np.square(position_errors)))),
             "max_altitude_error_m": float(np.max(altitude_errors)),
