@@ -36,6 +36,7 @@ def test_our_side_flies_without_acados_and_says_so(tmp_path, capsys):
     (["--acados-python", "/no/such/python"], "--acados-python"),
     (["--scenarios", "no_such_scenario"], "--scenarios"),
     (["--conditions", "no_such_preset"], "--conditions"),
+    (["--repeat", "0"], "--repeat"),
 ])
 def test_a_bad_option_is_named_before_anything_flies(tmp_path, capsys, arguments, named):
     assert cli_main(["bench", "nmpc-peers", "--out", str(tmp_path), *arguments]) == 2

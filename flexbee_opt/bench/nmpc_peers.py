@@ -84,7 +84,7 @@ class PeerError(RuntimeError):
 
 
 def check_options(acados_python: str | Path | None, scenarios: Sequence[str], duration: float | None,
-                  conditions: str) -> None:
+                  conditions: str, repeats: int = 1) -> None:
     """ValueError naming the bad option, before anything is built or flown."""
     if acados_python is not None:
         path = Path(acados_python)
@@ -97,6 +97,8 @@ def check_options(acados_python: str | Path | None, scenarios: Sequence[str], du
         raise ValueError(f"--scenarios: unknown {unknown or 'none given'}; available: {known}")
     if duration is not None and not (np.isfinite(duration) and duration > 0):
         raise ValueError(f"--duration must be a positive number of seconds, got {duration!r}")
+    if isinstance(repeats, bool) or int(repeats) != repeats or repeats < 1:
+        raise ValueError(f"--repeat must be a whole number >= 1, got {repeats!r}")
     if conditions not in available_conditions():
         raise ValueError(f"--conditions {conditions!r} unknown; available: {available_conditions()}")
 
@@ -246,16 +248,19 @@ def _controller(params: FlexbeeParams, scenario, actuator_stages: int | None, co
     return controller
 
 
-def _fly(label: str, controller: NmpcController, scenario, duration: float, conditions: str,
-         seed: int) -> tuple[dict, object]:
+def _fly(controller: NmpcController, scenario, duration: float, conditions: str, seed: int) -> tuple[object, list]:
+    """One flight: its log and the wall time of every ``compute`` [s]."""
     timer = StepTimer(controller)
-    log = simulate(scenario, timer, duration=duration, conditions=conditions, seed=seed)
-    metrics = compute_metrics(log)
-    row = {"solver": label, "steps": metrics.steps, "step_ms": stats_ms(timer.seconds),
-           "solve_ms": stats_ms(log.solve_time), "rmse_position_cm": 100 * metrics.rmse_position_m,
-           "max_attitude_error_deg": metrics.max_attitude_error_deg, "fallbacks": metrics.steps_fallback,
-           "wall_per_simulated_s": metrics.wall_time_per_simulated_s}
-    return row, log
+    return simulate(scenario, timer, duration=duration, conditions=conditions, seed=seed), timer.seconds
+
+
+def _row(label: str, logs: list, step_seconds: list[float]) -> dict:
+    """Timings pooled over the repeats; tracking from the first flight (the repeats fly the same, seeded)."""
+    metrics = compute_metrics(logs[0])
+    return {"solver": label, "steps": metrics.steps, "flights": len(logs), "step_ms": stats_ms(step_seconds),
+            "solve_ms": stats_ms(np.concatenate([log.solve_time for log in logs])),
+            "rmse_position_cm": 100 * metrics.rmse_position_m, "max_attitude_error_deg": metrics.max_attitude_error_deg,
+            "fallbacks": metrics.steps_fallback, "wall_per_simulated_s": metrics.wall_time_per_simulated_s}
 
 
 def _ratios(ours: dict, acados: dict) -> dict:
@@ -276,9 +281,8 @@ def _start_peer(params: FlexbeeParams, scenario, compiled: bool, acados_python: 
     return controller, peer
 
 
-def _compare(ours: tuple[dict, object], acados: tuple[dict, object], peer: AcadosPeerSolver) -> dict:
+def _compare(ours: dict, row: dict, ours_log, acados_log, peer: AcadosPeerSolver) -> dict:
     """acados' row from the peer's own timings, and how close the two flights are."""
-    row, (ours_row, ours_log), acados_log = acados[0], ours, acados[1]
     row["compute_ms_pipe_included"] = row["step_ms"]
     row["step_ms"], row["solve_ms"] = stats_ms(peer.timings["step_s"]), stats_ms(peer.timings["solve_s"])
     row.update({f"{key}_ms": stats_ms(peer.timings[key]) for key in ACADOS_TIMES})
@@ -288,7 +292,7 @@ def _compare(ours: tuple[dict, object], acados: tuple[dict, object], peer: Acado
     steps = min(len(ours_log.t), len(acados_log.t))
     apart = np.linalg.norm(ours_log.position[:steps] - acados_log.position[:steps], axis=1)
     # forces, not beta: a nearly straight nozzle's beta is not defined by its force
-    return {"ratios": _ratios(ours_row, row), "first_command_force_difference_n": float(np.abs(first[0] - first[1]).max()),
+    return {"ratios": _ratios(ours, row), "first_command_force_difference_n": float(np.abs(first[0] - first[1]).max()),
             "largest_distance_between_flights_cm": float(100 * apart.max())}
 
 
@@ -335,29 +339,38 @@ def converged_agreement(params: FlexbeeParams, scenario, compiled: bool, acados_
 
 
 def fly_scenario(name: str, duration: float, conditions: str, seed: int, params: FlexbeeParams, compiled: bool,
-                 acados_python: Path | None, peer_folder: Path) -> dict:
-    """The flights of one scenario: ours on the shared OCP, acados (when given), ours with default stages."""
+                 acados_python: Path | None, peer_folder: Path, repeats: int = 1) -> dict:
+    """The flights of one scenario: ours on the shared OCP, acados (when given), ours with default stages, in
+    turn ``repeats`` times (timings pooled: load that changes during the run falls on every solver alike)."""
     scenario = load_scenario(name)
     peer_controller, peer = (None, None) if acados_python is None else _start_peer(
         params, scenario, compiled, acados_python, peer_folder)  # first: a broken venv fails before any flight
+    controllers = {"ours": _controller(params, scenario, None, compiled), "acados": peer_controller,
+                   "ours (default stages)": _controller(params, scenario, NmpcSettings().actuator_stages, compiled)}
+    controllers = {label: controller for label, controller in controllers.items() if controller is not None}
+    logs, seconds = {label: [] for label in controllers}, {label: [] for label in controllers}
     try:
-        ours = _fly("ours", _controller(params, scenario, None, compiled), scenario, duration, conditions, seed)
-        acados = None if peer is None else _fly("acados", peer_controller, scenario, duration, conditions, seed)
+        for _ in range(repeats):
+            for label, controller in controllers.items():
+                log, step_seconds = _fly(controller, scenario, duration, conditions, seed)
+                logs[label].append(log)
+                seconds[label] += step_seconds
     finally:
         if peer is not None:
             peer.close()
-    default, _ = _fly("ours (default stages)", _controller(params, scenario, NmpcSettings().actuator_stages, compiled),
-                      scenario, duration, conditions, seed)
-    rows = [ours[0]] + ([] if acados is None else [acados[0]]) + [default]
+    rows = [_row(label, logs[label], seconds[label]) for label in controllers]
     result = {"scenario": name, "rows": rows, "acados": None}
-    if acados is not None:
-        result["acados"] = {**_compare(ours, acados, peer), "ratios_default_stages": _ratios(default, acados[0]),
+    if peer is not None:
+        ours, acados, default = rows
+        result["acados"] = {**_compare(ours, acados, logs["ours"][0], logs["acados"][0], peer),
+                            "ratios_default_stages": _ratios(default, acados),
                             "converged": converged_agreement(params, scenario, compiled, acados_python, peer_folder)}
     return result
 
 
 def markdown(report: dict) -> str:
     lines = [f"Conditions `{report['conditions']}`, seed {report['seed']}, {report['duration_s']:g} s per scenario, "
+             f"{report['repeats']} flight(s) per solver in turn, "
              f"load average {report['load_average_start']:.2f} at start, {report['load_average_end']:.2f} at end.",
              "", "| scenario | solver | whole step median ms | p99 ms | solve median ms | solve p99 ms "
              "| RMSE cm | max attitude error deg | fallbacks |", "|---|---|---|---|---|---|---|---|---|"]
@@ -396,11 +409,11 @@ def markdown(report: dict) -> str:
 
 def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int = 0, *,
          acados_python: str | Path | None = None, scenarios: Sequence[str] | None = None,
-         duration: float | None = None, conditions: str = "lab", compiled: bool = True,
+         duration: float | None = None, conditions: str = "lab", compiled: bool = True, repeats: int = 1,
          peer_folder: Path | None = None) -> int:
     """Fly each scenario with ours (same OCP), acados (if ``acados_python``) and ours with default stages."""
     scenarios = list(scenarios) if scenarios else list(DEFAULT_SCENARIOS)
-    check_options(acados_python, scenarios, duration, conditions)
+    check_options(acados_python, scenarios, duration, conditions, repeats)
     duration = duration if duration is not None else (QUICK_DURATION if quick else DURATION)
     logging.getLogger("flexbee_opt.control.nmpc").setLevel(logging.ERROR)  # fallbacks are counted, not printed
     params = FlexbeeParams()
@@ -408,10 +421,12 @@ def main(quick: bool = False, out: Path | str = "benchmarks/results", seed: int 
     folder = peer_folder if peer_folder is not None else default_cache_dir() / "acados_peer"
     load_start = os.getloadavg()[0]
     started = time.perf_counter()
-    results = [fly_scenario(name, duration, conditions, seed, params, compiled, python, folder) for name in scenarios]
+    results = [fly_scenario(name, duration, conditions, seed, params, compiled, python, folder, repeats)
+               for name in scenarios]
     report = {"machine_cores": os.cpu_count(), "load_average_start": load_start,
               "load_average_end": os.getloadavg()[0], "wall_time_s": time.perf_counter() - started,
-              "quick": quick, "seed": seed, "conditions": conditions, "duration_s": duration, "compiled": compiled,
+              "quick": quick, "seed": seed, "conditions": conditions, "duration_s": duration, "repeats": repeats,
+              "compiled": compiled,
               "acados_python": None if python is None else str(python),
               "acados": "not given: our side only" if python is None else "acados 0.2.x SQP_RTI, HPIPM",
               "targets": TARGETS, "horizon": NmpcSettings().horizon, "scenarios": results}

@@ -142,6 +142,8 @@ def _nmpc_peers_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenarios", nargs="+", help="scenarios of problems/ (default circle_fast)")
     parser.add_argument("--duration", type=float, help="[s] of each scenario (default 5; --quick: 1)")
     parser.add_argument("--conditions", default="lab", help="conditions preset (default lab)")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="fly each solver this many times, in turn (timings pooled; default 1)")
     parser.add_argument("--no-compile", action="store_true", help="run our NMPC's CasADi functions uncompiled")
 
 
@@ -153,10 +155,10 @@ def _nmpc_peers(options: BenchOptions) -> int:
     extra = options.target_args
     scenarios = extra.scenarios or list(DEFAULT_SCENARIOS)
     try:
-        check_options(extra.acados_python, scenarios, extra.duration, extra.conditions)
+        check_options(extra.acados_python, scenarios, extra.duration, extra.conditions, extra.repeat)
         return main(quick=options.quick, out=options.out, seed=options.seed, acados_python=extra.acados_python,
                     scenarios=scenarios, duration=extra.duration, conditions=extra.conditions,
-                    compiled=not extra.no_compile)
+                    compiled=not extra.no_compile, repeats=extra.repeat)
     except (ValueError, PeerError) as error:
         print(f"flexbee bench nmpc-peers: {error}", file=sys.stderr)
         return 2
