@@ -296,6 +296,40 @@ def _compare(ours: dict, row: dict, ours_log, acados_log, peer: AcadosPeerSolver
             "largest_distance_between_flights_cm": float(100 * apart.max())}
 
 
+class _CallTimer:
+    """A callable that times the calls of the one it wraps (e.g. a CasADi Function) and passes on the rest."""
+
+    def __init__(self, inner, seconds: list[float]):
+        self.inner, self.seconds = inner, seconds
+
+    def __call__(self, *args, **kwargs):
+        started = time.perf_counter()
+        result = self.inner(*args, **kwargs)
+        self.seconds.append(time.perf_counter() - started)
+        return result
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+
+#: our RTI's two CasADi calls per solve: the QP data (linearization) and HPIPM (the solver's attribute names)
+SOLVE_PARTS = {"qp_data": "_qp_data", "hpipm": "_qp"}
+
+
+def solve_split(params: FlexbeeParams, scenario, duration: float, conditions: str, seed: int,
+                compiled: bool) -> dict | None:
+    """An extra flight of ours on the shared OCP with its two solver calls timed apart (medians, ms), the
+    counterpart of acados' time_lin / time_qp; None when the solver is not built of those two calls."""
+    controller = _controller(params, scenario, None, compiled)
+    if not all(hasattr(controller.solver, name) for name in SOLVE_PARTS.values()):
+        return None
+    seconds = {part: [] for part in SOLVE_PARTS}
+    for part, name in SOLVE_PARTS.items():
+        setattr(controller.solver, name, _CallTimer(getattr(controller.solver, name), seconds[part]))
+    _fly(controller, scenario, duration, conditions, seed)
+    return {part: stats_ms(values)["median"] for part, values in seconds.items()}
+
+
 class _FirstProblem(NmpcSolver):
     """Passes every solve on to ``inner`` and keeps the first one's instance and guess."""
 
@@ -359,7 +393,8 @@ def fly_scenario(name: str, duration: float, conditions: str, seed: int, params:
         if peer is not None:
             peer.close()
     rows = [_row(label, logs[label], seconds[label]) for label in controllers]
-    result = {"scenario": name, "rows": rows, "acados": None}
+    result = {"scenario": name, "rows": rows, "acados": None,
+              "ours_solve_split_ms": solve_split(params, scenario, duration, conditions, seed, compiled)}
     if peer is not None:
         ours, acados, default = rows
         result["acados"] = {**_compare(ours, acados, logs["ours"][0], logs["acados"][0], peer),
@@ -399,6 +434,10 @@ def markdown(report: dict) -> str:
                      f"{acados_row['time_tot_ms']['median']:.2f} ms, linearization {acados_row['time_lin_ms']['median']:.2f} "
                      f"ms, QP {acados_row['time_qp_ms']['median']:.2f} ms; its compute() through the pipe "
                      f"{acados_row['compute_ms_pipe_included']['median']:.2f} ms.")
+        split = result["ours_solve_split_ms"]
+        if split is not None:
+            lines.append(f"  Ours, the same split (an extra flight, medians): QP data {split['qp_data']:.2f} ms, "
+                         f"HPIPM {split['hpipm']:.2f} ms.")
         c = a["converged"]
         lines.append(f"  Solved to convergence from the first period's cold guess (ours gn-sqp: {c['ours_status']}, "
                      f"{c['ours_iterations']} iterations; acados SQP: {c['acados_status']}): u0 differs by "
