@@ -23,13 +23,16 @@ Timed boundaries, per control period:
 - whole step: ours ``NmpcController.compute`` (everything a flight pays, in the loop); acados' Python
   step inside its process: setting the 21 stages' parameters (and path-row bounds when the lock
   schedule moved) and x0, ``solve()``, reading u0, shifting the guess (the issue's acados boundary);
-- solve alone: ours the back-end's ``solve`` (QP data + HPIPM), acados ``solve()`` (and its ``time_tot``).
+- solve alone: ours the back-end's ``solve`` (QP data + HPIPM), acados ``solve()`` (and its own timers:
+  total, linearization, QP). An extra flight of ours times its two CasADi calls apart (QP data, HPIPM).
 
-The acados flight's ``compute`` (pipe included) is reported as well, for what it is. Ratios ours/acados
-(median and p99) are set against the issue's targets: whole step median <= 1.5x, p99 <= 3x, solve
-<= 2x. That both solve the same problem shows in the tracking (RMSE of each, the largest distance
-between the two flights) and the first period's command (same state, same cold guess, same QP at a
-cold start: ours adds constraint curvature only from the second period on).
+``repeats``: each solver flies that many times, in turn, timings pooled (load that drifts during the run
+falls on every solver alike). The acados flight's ``compute`` (pipe included) is reported as well, for
+what it is. Ratios ours/acados (median and p99) are set against the issue's targets: whole step median
+<= 1.5x, p99 <= 3x, solve <= 2x. That both solve the same problem shows in the tracking (RMSE of each,
+the largest distance between the two flights), the first period's command (same state, same cold guess,
+same QP at a cold start: ours adds constraint curvature only from the second period on) and that
+period's OCP solved to convergence by both (our gn-sqp, acados SQP: :func:`converged_agreement`).
 
 The acados venv (outside the repo)::
 
@@ -39,7 +42,8 @@ The acados venv (outside the repo)::
 
 Run: ``flexbee bench nmpc-peers --acados-python /work/venvs/acados/bin/python`` (or
 ``python benchmarks/bench_nmpc_peers.py ...``); writes nmpc_peers.json and nmpc_peers.md. The acados
-solver is generated and built once per OCP in ``$FLEXBEE_OPT_CACHE/acados_peer`` (about a minute).
+solvers (RTI, and SQP for the convergence check) are generated and built once per OCP in
+``$FLEXBEE_OPT_CACHE/acados_peer`` (8 s each here), then loaded. One run at a time per cache folder.
 """
 
 from __future__ import annotations
@@ -175,23 +179,24 @@ class AcadosPeerSolver(NmpcSolver):
             raise
         self.build_s, self.info = ready.get("build_s", 0.0), ready
         self._bounds: tuple[np.ndarray, np.ndarray] | None = None
-        self.timings: dict[str, list[float]] = {key: [] for key in ("step_s", "solve_s", *ACADOS_TIMES, "qp_iterations")}
+        keys = ("step_s", "solve_s", *ACADOS_TIMES, "qp_iterations")
+        self.timings: dict[str, list[float]] = {key: [] for key in keys}
 
     def _receive(self) -> tuple[dict, dict]:
         try:
             header, arrays = read_message(self._process.stdout)
         except (EOFError, OSError) as error:
-            raise PeerError(f"the acados peer stopped ({error}); its log {self.log_path}:\n{self._log_tail()}") from error
+            raise self._stopped(error) from error
         if "error" in header:
             raise PeerError(f"acados peer: {header['error']}")
         return header, arrays
 
-    def _log_tail(self) -> str:
+    def _stopped(self, error: Exception) -> PeerError:
         self._log.flush()
-        return self.log_path.read_text(errors="replace")[-3000:]
+        tail = self.log_path.read_text(errors="replace")[-3000:]
+        return PeerError(f"the acados peer stopped ({error}); the end of its log {self.log_path}:\n{tail}")
 
     def solve(self, instance: OcpInstance, guess: Guess) -> SolveResult:
-        started = time.perf_counter()
         arrays = {"x0": instance.lbx[self.ocp.state_index(0)], "p": instance.p}
         if self._bounds is None or not (np.array_equal(self._bounds[0], instance.lbg)
                                         and np.array_equal(self._bounds[1], instance.ubg)):
@@ -202,14 +207,14 @@ class AcadosPeerSolver(NmpcSolver):
         try:
             write_message(self._process.stdin, {}, arrays)
         except OSError as error:
-            raise PeerError(f"the acados peer stopped ({error}); its log {self.log_path}:\n{self._log_tail()}") from error
+            raise self._stopped(error) from error
         header, reply = self._receive()
         for key in self.timings:
             self.timings[key].append(header[key])
         status = header["status"]
         return SolveResult(w=reply["w"], lam_g=np.zeros(self.ocp.n_g), lam_x=None, success=status == 0,
                            status="ok" if status == 0 else f"acados status {status}", iterations=1,
-                           solve_time=header["solve_s"] if status == 0 else time.perf_counter() - started)
+                           solve_time=header["solve_s"])
 
     def close(self) -> None:
         """Stop the peer (it exits on the stop message or when its pipe closes)."""
@@ -220,7 +225,8 @@ class AcadosPeerSolver(NmpcSolver):
             except (OSError, subprocess.TimeoutExpired):
                 self._process.kill()
                 self._process.wait()
-        self._log.close()
+        for stream in (self._process.stdin, self._process.stdout, self._log):
+            stream.close()
 
 
 class StepTimer(Controller):
@@ -356,7 +362,8 @@ def converged_agreement(params: FlexbeeParams, scenario, compiled: bool, acados_
     controller.compute(0.0, x0, scenario.trajectory(params).reference(0.0))
     instance, guess = recorder.first
     ocp, cold = controller.ocp, Guess(w=guess.w)
-    ours = make_solver("gn-sqp", ocp, {"max_iterations": 50, "tolerance": 1e-9}, compiled=compiled).solve(instance, cold)
+    converging = make_solver("gn-sqp", ocp, {"max_iterations": 50, "tolerance": 1e-9}, compiled=compiled)
+    ours = converging.solve(instance, cold)
     spec = {**peer_spec(ocp, "balance", 50, 1e-8), "nlp_solver": "SQP", "nlp_max_iterations": 50,
             "nlp_tolerance": 1e-9}
     peer = AcadosPeerSolver(ocp, acados_python, spec, peer_folder)
@@ -412,8 +419,9 @@ def markdown(report: dict) -> str:
     for result in report["scenarios"]:
         for row in result["rows"]:
             lines.append(f"| {result['scenario']} | {row['solver']} | {row['step_ms']['median']:.2f} | "
-                         f"{row['step_ms']['p99']:.2f} | {row['solve_ms']['median']:.2f} | {row['solve_ms']['p99']:.2f} "
-                         f"| {row['rmse_position_cm']:.3f} | {row['max_attitude_error_deg']:.2f} | {row['fallbacks']} |")
+                         f"{row['step_ms']['p99']:.2f} | {row['solve_ms']['median']:.2f} | "
+                         f"{row['solve_ms']['p99']:.2f} | {row['rmse_position_cm']:.3f} | "
+                         f"{row['max_attitude_error_deg']:.2f} | {row['fallbacks']} |")
     lines.append("")
     if report["acados_python"] is None:
         lines.append("acados was not given (`--acados-python`): our side only.")
@@ -430,8 +438,9 @@ def markdown(report: dict) -> str:
         a, acados_row = result["acados"], result["rows"][1]
         lines.append(f"- {result['scenario']}: the first command's nozzle forces (same state, same cold guess) of ours "
                      f"and acados differ by {a['first_command_force_difference_n']:.1e} N; the two flights stay within "
-                     f"{a['largest_distance_between_flights_cm']:.3f} cm of each other; acados' own timers (median): total "
-                     f"{acados_row['time_tot_ms']['median']:.2f} ms, linearization {acados_row['time_lin_ms']['median']:.2f} "
+                     f"{a['largest_distance_between_flights_cm']:.3f} cm of each other; acados' own timers (median): "
+                     f"total {acados_row['time_tot_ms']['median']:.2f} ms, linearization "
+                     f"{acados_row['time_lin_ms']['median']:.2f} "
                      f"ms, QP {acados_row['time_qp_ms']['median']:.2f} ms; its compute() through the pipe "
                      f"{acados_row['compute_ms_pipe_included']['median']:.2f} ms.")
         split = result["ours_solve_split_ms"]
