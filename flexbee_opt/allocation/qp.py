@@ -7,7 +7,8 @@ is unattainable the wrench error goes where the weights put it (moments are kept
 
 Options: ``backend`` (default ``"daqp"``; docs/allocation.md says why not OSQP), ``backend_settings`` (passed to the solver), ``weights``,
 ``regularisation``, ``facets``, ``cap_rings`` (see qp_problem), ``priorities`` (``"weighted"``, the default,
-or ``"hierarchy"``: strict levels, see qp_hierarchy), ``dt``: control period [s] for rate
+or ``"hierarchy"``: strict levels, see qp_hierarchy, or ``"levels"``: the same levels, each met exactly
+when it can be, what the single-precision C solves), ``dt``: control period [s] for rate
 limits relative to ``previous`` (``None``: off), ``presolve`` (default on): when the unconstrained
 minimiser A+ w satisfies every constraint it is the QP's optimum, so it is returned without calling
 the solver (``extras["backend"] == "presolve"``). Rate limits apply when ``previous`` lies inside the
@@ -40,8 +41,11 @@ ROUND_OFF = 1e-12
 #: A previous command counts as inside the polytope (so rate limits can be applied) within this [N].
 INSIDE_TOLERANCE = 1e-7
 #: ``weighted``: one QP, the wrench errors weighted (``weights``); ``hierarchy``: strict levels, moments,
-#: then Fz, then Fx/Fy (qp_hierarchy.py: well conditioned, what the single-precision C solves).
-PRIORITIES = ("weighted", "hierarchy")
+#: then Fz, then Fx/Fy (qp_hierarchy.py: well conditioned); ``levels``: those levels met exactly (hard rows)
+#: when they can be, soft only when not (qp_hierarchy.py, exact=True: what the single-precision C core solves).
+PRIORITIES = ("weighted", "hierarchy", "levels")
+#: The priorities solved as levels (qp_hierarchy.PriorityHierarchy), and whether each level is met exactly.
+LEVEL_PRIORITIES = {"hierarchy": False, "levels": True}
 
 
 @register_allocator
@@ -57,14 +61,14 @@ class QPAllocator(Allocator):
         super().__init__(params)
         if priorities not in PRIORITIES:
             raise ValueError(f"priorities must be one of {PRIORITIES}, got {priorities!r}")
-        if priorities == "hierarchy" and dt is not None:
-            raise ValueError("rate limits (dt) are not available with priorities='hierarchy' yet")
+        if priorities in LEVEL_PRIORITIES and dt is not None:
+            raise ValueError(f"rate limits (dt) are not available with priorities={priorities!r} yet")
         self.problem = AllocationQP.from_params(self.params, weights=weights, regularisation=regularisation,
                                                 facets=facets, cap_rings=cap_rings)
         self.rate_limits = None if dt is None else RateLimits.from_params(self.params, dt)
         self.backend = make_backend(backend, self.problem, **(backend_settings or {}))
-        self.hierarchy = (PriorityHierarchy.of(self.problem, self.params.thrust_min) if priorities == "hierarchy"
-                          else None)
+        self.hierarchy = (PriorityHierarchy.of(self.problem, self.params.thrust_min, exact=LEVEL_PRIORITIES[priorities])
+                          if priorities in LEVEL_PRIORITIES else None)
         if not isinstance(presolve, bool):
             raise ValueError(f"presolve must be True or False, got {presolve!r}")
         self.presolve = presolve

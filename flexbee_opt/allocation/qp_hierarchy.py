@@ -23,6 +23,16 @@ small enough that a level that can be met is met to ~rho |lambda| (well below th
 tolerance of ``ok``). ``SLAB``: how far an earlier level's rows may move from what it achieved
 (hard equalities at a degenerate vertex made the next level's LDP infeasible in round-off).
 The generated C (``flexbee codegen allocator --priorities hierarchy``) runs the same levels.
+
+``exact=True`` (``priorities="levels"``, what the single-precision C core solves): each level's rows are
+first hard equalities (met exactly, a + b rows of an LDP with unit rows and the identity Hessian); only
+when that LDP is infeasible (the level cannot be met given the earlier ones) are they soft, with the
+larger ``EXACT_SOFT_RHO``, and held within the slab for the levels below. A demand that every level
+meets is then answered by min |f|^2 subject to A f = w in the polytope exactly (the weighted ``qp``'s
+answer up to its rho / weight trade-off), with no soft pivot of 1e-4 in the factorisation: measured,
+a float DAQP solves these hard LDPs and soft rows at rho >= 1e-3 to the 5 mN of its double twin,
+while soft rows at 1e-4 (the multipliers ~ residual / rho reach 1e4) miss it on 16-30 % of the demands
+(docs/codegen.md, "Single precision").
 """
 
 from __future__ import annotations
@@ -39,6 +49,17 @@ from .qp_problem import N_FORCES, N_NOZZLES, AllocationQP
 PRIORITY_LEVELS = ((3, 4, 5), (2,), (0, 1))
 SOFT_RHO = 1e-4
 SLAB = 1e-5
+#: rho of a level that cannot be met (``exact=True``): large enough that its multipliers (~ residual / rho)
+#: stay within single precision's reach, small enough that the level's least squares are kept to
+#: ~rho |lambda| of their optimum (a level that can be met is met exactly, by hard rows).
+EXACT_SOFT_RHO = 1e-2
+#: The slab of the exact levels: wider than SLAB, so that a float factorisation does not meet a held
+#: level's two sides and a vertex's facets in one degenerate working set (measured on 300 box demands,
+#: float core: 23 fallbacks at 1e-5, 18 at 1e-4, 2 at 1e-3). It lets a held moment row move by up to
+#: 2e-4 N m, a held Fz by 2e-3 N.
+EXACT_SLAB = 1e-3
+#: DAQP's exit flag of an infeasible LDP.
+DAQP_INFEASIBLE = -1
 #: DAQP's soft-constraint flag (sense bit 3).
 DAQP_SOFT = 8
 
@@ -60,9 +81,10 @@ class PriorityHierarchy:
     level_sizes: tuple[int, ...]
     soft_rho: float = SOFT_RHO
     slab: float = SLAB
+    exact: bool = False  # levels met exactly when they can be (module docstring; priorities="levels")
 
     @classmethod
-    def of(cls, problem: AllocationQP, thrust_min: float) -> PriorityHierarchy:
+    def of(cls, problem: AllocationQP, thrust_min: float, exact: bool = False) -> PriorityHierarchy:
         floors = np.zeros((N_NOZZLES, N_FORCES))
         floors[np.arange(N_NOZZLES), 3 * np.arange(N_NOZZLES) + 2] = -1.0
         order = tuple(r for level in PRIORITY_LEVELS for r in level)
@@ -71,7 +93,8 @@ class PriorityHierarchy:
         return cls(hard_rows=np.vstack([problem.G, floors]),
                    hard_upper=np.concatenate([problem.h, np.full(N_NOZZLES, -thrust_min)]),
                    wrench_rows=rows / norms[:, None], wrench_scale=1.0 / norms, order=order,
-                   level_sizes=tuple(len(level) for level in PRIORITY_LEVELS))
+                   level_sizes=tuple(len(level) for level in PRIORITY_LEVELS), exact=exact,
+                   soft_rho=EXACT_SOFT_RHO if exact else SOFT_RHO, slab=EXACT_SLAB if exact else SLAB)
 
     def targets(self, wrench) -> np.ndarray:
         """The wrench rows' right-hand sides (6) for the demand, in level order."""
@@ -89,10 +112,16 @@ class PriorityHierarchy:
         x, iterations, end = zeros, 0, n_hard
         for level, size in enumerate(self.level_sizes):
             start, end = end, end + size
-            sense[start:end] = DAQP_SOFT
-            x, _, exitflag, info = daqp.solve(identity, zeros, rows[:end], upper[:end], lower[:end], sense[:end],
-                                              rho_soft=self.soft_rho, primal_tol=primal_tol)
-            iterations += int(info["iterations"])
+            exitflag = DAQP_INFEASIBLE
+            if self.exact:  # met exactly if it can be: hard equality rows
+                x, _, exitflag, info = daqp.solve(identity, zeros, rows[:end], upper[:end], lower[:end], sense[:end],
+                                                  primal_tol=primal_tol)
+                iterations += int(info["iterations"])
+            if exitflag not in (1, 2):  # it cannot be met (or exact=False): soft rows
+                sense[start:end] = DAQP_SOFT
+                x, _, exitflag, info = daqp.solve(identity, zeros, rows[:end], upper[:end], lower[:end],
+                                                  sense[:end], rho_soft=self.soft_rho, primal_tol=primal_tol)
+                iterations += int(info["iterations"])
             x = np.asarray(x, dtype=float)
             if exitflag not in (1, 2) or not np.isfinite(x).all():
                 return QPSolution(x=x, solved=False, iterations=iterations,

@@ -18,9 +18,11 @@ def register(subparsers) -> None:
     alloc.add_argument("--method", default="qp", choices=list(METHODS),
                        help="allocator behind flexbee_alloc(): qp (default, the constrained QP) or pinv (the paper's "
                             "pseudo-inverse, limits ignored; same header, status codes and safe command)")
-    alloc.add_argument("--priorities", default="weighted", choices=["weighted", "hierarchy"],
+    alloc.add_argument("--priorities", default="weighted", choices=["weighted", "hierarchy", "levels"],
                        help="weighted (default): the qp's weighted wrench errors; hierarchy: strict levels moments > "
-                            "Fz > Fx/Fy (the Python qp with priorities='hierarchy'); the solver core is double in both")
+                            "Fz > Fx/Fy (the Python qp with priorities='hierarchy'); levels: those levels met exactly "
+                            "when they can be (priorities='levels'). The solver core is double, except for "
+                            "--float32 --priorities levels: single precision (the Cortex-M4F's FPU)")
     alloc.add_argument("--dt", type=float, default=None, metavar="SECONDS",
                        help="control period for rate limits relative to previous (the Python qp's dt), fixed in "
                             "the generated code (default: none)")
@@ -81,6 +83,6 @@ def run(args: argparse.Namespace) -> int:
           f"{facets} facets, {cap_rings} cap rings, {project.tables.n_constraints} constraints); "
           f"build with: make -C {project.path}; the matching Python allocator is "
           + (f"make_allocator('qp', facets={facets}, cap_rings={cap_rings}"
-             + (", priorities='hierarchy')" if args.priorities == "hierarchy" else ")") if args.method == "qp"
+             + (f", priorities='{args.priorities}')" if args.priorities != "weighted" else ")") if args.method == "qp"
              else "make_allocator('pinv')"))
     return 0

@@ -138,9 +138,9 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
         "@FLOAT32_DEFINE@": "#define FLEXBEE_ALLOC_FLOAT32 1" if float32 else "/* double precision build */",
         "@PRINT_DIGITS@": "9" if float32 else "17",
         "@PRECISION@": "float32" if float32 else "double",
-        # the solver core is double in every build: DAQP_SINGLE_PRECISION failed on both formulations
-        # (docs/codegen.md, float32)
-        "@PRECISION_FLAGS@": "",
+        # the solver core is single precision for the float32 build of the exact levels, else double: the
+        # weighted QP (cond P ~4e8) and the hierarchy's soft rows at rho 1e-4 fail in float (docs/codegen.md)
+        "@PRECISION_FLAGS@": "-DDAQP_SINGLE_PRECISION" if tables.single_precision_core else "",
         "@METHOD@": method,
         "@ITER_LIMIT@": str(tables.settings.iter_limit),
         "@PARAMS_SUMMARY@": params_summary(params),
@@ -148,7 +148,7 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
         "@POLYTOPE@": (f"facets={tables.problem.facets}, cap_rings={tables.problem.cap_rings}, "
                        + (f"weights={tuple(float(w) for w in tables.problem.weights)}, "
                           f"regularisation={tables.problem.regularisation:g}" if tables.hierarchy is None
-                          else "priorities=hierarchy (moments, Fz, Fx/Fy)")),
+                          else f"priorities={priorities} (moments, Fz, Fx/Fy)")),
     }
     contents: dict[str, bytes] = {}
     for name in TEMPLATE_FILES:
@@ -167,7 +167,8 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
     if set(contents) != set(names):  # a template added without project_file_names(): a bug here, not bad input
         raise RuntimeError(f"project_file_names() is out of date: {sorted(set(contents) ^ set(names))}")
     write_files(out, contents, {"method": method, "precision": "float32" if float32 else "double",
-                                "priorities": priorities, "solver_core": "double", "dt": dt,
+                                "priorities": priorities,
+                                "solver_core": "float" if tables.single_precision_core else "double", "dt": dt,
                                 "parameters": params_summary(params), "polytope": replacements["@POLYTOPE@"]})
     files = list(contents)
     return GeneratedProject(path=out, tables=tables, method=method, priorities=priorities, warm_start=warm_start and not pinv_start,
@@ -224,6 +225,9 @@ def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = Fa
     scalars = {
         "FB_METHOD_PINV": str(int(method == "pinv")),
         "FB_HIERARCHY": str(int(tables.hierarchy is not None)),
+        "FB_EXACT_LEVELS": str(int(tables.hierarchy is not None and tables.hierarchy.exact)),
+        # DAQP's working-set capacity: n + 1, one more per soft row (the hierarchy's 6 wrench rows)
+        "FB_WS_MAX": str(tables.M.shape[1] + 1 + (6 if tables.hierarchy is not None else 0)),
         "FB_RATE_LIMITS": str(int(tables.rate_limits is not None)),
         "FB_BISECTION_STEPS": str(BISECTION_STEPS),
         "FB_NC_HARD": str(4 * tables.nozzle_rows.shape[0] + 4),

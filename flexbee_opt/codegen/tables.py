@@ -45,7 +45,7 @@ import numpy as np
 from .. import svpn
 from ..allocation.base import ATTAINED_TOLERANCE
 from ..allocation.mixer import NO_THRUST, STRAIGHT_TOLERANCE
-from ..allocation.qp import PRIORITIES, demand_cap
+from ..allocation.qp import LEVEL_PRIORITIES, PRIORITIES, demand_cap
 from ..allocation.limits import RateLimits
 from ..allocation.qp_hierarchy import PriorityHierarchy
 from ..allocation.qp_problem import (
@@ -68,6 +68,9 @@ DAQP_INF = 1e30
 #: demand beyond the thrust limit and 56 on the walk's worst demand, 1e-8 takes 59 and 16 (box unchanged;
 #: docs/codegen.md). Answers move by far less than the 1e-6 N the C is checked to.
 PRIMAL_TOLERANCE = 1e-8
+#: primal_tol of the single-precision core [N] (priorities="levels" with float32): the round-off of a unit
+#: row times forces of ~20 N is ~1e-6 in float.
+SINGLE_PRIMAL_TOLERANCE = 1e-5
 #: Default worst-case number of DAQP iterations (each adds or drops one constraint); see docs/codegen.md.
 DEFAULT_ITERATION_LIMIT = 400
 #: The previous command is reused by the safe command when it breaks no limit by more than this [N]
@@ -77,14 +80,23 @@ PREVIOUS_TOLERANCE = {False: 1e-9, True: 1e-5}
 STRAIGHT_TOLERANCE_BY_PRECISION = {False: STRAIGHT_TOLERANCE, True: 1e-6}
 
 
+def single_precision_core(float32: bool, priorities: str) -> bool:
+    """Whether the solver core is built in single precision (DAQP_SINGLE_PRECISION, tables in float): for
+    the float32 build of the exact levels only; the weighted QP (cond P ~4e8) and the hierarchy's soft rows
+    at rho 1e-4 keep the double core (docs/codegen.md, float32)."""
+    return float32 and priorities == "levels"
+
+
 @dataclass(frozen=True)
 class SolverSettings:
     """DAQP settings written into the generated workspace.
 
-    The solver core is double in both builds (see flexbee_alloc.c), so ``float32`` changes nothing
-    here: DAQP's defaults except primal_tol (PRIMAL_TOLERANCE, default 1e-6), so the result is the optimum
+    The solver core is double (see flexbee_alloc.c) except for ``priorities="levels"`` with float32:
+    DAQP's defaults except primal_tol (PRIMAL_TOLERANCE, default 1e-6), so the result is the optimum
     to well below the 1e-6 the C is checked to (against ``qp`` on the ``daqp`` back-end at primal_tol
-    1e-9).
+    1e-9). The single-precision core (``single_precision_core``) takes tolerances at float's round-off
+    of unit rows times forces of ~20 N (~1e-6): primal_tol SINGLE_PRIMAL_TOLERANCE, pivots and
+    singularity at 1e-5..1e-4.
     """
 
     primal_tol: float
@@ -98,9 +110,13 @@ class SolverSettings:
     refactor_tol: float
 
     @classmethod
-    def for_precision(cls, float32: bool, iter_limit: int = DEFAULT_ITERATION_LIMIT) -> SolverSettings:
+    def for_precision(cls, float32: bool, iter_limit: int = DEFAULT_ITERATION_LIMIT,
+                      single_precision_core: bool = False) -> SolverSettings:
         if isinstance(iter_limit, bool) or not isinstance(iter_limit, int) or iter_limit < 2:
             raise ValueError(f"iter_limit must be an integer >= 2, got {iter_limit!r}")
+        if single_precision_core:  # DAQP_SINGLE_PRECISION on the exact levels' LDPs (unit rows, identity Hessian)
+            return cls(primal_tol=SINGLE_PRIMAL_TOLERANCE, dual_tol=1e-6, zero_tol=1e-6, pivot_tol=1e-4,
+                       progress_tol=1e-6, cycle_tol=10, iter_limit=iter_limit, sing_tol=1e-5, refactor_tol=1e-4)
         return cls(primal_tol=PRIMAL_TOLERANCE, dual_tol=1e-12, zero_tol=1e-11, pivot_tol=1e-8, progress_tol=1e-14,
                    cycle_tol=10, iter_limit=iter_limit, sing_tol=3.7e-11, refactor_tol=1e-9)
 
@@ -171,7 +187,7 @@ class AllocatorTables:
     float32: bool
     problem: AllocationQP
     settings: SolverSettings
-    hierarchy: PriorityHierarchy | None  # priorities="hierarchy": the level LDPs (qp_hierarchy.py), else None
+    hierarchy: PriorityHierarchy | None  # priorities "hierarchy" / "levels": the level LDPs (qp_hierarchy.py), else None
     rate_limits: RateLimits | None  # dt given: the rate box of AllocationQP.rate_box, else None
     rate_turn: float  # its largest direction change a period [rad] (AllocationQP.rate_box)
     # LDP of DAQP (m = rows of G + 4 thrust floors, all upper bounds)
@@ -211,6 +227,11 @@ class AllocatorTables:
     def n_constraints(self) -> int:
         return self.M.shape[0]
 
+    @property
+    def single_precision_core(self) -> bool:
+        """The solver core is single precision (the float32 build of priorities="levels")."""
+        return self.float32 and self.hierarchy is not None and self.hierarchy.exact
+
     @classmethod
     def from_params(cls, params: FlexbeeParams | None = None, *, float32: bool = False, weights=DEFAULT_WEIGHTS,
                     regularisation: float = DEFAULT_REGULARISATION, facets: int = DEFAULT_FACETS,
@@ -223,11 +244,13 @@ class AllocatorTables:
             raise ValueError(f"priorities must be one of {PRIORITIES}, got {priorities!r}")
         problem = AllocationQP.from_params(params, weights=weights, regularisation=regularisation, facets=facets,
                                            cap_rings=cap_rings)
-        hierarchy = PriorityHierarchy.of(problem, params.thrust_min) if priorities == "hierarchy" else None
+        hierarchy = (PriorityHierarchy.of(problem, params.thrust_min, exact=LEVEL_PRIORITIES[priorities])
+                     if priorities in LEVEL_PRIORITIES else None)
         if dt is not None and hierarchy is not None:
-            raise ValueError("rate limits (dt) are not available with priorities='hierarchy' yet")
+            raise ValueError(f"rate limits (dt) are not available with priorities={priorities!r} yet")
         rate = None if dt is None else RateLimits.from_params(params, dt)
-        settings = SolverSettings.for_precision(float32, iter_limit)
+        settings = SolverSettings.for_precision(float32, iter_limit,
+                                                single_precision_core=single_precision_core(float32, priorities))
         floors = np.zeros((N_NOZZLES, N_FORCES))
         floors[np.arange(N_NOZZLES), 3 * np.arange(N_NOZZLES) + 2] = -1.0  # -f_z <= -T_min
         if hierarchy is None:

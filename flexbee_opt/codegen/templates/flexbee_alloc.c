@@ -43,8 +43,10 @@
 #if !FB_HIERARCHY
 typedef char fb_solver_is_double[(sizeof(c_float) == sizeof(double)) ? 1 : -1];
 #endif
-/* --priorities hierarchy: the levels of qp_hierarchy.py (identity Hessian, unit rows). A build of it with
- * DAQP_SINGLE_PRECISION was tried and is not offered (docs/codegen.md, float32). */
+/* --priorities hierarchy: the levels of qp_hierarchy.py (identity Hessian, unit rows); its soft rows at
+ * rho 1e-4 are beyond a float core (docs/codegen.md, float32). --priorities levels (FB_EXACT_LEVELS): each
+ * level met exactly by hard rows when it can be, soft at rho 1e-2 only when not: with --float32 the core
+ * is built with DAQP_SINGLE_PRECISION (c_float = float), which carries these LDPs to its double twin's 5 mN. */
 
 /* ---- DAQP workspace: static arrays, the constant ones are the generated tables ---- */
 static c_float ws_dupper[FB_NC]; /* weighted: all constraints are upper bounds, dlower is the constant fb_no_lower */
@@ -57,13 +59,12 @@ static c_float ws_dlower[FB_NC]; /* the rows after the hard ones (wrench rows, r
 c_float fb_scan_y[FB_N]; /* Rinv v of the current solve (structured_m.h) */
 static int ws_sense[FB_NC];
 static c_float ws_v[FB_N], ws_u[FB_N], ws_xold[FB_N];
-/* working-set capacity: n + 1, and one more per soft row (a soft row adds rho to its pivot, so it
- * does not use up a degree of freedom: DAQP sizes these n + ns + 1) */
-#if FB_HIERARCHY
-#define FB_WS_MAX (FB_N + 1 + 6)
-#else
-#define FB_WS_MAX (FB_N + 1)
-#endif
+/* working-set capacity FB_WS_MAX (flexbee_alloc_data.h): n + 1, and one more per soft row (a soft row
+ * adds rho to its pivot, so it does not use up a degree of freedom: DAQP sizes these n + ns + 1). The
+ * structured search refuses to add a row to a full working set and sets fb_ws_full: the solve then
+ * ends as a fallback instead of writing past the buffers (a float factorisation at a degenerate vertex
+ * of the polytope may not see a dependent row). */
+int fb_ws_full = 0;
 static c_float ws_lam[FB_WS_MAX], ws_lam_star[FB_WS_MAX], ws_D[FB_WS_MAX], ws_xldl[FB_WS_MAX], ws_zldl[FB_WS_MAX];
 static c_float ws_L[FB_WS_MAX * (FB_WS_MAX + 1) / 2];
 static int ws_WS[FB_WS_MAX];
@@ -510,6 +511,7 @@ static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_for
         for (row = 0; row < FB_NC; row++) ws_sense[row] = 0;
     if (FB_PINV_START) fb_pinv_working_set(pinv_forces);
     fb_fresh_workspace();
+    fb_ws_full = 0;
     /* warm start: the working set of the last solve (its constraints are still marked active in sense) */
     if ((FB_WARM_START || FB_PINV_START) && daqp_activate_constraints(&fb_work) != 1) {
         for (i = 0; i < FB_NC; i++) ws_sense[i] = 0;
@@ -517,7 +519,7 @@ static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_for
     }
     exitflag = daqp_ldp(&fb_work);
     fb_last_iterations = fb_work.iterations;
-    if (exitflag != DAQP_EXIT_OPTIMAL) {
+    if (exitflag != DAQP_EXIT_OPTIMAL || fb_ws_full) {
         for (i = 0; i < FB_NC; i++) ws_sense[i] = 0; /* start the next solve cold */
         return 0;
     }
@@ -538,9 +540,25 @@ static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_for
  * ended with in the last call. */
 static int fb_level_rows[FB_LEVELS][FB_WS_MAX], fb_level_count[FB_LEVELS], fb_level_memory = 0;
 
+/* One LDP of a level on the rows up to fb_work.m, from the working set marked in ws_sense. */
+static int fb_level_ldp(int *iterations) {
+    int row, exitflag;
+    fb_fresh_workspace();
+    if (daqp_activate_constraints(&fb_work) != 1) {
+        for (row = 0; row < fb_work.m; row++) ws_sense[row] &= DAQP_SOFT;
+        reset_daqp_workspace(&fb_work);
+    }
+    exitflag = daqp_ldp(&fb_work);
+    *iterations += fb_work.iterations;
+    return exitflag;
+}
+
 static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real pinv_forces[12], flexbee_real f[12]) {
     static int bounds_ready = 0;
-    int i, row, level, start, end = FB_NC_HARD, exitflag = DAQP_EXIT_OPTIMAL, iterations = 0, near;
+#if FB_EXACT_LEVELS
+    static int saved_sense[FB_NC];
+#endif
+    int i, row, level, start, end = FB_NC_HARD, exitflag = DAQP_EXIT_OPTIMAL, iterations = 0, near, soft;
     if (!bounds_ready) { /* the hard rows' bounds do not depend on the demand */
         for (row = 0; row < FB_NC_HARD; row++) {
             ws_dupper[row] = fb_hard_upper[row];
@@ -554,28 +572,39 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
         ws_dupper[row] = ws_dlower[row] = fb_wrench_scale[i] * (c_float)wrench[fb_level_order[i]];
     }
     near = FB_WARM_START && fb_near_last_solve(pinv_forces) && fb_level_memory;
+    fb_ws_full = 0;
     for (row = 0; row < FB_NC; row++) ws_sense[row] = 0; /* the wrench rows start inactive */
     for (level = 0; level < FB_LEVELS; level++) {
         start = end;
         end += fb_level_sizes[level];
-        for (row = start; row < end; row++) ws_sense[row] |= DAQP_SOFT;
         if (near) { /* this level's hard rows as the last call's same level ended (a controller's demands) */
             for (row = 0; row < FB_NC_HARD; row++) ws_sense[row] = 0;
             for (i = 0; i < fb_level_count[level]; i++) ws_sense[fb_level_rows[level][i]] = DAQP_ACTIVE;
         }
         fb_work.m = end;
-        fb_fresh_workspace();
-        if (daqp_activate_constraints(&fb_work) != 1) {
-            for (row = 0; row < end; row++) ws_sense[row] &= DAQP_SOFT;
-            reset_daqp_workspace(&fb_work);
+        soft = 1;
+#if FB_EXACT_LEVELS
+        /* met exactly if it can be: this level's rows hard (d_lower = d_upper = target); if that LDP is
+         * infeasible, again from the same start with them soft */
+        for (row = 0; row < end; row++) saved_sense[row] = ws_sense[row];
+        exitflag = fb_level_ldp(&iterations);
+        soft = exitflag == DAQP_EXIT_INFEASIBLE && !fb_ws_full;
+        if (soft)
+            for (row = 0; row < end; row++) ws_sense[row] = saved_sense[row] | (row >= start ? DAQP_SOFT : 0);
+#else
+        for (row = start; row < end; row++) ws_sense[row] |= DAQP_SOFT;
+#endif
+        if (soft) exitflag = fb_level_ldp(&iterations);
+        if (fb_ws_full || (exitflag != DAQP_EXIT_OPTIMAL && exitflag != DAQP_EXIT_SOFT_OPTIMAL)) {
+            exitflag = DAQP_EXIT_ITERLIMIT; /* no answer of this level: the call falls back */
+            break;
         }
-        exitflag = daqp_ldp(&fb_work);
-        iterations += fb_work.iterations;
-        if (exitflag != DAQP_EXIT_OPTIMAL && exitflag != DAQP_EXIT_SOFT_OPTIMAL) break;
         fb_level_count[level] = 0; /* remember this level's hard rows for the next call */
         for (i = 0; i < fb_work.n_active; i++)
             if (ws_WS[i] < FB_NC_HARD) fb_level_rows[level][fb_level_count[level]++] = ws_WS[i];
-        for (row = start; row < end; row++) { /* hold this level where it got to */
+        /* hold this level where it got to (met exactly or not: an equality held exactly made the next
+         * level's LDP infeasible in round-off at degenerate vertices) */
+        for (row = start; row < end; row++) {
             const c_float *m = fb_M + FB_N * row;
             c_float achieved = 0;
             for (i = 0; i < FB_N; i++) achieved += m[i] * ws_u[i];

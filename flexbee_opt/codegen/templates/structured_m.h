@@ -29,6 +29,7 @@
 #include "flexbee_alloc_data.h"
 
 extern c_float fb_scan_y[FB_N]; /* Rinv v of the current solve (flexbee_alloc.c) */
+extern int fb_ws_full; /* set when a row would be added to a full working set (flexbee_alloc.c) */
 
 static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const c_float ep, const c_float noise,
                                                 c_float *min_val, int *isupper) {
@@ -38,6 +39,10 @@ static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const
     /* DAQP's test slack < bound, bound = min(ep * scaling, noise), as a test on the raw violation:
      * raw > -ep always, and raw > -noise / scaling when the noise floor is raised (cycling) */
     const c_float tolerance = -ep;
+    if (work->n_active >= FB_WS_MAX) { /* full: refuse (DAQP then stops; the caller sees fb_ws_full) */
+        fb_ws_full = 1;
+        return DAQP_EMPTY_IND;
+    }
     fb_rinv_times(work->u, f);
     for (i = 0; i < FB_N; i++) f[i] -= fb_scan_y[i];
     for (i = 0; i < 4; i++) {
