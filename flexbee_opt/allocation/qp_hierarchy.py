@@ -50,9 +50,11 @@ PRIORITY_LEVELS = ((3, 4, 5), (2,), (0, 1))
 SOFT_RHO = 1e-4
 SLAB = 1e-5
 #: rho of a level that cannot be met (``exact=True``): large enough that its multipliers (~ residual / rho)
-#: stay within single precision's reach, small enough that the level's least squares are kept to
-#: ~rho |lambda| of their optimum (a level that can be met is met exactly, by hard rows).
-EXACT_SOFT_RHO = 1e-2
+#: stay within single precision's reach, at the price of least squares kept only to ~rho |lambda| of their
+#: optimum (a level that can be met is met exactly, by hard rows). Float core against its double twin,
+#: 900 box demands: forces within max(1e-3 rel, 5 mN) on 91-94 % at 1e-2, 97-99 % at 3e-2, 99-99.7 % at
+#: 1e-1; an unattainable Fz then falls short of the strict hierarchy's by 0.12 N on average (docs/codegen.md).
+EXACT_SOFT_RHO = 1e-1
 #: The slab of the exact levels: wider than SLAB, so that a float factorisation does not meet a held
 #: level's two sides and a vertex's facets in one degenerate working set (measured on 300 box demands,
 #: float core: 23 fallbacks at 1e-5, 18 at 1e-4, 2 at 1e-3). It lets a held moment row move by up to
