@@ -55,6 +55,15 @@ SLAB = 1e-5
 #: 900 box demands: forces within max(1e-3 rel, 5 mN) on 91-94 % at 1e-2, 97-99 % at 3e-2, 99-99.7 % at
 #: 1e-1; an unattainable Fz then falls short of the strict hierarchy's by 0.12 N on average (docs/codegen.md).
 EXACT_SOFT_RHO = 1e-1
+#: The slab of a level that was met (exact levels): narrow, since the levels below would use it all to
+#: shorten |f| (a 1e-3 slab lost 7 % of the attainable demands to the benchmark's moment tolerance).
+MET_SLAB = 1e-5
+#: rho = NEAR_MISS_GAIN x the first soft solve's miss for the second one (PriorityHierarchy.near_miss_rho).
+NEAR_MISS_GAIN = 0.02
+#: At most this many such solves after the first, each while rho shrinks below NEAR_MISS_STEP x the last
+#: (the miss shrinks by about NEAR_MISS_GAIN |lambda| a solve).
+NEAR_MISS_PASSES = 4
+NEAR_MISS_STEP = 0.5
 #: The slab of the exact levels: wider than SLAB, so that a float factorisation does not meet a held
 #: level's two sides and a vertex's facets in one degenerate working set (measured on 300 box demands,
 #: float core: 23 fallbacks at 1e-5, 18 at 1e-4, 2 at 1e-3). It lets a held moment row move by up to
@@ -84,6 +93,7 @@ class PriorityHierarchy:
     soft_rho: float = SOFT_RHO
     slab: float = SLAB
     exact: bool = False  # levels met exactly when they can be (module docstring; priorities="levels")
+    met_slab: float = SLAB  # the slab of a level that was met (exact levels: hard rows)
 
     @classmethod
     def of(cls, problem: AllocationQP, thrust_min: float, exact: bool = False) -> PriorityHierarchy:
@@ -96,7 +106,17 @@ class PriorityHierarchy:
                    hard_upper=np.concatenate([problem.h, np.full(N_NOZZLES, -thrust_min)]),
                    wrench_rows=rows / norms[:, None], wrench_scale=1.0 / norms, order=order,
                    level_sizes=tuple(len(level) for level in PRIORITY_LEVELS), exact=exact,
-                   soft_rho=EXACT_SOFT_RHO if exact else SOFT_RHO, slab=EXACT_SLAB if exact else SLAB)
+                   soft_rho=EXACT_SOFT_RHO if exact else SOFT_RHO, slab=EXACT_SLAB if exact else SLAB,
+                   met_slab=MET_SLAB if exact else SLAB)
+
+    def near_miss_rho(self, miss) -> float:
+        """rho of the next soft solve of a level that cannot be met (exact levels), from the last one's
+        miss (its rows' residuals): NEAR_MISS_GAIN |miss|, within [SOFT_RHO, soft_rho]. A demand just
+        outside the polytope is then met to its least squares (as the weighted qp and the hierarchy meet
+        it), while the multipliers, about |miss| / rho <= 1 / NEAR_MISS_GAIN, stay within single
+        precision's reach. Continuous in the miss, so the float C's slightly different miss gives a
+        slightly different rho, not another branch."""
+        return float(min(self.soft_rho, max(SOFT_RHO, NEAR_MISS_GAIN * float(np.linalg.norm(miss)))))
 
     def targets(self, wrench) -> np.ndarray:
         """The wrench rows' right-hand sides (6) for the demand, in level order."""
@@ -121,14 +141,24 @@ class PriorityHierarchy:
                 iterations += int(info["iterations"])
             if exitflag not in (1, 2):  # it cannot be met (or exact=False): soft rows
                 sense[start:end] = DAQP_SOFT
-                x, _, exitflag, info = daqp.solve(identity, zeros, rows[:end], upper[:end], lower[:end],
-                                                  sense[:end], rho_soft=self.soft_rho, primal_tol=primal_tol)
-                iterations += int(info["iterations"])
+                rho = self.soft_rho
+                for attempt in range(1 + (NEAR_MISS_PASSES if self.exact else 0)):
+                    x, _, exitflag, info = daqp.solve(identity, zeros, rows[:end], upper[:end], lower[:end],
+                                                      sense[:end], rho_soft=rho, primal_tol=primal_tol)
+                    iterations += int(info["iterations"])
+                    if exitflag not in (1, 2) or attempt == NEAR_MISS_PASSES:
+                        break
+                    # a level missed by little: again with rho shrunk with that miss (near_miss_rho)
+                    shrunk = self.near_miss_rho(rows[start:end] @ np.asarray(x, dtype=float) - upper[start:end])
+                    if shrunk >= NEAR_MISS_STEP * rho:
+                        break
+                    rho = shrunk
             x = np.asarray(x, dtype=float)
             if exitflag not in (1, 2) or not np.isfinite(x).all():
                 return QPSolution(x=x, solved=False, iterations=iterations,
                                   message=f"daqp (priority level {level + 1}): exit flag {exitflag}")
             achieved = rows[start:end] @ x  # this level is held where it got to, within the slab
-            upper[start:end], lower[start:end] = achieved + self.slab, achieved - self.slab
+            slab = self.slab if sense[start] & DAQP_SOFT else self.met_slab
+            upper[start:end], lower[start:end] = achieved + slab, achieved - slab
             sense[start:end] = 0
         return QPSolution(x=x, solved=True, iterations=iterations)

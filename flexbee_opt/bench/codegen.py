@@ -1,7 +1,7 @@
 """The embedded allocator benchmark: generated C (qp and the paper's pinv) against the Python ``qp``,
 and the trade-off of the QP's polytope size (facets, cap rings) against speed, size and coverage.
 
-- double vs float32 builds of both formulations (weighted, hierarchy) side by side on the instruction
+- double vs float32 builds of the formulations (weighted, hierarchy, levels) side by side on the instruction
   counters' seeded sets: agreement with the Python twin, host time, coverage, M4F size and the
   ``make run-m4-count`` / ``run-m7-count`` JSON lines (issue 15);
 - host time per call of ``flexbee_alloc`` and ``flexbee_alloc_pinv`` (double build, -O2), timed
@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..allocation import make_allocator
+from ..allocation.limits import limit_violation
 from ..analysis.attainable import AttainabilityProblem, AttainabilitySolver
 from ..analysis.demand_sets import DemandSetSizes, attainable_box_demands, codegen_orders
 from . import write_report
@@ -212,7 +213,9 @@ FLOAT32_TARGETS = {"m4_box_median": 100_000, "m4_box_max": 400_000, "m4_walk_med
                    "status_share": 0.995, "coverage": 0.99, "flash_bytes": 40 * 1024, "ram_bytes": 8 * 1024,
                    "host_median_us": 5.0}
 #: (priorities, float32) of the precision comparison, default profile 16/5.
-PRECISION_VARIANTS = (("weighted", False), ("weighted", True), ("hierarchy", False), ("hierarchy", True))
+#: The float32 build of "levels" has the single-precision solver core (tables.single_precision_core).
+PRECISION_VARIANTS = (("weighted", False), ("weighted", True), ("hierarchy", False), ("hierarchy", True),
+                      ("levels", False), ("levels", True))
 
 
 def forces_agree(c_forces, py_forces) -> np.ndarray:
@@ -231,15 +234,19 @@ def precision_rows(tmp: Path, attainable: np.ndarray, m4_tools: bool) -> list[di
         project = generate_allocator(tmp / f"precision_{priorities}_{int(float32)}", float32=float32,
                                      priorities=priorities)
         tc.make(project.path, "bench", "host")
-        options = {"priorities": priorities} if priorities == "hierarchy" else {
+        options = {"priorities": priorities} if priorities != "weighted" else {
             "backend": "daqp", "backend_settings": {"primal_tol": 1e-9}}
         python = make_allocator("qp", **options)
-        row = {"priorities": priorities, "precision": "float32" if float32 else "double", "solver_core": "double"}
+        row = {"priorities": priorities, "precision": "float32" if float32 else "double",
+               "solver_core": "float" if project.tables.single_precision_core else "double"}
         for name, wrenches in sets.items():
             results = [python.allocate(w) for w in wrenches]
             c = tc.run_harness(project.path, wrenches)
             row[f"{name}_status_share"] = float(np.mean(c.status == [codes[r.status.value] for r in results]))
             row[f"{name}_forces_share"] = float(np.mean(forces_agree(c.forces, np.array([r.forces_flat for r in results]))))
+            row[f"{name}_fallbacks"] = int(np.sum(c.status == codes["fallback"]))
+            # the C's outputs checked in double: the largest breach of a limit [N]
+            row[f"{name}_limit_violation"] = float(max(limit_violation(f, python.limits) for f in c.forces))
             compute, _, _ = tc.time_host(project.path, wrenches, repeats=REPEATS)
             row[f"{name}_host"] = asdict(TimeStats.of(f"{priorities} {row['precision']} {name}", compute))
         row["coverage"] = float(np.mean([meets(python.allocate(w), python.effectiveness, "paper") for w in attainable]))
@@ -369,16 +376,18 @@ def markdown(report: dict) -> str:
             lines.append(f"| {r['core']} | {r['order']} | {r['qp_calls']} | {r['median']:.0f} | {r['p99']:.0f} | "
                          f"{r['max']:.0f} | {r['pinv_median']:.0f} | {mhz:.0f} MHz | {r['median'] / mhz:.0f} | "
                          f"{r['max'] / mhz:.0f} |")
-    lines += ["", "Double vs float32 builds (default profile 16/5; the solver core is double in every build), "
-              "weighted (today's qp) and hierarchy (priorities='hierarchy') formulations, on the instruction "
+    lines += ["", "Double vs float32 builds (default profile 16/5; the solver core is double except in the float32 "
+              "build of levels), weighted (today's qp), hierarchy (priorities='hierarchy') and levels "
+              "(priorities='levels') formulations, on the instruction "
               "counters' seeded sets (m4/count_sets.c: 300 box demands, 300 of a walk): statuses and forces "
               "(within max(1e-3 rel, 5 mN)) equal to the Python qp of the same formulation; host compute time; "
               "coverage of the attainable demands; M4F allocator flash/RAM; instructions per call from "
               "`make run-m4-count` / `make run-m7-count` (their JSON lines)", "",
-              "| formulation | build | box statuses = | box forces = | walk statuses = | host box median / max us "
+              "| formulation | build | solver core | box statuses = | box forces = | walk statuses = | walk forces = "
+              "| fallbacks | breach in double N | host box median / max us "
               "| host walk median us | coverage | M4F flash / RAM B | M4F box median / p99 / max | M4F walk median "
               "| M7 box median / max | M7 walk median |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in report.get("precision", []):
         counts = {(c["target"], c["set"]): c for c in r.get("counts", [])}
 
@@ -386,8 +395,10 @@ def markdown(report: dict) -> str:
             line = counts.get((target, name))
             return " / ".join(f"{line[k]}" for k in keys) if line else "-"
 
-        lines.append(f"| {r['priorities']} | {r['precision']} | {r['box_status_share']:.3f} | {r['box_forces_share']:.3f} | "
-                     f"{r['walk_status_share']:.3f} | {r['box_host']['median_us']:.2f} / {r['box_host']['max_us']:.1f} | "
+        lines.append(f"| {r['priorities']} | {r['precision']} | {r['solver_core']} | {r['box_status_share']:.3f} | {r['box_forces_share']:.3f} | "
+                     f"{r['walk_status_share']:.3f} | {r['walk_forces_share']:.3f} | {r['box_fallbacks'] + r['walk_fallbacks']} | "
+                     f"{max(r['box_limit_violation'], r['walk_limit_violation']):.1e} | "
+                     f"{r['box_host']['median_us']:.2f} / {r['box_host']['max_us']:.1f} | "
                      f"{r['walk_host']['median_us']:.2f} | {r['coverage']:.3f} | "
                      f"{r.get('m4_allocator_flash', '-')} / {r.get('m4_allocator_ram', '-')} | "
                      f"{count('m4f', 'box', ('median', 'p99', 'max'))} | {count('m4f', 'walk')} | "

@@ -18,6 +18,7 @@ import numpy as np
 from ..analysis.attainable import hover_wrench
 from ..analysis.demand_sets import BOX_HALF_WIDTH, box_demands
 from ..allocation.qp import INSIDE_TOLERANCE as QP_INSIDE_TOLERANCE
+from ..allocation.qp_hierarchy import NEAR_MISS_GAIN, NEAR_MISS_PASSES, NEAR_MISS_STEP, SOFT_RHO
 from ..allocation.qp_problem import ALONG_SHARE_OF_THRUST, BISECTION_STEPS, RADIAL_SHARE
 from ..params import FlexbeeParams
 from .output import MANIFEST_NAME, OutputLocationError, check_output_folder, read_manifest, write_files
@@ -266,6 +267,11 @@ def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = Fa
         h = tables.hierarchy
         lines += [f"#define FB_LEVELS {len(h.level_sizes)}", f"#define FB_SOFT_RHO ((c_float){c_number(h.soft_rho)})",
                   f"#define FB_SLAB ((c_float){c_number(h.slab)})",
+                  f"#define FB_MET_SLAB ((c_float){c_number(h.met_slab)})",
+                  f"#define FB_NEAR_MISS_GAIN ((c_float){c_number(NEAR_MISS_GAIN)})",
+                  f"#define FB_RHO_MIN ((c_float){c_number(SOFT_RHO)})",
+                  f"#define FB_NEAR_MISS_PASSES {NEAR_MISS_PASSES}",
+                  f"#define FB_NEAR_MISS_STEP ((c_float){c_number(NEAR_MISS_STEP)})",
                   "extern const c_float fb_wrench_scale[6]; /* 1 / |A_r|, rows in level order */",
                   "extern const int fb_level_order[6]; /* wrench component of each level row */",
                   "extern const int fb_level_sizes[FB_LEVELS];",

@@ -36,6 +36,11 @@
 #define FB_REAL_MAX DBL_MAX
 #endif
 #define FB_PI ((flexbee_real)3.14159265358979323846)
+#ifdef DAQP_SINGLE_PRECISION
+#define FB_C_SQRT sqrtf /* the solver's type: no double routine on the Cortex-M4F */
+#else
+#define FB_C_SQRT sqrt
+#endif
 
 /* The solver core runs in double (c_float) in both builds: the QP's Hessian has condition number
  * ~4e8 (wrench weights 1e6 against the 1e-4 null-space regulariser), beyond what a single-precision
@@ -595,6 +600,31 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
         for (row = start; row < end; row++) ws_sense[row] |= DAQP_SOFT;
 #endif
         if (soft) exitflag = fb_level_ldp(&iterations);
+#if FB_EXACT_LEVELS
+        if (soft) { /* missed by little: again with rho shrunk with the miss (qp_hierarchy near_miss_rho),
+                     * from the working set it ended with */
+            int pass;
+            c_float rho = FB_SOFT_RHO;
+            for (pass = 0; pass < FB_NEAR_MISS_PASSES && !fb_ws_full
+                           && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL); pass++) {
+                c_float miss_sq = 0, shrunk;
+                for (row = start; row < end; row++) {
+                    const c_float *m = fb_M + FB_N * row;
+                    c_float miss = -ws_dupper[row];
+                    for (i = 0; i < FB_N; i++) miss += m[i] * ws_u[i];
+                    miss_sq += miss * miss;
+                }
+                shrunk = FB_NEAR_MISS_GAIN * FB_C_SQRT(miss_sq);
+                if (shrunk < FB_RHO_MIN) shrunk = FB_RHO_MIN;
+                if (shrunk > FB_SOFT_RHO) shrunk = FB_SOFT_RHO;
+                if (shrunk >= FB_NEAR_MISS_STEP * rho) break;
+                rho = shrunk;
+                fb_settings.rho_soft = rho;
+                exitflag = fb_level_ldp(&iterations);
+            }
+            fb_settings.rho_soft = FB_SOFT_RHO;
+        }
+#endif
         if (fb_ws_full || (exitflag != DAQP_EXIT_OPTIMAL && exitflag != DAQP_EXIT_SOFT_OPTIMAL)) {
             exitflag = DAQP_EXIT_ITERLIMIT; /* no answer of this level: the call falls back */
             break;
@@ -608,8 +638,8 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
             const c_float *m = fb_M + FB_N * row;
             c_float achieved = 0;
             for (i = 0; i < FB_N; i++) achieved += m[i] * ws_u[i];
-            ws_dupper[row] = achieved + FB_SLAB;
-            ws_dlower[row] = achieved - FB_SLAB;
+            ws_dupper[row] = achieved + (soft ? FB_SLAB : FB_MET_SLAB);
+            ws_dlower[row] = achieved - (soft ? FB_SLAB : FB_MET_SLAB);
             ws_sense[row] &= ~DAQP_SOFT;
         }
     }
