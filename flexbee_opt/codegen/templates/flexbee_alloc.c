@@ -545,6 +545,35 @@ static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_for
  * ended with in the last call. */
 static int fb_level_rows[FB_LEVELS][FB_WS_MAX], fb_level_count[FB_LEVELS], fb_level_memory = 0;
 
+#if FB_EXACT_LEVELS
+static int fb_level_soft[FB_LEVELS]; /* whether the last call's level could not be met */
+
+/* |A_k u - t_k|^2 over the level's rows (their targets in ws_dupper while they are soft) */
+static c_float fb_level_miss_sq(int start, int end) {
+    c_float miss_sq = 0;
+    int row, i;
+    for (row = start; row < end; row++) {
+        const c_float *m = fb_M + FB_N * row;
+        c_float miss = -ws_dupper[row];
+        for (i = 0; i < FB_N; i++) miss += m[i] * ws_u[i];
+        miss_sq += miss * miss;
+    }
+    return miss_sq;
+}
+
+/* After the soft LDP of a level (rho = FB_SOFT_RHO): 1 when its miss proves that no force in the
+ * polytope meets the level: a force f_h that met it would give the soft objective
+ * 1/2 |f_h|^2 >= 1/2 |u|^2 + |miss|^2 / (2 rho), and |f_h|^2 <= 4 T_max^2 (FB_FORCE_NORM_MAX_SQ), so
+ * |miss|^2 > rho (4 T_max^2 - |u|^2) cannot happen then (margin 1 %; measured on 800 box and walk
+ * demands: 396 of 674 levels that cannot be met certified, none that can). */
+static int fb_cannot_be_met(int start, int end) {
+    c_float u_sq = 0;
+    int i;
+    for (i = 0; i < FB_N; i++) u_sq += ws_u[i] * ws_u[i];
+    return fb_level_miss_sq(start, end) > (c_float)1.01 * FB_SOFT_RHO * (FB_FORCE_NORM_MAX_SQ - u_sq);
+}
+#endif
+
 /* One LDP of a level on the rows up to fb_work.m, from the working set marked in ws_sense. */
 static int fb_level_ldp(int *iterations) {
     int row, exitflag;
@@ -590,16 +619,33 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
         soft = 1;
 #if FB_EXACT_LEVELS
         /* met exactly if it can be: this level's rows hard (d_lower = d_upper = target); if that LDP is
-         * infeasible, again from the same start with them soft */
+         * infeasible, again from the same start with them soft. When the last (near) call could not meet
+         * this level, soft first: if its miss certifies that the level cannot be met (fb_cannot_be_met),
+         * the hard LDP is skipped (it would be infeasible: the same answer, fewer iterations) */
         for (row = 0; row < end; row++) saved_sense[row] = ws_sense[row];
-        exitflag = fb_level_ldp(&iterations);
-        soft = exitflag == DAQP_EXIT_INFEASIBLE && !fb_ws_full;
-        if (soft)
-            for (row = 0; row < end; row++) ws_sense[row] = saved_sense[row] | (row >= start ? DAQP_SOFT : 0);
+        soft = -1;
+        if (near && fb_level_soft[level]) {
+            for (row = start; row < end; row++) ws_sense[row] |= DAQP_SOFT;
+            exitflag = fb_level_ldp(&iterations);
+            if (!fb_ws_full && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL)
+                && fb_cannot_be_met(start, end))
+                soft = 1;
+            else
+                for (row = 0; row < end; row++) ws_sense[row] = saved_sense[row];
+        }
+        if (soft < 0) {
+            exitflag = fb_level_ldp(&iterations);
+            soft = exitflag == DAQP_EXIT_INFEASIBLE && !fb_ws_full;
+            if (soft) {
+                for (row = 0; row < end; row++) ws_sense[row] = saved_sense[row] | (row >= start ? DAQP_SOFT : 0);
+                exitflag = fb_level_ldp(&iterations);
+            }
+        }
+        fb_level_soft[level] = soft;
 #else
         for (row = start; row < end; row++) ws_sense[row] |= DAQP_SOFT;
+        exitflag = fb_level_ldp(&iterations);
 #endif
-        if (soft) exitflag = fb_level_ldp(&iterations);
 #if FB_EXACT_LEVELS
         if (soft) { /* missed by little: again with rho shrunk with the miss (qp_hierarchy near_miss_rho),
                      * from the working set it ended with */
@@ -607,14 +653,7 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
             c_float rho = FB_SOFT_RHO;
             for (pass = 0; pass < FB_NEAR_MISS_PASSES && !fb_ws_full
                            && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL); pass++) {
-                c_float miss_sq = 0, shrunk;
-                for (row = start; row < end; row++) {
-                    const c_float *m = fb_M + FB_N * row;
-                    c_float miss = -ws_dupper[row];
-                    for (i = 0; i < FB_N; i++) miss += m[i] * ws_u[i];
-                    miss_sq += miss * miss;
-                }
-                shrunk = FB_NEAR_MISS_GAIN * FB_C_SQRT(miss_sq);
+                c_float shrunk = FB_NEAR_MISS_GAIN * FB_C_SQRT(fb_level_miss_sq(start, end));
                 if (shrunk < FB_RHO_MIN) shrunk = FB_RHO_MIN;
                 if (shrunk > FB_SOFT_RHO) shrunk = FB_SOFT_RHO;
                 if (shrunk >= FB_NEAR_MISS_STEP * rho) break;
