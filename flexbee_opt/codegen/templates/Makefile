@@ -23,7 +23,7 @@ SCAN_FLAGS = -DDAQP_STRUCTURED_M
 CPPFLAGS_ALL = -I. -Idaqp $(SCAN_FLAGS) $(PRECISION_FLAGS)
 CPPFLAGS_DAQP_SCAN = -I. -Idaqp $(PRECISION_FLAGS)
 LIB_SRC = flexbee_alloc.c flexbee_alloc_data.c daqp/daqp.c daqp/auxiliary.c daqp/factorization.c
-LIB_HDR = flexbee_alloc.h flexbee_alloc_data.h structured_m.h $(wildcard daqp/*.h)
+LIB_HDR = flexbee_alloc.h flexbee_alloc_data.h structured_m.h generated_m.h $(wildcard daqp/*.h)
 
 ARM_CC ?= arm-none-eabi-gcc
 ARM_SIZE ?= arm-none-eabi-size

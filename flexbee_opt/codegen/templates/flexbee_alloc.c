@@ -87,10 +87,18 @@ static DAQPSettings fb_settings = {
     .time_limit = 0, .w_soft = 0, .eq_reduction = DAQP_EQ_REDUCTION_OFF, .presolve = 0,
 };
 
-/* DAQP only reads M, dlower, Rinv and scaling after set-up; the casts drop const for its struct's sake. */
+/* DAQP only reads M, dlower, Rinv and scaling after set-up; the casts drop const for its struct's sake.
+ * With the priority levels M is not stored: the core generates its rows (generated_m.h). */
+#if FB_GENERATED_M
+#define FB_STORED_M NULL
+c_float daqp_row_a[FB_N], daqp_row_b[FB_N]; /* the rows the core generates (generated_m.h) */
+int daqp_row_a_held = -1, daqp_row_b_held = -1;
+#else
+#define FB_STORED_M ((c_float *)fb_M)
+#endif
 static DAQPWorkspace fb_work = {
     .qp = NULL, .n = FB_N, .m = FB_NC, .ms = 0,
-    .M = (c_float *)fb_M, .dupper = ws_dupper, .dlower = FB_DLOWER, .Rinv = (c_float *)fb_Rinv, .v = ws_v,
+    .M = FB_STORED_M, .dupper = ws_dupper, .dlower = FB_DLOWER, .Rinv = (c_float *)fb_Rinv, .v = ws_v,
     .sense = ws_sense, .scaling = (c_float *)fb_scaling, .RinvD = NULL,
     .x = ws_u, .xold = ws_xold, .lam = ws_lam, .lam_star = ws_lam_star, .u = ws_u, .fval = 0,
     .L = ws_L, .D = ws_D, .xldl = ws_xldl, .zldl = ws_zldl, .reuse_ind = 0,
@@ -553,7 +561,7 @@ static c_float fb_level_miss_sq(int start, int end) {
     c_float miss_sq = 0;
     int row, i;
     for (row = start; row < end; row++) {
-        const c_float *m = fb_M + FB_N * row;
+        const c_float *m = fb_wrench_rows + FB_N * (row - FB_NC_HARD);
         c_float miss = -ws_dupper[row];
         for (i = 0; i < FB_N; i++) miss += m[i] * ws_u[i];
         miss_sq += miss * miss;
@@ -590,7 +598,7 @@ static int fb_level_ldp(int *iterations) {
 static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real pinv_forces[12], flexbee_real f[12]) {
     static int bounds_ready = 0;
 #if FB_EXACT_LEVELS
-    static int saved_sense[FB_NC];
+    static unsigned short saved_sense[FB_NC]; /* DAQP's sense flags fit a 16-bit int (constants.h) */
 #endif
     int i, row, level, start, end = FB_NC_HARD, exitflag = DAQP_EXIT_OPTIMAL, iterations = 0, near, soft;
     if (!bounds_ready) { /* the hard rows' bounds do not depend on the demand */
@@ -622,7 +630,7 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
          * infeasible, again from the same start with them soft. When the last (near) call could not meet
          * this level, soft first: if its miss certifies that the level cannot be met (fb_cannot_be_met),
          * the hard LDP is skipped (it would be infeasible: the same answer, fewer iterations) */
-        for (row = 0; row < end; row++) saved_sense[row] = ws_sense[row];
+        for (row = 0; row < end; row++) saved_sense[row] = (unsigned short)ws_sense[row];
         soft = -1;
         if (near && fb_level_soft[level]) {
             for (row = start; row < end; row++) ws_sense[row] |= DAQP_SOFT;
@@ -674,7 +682,7 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
         /* hold this level where it got to (met exactly or not: an equality held exactly made the next
          * level's LDP infeasible in round-off at degenerate vertices) */
         for (row = start; row < end; row++) {
-            const c_float *m = fb_M + FB_N * row;
+            const c_float *m = fb_wrench_rows + FB_N * (row - FB_NC_HARD);
             c_float achieved = 0;
             for (i = 0; i < FB_N; i++) achieved += m[i] * ws_u[i];
             ws_dupper[row] = achieved + (soft ? FB_SLAB : FB_MET_SLAB);

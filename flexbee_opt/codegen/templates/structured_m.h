@@ -78,7 +78,7 @@ static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const
     /* rows after the polytope and the floors (the hierarchy's wrench rows of the levels so far,
      * work->m): two-sided, scanned as DAQP does */
     for (i = FB_NC_HARD; i < work->m; i++) {
-        const c_float *m = work->M + FB_N * i;
+        const c_float *m = fb_wrench_rows + FB_N * (i - FB_NC_HARD); /* the wrench rows (generated_m.h) */
         c_float mu = 0, raw, scaled;
         int upper;
         if (work->sense[i] & (DAQP_ACTIVE + DAQP_IMMUTABLE)) continue;

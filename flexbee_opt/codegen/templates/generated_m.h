@@ -1,0 +1,53 @@
+/* generated_m.h: the rows of DAQP's M as the vendored core reads them (DAQP_M_ROW, the second patch to
+ * the core, daqp/VENDORED.md). With the priority levels' identity Hessian (FB_GENERATED_M) M is the
+ * scaled constraint rows themselves: a polytope row has three nonzeros, radial_g (cos mu_j, sin mu_j)
+ * and vertical_g at its nozzle's forces (the sector form of structured_m.h), a thrust floor one (-1),
+ * and only the six wrench rows are dense (fb_wrench_rows). So the row is generated into a buffer instead
+ * of read from a stored m x 12 table (18.9 KB in float at 16 facets / 5 rings). Two buffers: the
+ * factorisation holds the new row (a) while it reads the working set's rows (b) one at a time; every
+ * other reader holds one row at a time. Otherwise (the weighted QP: M = diag(s) C Rinv is dense) the
+ * stored row. */
+#ifndef FLEXBEE_GENERATED_M_H
+#define FLEXBEE_GENERATED_M_H
+
+#include "types.h"
+#include "flexbee_alloc_data.h"
+
+#if FB_GENERATED_M
+extern c_float daqp_row_a[FB_N], daqp_row_b[FB_N]; /* flexbee_alloc.c */
+extern int daqp_row_a_held, daqp_row_b_held;      /* the row each holds (-1: none, all zero) */
+
+/* Row `row` of M into buf (which holds row *held): only the entries the last row set are cleared. */
+static inline c_float *fb_generated_row(const int row, c_float *buf, int *held) {
+    int k;
+    const int last = *held;
+    if (last == row) return buf;
+    if (last >= 4 * FB_ROWS_PER_NOZZLE && last < FB_NC_HARD) {
+        buf[3 * (last - 4 * FB_ROWS_PER_NOZZLE) + 2] = 0;
+    } else if (last >= 0 && last < 4 * FB_ROWS_PER_NOZZLE) {
+        const int nozzle = last / FB_ROWS_PER_NOZZLE;
+        buf[3 * nozzle] = buf[3 * nozzle + 1] = buf[3 * nozzle + 2] = 0;
+    } else if (last >= FB_NC_HARD) {
+        for (k = 0; k < FB_N; k++) buf[k] = 0;
+    }
+    if (row < 4 * FB_ROWS_PER_NOZZLE) { /* nozzle row (group g, facet j), scaled as DAQP's M */
+        const int nozzle = row / FB_ROWS_PER_NOZZLE, within = row % FB_ROWS_PER_NOZZLE;
+        const int g = within / FB_FACETS, j = within % FB_FACETS;
+        const c_float radial = fb_scaling[row] * fb_group_radial[g];
+        buf[3 * nozzle] = radial * fb_facet_directions[2 * j];
+        buf[3 * nozzle + 1] = radial * fb_facet_directions[2 * j + 1];
+        buf[3 * nozzle + 2] = fb_scaling[row] * fb_group_vertical[g];
+    } else if (row < FB_NC_HARD) { /* thrust floor -f_z <= -T_min */
+        buf[3 * (row - 4 * FB_ROWS_PER_NOZZLE) + 2] = -fb_scaling[row];
+    } else {
+        for (k = 0; k < FB_N; k++) buf[k] = fb_wrench_rows[(row - FB_NC_HARD) * FB_N + k];
+    }
+    *held = row;
+    return buf;
+}
+#define DAQP_M_ROW(work, id, buf) fb_generated_row((id) - (work)->ms, (buf), &buf##_held)
+#else
+#define DAQP_M_ROW(work, id, buf) ((work)->M + (work)->n * ((id) - (work)->ms))
+#endif
+
+#endif /* FLEXBEE_GENERATED_M_H */
