@@ -1,5 +1,5 @@
 /* structured_m.h: DAQP's search for the most violated constraint, from the structure of the
- * allocation QP (included by daqp/auxiliary.c when DAQP_STRUCTURED_M is defined: the one patch to the
+ * allocation QP (included by daqp/auxiliary.c when DAQP_STRUCTURED_M is defined: the first patch to the
  * vendored core, daqp/VENDORED.md; docs/codegen.md has the measurements).
  *
  * DAQP's rule: add the general row j with the smallest scaled slack d_j - M_j u below
@@ -78,7 +78,11 @@ static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const
     /* rows after the polytope and the floors (the hierarchy's wrench rows of the levels so far,
      * work->m): two-sided, scanned as DAQP does */
     for (i = FB_NC_HARD; i < work->m; i++) {
+#if FB_GENERATED_M
         const c_float *m = fb_wrench_rows + FB_N * (i - FB_NC_HARD); /* the wrench rows (generated_m.h) */
+#else
+        const c_float *m = work->M + FB_N * i;
+#endif
         c_float mu = 0, raw, scaled;
         int upper;
         if (work->sense[i] & (DAQP_ACTIVE + DAQP_IMMUTABLE)) continue;
