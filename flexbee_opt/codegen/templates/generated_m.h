@@ -2,11 +2,12 @@
  * the core, daqp/VENDORED.md). With the priority levels' identity Hessian (FB_GENERATED_M) M is the
  * scaled constraint rows themselves: a polytope row has three nonzeros, radial_g (cos mu_j, sin mu_j)
  * and vertical_g at its nozzle's forces (the sector form of structured_m.h), a thrust floor one (-1),
- * and only the six wrench rows are dense (fb_wrench_rows). So the row is generated into a buffer instead
+ * and only the six wrench rows are dense (fb_wrench_rows). So in the float32 builds (generator.py
+ * generated_rows: flash is short on a single-precision FPU) the row is generated into a buffer instead
  * of read from a stored m x 12 table (18.9 KB in float at 16 facets / 5 rings). Two buffers: the
  * factorisation holds the new row (a) while it reads the working set's rows (b) one at a time; every
- * other reader holds one row at a time. Otherwise (the weighted QP: M = diag(s) C Rinv is dense) the
- * stored row. */
+ * other reader holds one row at a time. Otherwise (the weighted QP, whose M = diag(s) C Rinv is dense,
+ * and the double builds) the stored row. */
 #ifndef FLEXBEE_GENERATED_M_H
 #define FLEXBEE_GENERATED_M_H
 
