@@ -223,8 +223,8 @@ ARRAYS = (
 def generated_rows(tables: AllocatorTables) -> bool:
     """Whether the core generates M's rows (generated_m.h) instead of reading a stored M: for the priority
     levels (identity Hessian: M is the scaled constraint rows) in the float32 builds, the ones for a
-    single-precision FPU, where flash is short (M4F allocator flash of the float levels build 43.7 -> 26.2
-    KB); the double builds keep the stored rows (the generated ones cost ~15 % more instructions)."""
+    single-precision FPU, where flash is short (M4F allocator flash of the float levels build 43 696 ->
+    26 228 B); the double builds keep the stored rows (the generated ones cost ~15 % more instructions)."""
     return tables.hierarchy is not None and tables.float32
 
 
