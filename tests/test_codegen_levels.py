@@ -25,6 +25,11 @@ needs_cc = pytest.mark.skipif(shutil.which("cc") is None or shutil.which("make")
                               reason="needs a host C compiler and make")
 #: Demands of the instruction counters' seeded sets (independent box demands, a controller-like walk).
 N_BOX, N_WALK = 150, 100
+#: Hover, more thrust than four fans give, a downward force, a large yaw moment, Fx beyond reach, and
+#: demands far beyond anything attainable (clipped by qp.demand_cap before solving).
+EDGE_DEMANDS = np.array([[0, 0, 11.76, 0, 0, 0], [0, 0, 40, 0, 0, 0], [0, 0, -12, 0, 0, 0], [0, 0, 12, 0, 0, 0.5],
+                         [12, 0, 12, 0.3, 0, 0], [30, 30, 5, 1, 1, 1], [1e5, 0, 1e5, 0, 0, 1e4],
+                         [-3e4, 2e4, -1e5, 5e3, 0, 0]])
 
 
 @pytest.fixture(scope="module")
@@ -107,6 +112,11 @@ def test_float32_levels_build_a_single_precision_core_equal_to_the_python_twin(t
     tc.make(project.path, "sanitize")
     sanitized = tc.run_harness(project.path, wrenches, harness=tc.ASAN_HARNESS)
     np.testing.assert_array_equal(sanitized.status, c.status)
+    # far beyond the attainable set too (the soft levels' rho grows with such targets: qp_hierarchy level_rho)
+    edge = tc.run_harness(project.path, EDGE_DEMANDS)
+    edge_py = [levels.allocate(w) for w in EDGE_DEMANDS]
+    np.testing.assert_array_equal(edge.status, [STATUS_CODE[r.status.value] for r in edge_py])
+    assert forces_agree(edge.forces, np.array([r.forces_flat for r in edge_py])).all()
     # the double build of the same formulation is the twin to round-off
     double = generate_allocator(tmp_path / "levels_double", priorities="levels")
     assert not double.tables.single_precision_core

@@ -93,6 +93,7 @@ class PriorityHierarchy:
     soft_rho: float = SOFT_RHO
     slab: float = SLAB
     exact: bool = False  # levels met exactly when they can be (module docstring; priorities="levels")
+    demand_scale: float = 1.0  # [N] exact levels: rho grows with a level's targets beyond this (level_rho)
     met_slab: float = SLAB  # the slab of a level that was met (exact levels: hard rows)
 
     @classmethod
@@ -107,16 +108,27 @@ class PriorityHierarchy:
                    wrench_rows=rows / norms[:, None], wrench_scale=1.0 / norms, order=order,
                    level_sizes=tuple(len(level) for level in PRIORITY_LEVELS), exact=exact,
                    soft_rho=EXACT_SOFT_RHO if exact else SOFT_RHO, slab=EXACT_SLAB if exact else SLAB,
-                   met_slab=MET_SLAB if exact else SLAB)
+                   met_slab=MET_SLAB if exact else SLAB, demand_scale=N_NOZZLES * problem.thrust_max)
 
-    def near_miss_rho(self, miss) -> float:
+    def level_rho(self, level_targets) -> float:
+        """rho of the first soft solve of a level: soft_rho, times |targets| / demand_scale (4 T_max) when
+        the level's targets are beyond what four nozzles give (exact levels): a demand of 100 x anything
+        attainable (qp.demand_cap) would otherwise have multipliers ~|miss| / rho of 1e4, beyond single
+        precision (the float core fell back on both such demands of the checks). The box's demands are
+        all below it."""
+        if not self.exact:
+            return self.soft_rho
+        return float(self.soft_rho * max(1.0, float(np.linalg.norm(level_targets)) / self.demand_scale))
+
+    def near_miss_rho(self, miss, rho_first: float | None = None) -> float:
         """rho of the next soft solve of a level that cannot be met (exact levels), from the last one's
         miss (its rows' residuals): NEAR_MISS_GAIN |miss|, within [SOFT_RHO, soft_rho]. A demand just
         outside the polytope is then met to its least squares (as the weighted qp and the hierarchy meet
         it), while the multipliers, about |miss| / rho <= 1 / NEAR_MISS_GAIN, stay within single
         precision's reach. Continuous in the miss, so the float C's slightly different miss gives a
         slightly different rho, not another branch."""
-        return float(min(self.soft_rho, max(SOFT_RHO, NEAR_MISS_GAIN * float(np.linalg.norm(miss)))))
+        top = self.soft_rho if rho_first is None else rho_first
+        return float(min(top, max(SOFT_RHO, NEAR_MISS_GAIN * float(np.linalg.norm(miss)))))
 
     def targets(self, wrench) -> np.ndarray:
         """The wrench rows' right-hand sides (6) for the demand, in level order."""
@@ -141,7 +153,7 @@ class PriorityHierarchy:
                 iterations += int(info["iterations"])
             if exitflag not in (1, 2):  # it cannot be met (or exact=False): soft rows
                 sense[start:end] = DAQP_SOFT
-                rho = self.soft_rho
+                rho = first = self.level_rho(upper[start:end])
                 for attempt in range(1 + (NEAR_MISS_PASSES if self.exact else 0)):
                     x, _, exitflag, info = daqp.solve(identity, zeros, rows[:end], upper[:end], lower[:end],
                                                       sense[:end], rho_soft=rho, primal_tol=primal_tol)
@@ -149,7 +161,7 @@ class PriorityHierarchy:
                     if exitflag not in (1, 2) or attempt == NEAR_MISS_PASSES:
                         break
                     # a level missed by little: again with rho shrunk with that miss (near_miss_rho)
-                    shrunk = self.near_miss_rho(rows[start:end] @ np.asarray(x, dtype=float) - upper[start:end])
+                    shrunk = self.near_miss_rho(rows[start:end] @ np.asarray(x, dtype=float) - upper[start:end], first)
                     if shrunk >= NEAR_MISS_STEP * rho:
                         break
                     rho = shrunk

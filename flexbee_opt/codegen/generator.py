@@ -287,6 +287,7 @@ def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = Fa
                   f"#define FB_RHO_MIN ((c_float){c_number(SOFT_RHO)})",
                   f"#define FB_NEAR_MISS_PASSES {NEAR_MISS_PASSES}",
                   f"#define FB_FORCE_NORM_MAX_SQ ((c_float){c_number(4 * tables.thrust_max ** 2)})",
+                  f"#define FB_DEMAND_SCALE ((c_float){c_number(h.demand_scale)})",
                   f"#define FB_NEAR_MISS_STEP ((c_float){c_number(NEAR_MISS_STEP)})",
                   "extern const c_float fb_wrench_scale[6]; /* 1 / |A_r|, rows in level order */",
                   "extern const int fb_level_order[6]; /* wrench component of each level row */",

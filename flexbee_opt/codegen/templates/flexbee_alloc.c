@@ -569,16 +569,26 @@ static c_float fb_level_miss_sq(int start, int end) {
     return miss_sq;
 }
 
-/* After the soft LDP of a level (rho = FB_SOFT_RHO): 1 when its miss proves that no force in the
+/* The level's first rho (qp_hierarchy level_rho): FB_SOFT_RHO, times |targets| / FB_DEMAND_SCALE
+ * beyond it (a capped demand of 100 x anything attainable: multipliers ~|miss| / rho stay in float's reach). */
+static c_float fb_level_rho(int start, int end) {
+    c_float targets_sq = 0, norm;
+    int row;
+    for (row = start; row < end; row++) targets_sq += ws_dupper[row] * ws_dupper[row];
+    norm = FB_C_SQRT(targets_sq);
+    return norm > FB_DEMAND_SCALE ? FB_SOFT_RHO * (norm / FB_DEMAND_SCALE) : FB_SOFT_RHO;
+}
+
+/* After the soft LDP of a level (rho = fb_level_rho): 1 when its miss proves that no force in the
  * polytope meets the level: a force f_h that met it would give the soft objective
  * 1/2 |f_h|^2 >= 1/2 |u|^2 + |miss|^2 / (2 rho), and |f_h|^2 <= 4 T_max^2 (FB_FORCE_NORM_MAX_SQ), so
  * |miss|^2 > rho (4 T_max^2 - |u|^2) cannot happen then (margin 1 %; measured on 800 box and walk
  * demands: 396 of 674 levels that cannot be met certified, none that can). */
-static int fb_cannot_be_met(int start, int end) {
+static int fb_cannot_be_met(int start, int end, c_float rho) {
     c_float u_sq = 0;
     int i;
     for (i = 0; i < FB_N; i++) u_sq += ws_u[i] * ws_u[i];
-    return fb_level_miss_sq(start, end) > (c_float)1.01 * FB_SOFT_RHO * (FB_FORCE_NORM_MAX_SQ - u_sq);
+    return fb_level_miss_sq(start, end) > (c_float)1.01 * rho * (FB_FORCE_NORM_MAX_SQ - u_sq);
 }
 #endif
 
@@ -601,6 +611,9 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
     static unsigned short saved_sense[FB_NC]; /* DAQP's sense flags fit a 16-bit int (constants.h) */
 #endif
     int i, row, level, start, end = FB_NC_HARD, exitflag = DAQP_EXIT_OPTIMAL, iterations = 0, near, soft;
+#if FB_EXACT_LEVELS
+    c_float first_rho;
+#endif
     if (!bounds_ready) { /* the hard rows' bounds do not depend on the demand */
         for (row = 0; row < FB_NC_HARD; row++) {
             ws_dupper[row] = fb_hard_upper[row];
@@ -631,12 +644,14 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
          * this level, soft first: if its miss certifies that the level cannot be met (fb_cannot_be_met),
          * the hard LDP is skipped (it would be infeasible: the same answer, fewer iterations) */
         for (row = 0; row < end; row++) saved_sense[row] = (unsigned short)ws_sense[row];
+        first_rho = fb_level_rho(start, end);
+        fb_settings.rho_soft = first_rho;
         soft = -1;
         if (near && fb_level_soft[level]) {
             for (row = start; row < end; row++) ws_sense[row] |= DAQP_SOFT;
             exitflag = fb_level_ldp(&iterations);
             if (!fb_ws_full && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL)
-                && fb_cannot_be_met(start, end))
+                && fb_cannot_be_met(start, end, first_rho))
                 soft = 1;
             else
                 for (row = 0; row < end; row++) ws_sense[row] = saved_sense[row];
@@ -658,12 +673,12 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
         if (soft) { /* missed by little: again with rho shrunk with the miss (qp_hierarchy near_miss_rho),
                      * from the working set it ended with */
             int pass;
-            c_float rho = FB_SOFT_RHO;
+            c_float rho = first_rho;
             for (pass = 0; pass < FB_NEAR_MISS_PASSES && !fb_ws_full
                            && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL); pass++) {
                 c_float shrunk = FB_NEAR_MISS_GAIN * FB_C_SQRT(fb_level_miss_sq(start, end));
                 if (shrunk < FB_RHO_MIN) shrunk = FB_RHO_MIN;
-                if (shrunk > FB_SOFT_RHO) shrunk = FB_SOFT_RHO;
+                if (shrunk > first_rho) shrunk = first_rho;
                 if (shrunk >= FB_NEAR_MISS_STEP * rho) break;
                 rho = shrunk;
                 fb_settings.rho_soft = rho;
