@@ -103,8 +103,8 @@ def test_float32_levels_build_a_single_precision_core_equal_to_the_python_twin(t
     py_forces = np.array([r.forces_flat for r in results])
     assert np.mean(c.status == py_status) >= 0.995  # issue 15's target (measured: all equal)
     agree = forces_agree(c.forces, py_forces)
-    assert np.mean(agree) >= 0.98  # measured 0.983 on the 300 box demands, 1.0 on the walk
-    assert np.abs(c.forces - py_forces).max() <= 0.1  # the rest: soft levels' flat optima, not failures
+    assert np.mean(agree) >= 0.995  # measured: all of the 300 box and 300 walk demands, 999 of 1000 others
+    assert np.abs(c.forces - py_forces).max() <= 0.02  # measured at most 0.01 N
     assert not np.any(c.status == STATUS_CODE["fallback"])
     # kept inside the limits: checked in double
     assert max(limit_violation(f, levels.limits) for f in c.forces) <= 1e-6

@@ -64,11 +64,12 @@ NEAR_MISS_GAIN = 0.02
 #: (the miss shrinks by about NEAR_MISS_GAIN |lambda| a solve).
 NEAR_MISS_PASSES = 4
 NEAR_MISS_STEP = 0.5
-#: The slab of the exact levels: wider than SLAB, so that a float factorisation does not meet a held
-#: level's two sides and a vertex's facets in one degenerate working set (measured on 300 box demands,
-#: float core: 23 fallbacks at 1e-5, 18 at 1e-4, 2 at 1e-3). It lets a held moment row move by up to
-#: 2e-4 N m, a held Fz by 2e-3 N.
-EXACT_SLAB = 1e-3
+#: The slab of a level that could not be met (exact levels): wider than SLAB, so that a float
+#: factorisation does not meet a held level's two sides and a vertex's facets in one degenerate working
+#: set. Float core against its double twin, 300 box demands: 23 fallbacks at 1e-5, 18 at 1e-4, 2 at 1e-3
+#: (soft rho 1e-2); with rho 0.1, forces within max(1e-3 rel, 5 mN) on 98.0 % at 1e-3, 100 % at 3e-3 and
+#: 1e-2 (and 99.8 / 100 % of 600 others). It lets such a held Fz move by 0.02 N, a moment by 2e-3 N m.
+EXACT_SLAB = 1e-2
 #: DAQP's exit flag of an infeasible LDP.
 DAQP_INFEASIBLE = -1
 #: DAQP's soft-constraint flag (sense bit 3).
