@@ -25,14 +25,15 @@ tolerance of ``ok``). ``SLAB``: how far an earlier level's rows may move from wh
 The generated C (``flexbee codegen allocator --priorities hierarchy``) runs the same levels.
 
 ``exact=True`` (``priorities="levels"``, what the single-precision C core solves): each level's rows are
-first hard equalities (met exactly, a + b rows of an LDP with unit rows and the identity Hessian); only
-when that LDP is infeasible (the level cannot be met given the earlier ones) are they soft, with the
-larger ``EXACT_SOFT_RHO``, and held within the slab for the levels below. A demand that every level
+first hard equalities (met exactly: an LDP with unit rows and the identity Hessian); only when that LDP
+is infeasible (the level cannot be met given the earlier ones) are they soft, with the larger
+``EXACT_SOFT_RHO`` (``level_rho``, ``near_miss_rho``), and held within ``EXACT_SLAB`` for the levels
+below (a met level within ``MET_SLAB``). A demand that every level
 meets is then answered by min |f|^2 subject to A f = w in the polytope exactly (the weighted ``qp``'s
 answer up to its rho / weight trade-off), with no soft pivot of 1e-4 in the factorisation: measured,
 a float DAQP solves these hard LDPs and soft rows at rho >= 1e-3 to the 5 mN of its double twin,
 while soft rows at 1e-4 (the multipliers ~ residual / rho reach 1e4) miss it on 16-30 % of the demands
-(docs/codegen.md, "Single precision").
+(docs/codegen.md, "Exact levels").
 """
 
 from __future__ import annotations
@@ -51,9 +52,11 @@ SOFT_RHO = 1e-4
 SLAB = 1e-5
 #: rho of a level that cannot be met (``exact=True``): large enough that its multipliers (~ residual / rho)
 #: stay within single precision's reach, at the price of least squares kept only to ~rho |lambda| of their
-#: optimum (a level that can be met is met exactly, by hard rows). Float core against its double twin,
-#: 900 box demands: forces within max(1e-3 rel, 5 mN) on 91-94 % at 1e-2, 97-99 % at 3e-2, 99-99.7 % at
-#: 1e-1; an unattainable Fz then falls short of the strict hierarchy's by 0.12 N on average (docs/codegen.md).
+#: optimum (a level that can be met is met exactly, by hard rows; one missed by little is re-solved with a
+#: smaller rho: near_miss_rho). Float core against its double twin, 900 box demands, soft slab 1e-3:
+#: forces within max(1e-3 rel, 5 mN) on 91-94 % at 1e-2, 97-99 % at 3e-2, 99-99.7 % at 1e-1; with
+#: EXACT_SLAB all (docs/codegen.md). An unattainable Fz falls short of the strict hierarchy's by 0.004 N
+#: on average.
 EXACT_SOFT_RHO = 1e-1
 #: The slab of a level that was met (exact levels): narrow, since the levels below would use it all to
 #: shorten |f| (a 1e-3 slab lost 7 % of the attainable demands to the benchmark's moment tolerance).
