@@ -61,7 +61,9 @@ EXACT_SOFT_RHO = 1e-1
 #: The slab of a level that was met (exact levels): narrow, since the levels below would use it all to
 #: shorten |f| (a 1e-3 slab lost 7 % of the attainable demands to the benchmark's moment tolerance).
 MET_SLAB = 1e-5
-#: rho = NEAR_MISS_GAIN x the first soft solve's miss for the second one (PriorityHierarchy.near_miss_rho).
+#: rho = NEAR_MISS_GAIN x the last soft solve's miss for the next one (PriorityHierarchy.near_miss_rho).
+#: 0.005 with 8 passes met one more attainable demand of 527 (0.9905) at +19 % instructions in the float
+#: C and its forces off the twin's tolerance on 0.3-0.4 % of the box (docs/codegen.md).
 NEAR_MISS_GAIN = 0.02
 #: At most this many such solves after the first, each while rho shrinks below NEAR_MISS_STEP x the last
 #: (the miss shrinks by about NEAR_MISS_GAIN |lambda| a solve).
