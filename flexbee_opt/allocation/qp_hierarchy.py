@@ -23,6 +23,17 @@ small enough that a level that can be met is met to ~rho |lambda| (well below th
 tolerance of ``ok``). ``SLAB``: how far an earlier level's rows may move from what it achieved
 (hard equalities at a degenerate vertex made the next level's LDP infeasible in round-off).
 The generated C (``flexbee codegen allocator --priorities hierarchy``) runs the same levels.
+
+``exact=True`` (``priorities="levels"``, what the single-precision C core solves): each level's rows are
+first hard equalities (met exactly: an LDP with unit rows and the identity Hessian); only when that LDP
+is infeasible (the level cannot be met given the earlier ones) are they soft, with the larger
+``EXACT_SOFT_RHO`` (``level_rho``, ``near_miss_rho``), and held within ``EXACT_SLAB`` for the levels
+below (a met level within ``MET_SLAB``). A demand that every level
+meets is then answered by min |f|^2 subject to A f = w in the polytope exactly (the weighted ``qp``'s
+answer up to its rho / weight trade-off), with no soft pivot of 1e-4 in the factorisation: measured,
+a float DAQP solves these hard LDPs and soft rows at rho >= 1e-3 to the 5 mN of its double twin,
+while soft rows at 1e-4 (the multipliers ~ residual / rho reach 1e4) miss it on 16-30 % of the demands
+(docs/codegen.md, "Exact levels").
 """
 
 from __future__ import annotations
@@ -39,6 +50,33 @@ from .qp_problem import N_FORCES, N_NOZZLES, AllocationQP
 PRIORITY_LEVELS = ((3, 4, 5), (2,), (0, 1))
 SOFT_RHO = 1e-4
 SLAB = 1e-5
+#: rho of a level that cannot be met (``exact=True``): large enough that its multipliers (~ residual / rho)
+#: stay within single precision's reach, at the price of least squares kept only to ~rho |lambda| of their
+#: optimum (a level that can be met is met exactly, by hard rows; one missed by little is re-solved with a
+#: smaller rho: near_miss_rho). Float core against its double twin, 900 box demands, soft slab 1e-3:
+#: forces within max(1e-3 rel, 5 mN) on 91-94 % at 1e-2, 97-99 % at 3e-2, 99-99.7 % at 1e-1; with
+#: EXACT_SLAB all (docs/codegen.md). An unattainable Fz falls short of the strict hierarchy's by 0.004 N
+#: on average.
+EXACT_SOFT_RHO = 1e-1
+#: The slab of a level that was met (exact levels): narrow, since the levels below would use it all to
+#: shorten |f| (a 1e-3 slab lost 7 % of the attainable demands to the benchmark's moment tolerance).
+MET_SLAB = 1e-5
+#: rho = NEAR_MISS_GAIN x the last soft solve's miss for the next one (PriorityHierarchy.near_miss_rho).
+#: 0.005 with 8 passes met one more attainable demand of 527 (0.9905) at +19 % instructions in the float
+#: C and its forces off the twin's tolerance on 0.3-0.4 % of the box (docs/codegen.md).
+NEAR_MISS_GAIN = 0.02
+#: At most this many such solves after the first, each while rho shrinks below NEAR_MISS_STEP x the last
+#: (the miss shrinks by about NEAR_MISS_GAIN |lambda| a solve).
+NEAR_MISS_PASSES = 4
+NEAR_MISS_STEP = 0.5
+#: The slab of a level that could not be met (exact levels): wider than SLAB, so that a float
+#: factorisation does not meet a held level's two sides and a vertex's facets in one degenerate working
+#: set. Float core against its double twin, 300 box demands: 23 fallbacks at 1e-5, 18 at 1e-4, 2 at 1e-3
+#: (soft rho 1e-2); with rho 0.1, forces within max(1e-3 rel, 5 mN) on 98.0 % at 1e-3, 100 % at 3e-3 and
+#: 1e-2 (and 99.8 / 100 % of 600 others). It lets such a held Fz move by 0.02 N, a moment by 2e-3 N m.
+EXACT_SLAB = 1e-2
+#: DAQP's exit flag of an infeasible LDP.
+DAQP_INFEASIBLE = -1
 #: DAQP's soft-constraint flag (sense bit 3).
 DAQP_SOFT = 8
 
@@ -60,9 +98,12 @@ class PriorityHierarchy:
     level_sizes: tuple[int, ...]
     soft_rho: float = SOFT_RHO
     slab: float = SLAB
+    exact: bool = False  # levels met exactly when they can be (module docstring; priorities="levels")
+    demand_scale: float = 1.0  # [N] exact levels: rho grows with a level's targets beyond this (level_rho)
+    met_slab: float = SLAB  # the slab of a level that was met (exact levels: hard rows)
 
     @classmethod
-    def of(cls, problem: AllocationQP, thrust_min: float) -> PriorityHierarchy:
+    def of(cls, problem: AllocationQP, thrust_min: float, exact: bool = False) -> PriorityHierarchy:
         floors = np.zeros((N_NOZZLES, N_FORCES))
         floors[np.arange(N_NOZZLES), 3 * np.arange(N_NOZZLES) + 2] = -1.0
         order = tuple(r for level in PRIORITY_LEVELS for r in level)
@@ -71,7 +112,29 @@ class PriorityHierarchy:
         return cls(hard_rows=np.vstack([problem.G, floors]),
                    hard_upper=np.concatenate([problem.h, np.full(N_NOZZLES, -thrust_min)]),
                    wrench_rows=rows / norms[:, None], wrench_scale=1.0 / norms, order=order,
-                   level_sizes=tuple(len(level) for level in PRIORITY_LEVELS))
+                   level_sizes=tuple(len(level) for level in PRIORITY_LEVELS), exact=exact,
+                   soft_rho=EXACT_SOFT_RHO if exact else SOFT_RHO, slab=EXACT_SLAB if exact else SLAB,
+                   met_slab=MET_SLAB if exact else SLAB, demand_scale=N_NOZZLES * problem.thrust_max)
+
+    def level_rho(self, level_targets) -> float:
+        """rho of the first soft solve of a level: soft_rho, times |targets| / demand_scale (4 T_max) when
+        the level's targets are beyond what four nozzles give (exact levels): a demand of 100 x anything
+        attainable (qp.demand_cap) would otherwise have multipliers ~|miss| / rho of 1e4, beyond single
+        precision (the float core fell back on both such demands of the checks). The box's demands are
+        all below it."""
+        if not self.exact:
+            return self.soft_rho
+        return float(self.soft_rho * max(1.0, float(np.linalg.norm(level_targets)) / self.demand_scale))
+
+    def near_miss_rho(self, miss, rho_first: float | None = None) -> float:
+        """rho of the next soft solve of a level that cannot be met (exact levels), from the last one's
+        miss (its rows' residuals): NEAR_MISS_GAIN |miss|, within [SOFT_RHO, soft_rho]. A demand just
+        outside the polytope is then met to its least squares (as the weighted qp and the hierarchy meet
+        it), while the multipliers, about |miss| / rho <= 1 / NEAR_MISS_GAIN, stay within single
+        precision's reach. Continuous in the miss, so the float C's slightly different miss gives a
+        slightly different rho, not another branch."""
+        top = self.soft_rho if rho_first is None else rho_first
+        return float(min(top, max(SOFT_RHO, NEAR_MISS_GAIN * float(np.linalg.norm(miss)))))
 
     def targets(self, wrench) -> np.ndarray:
         """The wrench rows' right-hand sides (6) for the demand, in level order."""
@@ -89,15 +152,31 @@ class PriorityHierarchy:
         x, iterations, end = zeros, 0, n_hard
         for level, size in enumerate(self.level_sizes):
             start, end = end, end + size
-            sense[start:end] = DAQP_SOFT
-            x, _, exitflag, info = daqp.solve(identity, zeros, rows[:end], upper[:end], lower[:end], sense[:end],
-                                              rho_soft=self.soft_rho, primal_tol=primal_tol)
-            iterations += int(info["iterations"])
+            exitflag = DAQP_INFEASIBLE
+            if self.exact:  # met exactly if it can be: hard equality rows
+                x, _, exitflag, info = daqp.solve(identity, zeros, rows[:end], upper[:end], lower[:end], sense[:end],
+                                                  primal_tol=primal_tol)
+                iterations += int(info["iterations"])
+            if exitflag not in (1, 2):  # it cannot be met (or exact=False): soft rows
+                sense[start:end] = DAQP_SOFT
+                rho = first = self.level_rho(upper[start:end])
+                for attempt in range(1 + (NEAR_MISS_PASSES if self.exact else 0)):
+                    x, _, exitflag, info = daqp.solve(identity, zeros, rows[:end], upper[:end], lower[:end],
+                                                      sense[:end], rho_soft=rho, primal_tol=primal_tol)
+                    iterations += int(info["iterations"])
+                    if exitflag not in (1, 2) or attempt == NEAR_MISS_PASSES:
+                        break
+                    # a level missed by little: again with rho shrunk with that miss (near_miss_rho)
+                    shrunk = self.near_miss_rho(rows[start:end] @ np.asarray(x, dtype=float) - upper[start:end], first)
+                    if shrunk >= NEAR_MISS_STEP * rho:
+                        break
+                    rho = shrunk
             x = np.asarray(x, dtype=float)
             if exitflag not in (1, 2) or not np.isfinite(x).all():
                 return QPSolution(x=x, solved=False, iterations=iterations,
                                   message=f"daqp (priority level {level + 1}): exit flag {exitflag}")
             achieved = rows[start:end] @ x  # this level is held where it got to, within the slab
-            upper[start:end], lower[start:end] = achieved + self.slab, achieved - self.slab
+            slab = self.slab if sense[start] & DAQP_SOFT else self.met_slab
+            upper[start:end], lower[start:end] = achieved + slab, achieved - slab
             sense[start:end] = 0
         return QPSolution(x=x, solved=True, iterations=iterations)

@@ -18,6 +18,7 @@ import numpy as np
 from ..analysis.attainable import hover_wrench
 from ..analysis.demand_sets import BOX_HALF_WIDTH, box_demands
 from ..allocation.qp import INSIDE_TOLERANCE as QP_INSIDE_TOLERANCE
+from ..allocation.qp_hierarchy import NEAR_MISS_GAIN, NEAR_MISS_PASSES, NEAR_MISS_STEP, SOFT_RHO
 from ..allocation.qp_problem import ALONG_SHARE_OF_THRUST, BISECTION_STEPS, RADIAL_SHARE
 from ..params import FlexbeeParams
 from .output import MANIFEST_NAME, OutputLocationError, check_output_folder, read_manifest, write_files
@@ -59,7 +60,7 @@ PROFILES = {
 }
 EMBEDDED_PROFILE = PROFILES["embedded"].options()
 #: Files copied from templates/ as they are, or with @NAME@ placeholders filled in.
-TEMPLATE_FILES = ("flexbee_alloc.h", "flexbee_alloc.c", "structured_m.h", "Makefile", "README.md",
+TEMPLATE_FILES = ("flexbee_alloc.h", "flexbee_alloc.c", "structured_m.h", "generated_m.h", "Makefile", "README.md",
                   "harness/main_host.c", "harness/bench_host.c", "harness/print_result.h", "m4/startup.c",
                   "m4/mps2_an386.ld", "m4/main_m4.c", "m4/count_m4.c", "m4/size_probe.c", "m4/empty_probe.c")
 #: A previous command counts as inside the QP's polytope (so the rate box applies) within this [N]:
@@ -138,9 +139,9 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
         "@FLOAT32_DEFINE@": "#define FLEXBEE_ALLOC_FLOAT32 1" if float32 else "/* double precision build */",
         "@PRINT_DIGITS@": "9" if float32 else "17",
         "@PRECISION@": "float32" if float32 else "double",
-        # the solver core is double in every build: DAQP_SINGLE_PRECISION failed on both formulations
-        # (docs/codegen.md, float32)
-        "@PRECISION_FLAGS@": "",
+        # the solver core is single precision for the float32 build of the exact levels, else double: the
+        # weighted QP (cond P ~4e8) and the hierarchy's soft rows at rho 1e-4 fail in float (docs/codegen.md)
+        "@PRECISION_FLAGS@": "-DDAQP_SINGLE_PRECISION" if tables.single_precision_core else "",
         "@METHOD@": method,
         "@ITER_LIMIT@": str(tables.settings.iter_limit),
         "@PARAMS_SUMMARY@": params_summary(params),
@@ -148,7 +149,7 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
         "@POLYTOPE@": (f"facets={tables.problem.facets}, cap_rings={tables.problem.cap_rings}, "
                        + (f"weights={tuple(float(w) for w in tables.problem.weights)}, "
                           f"regularisation={tables.problem.regularisation:g}" if tables.hierarchy is None
-                          else "priorities=hierarchy (moments, Fz, Fx/Fy)")),
+                          else f"priorities={priorities} (moments, Fz, Fx/Fy)")),
     }
     contents: dict[str, bytes] = {}
     for name in TEMPLATE_FILES:
@@ -167,7 +168,8 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
     if set(contents) != set(names):  # a template added without project_file_names(): a bug here, not bad input
         raise RuntimeError(f"project_file_names() is out of date: {sorted(set(contents) ^ set(names))}")
     write_files(out, contents, {"method": method, "precision": "float32" if float32 else "double",
-                                "priorities": priorities, "solver_core": "double", "dt": dt,
+                                "priorities": priorities,
+                                "solver_core": "float" if tables.single_precision_core else "double", "dt": dt,
                                 "parameters": params_summary(params), "polytope": replacements["@POLYTOPE@"]})
     files = list(contents)
     return GeneratedProject(path=out, tables=tables, method=method, priorities=priorities, warm_start=warm_start and not pinv_start,
@@ -218,12 +220,30 @@ ARRAYS = (
 )
 
 
+def generated_rows(tables: AllocatorTables) -> bool:
+    """Whether the core generates M's rows (generated_m.h) instead of reading a stored M: for the priority
+    levels (identity Hessian: M is the scaled constraint rows) in the float32 builds, the ones for a
+    single-precision FPU, where flash is short (M4F allocator flash of the float levels build 43 696 ->
+    26 228 B); the double builds keep the stored rows (the generated ones cost ~15 % more instructions)."""
+    return tables.hierarchy is not None and tables.float32
+
+
+def stored_arrays(tables: AllocatorTables) -> tuple:
+    """ARRAYS without M where the core generates its rows."""
+    return tuple(a for a in ARRAYS if not (a[0] == "fb_M" and generated_rows(tables)))
+
+
 def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = False,
                 warm_radius: float = DEFAULT_WARM_RADIUS, method: str = "qp") -> str:
     s = tables.settings
     scalars = {
         "FB_METHOD_PINV": str(int(method == "pinv")),
         "FB_HIERARCHY": str(int(tables.hierarchy is not None)),
+        "FB_EXACT_LEVELS": str(int(tables.hierarchy is not None and tables.hierarchy.exact)),
+        # M's rows generated by the core (generated_m.h) instead of stored: the levels' identity Hessian
+        "FB_GENERATED_M": str(int(generated_rows(tables))),
+        # DAQP's working-set capacity: n + 1, one more per soft row (the hierarchy's 6 wrench rows)
+        "FB_WS_MAX": str(tables.M.shape[1] + 1 + (6 if tables.hierarchy is not None else 0)),
         "FB_RATE_LIMITS": str(int(tables.rate_limits is not None)),
         "FB_BISECTION_STEPS": str(BISECTION_STEPS),
         "FB_NC_HARD": str(4 * tables.nozzle_rows.shape[0] + 4),
@@ -262,12 +282,23 @@ def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = Fa
         h = tables.hierarchy
         lines += [f"#define FB_LEVELS {len(h.level_sizes)}", f"#define FB_SOFT_RHO ((c_float){c_number(h.soft_rho)})",
                   f"#define FB_SLAB ((c_float){c_number(h.slab)})",
+                  f"#define FB_MET_SLAB ((c_float){c_number(h.met_slab)})",
+                  f"#define FB_NEAR_MISS_GAIN ((c_float){c_number(NEAR_MISS_GAIN)})",
+                  f"#define FB_RHO_MIN ((c_float){c_number(SOFT_RHO)})",
+                  f"#define FB_NEAR_MISS_PASSES {NEAR_MISS_PASSES}",
+                  f"#define FB_FORCE_NORM_MAX_SQ ((c_float){c_number(4 * tables.thrust_max ** 2)})",
+                  f"#define FB_DEMAND_SCALE ((c_float){c_number(h.demand_scale)})",
+                  f"#define FB_NEAR_MISS_STEP ((c_float){c_number(NEAR_MISS_STEP)})",
                   "extern const c_float fb_wrench_scale[6]; /* 1 / |A_r|, rows in level order */",
                   "extern const int fb_level_order[6]; /* wrench component of each level row */",
                   "extern const int fb_level_sizes[FB_LEVELS];",
-                  "extern const c_float fb_hard_upper[FB_NC_HARD]; /* polytope rhs, then -T_min x 4 */"]
+                  "extern const c_float fb_hard_upper[FB_NC_HARD]; /* polytope rhs, then -T_min x 4 */",
+                  "#if FB_GENERATED_M",
+                  "extern const c_float fb_wrench_rows[6 * FB_N]; /* M's wrench rows (generated_m.h) */",
+                  "#else", "#define fb_wrench_rows (fb_M + FB_N * FB_NC_HARD) /* the stored M's wrench rows */",
+                  "#endif"]
     lines.append("")
-    for name, attribute, c_type in ARRAYS:
+    for name, attribute, c_type in stored_arrays(tables):
         lines.append(f"extern const {c_type} {name}[{np.asarray(operator.attrgetter(attribute)(tables)).size}];")
     lines.append("extern const c_float fb_no_lower[FB_NC]; /* DAQP's lower bounds: none (-DAQP_INF) */")
     lines.append("/* x = Rinv u, Rinv's numbers written into the code (78 products, no loop or index arithmetic) */")
@@ -279,7 +310,7 @@ def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = Fa
 def data_source(tables: AllocatorTables) -> str:
     parts = ["/* flexbee_alloc_data.c: generated numbers (see flexbee_opt/codegen/tables.py for their meaning). */",
              '#include "flexbee_alloc_data.h"', ""]
-    for name, attribute, c_type in ARRAYS:
+    for name, attribute, c_type in stored_arrays(tables):
         parts.append(c_array(name, operator.attrgetter(attribute)(tables), c_type))
     parts.append(f"const c_float fb_no_lower[FB_NC] = {{\n" + "\n".join(
         "    " + "-DAQP_INF, " * min(8, tables.n_constraints - start) for start in range(0, tables.n_constraints, 8))
@@ -290,6 +321,8 @@ def data_source(tables: AllocatorTables) -> str:
         parts.append("const int fb_level_order[6] = {" + ", ".join(str(r) for r in h.order) + "};\n")
         parts.append("const int fb_level_sizes[FB_LEVELS] = {" + ", ".join(str(k) for k in h.level_sizes) + "};\n")
         parts.append(c_array("fb_hard_upper", h.hard_upper, "c_float"))
+        if generated_rows(tables):
+            parts.append(c_array("fb_wrench_rows", tables.M[-6:], "c_float"))
     parts.append(rinv_function(tables.Rinv))
     return "\n".join(parts)
 

@@ -36,6 +36,11 @@
 #define FB_REAL_MAX DBL_MAX
 #endif
 #define FB_PI ((flexbee_real)3.14159265358979323846)
+#ifdef DAQP_SINGLE_PRECISION
+#define FB_C_SQRT sqrtf /* the solver's type: no double routine on the Cortex-M4F */
+#else
+#define FB_C_SQRT sqrt
+#endif
 
 /* The solver core runs in double (c_float) in both builds: the QP's Hessian has condition number
  * ~4e8 (wrench weights 1e6 against the 1e-4 null-space regulariser), beyond what a single-precision
@@ -43,8 +48,10 @@
 #if !FB_HIERARCHY
 typedef char fb_solver_is_double[(sizeof(c_float) == sizeof(double)) ? 1 : -1];
 #endif
-/* --priorities hierarchy: the levels of qp_hierarchy.py (identity Hessian, unit rows). A build of it with
- * DAQP_SINGLE_PRECISION was tried and is not offered (docs/codegen.md, float32). */
+/* --priorities hierarchy: the levels of qp_hierarchy.py (identity Hessian, unit rows); its soft rows at
+ * rho 1e-4 are beyond a float core (docs/codegen.md, float32). --priorities levels (FB_EXACT_LEVELS): each
+ * level met exactly by hard rows when it can be, soft at rho 1e-2 only when not: with --float32 the core
+ * is built with DAQP_SINGLE_PRECISION (c_float = float), which carries these LDPs to its double twin's 5 mN. */
 
 /* ---- DAQP workspace: static arrays, the constant ones are the generated tables ---- */
 static c_float ws_dupper[FB_NC]; /* weighted: all constraints are upper bounds, dlower is the constant fb_no_lower */
@@ -57,13 +64,12 @@ static c_float ws_dlower[FB_NC]; /* the rows after the hard ones (wrench rows, r
 c_float fb_scan_y[FB_N]; /* Rinv v of the current solve (structured_m.h) */
 static int ws_sense[FB_NC];
 static c_float ws_v[FB_N], ws_u[FB_N], ws_xold[FB_N];
-/* working-set capacity: n + 1, and one more per soft row (a soft row adds rho to its pivot, so it
- * does not use up a degree of freedom: DAQP sizes these n + ns + 1) */
-#if FB_HIERARCHY
-#define FB_WS_MAX (FB_N + 1 + 6)
-#else
-#define FB_WS_MAX (FB_N + 1)
-#endif
+/* working-set capacity FB_WS_MAX (flexbee_alloc_data.h): n + 1, and one more per soft row (a soft row
+ * adds rho to its pivot, so it does not use up a degree of freedom: DAQP sizes these n + ns + 1). The
+ * structured search refuses to add a row to a full working set and sets fb_ws_full: the solve then
+ * ends as a fallback instead of writing past the buffers (a float factorisation at a degenerate vertex
+ * of the polytope may not see a dependent row). */
+int fb_ws_full = 0;
 static c_float ws_lam[FB_WS_MAX], ws_lam_star[FB_WS_MAX], ws_D[FB_WS_MAX], ws_xldl[FB_WS_MAX], ws_zldl[FB_WS_MAX];
 static c_float ws_L[FB_WS_MAX * (FB_WS_MAX + 1) / 2];
 static int ws_WS[FB_WS_MAX];
@@ -81,10 +87,18 @@ static DAQPSettings fb_settings = {
     .time_limit = 0, .w_soft = 0, .eq_reduction = DAQP_EQ_REDUCTION_OFF, .presolve = 0,
 };
 
-/* DAQP only reads M, dlower, Rinv and scaling after set-up; the casts drop const for its struct's sake. */
+/* DAQP only reads M, dlower, Rinv and scaling after set-up; the casts drop const for its struct's sake.
+ * With the priority levels M is not stored: the core generates its rows (generated_m.h). */
+#if FB_GENERATED_M
+#define FB_STORED_M NULL
+c_float daqp_row_a[FB_N], daqp_row_b[FB_N]; /* the rows the core generates (generated_m.h) */
+int daqp_row_a_held = -1, daqp_row_b_held = -1;
+#else
+#define FB_STORED_M ((c_float *)fb_M)
+#endif
 static DAQPWorkspace fb_work = {
     .qp = NULL, .n = FB_N, .m = FB_NC, .ms = 0,
-    .M = (c_float *)fb_M, .dupper = ws_dupper, .dlower = FB_DLOWER, .Rinv = (c_float *)fb_Rinv, .v = ws_v,
+    .M = FB_STORED_M, .dupper = ws_dupper, .dlower = FB_DLOWER, .Rinv = (c_float *)fb_Rinv, .v = ws_v,
     .sense = ws_sense, .scaling = (c_float *)fb_scaling, .RinvD = NULL,
     .x = ws_u, .xold = ws_xold, .lam = ws_lam, .lam_star = ws_lam_star, .u = ws_u, .fval = 0,
     .L = ws_L, .D = ws_D, .xldl = ws_xldl, .zldl = ws_zldl, .reuse_ind = 0,
@@ -510,6 +524,7 @@ static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_for
         for (row = 0; row < FB_NC; row++) ws_sense[row] = 0;
     if (FB_PINV_START) fb_pinv_working_set(pinv_forces);
     fb_fresh_workspace();
+    fb_ws_full = 0;
     /* warm start: the working set of the last solve (its constraints are still marked active in sense) */
     if ((FB_WARM_START || FB_PINV_START) && daqp_activate_constraints(&fb_work) != 1) {
         for (i = 0; i < FB_NC; i++) ws_sense[i] = 0;
@@ -517,7 +532,7 @@ static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_for
     }
     exitflag = daqp_ldp(&fb_work);
     fb_last_iterations = fb_work.iterations;
-    if (exitflag != DAQP_EXIT_OPTIMAL) {
+    if (exitflag != DAQP_EXIT_OPTIMAL || fb_ws_full) {
         for (i = 0; i < FB_NC; i++) ws_sense[i] = 0; /* start the next solve cold */
         return 0;
     }
@@ -538,9 +553,81 @@ static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_for
  * ended with in the last call. */
 static int fb_level_rows[FB_LEVELS][FB_WS_MAX], fb_level_count[FB_LEVELS], fb_level_memory = 0;
 
+#if FB_EXACT_LEVELS
+static int fb_level_soft[FB_LEVELS]; /* whether the last call's level could not be met */
+
+/* |A_k u - t_k|^2 over the level's rows (their targets in ws_dupper while they are soft) */
+static c_float fb_level_miss_sq(int start, int end) {
+    c_float miss_sq = 0;
+    int row, i;
+    for (row = start; row < end; row++) {
+        const c_float *m = fb_wrench_rows + FB_N * (row - FB_NC_HARD);
+        c_float miss = -ws_dupper[row];
+        for (i = 0; i < FB_N; i++) miss += m[i] * ws_u[i];
+        miss_sq += miss * miss;
+    }
+    return miss_sq;
+}
+
+/* The level's first rho (qp_hierarchy level_rho): FB_SOFT_RHO, times |targets| / FB_DEMAND_SCALE
+ * beyond it (a capped demand of 100 x anything attainable: multipliers ~|miss| / rho stay in float's reach). */
+static c_float fb_level_rho(int start, int end) {
+    c_float targets_sq = 0, norm;
+    int row;
+    for (row = start; row < end; row++) targets_sq += ws_dupper[row] * ws_dupper[row];
+    norm = FB_C_SQRT(targets_sq);
+    return norm > FB_DEMAND_SCALE ? FB_SOFT_RHO * (norm / FB_DEMAND_SCALE) : FB_SOFT_RHO;
+}
+
+/* After the soft LDP of a level (rho = fb_level_rho): 1 when its miss proves that no force in the
+ * polytope meets the level: a force f_h that met it would give the soft objective
+ * 1/2 |f_h|^2 >= 1/2 |u|^2 + |miss|^2 / (2 rho), and |f_h|^2 <= 4 T_max^2 (FB_FORCE_NORM_MAX_SQ), so
+ * |miss|^2 > rho (4 T_max^2 - |u|^2) cannot happen then (margin 1 %; measured on 800 box and walk
+ * demands: 396 of 674 levels that cannot be met certified, none that can). */
+static int fb_cannot_be_met(int start, int end, c_float rho) {
+    c_float u_sq = 0;
+    int i;
+    for (i = 0; i < FB_N; i++) u_sq += ws_u[i] * ws_u[i];
+    return fb_level_miss_sq(start, end) > (c_float)1.01 * rho * (FB_FORCE_NORM_MAX_SQ - u_sq);
+}
+#endif
+
+/* One LDP of a level on the rows up to fb_work.m, from the working set marked in ws_sense. */
+static int fb_level_ldp(int *iterations) {
+    int row, exitflag;
+    fb_fresh_workspace();
+    if (daqp_activate_constraints(&fb_work) != 1) {
+        for (row = 0; row < fb_work.m; row++) ws_sense[row] &= DAQP_SOFT;
+        reset_daqp_workspace(&fb_work);
+    }
+    exitflag = daqp_ldp(&fb_work);
+    *iterations += fb_work.iterations;
+    return exitflag;
+}
+
+#if FB_EXACT_LEVELS
+/* The same, continuing from the last level's factorisation: after a level met by hard rows only its
+ * rows' bounds change (held within the slab) and rows are added, so the working set's LDL' stands
+ * (box median 336 k -> 303 k instructions on the M4F, walk 265 k -> 253 k; the same answers). */
+static int fb_level_continue(int *iterations) {
+    int exitflag;
+    fb_work.reuse_ind = 0; /* the cached forward substitution holds the old bounds */
+    exitflag = daqp_ldp(&fb_work);
+    *iterations += fb_work.iterations;
+    return exitflag;
+}
+#endif
+
 static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real pinv_forces[12], flexbee_real f[12]) {
     static int bounds_ready = 0;
-    int i, row, level, start, end = FB_NC_HARD, exitflag = DAQP_EXIT_OPTIMAL, iterations = 0, near;
+#if FB_EXACT_LEVELS
+    static unsigned short saved_sense[FB_NC]; /* DAQP's sense flags fit a 16-bit int (constants.h) */
+#endif
+    int i, row, level, start, end = FB_NC_HARD, exitflag = DAQP_EXIT_OPTIMAL, iterations = 0, near, soft, keep = 0;
+#if FB_EXACT_LEVELS
+    c_float first_rho;
+    int fb_level_soft_now[FB_LEVELS]; /* whether this call's level could not be met */
+#endif
     if (!bounds_ready) { /* the hard rows' bounds do not depend on the demand */
         for (row = 0; row < FB_NC_HARD; row++) {
             ws_dupper[row] = fb_hard_upper[row];
@@ -554,33 +641,87 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
         ws_dupper[row] = ws_dlower[row] = fb_wrench_scale[i] * (c_float)wrench[fb_level_order[i]];
     }
     near = FB_WARM_START && fb_near_last_solve(pinv_forces) && fb_level_memory;
+    fb_ws_full = 0;
     for (row = 0; row < FB_NC; row++) ws_sense[row] = 0; /* the wrench rows start inactive */
     for (level = 0; level < FB_LEVELS; level++) {
         start = end;
         end += fb_level_sizes[level];
-        for (row = start; row < end; row++) ws_sense[row] |= DAQP_SOFT;
-        if (near) { /* this level's hard rows as the last call's same level ended (a controller's demands) */
+        /* continue from the last level's factorisation when that level was met by hard rows (exact
+         * levels); else, when the demand is near the last call's, start from this level's hard rows as
+         * the last call's same level ended (a controller's demands) */
+#if FB_EXACT_LEVELS
+        keep = level > 0 && !fb_level_soft_now[level - 1];
+#endif
+        if (near && !keep) {
             for (row = 0; row < FB_NC_HARD; row++) ws_sense[row] = 0;
             for (i = 0; i < fb_level_count[level]; i++) ws_sense[fb_level_rows[level][i]] = DAQP_ACTIVE;
         }
         fb_work.m = end;
-        fb_fresh_workspace();
-        if (daqp_activate_constraints(&fb_work) != 1) {
-            for (row = 0; row < end; row++) ws_sense[row] &= DAQP_SOFT;
-            reset_daqp_workspace(&fb_work);
+        soft = 1;
+#if FB_EXACT_LEVELS
+        /* met exactly if it can be: this level's rows hard (d_lower = d_upper = target); if that LDP is
+         * infeasible, again from the same start with them soft. When the last (near) call could not meet
+         * this level, soft first: if its miss certifies that the level cannot be met (fb_cannot_be_met),
+         * the hard LDP is skipped (it would be infeasible: the same answer, fewer iterations) */
+        for (row = 0; row < end; row++) saved_sense[row] = (unsigned short)ws_sense[row];
+        first_rho = fb_level_rho(start, end);
+        fb_settings.rho_soft = first_rho;
+        soft = -1;
+        if (near && fb_level_soft[level]) {
+            for (row = start; row < end; row++) ws_sense[row] |= DAQP_SOFT;
+            exitflag = fb_level_ldp(&iterations);
+            if (!fb_ws_full && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL)
+                && fb_cannot_be_met(start, end, first_rho))
+                soft = 1;
+            else
+                for (row = 0; row < end; row++) ws_sense[row] = saved_sense[row];
         }
-        exitflag = daqp_ldp(&fb_work);
-        iterations += fb_work.iterations;
-        if (exitflag != DAQP_EXIT_OPTIMAL && exitflag != DAQP_EXIT_SOFT_OPTIMAL) break;
+        if (soft < 0) {
+            exitflag = keep ? fb_level_continue(&iterations) : fb_level_ldp(&iterations);
+            soft = exitflag == DAQP_EXIT_INFEASIBLE && !fb_ws_full;
+            if (soft) {
+                for (row = 0; row < end; row++) ws_sense[row] = saved_sense[row] | (row >= start ? DAQP_SOFT : 0);
+                exitflag = fb_level_ldp(&iterations);
+            }
+        }
+        fb_level_soft[level] = fb_level_soft_now[level] = soft;
+#else
+        for (row = start; row < end; row++) ws_sense[row] |= DAQP_SOFT;
+        exitflag = fb_level_ldp(&iterations);
+#endif
+#if FB_EXACT_LEVELS
+        if (soft) { /* missed by little: again with rho shrunk with the miss (qp_hierarchy near_miss_rho),
+                     * from the working set it ended with */
+            int pass;
+            c_float rho = first_rho;
+            for (pass = 0; pass < FB_NEAR_MISS_PASSES && !fb_ws_full
+                           && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL); pass++) {
+                c_float shrunk = FB_NEAR_MISS_GAIN * FB_C_SQRT(fb_level_miss_sq(start, end));
+                if (shrunk < FB_RHO_MIN) shrunk = FB_RHO_MIN;
+                if (shrunk > first_rho) shrunk = first_rho;
+                if (shrunk >= FB_NEAR_MISS_STEP * rho) break;
+                rho = shrunk;
+                fb_settings.rho_soft = rho;
+                exitflag = fb_level_ldp(&iterations);
+            }
+            fb_settings.rho_soft = FB_SOFT_RHO;
+        }
+#endif
+        if (fb_ws_full || (exitflag != DAQP_EXIT_OPTIMAL && exitflag != DAQP_EXIT_SOFT_OPTIMAL)) {
+            exitflag = DAQP_EXIT_ITERLIMIT; /* no answer of this level: the call falls back */
+            break;
+        }
         fb_level_count[level] = 0; /* remember this level's hard rows for the next call */
         for (i = 0; i < fb_work.n_active; i++)
             if (ws_WS[i] < FB_NC_HARD) fb_level_rows[level][fb_level_count[level]++] = ws_WS[i];
-        for (row = start; row < end; row++) { /* hold this level where it got to */
-            const c_float *m = fb_M + FB_N * row;
+        /* hold this level where it got to (met exactly or not: an equality held exactly made the next
+         * level's LDP infeasible in round-off at degenerate vertices) */
+        for (row = start; row < end; row++) {
+            const c_float *m = fb_wrench_rows + FB_N * (row - FB_NC_HARD);
             c_float achieved = 0;
             for (i = 0; i < FB_N; i++) achieved += m[i] * ws_u[i];
-            ws_dupper[row] = achieved + FB_SLAB;
-            ws_dlower[row] = achieved - FB_SLAB;
+            ws_dupper[row] = achieved + (soft ? FB_SLAB : FB_MET_SLAB);
+            ws_dlower[row] = achieved - (soft ? FB_SLAB : FB_MET_SLAB);
             ws_sense[row] &= ~DAQP_SOFT;
         }
     }

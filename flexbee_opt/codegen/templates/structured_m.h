@@ -1,5 +1,5 @@
 /* structured_m.h: DAQP's search for the most violated constraint, from the structure of the
- * allocation QP (included by daqp/auxiliary.c when DAQP_STRUCTURED_M is defined: the one patch to the
+ * allocation QP (included by daqp/auxiliary.c when DAQP_STRUCTURED_M is defined: the first patch to the
  * vendored core, daqp/VENDORED.md; docs/codegen.md has the measurements).
  *
  * DAQP's rule: add the general row j with the smallest scaled slack d_j - M_j u below
@@ -29,6 +29,7 @@
 #include "flexbee_alloc_data.h"
 
 extern c_float fb_scan_y[FB_N]; /* Rinv v of the current solve (flexbee_alloc.c) */
+extern int fb_ws_full; /* set when a row would be added to a full working set (flexbee_alloc.c) */
 
 static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const c_float ep, const c_float noise,
                                                 c_float *min_val, int *isupper) {
@@ -38,6 +39,10 @@ static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const
     /* DAQP's test slack < bound, bound = min(ep * scaling, noise), as a test on the raw violation:
      * raw > -ep always, and raw > -noise / scaling when the noise floor is raised (cycling) */
     const c_float tolerance = -ep;
+    if (work->n_active >= FB_WS_MAX) { /* full: refuse (DAQP then stops; the caller sees fb_ws_full) */
+        fb_ws_full = 1;
+        return DAQP_EMPTY_IND;
+    }
     fb_rinv_times(work->u, f);
     for (i = 0; i < FB_N; i++) f[i] -= fb_scan_y[i];
     for (i = 0; i < 4; i++) {
@@ -73,7 +78,11 @@ static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const
     /* rows after the polytope and the floors (the hierarchy's wrench rows of the levels so far,
      * work->m): two-sided, scanned as DAQP does */
     for (i = FB_NC_HARD; i < work->m; i++) {
+#if FB_GENERATED_M
+        const c_float *m = fb_wrench_rows + FB_N * (i - FB_NC_HARD); /* the wrench rows (generated_m.h) */
+#else
         const c_float *m = work->M + FB_N * i;
+#endif
         c_float mu = 0, raw, scaled;
         int upper;
         if (work->sense[i] & (DAQP_ACTIVE + DAQP_IMMUTABLE)) continue;
