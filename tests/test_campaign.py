@@ -74,6 +74,20 @@ def comparable(table) -> list[dict]:
     return table.drop_columns([c for c in TIMING_COLUMNS if c in table.column_names]).to_pylist()
 
 
+def assert_same_flights(rows: list[dict], reference: list[dict]) -> None:
+    """The same flights in the same order with the same results: every key and text equal, every number equal to
+    round-off (1e-9 relative: a flight whose compiled plant or EKF kernel could not be built, e.g. by a race on
+    an empty cache, runs the reference method, equal to 1e-11 m, not bit for bit; docs/flight-cost.md)."""
+    assert len(rows) == len(reference)
+    for row, expected in zip(rows, reference):
+        assert row.keys() == expected.keys()
+        for name, value in expected.items():
+            if isinstance(value, float) and isinstance(row[name], float):
+                assert row[name] == pytest.approx(value, rel=1e-9, abs=1e-12), (name, row, expected)
+            else:
+                assert row[name] == value, (name, row, expected)
+
+
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory):
     folder = tmp_path_factory.mktemp("campaign")
@@ -336,7 +350,7 @@ def test_killed_client_then_resume_gives_the_same_table(campaign, tmp_path):
     assert 0 < stored < 16
     summary = run_campaign(spec, out, RunOptions(workers=WORKERS, resume=True, progress=False))
     assert summary.already_stored >= stored and summary.already_stored + summary.flown == 16
-    assert comparable(read_results(out, spec)) == comparable(read_results(reference, spec))
+    assert_same_flights(comparable(read_results(out, spec)), comparable(read_results(reference, spec)))
 
 
 def test_retry_failed_removes_only_the_error_rows(campaign, tmp_path):
