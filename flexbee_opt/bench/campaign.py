@@ -1,7 +1,7 @@
 """The campaign benchmark: flights per hour with 1 and 2 local workers, the client's memory over a long
 campaign, and the time to resume a finished one.
 
-- Scaling: the same campaign (``circle``, PID, pinv, ``ideal``, 1 s flights) on a LocalCluster of 1 and
+- Scaling: the same campaign (``circle``, PID, pinv, ``lab``, 4 s flights) on a LocalCluster of 1 and
   then of 2 worker processes; flights per hour over the flight phase (cluster start-up timed apart).
 - Memory: a long campaign of short flights (0.1 s: the per-flight overheads of Dask, the store and the
   worker dominate, the worst case for the client), the client process's resident memory sampled
@@ -30,7 +30,11 @@ from ..campaign import RunOptions, parse_spec, run_campaign
 from ..campaign.runner import local_cluster
 from ..io_safety import prepare_output_dir, write_text_atomic
 
-SCALING_FLIGHTS = (24, 160)  # (quick, full), 1 s each
+SCALING_FLIGHTS = (24, 160)  # (quick, full)
+#: a campaign's kind of flight: sensors, EKF and delays of `lab`, 4 s (about 0.1 s of work with the compiled
+#: kernels). 1-s `ideal` flights (0.0125 s of work) measured Dask's and the client's per-flight overhead instead:
+#: 1.66x on 2 workers.
+SCALING_DURATION, SCALING_CONDITIONS = 4.0, "lab"
 MEMORY_FLIGHTS = (200, 2000)  # (quick, full), 0.1 s each
 SAMPLE_PERIOD_S = 0.2
 
@@ -64,9 +68,9 @@ class ResumeRun:
     flown: int  # must be 0
 
 
-def _spec(flights: int, duration: float):
+def _spec(flights: int, duration: float, conditions: str = "ideal"):
     return parse_spec({"scenarios": ["circle"], "controllers": ["pid"], "allocators": ["pinv"],
-                       "conditions": ["ideal"], "seeds": flights, "duration": duration}, base_dir=Path("."))
+                       "conditions": [conditions], "seeds": flights, "duration": duration}, base_dir=Path("."))
 
 
 class _RssSampler(threading.Thread):
@@ -114,7 +118,8 @@ def _timed_campaign(spec, out: Path, workers: int, sampler: _RssSampler | None =
 def scaling(flights: int, folder: Path) -> list[ScalingRun]:
     runs = []
     for workers in (1, 2):
-        start, phase = _timed_campaign(_spec(flights, 1.0), folder / f"scaling-{workers}", workers)
+        start, phase = _timed_campaign(_spec(flights, SCALING_DURATION, SCALING_CONDITIONS),
+                                       folder / f"scaling-{workers}", workers)
         runs.append(ScalingRun(workers, flights, start, phase, flights / phase * 3600, os.getloadavg()[0]))
     return runs
 
@@ -142,7 +147,7 @@ def memory(flights: int, folder: Path) -> tuple[MemoryRun, ResumeRun]:
 def markdown(scaling_runs: list[ScalingRun], memory_run: MemoryRun, resume: ResumeRun, machine: dict) -> str:
     lines = [f"Machine: {machine['cores']} cores, 1-minute load average {machine['load_before']:.2f} before and "
              f"{machine['load_after']:.2f} after (other processes share the cores: rates are lower bounds).", "",
-             "| workers | flights (1 s each) | cluster start [s] | flight phase [s] | flights/hour | speed-up |",
+             f"| workers | flights ({SCALING_DURATION:g} s under {SCALING_CONDITIONS}) | cluster start [s] | flight phase [s] | flights/hour | speed-up |",
              "|---|---|---|---|---|---|"]
     base = scaling_runs[0].flights_per_hour
     for r in scaling_runs:
