@@ -137,11 +137,12 @@ def compile_functions(functions: list[ca.Function], stem: str, cache_dir: Path |
 
 @lru_cache(maxsize=1)
 def package_digest() -> str:
-    """SHA-256 of this package's Python sources: any change to the code that builds the expressions
-    gives a new key (the generated C of an unchanged key is the same)."""
+    """SHA-256 of the Python sources that build the compiled expressions: the package's top-level modules (the
+    model, its wrench, parameters, RK4, rotations, kinematics) and ``control/`` (the OCP and its solvers). Any change
+    there gives a new key; a change elsewhere (a benchmark, the CLI, campaigns) keeps the cached libraries."""
     root = Path(__file__).resolve().parents[1]
     digest = hashlib.sha256()
-    for path in sorted(root.rglob("*.py")):
+    for path in sorted([*root.glob("*.py"), *(root / "control").glob("*.py")]):
         digest.update(path.relative_to(root).as_posix().encode())
         digest.update(path.read_bytes())
     return digest.hexdigest()
