@@ -124,7 +124,7 @@ def peer_spec(ocp: NmpcOcp, hpipm_mode: str, qp_max_iterations: int, qp_toleranc
     """Everything the acados side needs: serialized CasADi functions of ``ocp`` and its numbers."""
     if any(nx != NX for nx in ocp.nx_stage):
         raise ValueError("acados 0.2.x needs one state size on every stage: NmpcSettings(actuator_stages=None)")
-    stage, first, terminal, paths, _ = ocp._stage_functions()  # the same functions NmpcOcp._build uses
+    stage, first, terminal, paths, _ = ocp.stage_functions  # the functions the OCP was built from
     path = paths[True]  # every stage carries the actuator states, so every stage has the slew rows
     rho = ocp.settings.weights.attitude_slack
     yref = []

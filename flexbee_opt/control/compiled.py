@@ -82,6 +82,11 @@ def compiler_available() -> bool:
     return shutil.which(COMPILER) is not None
 
 
+def _require_compiler() -> None:
+    if shutil.which(COMPILER) is None:
+        raise RuntimeError(f"compiling the NMPC needs the C compiler {COMPILER!r} on PATH")
+
+
 def _library_path(stem: str, digest_text: str, cache_dir: Path | None) -> Path:
     cache = check_cache_dir(Path(cache_dir) if cache_dir is not None else default_cache_dir())
     digest = hashlib.sha256("\n".join([digest_text, COMPILER, *COMPILER_FLAGS, ca.__version__]).encode()).hexdigest()
@@ -89,9 +94,7 @@ def _library_path(stem: str, digest_text: str, cache_dir: Path | None) -> Path:
 
 
 def _build_library(source: str, stem: str, library: Path) -> Path:
-    """Compile C ``source`` into ``library`` (atomically, with its checksum record)."""
-    if shutil.which(COMPILER) is None:
-        raise RuntimeError(f"compiling the NMPC needs the C compiler {COMPILER!r} on PATH")
+    """Compile C ``source`` into ``library`` (atomically, with its checksum record); callers check the compiler."""
     if library.exists():
         log.warning("rebuilding %s: its checksum does not match the one recorded at build", library)
     started = time.perf_counter()
@@ -111,8 +114,7 @@ def _build_library(source: str, stem: str, library: Path) -> Path:
 
 def _compile_source(source: str, stem: str, cache_dir: Path | None) -> Path:
     """The shared library of C ``source``, from the cache when this exact source was built before."""
-    if shutil.which(COMPILER) is None:
-        raise RuntimeError(f"compiling the NMPC needs the C compiler {COMPILER!r} on PATH")
+    _require_compiler()
     library = _library_path(stem, source, cache_dir)
     return library if _trusted(library) else _build_library(source, stem, library)
 
@@ -153,8 +155,7 @@ def cached_functions(stem: str, key: str, names: Sequence[str], build: Callable[
     """Functions ``names`` from the library cached under ``key``; on a miss ``build()`` makes them (in that
     order) and they are compiled under that name. ``key`` must determine the functions: it is combined with
     :func:`package_digest`, the compiler command and the CasADi version."""
-    if shutil.which(COMPILER) is None:
-        raise RuntimeError(f"compiling the NMPC needs the C compiler {COMPILER!r} on PATH")
+    _require_compiler()
     library = _library_path(stem, f"key:{key}:{package_digest()}", cache_dir)
     if not _trusted(library):
         functions = build()

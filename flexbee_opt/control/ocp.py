@@ -295,7 +295,8 @@ class NmpcOcp:
 
     def _build(self):
         N, lay = self.N, self.layout
-        stage_res, first_res, terminal_res, path, path_curv = self._stage_functions()
+        self.stage_functions = self._stage_functions()  # also what a peer solver is given (bench nmpc-peers)
+        stage_res, first_res, terminal_res, path, path_curv = self.stage_functions
         p = ca.MX.sym("p", lay.size)
         K = N + 1 if self.settings.actuator_stages is None else min(int(self.settings.actuator_stages), N + 1)
         self.actuator_stages = K
