@@ -100,43 +100,17 @@ def test_circle_fast_under_lab_flies_without_fallback_or_tumble(params):
     assert _circle_fast_rmse(log) < 0.02  # m; measured 0.5-0.7 cm
 
 
-class _NoisyAndLate:
-    """Wraps a controller: Gaussian noise on the state it reads, its command applied one period late."""
-
-    def __init__(self, inner, sigma, seed):
-        self.inner, self.sigma, self.rng = inner, sigma, np.random.default_rng(seed)
-        self.dt, self.name = inner.dt, "nmpc"
-
-    def reset(self, x0, t0=0.0):
-        self.inner.reset(x0, t0)
-        self.pending = None
-
-    def compute(self, t, x, reference):
-        import dataclasses
-
-        from flexbee_opt.rotations import quat_multiply_np
-
-        position, velocity, angle, rate = self.sigma
-        x = np.array(x, dtype=float)
-        x[0:3] += position * self.rng.standard_normal(3)
-        x[3:6] += velocity * self.rng.standard_normal(3)
-        x[6:10] = quat_multiply_np(x[6:10], quat_from_euler(*(angle * self.rng.standard_normal(3))))
-        x[10:13] += rate * self.rng.standard_normal(3)
-        out = self.inner.compute(t, x, reference)
-        previous, self.pending = self.pending, out
-        return out if previous is None else dataclasses.replace(previous, status=out.status)
-
-
 def test_twice_the_issue_noise_and_one_period_late_do_not_break_it(params):
     """Issue 13's wrapped test at twice its noise (2 mm, 2 cm/s, 0.4 deg, 0.02 rad/s) with the command one
     period late, the controller told its delay: no fallback, centimetre tracking (main tumbled at 1x)."""
+    from flexbee_opt.bench.nmpc_wrapped import NoisyAndLate
     from flexbee_opt.scenarios import load_scenario
     from flexbee_opt.simulation import build_pid, simulate
 
     scenario = load_scenario("circle_fast")
     nmpc = NmpcController(params, trajectory=scenario.trajectory(params), fallback=build_pid(scenario, params),
                           delay=scenario.control_period)
-    wrapped = _NoisyAndLate(nmpc, (2e-3, 2e-2, np.radians(0.4), 2e-2), seed=0)
+    wrapped = NoisyAndLate(nmpc, (2e-3, 2e-2, np.radians(0.4), 2e-2), late=True, seed=0)
     log = simulate(scenario, wrapped, duration=2.5, conditions="ideal", seed=0)
     assert all(status == "ok" for status in log.status)
     assert np.degrees(np.max(np.abs(log.euler[:, 0:2]))) < 5.0

@@ -152,6 +152,26 @@ def _nmpc_robustness(options: BenchOptions) -> int:
         return 2
 
 
+def _nmpc_wrapped_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seeds", type=int, help="seeds per scenario (default 3; --quick: 1 of 2 s)")
+    parser.add_argument("--scenarios", nargs="+", help="default: circle_fast transition")
+    parser.add_argument("--jobs", type=int, default=1, help="flights in parallel processes (default 1)")
+
+
+@bench_target("nmpc-wrapped", "issue 13's wrapped test: PID and NMPC reading a noisy state, commands a period late",
+              arguments=_nmpc_wrapped_arguments)
+def _nmpc_wrapped(options: BenchOptions) -> int:
+    from ..bench.nmpc_wrapped import main
+
+    extra = options.target_args
+    try:
+        return main(quick=options.quick, out=options.out, seed=options.seed, seeds=extra.seeds,
+                    scenarios=extra.scenarios, jobs=extra.jobs)
+    except ValueError as error:
+        print(f"flexbee bench nmpc-wrapped: {error}", file=sys.stderr)
+        return 2
+
+
 def _nmpc_peers_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--acados-python", metavar="PYTHON",
                         help="the Python of a venv with acados (docs/nmpc.md says how to make it); without it only "
