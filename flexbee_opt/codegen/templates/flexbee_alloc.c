@@ -553,7 +553,100 @@ static int fb_solve_qp(const flexbee_real wrench[6], const flexbee_real pinv_for
  * ended with in the last call. */
 static int fb_level_rows[FB_LEVELS][FB_WS_MAX], fb_level_count[FB_LEVELS], fb_level_memory = 0;
 
-#if FB_EXACT_LEVELS
+/* The hard rows' bounds (once: they do not depend on the demand) and the wrench rows' targets. */
+static void fb_set_level_bounds(const flexbee_real wrench[6]) {
+    static int bounds_ready = 0;
+    int i, row;
+    if (!bounds_ready) {
+        for (row = 0; row < FB_NC_HARD; row++) {
+            ws_dupper[row] = fb_hard_upper[row];
+            ws_dlower[row] = -DAQP_INF;
+        }
+        for (i = 0; i < FB_N; i++) ws_v[i] = fb_scan_y[i] = 0;
+        bounds_ready = 1;
+    }
+    for (i = 0; i < 6; i++) {
+        row = FB_NC_HARD + i;
+        ws_dupper[row] = ws_dlower[row] = fb_wrench_scale[i] * (c_float)wrench[fb_level_order[i]];
+    }
+}
+
+/* Hold the level where it got to, within slab (met exactly or not: an equality held exactly made the
+ * next level's LDP infeasible in round-off at degenerate vertices); its rows hard from now on. */
+static void fb_hold_level(int start, int end, c_float slab) {
+    int row, i;
+    for (row = start; row < end; row++) {
+        const c_float *m = fb_wrench_rows + FB_N * (row - FB_NC_HARD);
+        c_float achieved = 0;
+        for (i = 0; i < FB_N; i++) achieved += m[i] * ws_u[i];
+        ws_dupper[row] = achieved + slab;
+        ws_dlower[row] = achieved - slab;
+        ws_sense[row] &= ~DAQP_SOFT;
+    }
+}
+
+/* The call's answer f = Rinv (u - v) = u when every level finished (DAQP's exit flag), else 0 and a
+ * cold start for the next call. */
+static int fb_levels_answer(int exitflag, int iterations, flexbee_real f[12]) {
+    int i, row;
+    fb_work.m = FB_NC;
+    fb_last_iterations = iterations;
+    fb_level_memory = exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL;
+    if (!fb_level_memory) {
+        for (row = 0; row < FB_NC; row++) ws_sense[row] = 0; /* start the next solve cold */
+        return 0;
+    }
+    for (i = 0; i < FB_N; i++) f[i] = (flexbee_real)ws_u[i];
+    return fb_all_finite(f, FB_N);
+}
+
+#if !FB_EXACT_LEVELS
+/* One LDP of a level on the rows up to fb_work.m, from the working set marked in ws_sense. */
+static int fb_level_ldp(int *iterations) {
+    int row, exitflag;
+    fb_fresh_workspace();
+    if (daqp_activate_constraints(&fb_work) != 1) {
+        for (row = 0; row < fb_work.m; row++) ws_sense[row] &= DAQP_SOFT;
+        reset_daqp_workspace(&fb_work);
+    }
+    exitflag = daqp_ldp(&fb_work);
+    *iterations += fb_work.iterations;
+    return exitflag;
+}
+
+static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real pinv_forces[12], flexbee_real f[12]) {
+    int i, row, level, start, end = FB_NC_HARD, exitflag = DAQP_EXIT_OPTIMAL, iterations = 0, near;
+    fb_set_level_bounds(wrench);
+    near = FB_WARM_START && fb_near_last_solve(pinv_forces) && fb_level_memory;
+    fb_ws_full = 0;
+    for (row = 0; row < FB_NC; row++) ws_sense[row] = 0; /* the wrench rows start inactive */
+    for (level = 0; level < FB_LEVELS; level++) {
+        start = end;
+        end += fb_level_sizes[level];
+        if (near) { /* this level's hard rows as the last call's same level ended (a controller's demands) */
+            for (row = 0; row < FB_NC_HARD; row++) ws_sense[row] = 0;
+            for (i = 0; i < fb_level_count[level]; i++) ws_sense[fb_level_rows[level][i]] = DAQP_ACTIVE;
+        }
+        fb_work.m = end;
+        for (row = start; row < end; row++) ws_sense[row] |= DAQP_SOFT;
+        exitflag = fb_level_ldp(&iterations);
+        if (fb_ws_full || (exitflag != DAQP_EXIT_OPTIMAL && exitflag != DAQP_EXIT_SOFT_OPTIMAL)) {
+            exitflag = DAQP_EXIT_ITERLIMIT; /* no answer of this level: the call falls back */
+            break;
+        }
+        fb_level_count[level] = 0; /* remember this level's hard rows for the next call */
+        for (i = 0; i < fb_work.n_active; i++)
+            if (ws_WS[i] < FB_NC_HARD) fb_level_rows[level][fb_level_count[level]++] = ws_WS[i];
+        fb_hold_level(start, end, FB_SLAB);
+    }
+    return fb_levels_answer(exitflag, iterations, f);
+}
+#define FB_SOLVE fb_solve_hierarchy
+
+#else /* FB_EXACT_LEVELS */
+#ifndef FB_COLD_GUESS /* 0: a far call solves the levels one by one (the measured alternative) */
+#define FB_COLD_GUESS 1
+#endif
 static int fb_level_soft[FB_LEVELS]; /* whether the last call's level could not be met */
 
 /* |A_k u - t_k|^2 over the level's rows (their targets in ws_dupper while they are soft) */
@@ -590,22 +683,63 @@ static int fb_cannot_be_met(int start, int end, c_float rho) {
     for (i = 0; i < FB_N; i++) u_sq += ws_u[i] * ws_u[i];
     return fb_level_miss_sq(start, end) > (c_float)1.01 * rho * (FB_FORCE_NORM_MAX_SQ - u_sq);
 }
-#endif
 
-/* One LDP of a level on the rows up to fb_work.m, from the working set marked in ws_sense. */
-static int fb_level_ldp(int *iterations) {
-    int row, exitflag;
-    fb_fresh_workspace();
-    if (daqp_activate_constraints(&fb_work) != 1) {
-        for (row = 0; row < fb_work.m; row++) ws_sense[row] &= DAQP_SOFT;
-        reset_daqp_workspace(&fb_work);
+/* The start of the next LDP as a list of rows (their sides in ws_sense): the working set is
+ * activated from it (daqp_activate_listed, the fourth patch) instead of from a scan of all rows'
+ * flags, and the flags are cleared row by row instead of all of them (fb_clear_sense). */
+static int fb_start_rows[FB_WS_MAX], fb_start_count = 0;
+
+/* The working set after an LDP as a list, row | DAQP_LOWER << 16 (the side of a two-sided row) */
+static int fb_save_ws(int *list) {
+    int i;
+    for (i = 0; i < fb_work.n_active; i++) list[i] = ws_WS[i] | ((ws_sense[ws_WS[i]] & DAQP_LOWER) << 16);
+    return fb_work.n_active;
+}
+
+/* Every row's flags cleared, and an empty working set: only the rows that can hold a flag are touched
+ * (the last LDP's working set, the last start and the wrench rows; a row DAQP removed keeps its stale
+ * DAQP_LOWER bit, which DAQP sets again whenever it adds the row). */
+static void fb_clear_sense(void) {
+    int i;
+    for (i = 0; i < fb_work.n_active; i++) ws_sense[ws_WS[i]] = 0;
+    for (i = 0; i < fb_start_count; i++) ws_sense[fb_start_rows[i]] = 0;
+    for (i = FB_NC_HARD; i < FB_NC; i++) ws_sense[i] = 0;
+    fb_start_count = 0;
+    fb_work.n_active = 0;
+}
+
+/* The next LDP starts from the rows of list up to end (fb_save_ws's form), each on its side; the
+ * level's rows (from start) are soft or hard by flags (DAQP_SOFT or 0). */
+static void fb_mark_ws(const int *list, int count, int start, int end, int flags) {
+    int row, i;
+    fb_clear_sense();
+    for (row = start; row < end; row++) ws_sense[row] = flags;
+    for (i = 0; i < count; i++) {
+        row = list[i] & 0xFFFF;
+        if (row >= end) continue;
+        ws_sense[row] |= DAQP_ACTIVE | (list[i] >> 16);
+        fb_start_rows[fb_start_count++] = row;
     }
+}
+
+/* One LDP of a level on the rows up to fb_work.m, from the start fb_mark_ws marked. */
+static int fb_level_ldp(int *iterations) {
+    int exitflag;
+    fb_fresh_workspace();
+    daqp_activate_listed(&fb_work, fb_start_rows, fb_start_count);
     exitflag = daqp_ldp(&fb_work);
     *iterations += fb_work.iterations;
     return exitflag;
 }
 
-#if FB_EXACT_LEVELS
+/* The same from the working set as it is: restarted from its list (the near-miss passes) */
+static int fb_level_ldp_again(int start, int end, int flags, int *iterations) {
+    int list[FB_WS_MAX];
+    const int count = fb_save_ws(list);
+    fb_mark_ws(list, count, start, end, flags);
+    return fb_level_ldp(iterations);
+}
+
 /* The same, continuing from the last level's factorisation: after a level met by hard rows only its
  * rows' bounds change (held within the slab) and rows are added, so the working set's LDL' stands
  * (box median 336 k -> 303 k instructions on the M4F, walk 265 k -> 253 k; the same answers). */
@@ -616,127 +750,145 @@ static int fb_level_continue(int *iterations) {
     *iterations += fb_work.iterations;
     return exitflag;
 }
-#endif
 
-static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real pinv_forces[12], flexbee_real f[12]) {
-    static int bounds_ready = 0;
-#if FB_EXACT_LEVELS
-    static unsigned short saved_sense[FB_NC]; /* DAQP's sense flags fit a 16-bit int (constants.h) */
-#endif
-    int i, row, level, start, end = FB_NC_HARD, exitflag = DAQP_EXIT_OPTIMAL, iterations = 0, near, soft, keep = 0;
-#if FB_EXACT_LEVELS
+/* The level a call starts at (the shortcut of fb_solve_levels): for a near call the last call's first
+ * level that could not be met, or its last level when it met them all; a far call guesses that only
+ * the last level cannot be met (FB_COLD_GUESS: on the counters' box set 164 of 260 QP calls). The
+ * levels below it are then held at their targets within FB_MET_SLAB, as each would be after its own
+ * hard LDP, and it is solved soft first (as guessed) or hard. */
+static int fb_shortcut_level(int near) {
+    int level = 0;
+    if (!near) return FB_COLD_GUESS ? FB_LEVELS - 1 : 0;
+    while (level < FB_LEVELS - 1 && !fb_level_soft[level]) level++;
+    return level;
+}
+
+static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv_forces[12], flexbee_real f[12]) {
+    int i, row, level, start, end, exitflag = DAQP_EXIT_OPTIMAL, iterations = 0, near, soft, keep, first;
+    int shortcut = 0; /* 1 while the call's first LDP skips levels (fb_shortcut_level), 2 after */
+    int known_unmet = -1; /* the level that cannot be met if the ones above it are (the shortcut failed) */
+    int soft_now[FB_LEVELS]; /* whether this call's level could not be met */
+    int level_start[FB_WS_MAX], level_start_count, soft_first;
     c_float first_rho;
-    int fb_level_soft_now[FB_LEVELS]; /* whether this call's level could not be met */
-#endif
-    if (!bounds_ready) { /* the hard rows' bounds do not depend on the demand */
-        for (row = 0; row < FB_NC_HARD; row++) {
-            ws_dupper[row] = fb_hard_upper[row];
-            ws_dlower[row] = -DAQP_INF;
-        }
-        for (i = 0; i < FB_N; i++) ws_v[i] = fb_scan_y[i] = 0;
-        bounds_ready = 1;
-    }
-    for (i = 0; i < 6; i++) {
-        row = FB_NC_HARD + i;
-        ws_dupper[row] = ws_dlower[row] = fb_wrench_scale[i] * (c_float)wrench[fb_level_order[i]];
-    }
+    fb_set_level_bounds(wrench);
     near = FB_WARM_START && fb_near_last_solve(pinv_forces) && fb_level_memory;
     fb_ws_full = 0;
-    for (row = 0; row < FB_NC; row++) ws_sense[row] = 0; /* the wrench rows start inactive */
-    for (level = 0; level < FB_LEVELS; level++) {
-        start = end;
-        end += fb_level_sizes[level];
-        /* continue from the last level's factorisation when that level was met by hard rows (exact
-         * levels); else, when the demand is near the last call's, start from this level's hard rows as
-         * the last call's same level ended (a controller's demands) */
-#if FB_EXACT_LEVELS
-        keep = level > 0 && !fb_level_soft_now[level - 1];
-#endif
-        if (near && !keep) {
-            for (row = 0; row < FB_NC_HARD; row++) ws_sense[row] = 0;
-            for (i = 0; i < fb_level_count[level]; i++) ws_sense[fb_level_rows[level][i]] = DAQP_ACTIVE;
-        }
-        fb_work.m = end;
-        soft = 1;
-#if FB_EXACT_LEVELS
-        /* met exactly if it can be: this level's rows hard (d_lower = d_upper = target); if that LDP is
-         * infeasible, again from the same start with them soft. When the last (near) call could not meet
-         * this level, soft first: if its miss certifies that the level cannot be met (fb_cannot_be_met),
-         * the hard LDP is skipped (it would be infeasible: the same answer, fewer iterations) */
-        for (row = 0; row < end; row++) saved_sense[row] = (unsigned short)ws_sense[row];
-        first_rho = fb_level_rho(start, end);
-        fb_settings.rho_soft = first_rho;
-        soft = -1;
-        if (near && fb_level_soft[level]) {
-            for (row = start; row < end; row++) ws_sense[row] |= DAQP_SOFT;
-            exitflag = fb_level_ldp(&iterations);
-            if (!fb_ws_full && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL)
-                && fb_cannot_be_met(start, end, first_rho))
-                soft = 1;
-            else
-                for (row = 0; row < end; row++) ws_sense[row] = saved_sense[row];
-        }
-        if (soft < 0) {
-            exitflag = keep ? fb_level_continue(&iterations) : fb_level_ldp(&iterations);
-            soft = exitflag == DAQP_EXIT_INFEASIBLE && !fb_ws_full;
-            if (soft) {
-                for (row = 0; row < end; row++) ws_sense[row] = saved_sense[row] | (row >= start ? DAQP_SOFT : 0);
-                exitflag = fb_level_ldp(&iterations);
+    for (;;) { /* at most twice: the shortcut, then level by level if it failed */
+        fb_clear_sense(); /* the wrench rows start inactive */
+        end = FB_NC_HARD;
+        level = 0;
+        first = shortcut ? 0 : fb_shortcut_level(near);
+        if (first > 0) {
+            for (; level < first; level++) {
+                start = end;
+                end += fb_level_sizes[level];
+                for (row = start; row < end; row++) {
+                    ws_dupper[row] += FB_MET_SLAB;
+                    ws_dlower[row] -= FB_MET_SLAB;
+                }
+                soft_now[level] = 0;
             }
+            shortcut = 1;
         }
-        fb_level_soft[level] = fb_level_soft_now[level] = soft;
-#else
-        for (row = start; row < end; row++) ws_sense[row] |= DAQP_SOFT;
-        exitflag = fb_level_ldp(&iterations);
-#endif
-#if FB_EXACT_LEVELS
-        if (soft) { /* missed by little: again with rho shrunk with the miss (qp_hierarchy near_miss_rho),
-                     * from the working set it ended with */
-            int pass;
-            c_float rho = first_rho;
-            for (pass = 0; pass < FB_NEAR_MISS_PASSES && !fb_ws_full
-                           && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL); pass++) {
-                c_float shrunk = FB_NEAR_MISS_GAIN * FB_C_SQRT(fb_level_miss_sq(start, end));
-                if (shrunk < FB_RHO_MIN) shrunk = FB_RHO_MIN;
-                if (shrunk > first_rho) shrunk = first_rho;
-                if (shrunk >= FB_NEAR_MISS_STEP * rho) break;
-                rho = shrunk;
-                fb_settings.rho_soft = rho;
+        for (; level < FB_LEVELS; level++) {
+            start = end;
+            end += fb_level_sizes[level];
+            /* the start: after a level met by hard rows its factorisation (keep; not for the shortcut's
+             * LDP, which has none); else, when the demand is near the last call's, the working set this
+             * level ended with in the last call (a controller's demands); else the last level's */
+            keep = level > 0 && !soft_now[level - 1] && shortcut != 1;
+            if (near && !keep) {
+                level_start_count = fb_level_count[level];
+                for (i = 0; i < level_start_count; i++) level_start[i] = fb_level_rows[level][i];
+            } else {
+                level_start_count = fb_save_ws(level_start);
+            }
+            fb_work.m = end;
+            first_rho = fb_level_rho(start, end);
+            fb_settings.rho_soft = first_rho;
+            soft = -1;
+            /* met exactly if it can be: this level's rows hard (d_lower = d_upper = target); if that LDP
+             * is infeasible, again from the same start with them soft. Soft first where the level is
+             * expected not to be met: the last near call could not (fb_level_soft), the shortcut guesses
+             * so, or the level above could not (after that, on the counters' box set, none could); if its
+             * miss certifies that the level cannot be met (fb_cannot_be_met) the hard LDP is skipped,
+             * else it is tried from the soft LDP's working set (the same answers, fewer iterations) */
+            soft_first = shortcut == 1 ? (near ? fb_level_soft[level] : FB_COLD_GUESS && level == FB_LEVELS - 1)
+                                       : (near && fb_level_soft[level]) || (level > 0 && soft_now[level - 1]);
+            if (level == known_unmet) { /* the shortcut's infeasible LDP proved it, the levels above being met */
+                fb_mark_ws(level_start, level_start_count, start, end, DAQP_SOFT);
                 exitflag = fb_level_ldp(&iterations);
+                soft = 1;
+            } else if (soft_first) { /* an infeasible soft LDP means an infeasible hard one */
+                fb_mark_ws(level_start, level_start_count, start, end, DAQP_SOFT);
+                exitflag = fb_level_ldp(&iterations);
+                soft = 1;
+                if (!fb_ws_full && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL)
+                    && !fb_cannot_be_met(start, end, first_rho)) {
+                    int soft_rows[FB_WS_MAX];
+                    const int count = fb_save_ws(soft_rows);
+                    fb_mark_ws(soft_rows, count, start, end, 0);
+                    exitflag = fb_level_ldp(&iterations);
+                    soft = exitflag == DAQP_EXIT_INFEASIBLE && !fb_ws_full;
+                    if (soft) { /* it cannot: the soft answer again, from where it ended */
+                        fb_mark_ws(soft_rows, count, start, end, DAQP_SOFT);
+                        exitflag = fb_level_ldp(&iterations);
+                    }
+                }
+            } else {
+                if (keep) {
+                    exitflag = fb_level_continue(&iterations);
+                } else {
+                    fb_mark_ws(level_start, level_start_count, start, end, 0);
+                    exitflag = fb_level_ldp(&iterations);
+                }
+                soft = exitflag == DAQP_EXIT_INFEASIBLE && !fb_ws_full;
+                if (soft) {
+                    fb_mark_ws(level_start, level_start_count, start, end, DAQP_SOFT);
+                    exitflag = fb_level_ldp(&iterations);
+                }
+            }
+            if (soft) { /* missed by little: again with rho shrunk with the miss (qp_hierarchy near_miss_rho),
+                         * from the working set it ended with */
+                int pass;
+                c_float rho = first_rho;
+                for (pass = 0; pass < FB_NEAR_MISS_PASSES && !fb_ws_full
+                               && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL); pass++) {
+                    c_float shrunk = FB_NEAR_MISS_GAIN * FB_C_SQRT(fb_level_miss_sq(start, end));
+                    if (shrunk < FB_RHO_MIN) shrunk = FB_RHO_MIN;
+                    if (shrunk > first_rho) shrunk = first_rho;
+                    if (shrunk >= FB_NEAR_MISS_STEP * rho) break;
+                    rho = shrunk;
+                    fb_settings.rho_soft = rho;
+                    exitflag = fb_level_ldp_again(start, end, DAQP_SOFT, &iterations);
+                }
             }
             fb_settings.rho_soft = FB_SOFT_RHO;
+            if (shortcut == 1 && (fb_ws_full || (exitflag != DAQP_EXIT_OPTIMAL && exitflag != DAQP_EXIT_SOFT_OPTIMAL)))
+                break; /* the levels it held cannot be met together (or it did not finish): level by level */
+            if (shortcut == 1) shortcut = 2;
+            if (fb_ws_full || (exitflag != DAQP_EXIT_OPTIMAL && exitflag != DAQP_EXIT_SOFT_OPTIMAL)) {
+                exitflag = DAQP_EXIT_ITERLIMIT; /* no answer of this level: the call falls back */
+                break;
+            }
+            fb_level_soft[level] = soft_now[level] = soft;
+            fb_level_count[level] = fb_save_ws(fb_level_rows[level]); /* for the next call */
+            fb_hold_level(start, end, soft ? FB_SLAB : FB_MET_SLAB);
         }
-#endif
-        if (fb_ws_full || (exitflag != DAQP_EXIT_OPTIMAL && exitflag != DAQP_EXIT_SOFT_OPTIMAL)) {
-            exitflag = DAQP_EXIT_ITERLIMIT; /* no answer of this level: the call falls back */
-            break;
-        }
-        fb_level_count[level] = 0; /* remember this level's hard rows for the next call */
-        for (i = 0; i < fb_work.n_active; i++)
-            if (ws_WS[i] < FB_NC_HARD) fb_level_rows[level][fb_level_count[level]++] = ws_WS[i];
-        /* hold this level where it got to (met exactly or not: an equality held exactly made the next
-         * level's LDP infeasible in round-off at degenerate vertices) */
-        for (row = start; row < end; row++) {
-            const c_float *m = fb_wrench_rows + FB_N * (row - FB_NC_HARD);
-            c_float achieved = 0;
-            for (i = 0; i < FB_N; i++) achieved += m[i] * ws_u[i];
-            ws_dupper[row] = achieved + (soft ? FB_SLAB : FB_MET_SLAB);
-            ws_dlower[row] = achieved - (soft ? FB_SLAB : FB_MET_SLAB);
-            ws_sense[row] &= ~DAQP_SOFT;
-        }
+        if (shortcut != 1) break;
+        /* the shortcut failed: its levels' targets back, then level by level (known_unmet: if its
+         * infeasible LDP held levels that were all met, the last of them is the one that cannot be) */
+        known_unmet = fb_ws_full || exitflag != DAQP_EXIT_INFEASIBLE ? -1 : level - 1;
+        fb_set_level_bounds(wrench);
+        fb_ws_full = 0;
+        exitflag = DAQP_EXIT_OPTIMAL;
+        shortcut = 2;
     }
-    fb_work.m = FB_NC;
-    fb_last_iterations = iterations;
-    fb_level_memory = exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL;
-    if (!fb_level_memory) {
-        for (row = 0; row < FB_NC; row++) ws_sense[row] = 0; /* start the next solve cold */
-        return 0;
-    }
-    for (i = 0; i < FB_N; i++) f[i] = (flexbee_real)ws_u[i]; /* f = Rinv (u - v) = u */
-    return fb_all_finite(f, FB_N);
+    return fb_levels_answer(exitflag, iterations, f);
 }
-#define FB_SOLVE fb_solve_hierarchy
-#endif
+#define FB_SOLVE fb_solve_levels
+#endif /* FB_EXACT_LEVELS */
+#endif /* FB_HIERARCHY */
 
 static int fb_status_of(const flexbee_real w[6], const flexbee_real f[12]) {
     /* |w - A f| / max(|w|, 1) as result.relative_error: scaled by max |w_i| first, so that squares of a

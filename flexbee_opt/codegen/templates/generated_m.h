@@ -20,16 +20,14 @@ extern int daqp_row_a_held, daqp_row_b_held;      /* the row each holds (-1: non
 
 /* Row `row` of M into buf (which holds row *held): only the entries the last row set are cleared. */
 static inline c_float *fb_generated_row(const int row, c_float *buf, int *held) {
-    int k;
     const int last = *held;
+    if (row >= FB_NC_HARD) return (c_float *)(fb_wrench_rows + (row - FB_NC_HARD) * FB_N); /* stored, read only */
     if (last == row) return buf;
     if (last >= 4 * FB_ROWS_PER_NOZZLE && last < FB_NC_HARD) {
         buf[3 * (last - 4 * FB_ROWS_PER_NOZZLE) + 2] = 0;
     } else if (last >= 0 && last < 4 * FB_ROWS_PER_NOZZLE) {
         const int nozzle = last / FB_ROWS_PER_NOZZLE;
         buf[3 * nozzle] = buf[3 * nozzle + 1] = buf[3 * nozzle + 2] = 0;
-    } else if (last >= FB_NC_HARD) {
-        for (k = 0; k < FB_N; k++) buf[k] = 0;
     }
     if (row < 4 * FB_ROWS_PER_NOZZLE) { /* nozzle row (group g, facet j), scaled as DAQP's M */
         const int nozzle = row / FB_ROWS_PER_NOZZLE, within = row % FB_ROWS_PER_NOZZLE;
@@ -40,15 +38,32 @@ static inline c_float *fb_generated_row(const int row, c_float *buf, int *held) 
         buf[3 * nozzle + 2] = fb_scaling[row] * fb_group_vertical[g];
     } else if (row < FB_NC_HARD) { /* thrust floor -f_z <= -T_min */
         buf[3 * (row - 4 * FB_ROWS_PER_NOZZLE) + 2] = -fb_scaling[row];
-    } else {
-        for (k = 0; k < FB_N; k++) buf[k] = fb_wrench_rows[(row - FB_NC_HARD) * FB_N + k];
     }
     *held = row;
     return buf;
 }
 #define DAQP_M_ROW(work, id, buf) fb_generated_row((id) - (work)->ms, (buf), &buf##_held)
+
+/* The columns [lo, hi) a generated row is nonzero in (the third patch, sparse-rows.patch): a polytope
+ * row its nozzle's three forces, a thrust floor its f_z, a wrench row all twelve. The core's products
+ * with a row (u -= M_i' lambda_i, the factorisation's M_i M_k') then skip the zeros: rows of two
+ * nozzles are orthogonal without a product. */
+static inline void fb_generated_span(const int row, int *lo, int *hi) {
+    if (row < 4 * FB_ROWS_PER_NOZZLE) {
+        *lo = 3 * (row / FB_ROWS_PER_NOZZLE);
+        *hi = *lo + 3;
+    } else if (row < FB_NC_HARD) {
+        *lo = 3 * (row - 4 * FB_ROWS_PER_NOZZLE) + 2;
+        *hi = *lo + 1;
+    } else {
+        *lo = 0;
+        *hi = FB_N;
+    }
+}
+#define DAQP_M_SPAN(work, id, lo, hi) fb_generated_span((id) - (work)->ms, &(lo), &(hi))
 #else
 #define DAQP_M_ROW(work, id, buf) ((work)->M + (work)->n * ((id) - (work)->ms))
+#define DAQP_M_SPAN(work, id, lo, hi) ((lo) = 0, (hi) = (work)->n)
 #endif
 
 #endif /* FLEXBEE_GENERATED_M_H */
