@@ -142,6 +142,9 @@ def generate_allocator(out_dir, params: FlexbeeParams | None = None, *, method: 
         # the solver core is single precision for the float32 build of the exact levels, else double: the
         # weighted QP (cond P ~4e8) and the hierarchy's soft rows at rho 1e-4 fail in float (docs/codegen.md)
         "@PRECISION_FLAGS@": "-DDAQP_SINGLE_PRECISION" if tables.single_precision_core else "",
+        # the single-precision core at -O2 on the Cortex-M: 17 % fewer instructions a call for 5 KB of
+        # flash (docs/codegen.md); the double cores stay -Os (the weighted embedded profile's 64 KB)
+        "@M4_SOLVER_OPT@": "-O2" if tables.single_precision_core else "",
         "@METHOD@": method,
         "@ITER_LIMIT@": str(tables.settings.iter_limit),
         "@PARAMS_SUMMARY@": params_summary(params),

@@ -30,6 +30,8 @@ ARM_SIZE ?= arm-none-eabi-size
 QEMU ?= qemu-system-arm
 M4_FLAGS = -mcpu=cortex-m4 -mthumb -mfpu=fpv4-sp-d16 -mfloat-abi=hard
 M4_OPT ?= -Os
+# the solver core's objects on the Cortex-M: empty (M4_OPT) or -O2 for a single-precision core
+M4_SOLVER_OPT ?= @M4_SOLVER_OPT@
 M4_CFLAGS = -std=c99 -Wall -Wextra -Werror $(M4_OPT) $(M4_FLAGS) -ffunction-sections -fdata-sections -ffp-contract=off -fstack-usage
 M4_LDFLAGS = $(M4_FLAGS) -T m4/mps2_an386.ld -nostartfiles -Wl,--gc-sections
 M4_LIB_OBJ = $(patsubst %.c,build/m4/%.o,$(LIB_SRC))
@@ -88,6 +90,10 @@ build/asan/flexbee_alloc_host: harness/main_host.c harness/print_result.h $(LIB_
 
 m4: build/m4/flexbee_alloc_m4.elf build/m4/size_probe.elf build/m4/empty_probe.elf
 
+build/m4/daqp/%.o: daqp/%.c $(LIB_HDR)
+	@mkdir -p $(dir $@)
+	$(ARM_CC) $(M4_CFLAGS) $(M4_SOLVER_OPT) $(CPPFLAGS_ALL) -c $< -o $@
+
 build/m4/%.o: %.c $(LIB_HDR) m4/demands.h m4/count_sets.h harness/print_result.h
 	@mkdir -p $(dir $@)
 	$(ARM_CC) $(M4_CFLAGS) $(CPPFLAGS_ALL) -c $< -o $@
@@ -112,6 +118,10 @@ build/m4/flexbee_alloc_count.elf: $(M4_LIB_OBJ) build/m4/m4/count_m4.o build/m4/
 
 run-m4-count: build/m4/flexbee_alloc_count.elf
 	$(QEMU_RUN) -M mps2-an386 -icount shift=0 -kernel $<
+
+build/m7/daqp/%.o: daqp/%.c $(LIB_HDR)
+	@mkdir -p $(dir $@)
+	$(ARM_CC) $(M7_CFLAGS) $(M4_SOLVER_OPT) $(CPPFLAGS_ALL) -c $< -o $@
 
 build/m7/%.o: %.c $(LIB_HDR) m4/demands.h m4/count_sets.h
 	@mkdir -p $(dir $@)

@@ -644,6 +644,9 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
 #define FB_SOLVE fb_solve_hierarchy
 
 #else /* FB_EXACT_LEVELS */
+#ifndef FB_SHORTCUT_ITERATIONS /* the shortcut's LDPs end here (then level by level) */
+#define FB_SHORTCUT_ITERATIONS 35
+#endif
 #ifndef FB_COLD_GUESS /* 0: a far call solves the levels one by one (the measured alternative) */
 #define FB_COLD_GUESS 1
 #endif
@@ -804,6 +807,8 @@ static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv
                 level_start_count = fb_save_ws(level_start);
             }
             fb_work.m = end;
+            /* a shortcut that guessed wrong tends to take long to find out: cut short, level by level */
+            fb_settings.iter_limit = shortcut == 1 ? FB_SHORTCUT_ITERATIONS : FLEXBEE_ALLOC_MAX_ITERATIONS;
             first_rho = fb_level_rho(start, end);
             fb_settings.rho_soft = first_rho;
             soft = -1;
@@ -826,13 +831,19 @@ static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv
                 if (!fb_ws_full && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL)
                     && !fb_cannot_be_met(start, end, first_rho)) {
                     int soft_rows[FB_WS_MAX];
-                    const int count = fb_save_ws(soft_rows);
+                    c_float soft_u[FB_N];
+                    const int count = fb_save_ws(soft_rows), soft_exitflag = exitflag;
+                    for (i = 0; i < FB_N; i++) soft_u[i] = ws_u[i];
                     fb_mark_ws(soft_rows, count, start, end, 0);
                     exitflag = fb_level_ldp(&iterations);
                     soft = exitflag == DAQP_EXIT_INFEASIBLE && !fb_ws_full;
-                    if (soft) { /* it cannot: the soft answer again, from where it ended */
+                    if (soft) { /* it cannot: the soft answer and its working set back (not refactored:
+                                 * the next LDP of this call activates its start afresh) */
                         fb_mark_ws(soft_rows, count, start, end, DAQP_SOFT);
-                        exitflag = fb_level_ldp(&iterations);
+                        for (i = 0; i < FB_N; i++) ws_u[i] = soft_u[i];
+                        for (i = 0; i < fb_start_count; i++) ws_WS[i] = fb_start_rows[i];
+                        fb_work.n_active = fb_start_count;
+                        exitflag = soft_exitflag;
                     }
                 }
             } else {
@@ -875,6 +886,7 @@ static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv
             fb_level_count[level] = fb_save_ws(fb_level_rows[level]); /* for the next call */
             fb_hold_level(start, end, soft ? FB_SLAB : FB_MET_SLAB);
         }
+        fb_settings.iter_limit = FLEXBEE_ALLOC_MAX_ITERATIONS;
         if (shortcut != 1) break;
         /* the shortcut failed: its levels' targets back, then level by level (known_unmet: if its
          * infeasible LDP held levels that were all met, the last of them is the one that cannot be) */
