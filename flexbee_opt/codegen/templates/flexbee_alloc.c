@@ -647,6 +647,9 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
 #ifndef FB_SHORTCUT_ITERATIONS /* the shortcut's LDPs end here (then level by level) */
 #define FB_SHORTCUT_ITERATIONS 35
 #endif
+#ifndef FB_COLD_WRENCH_START
+#define FB_COLD_WRENCH_START 1
+#endif
 #ifndef FB_COLD_GUESS /* 0: a far call solves the levels one by one (the measured alternative) */
 #define FB_COLD_GUESS 1
 #endif
@@ -719,7 +722,7 @@ static void fb_mark_ws(const int *list, int count, int start, int end, int flags
     for (row = start; row < end; row++) ws_sense[row] = flags;
     for (i = 0; i < count; i++) {
         row = list[i] & 0xFFFF;
-        if (row >= end) continue;
+        if (row >= end || fb_start_count >= FB_WS_MAX) continue; /* the working set's capacity */
         ws_sense[row] |= DAQP_ACTIVE | (list[i] >> 16);
         fb_start_rows[fb_start_count++] = row;
     }
@@ -771,7 +774,7 @@ static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv
     int shortcut = 0; /* 1 while the call's first LDP skips levels (fb_shortcut_level), 2 after */
     int known_unmet = -1; /* the level that cannot be met if the ones above it are (the shortcut failed) */
     int soft_now[FB_LEVELS]; /* whether this call's level could not be met */
-    int level_start[FB_WS_MAX], level_start_count, soft_first;
+    int level_start[FB_WS_MAX + 6], level_start_count, soft_first;
     c_float first_rho;
     fb_set_level_bounds(wrench);
     near = FB_WARM_START && fb_near_last_solve(pinv_forces) && fb_level_memory;
@@ -804,7 +807,13 @@ static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv
                 level_start_count = fb_level_count[level];
                 for (i = 0; i < level_start_count; i++) level_start[i] = fb_level_rows[level][i];
             } else {
-                level_start_count = fb_save_ws(level_start);
+                level_start_count = keep || shortcut != 1 ? fb_save_ws(level_start) : 0;
+                /* a far call: with this level's rows (the shortcut's: every row so far), each on the side
+                 * nearer zero (the least-norm forces fall short of a target rather than overshoot it):
+                 * at the end they are active (met, or soft and missed), and fewer iterations add them */
+                if (FB_COLD_WRENCH_START && !near && !keep)
+                    for (row = shortcut == 1 ? FB_NC_HARD : start; row < end; row++)
+                        level_start[level_start_count++] = row | (ws_dupper[row] + ws_dlower[row] > 0 ? DAQP_LOWER << 16 : 0);
             }
             fb_work.m = end;
             /* a shortcut that guessed wrong tends to take long to find out: cut short, level by level */
