@@ -690,6 +690,47 @@ static int fb_cannot_be_met(int start, int end, c_float rho) {
     return fb_level_miss_sq(start, end) > (c_float)1.01 * rho * (FB_FORCE_NORM_MAX_SQ - u_sq);
 }
 
+/* The largest c . f over one nozzle's polytope is at most over its true set {|f| <= T_max, tilt <= alpha_max}
+ * (the polytope is inscribed: checked by LPs in 3000 directions, three polytopes): T_max |c| when c is
+ * within the tilt cone, else T_max (c_z cos alpha_max + |c_xy| sin alpha_max), or 0 past the apex. */
+static c_float fb_nozzle_support(const c_float c[3]) {
+    const c_float horizontal = FB_C_SQRT(c[0] * c[0] + c[1] * c[1]);
+    const c_float norm = FB_C_SQRT(horizontal * horizontal + c[2] * c[2]);
+    const c_float edge = c[2] * (c_float)FB_COS_ALPHA_MAX + horizontal * (c_float)FB_SIN_ALPHA_MAX;
+    if (c[2] >= norm * (c_float)FB_COS_ALPHA_MAX) return (c_float)FB_THRUST_MAX * norm;
+    return edge > 0 ? (c_float)FB_THRUST_MAX * edge : 0;
+}
+
+/* After the soft LDP of a level: 1 when a Farkas certificate from its multipliers proves that no force
+ * meets the level with the levels above held in their slabs. For any multipliers y of the wrench rows
+ * and c = sum_r y_r a_r, a force that met them would have c . f <= sum over the level's rows of y_r t_r
+ * plus, over the held rows, the larger of y_r lo_r and y_r hi_r; and c . f >= -sum_i support_i(-c_i) for
+ * every force in the polytopes. So if the latter exceeds the former (with a round-off margin), none
+ * does. Tried with y = +-lambda of the soft LDP (any y is a valid test). */
+static int fb_farkas_cannot_be_met(int start, int end) {
+    int sign, i, k;
+    for (sign = -1; sign <= 1; sign += 2) {
+        c_float c[FB_N], bound = 0, least = 0, size = 0;
+        for (k = 0; k < FB_N; k++) c[k] = 0;
+        for (i = 0; i < fb_work.n_active; i++) {
+            const int row = ws_WS[i];
+            c_float y;
+            if (row < FB_NC_HARD || row >= end) continue;
+            y = sign * ws_lam_star[i];
+            for (k = 0; k < FB_N; k++) c[k] += y * fb_wrench_rows[FB_N * (row - FB_NC_HARD) + k];
+            bound += row >= start ? y * ws_dupper[row] : (y > 0 ? y * ws_dupper[row] : y * ws_dlower[row]);
+            size += (y > 0 ? y : -y) * ((c_float)(4 * FB_THRUST_MAX) + (ws_dupper[row] > 0 ? ws_dupper[row] : -ws_dupper[row]));
+        }
+        for (i = 0; i < 4; i++) {
+            c_float minus[3];
+            for (k = 0; k < 3; k++) minus[k] = -c[3 * i + k];
+            least -= fb_nozzle_support(minus);
+        }
+        if (size > 0 && least > bound + (c_float)1e-4 * size) return 1;
+    }
+    return 0;
+}
+
 /* The start of the next LDP as a list of rows (their sides in ws_sense): the working set is
  * activated from it (daqp_activate_listed, the fourth patch) instead of from a scan of all rows'
  * flags, and the flags are cleared row by row instead of all of them (fb_clear_sense). */
@@ -838,7 +879,7 @@ static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv
                 exitflag = fb_level_ldp(&iterations);
                 soft = 1;
                 if (!fb_ws_full && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL)
-                    && !fb_cannot_be_met(start, end, first_rho)) {
+                    && !fb_cannot_be_met(start, end, first_rho) && !fb_farkas_cannot_be_met(start, end)) {
                     int soft_rows[FB_WS_MAX];
                     c_float soft_u[FB_N];
                     const int count = fb_save_ws(soft_rows), soft_exitflag = exitflag;
