@@ -128,6 +128,32 @@ def test_float32_levels_build_a_single_precision_core_equal_to_the_python_twin(t
     assert not generate_allocator(tmp_path / "weighted_float", float32=True).tables.single_precision_core
 
 
+@needs_cc
+def test_levels_near_calls_start_at_the_first_unmet_level_with_the_same_answers(tmp_path, levels, seeded):
+    # A controller's walk: a near call holds the levels the last one met at their targets and solves the
+    # first one it could not meet at once, from the working set that level ended with (one LDP instead of
+    # one a level, retried level by level if the guess fails); a far call guesses that only the last
+    # level cannot be met. History-free (cold) and warm builds give the Python twin's answers, and the
+    # warm build needs far fewer iterations on the walk.
+    wrenches, results = seeded
+    walk = slice(N_BOX, None)
+    py_status = np.array([STATUS_CODE[r.status.value] for r in results])
+    py_forces = np.array([r.forces_flat for r in results])
+    runs = {}
+    for warm in (True, False):
+        project = generate_allocator(tmp_path / f"levels_{warm}", float32=True, priorities="levels", warm_start=warm)
+        tc.make(project.path)
+        runs[warm] = tc.run_harness(project.path, wrenches)
+        assert np.mean(runs[warm].status == py_status) >= 0.995
+        assert np.mean(forces_agree(runs[warm].forces, py_forces)) >= 0.995
+        assert not np.any(runs[warm].status == STATUS_CODE["fallback"])
+    # the walk demands the twin cannot meet fully: the warm build's near calls skip the levels met
+    unmet = py_status[walk] == STATUS_CODE["degraded"]
+    assert unmet.sum() >= 50
+    warm_iterations, cold_iterations = runs[True].iterations[walk][unmet], runs[False].iterations[walk][unmet]
+    assert np.median(warm_iterations) * 5 <= np.median(cold_iterations)  # measured: 1 against 19
+
+
 @pytest.mark.skipif(not tc.have_m4_tools(), reason="needs arm-none-eabi-gcc and qemu-system-arm")
 def test_float32_levels_core_on_the_cortex_m4f_prints_the_host_statuses(tmp_path, levels):
     project = generate_allocator(tmp_path / "levels_m4", float32=True, priorities="levels")

@@ -61,7 +61,9 @@ void flexbee_alloc_achieved(const flexbee_real forces[12], flexbee_real wrench[6
  * larger (limits.limit_violation; the type's largest number if the breach overflows). */
 flexbee_real flexbee_alloc_limit_violation(void);
 
-/* Forget the solver history (the warm start's working set): the next flexbee_alloc() starts cold. */
+/* Forget the solver history (the warm start's working set; with --priorities levels also which levels
+ * the last call met and the working set each ended with): the next flexbee_alloc() starts cold. Call it
+ * when the demands jump (a new flight): a call whose demand is far from the last one starts cold anyway. */
 void flexbee_alloc_reset(void);
 
 /* Solver iterations of the last flexbee_alloc() call (0: the unconstrained optimum was feasible). */
