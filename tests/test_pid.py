@@ -6,13 +6,15 @@ import numpy as np
 import pytest
 
 from flexbee_opt.control.base import Reference
-from flexbee_opt.control.pid import CascadedPid, attitude_error, feasible_horizontal_ratio, limit_tilt
+from flexbee_opt.control.base import Mode
+from flexbee_opt.control.pid import CascadedPid, attitude_error, feasible_horizontal_ratio, limit_tilt, moment_floor
 from flexbee_opt.allocation import make_allocator
 from flexbee_opt.dynamics import FlexbeeModel
 from flexbee_opt.params import FlexbeeParams
 from flexbee_opt.rotations import euler_from_quat, quat_from_euler
 from flexbee_opt.scenarios import load_scenario
-from flexbee_opt.simulation import simulate
+from flexbee_opt.rotations import quat_error_angle
+from flexbee_opt.simulation import build_pid, simulate
 
 HOVER = np.array([0.0, 0.0, 1.0])
 
@@ -121,3 +123,63 @@ def test_the_float_cross_product_is_numpys():
     for a, b in rng.normal(size=(50, 2, 3)):
         np.testing.assert_allclose(cross3(a, b), np.cross(a, b), atol=1e-12)
         assert abs(cross3(a, b) @ a) < 1e-12 and abs(cross3(a, b) @ b) < 1e-12  # perpendicular to both
+
+
+def test_at_idle_fans_the_only_pitch_lever_is_the_lateral_force(params):
+    # Every fan at T_min (F_z = 4 T_min): no thrust difference is left, so whatever the allocator does,
+    # M_y = -a F_x and M_x = a F_y (a: the nozzle exits' offset below the centre), up to what thrust differences
+    # give above 4 T_min: (F_z - 4 T_min) l cos 45 deg. The PID's demand of lab seed 2
+    # at 4.26 s after the braking step (saturation_steps, qp tumbled 0.2 s later) asks F_x < 0 and M_y < 0: the
+    # moment-first qp meets the moment by tilting every nozzle the other way (F_x > 0).
+    qp = make_allocator("qp", params)
+    floor = 4 * params.thrust_min
+    demand = [-0.76, 0.0, floor, 0.0, -0.039, 0.0]
+    at_idle = qp.allocate(demand)
+    fx, fy, fz, mx, my, _ = at_idle.wrench_achieved
+    differences = (fz - floor) * params.arm_length * math.cos(math.pi / 4)
+    assert differences < 2e-4  # [N m]: F_z is met, the fans idle
+    assert abs(my + params.arm_paper * fx) <= differences + 1e-12
+    assert abs(mx - params.arm_paper * fy) <= differences + 1e-12
+    assert my == pytest.approx(-0.039, abs=1e-4) and fx > 0.5  # the moment met, the lateral force reversed
+    # At the PID's floor thrust differences give the moment and the lateral force keeps its sign.
+    pid_floor = CascadedPid(params, qp).vertical_floor
+    assert pid_floor == pytest.approx(moment_floor(params))
+    above = qp.allocate([-0.76, 0.0, pid_floor, 0.0, -0.039, 0.0])
+    assert above.wrench_achieved[4] == pytest.approx(-0.039, abs=1e-4) and above.wrench_achieved[0] < -0.7
+
+
+def test_the_vertical_floor_leaves_the_moment_reserve_to_thrust_differences(params):
+    # the paper's X layout: each newton above 4 T_min buys l cos 45 deg of roll or pitch moment
+    lever = params.arm_length * math.cos(math.pi / 4)
+    for reserve in (0.05, 0.1):
+        floor = moment_floor(params, reserve)
+        assert floor == pytest.approx(4 * params.thrust_min + reserve / lever, abs=2e-4)
+        for name in ("qp", "exact"):  # the limit-keeping allocators meet the pure moment there, within limits
+            allocator = make_allocator(name, params)
+            for axis in (3, 4):
+                wrench = np.zeros(6)
+                wrench[2], wrench[axis] = floor + 1e-3, -reserve
+                result = allocator.allocate(wrench)
+                assert result.status == "ok" and result.limit_violation <= 1e-9
+    assert moment_floor(params, 0.0) == 4 * params.thrust_min
+    assert CascadedPid(params, moment_reserve=0.0).vertical_floor == 4 * params.thrust_min
+    with pytest.raises(ValueError, match="vertical_floor"):
+        CascadedPid(params, vertical_floor=0.1)
+    with pytest.raises(ValueError, match="moment_reserve"):
+        CascadedPid(params, moment_reserve=-1.0)
+
+
+def test_qp_does_not_tumble_leaving_the_floor_after_the_braking_step(params):
+    # saturation_steps under lab, seed 2 (campaign_allocators: qp tumbled to 179 deg at 4.46 s, pinv 29 deg).
+    # Until 5.5 s: the braking step at 4 s and the climb out of the floor. With the floor at 4 T_min it tumbles.
+    scenario = load_scenario("saturation_steps")
+    worst = {}
+    for floor in ("auto", 4 * params.thrust_min):
+        controller = build_pid(scenario, params, "qp")
+        pid = controller.controllers[Mode.FULLY_ACTUATED]
+        if floor != "auto":
+            pid.vertical_floor = floor
+        log = simulate(scenario, controller, allocator="qp", params=params, conditions="lab", seed=2, duration=5.5)
+        worst[floor] = math.degrees(max(quat_error_angle(q, r) for q, r in zip(log.quaternion, log.attitude_ref)))
+    assert worst[4 * params.thrust_min] > 90.0  # the tumble, at the old floor
+    assert worst["auto"] < 45.0

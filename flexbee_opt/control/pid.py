@@ -7,6 +7,13 @@ The wrench goes to the allocator (``make_allocator(name)``); the mixer's (alpha,
 the plant input. Euler angles appear only at the edge: the reference's roll and pitch are clipped
 to ``roll_max``/``pitch_max``.
 
+Vertical floor: the body-vertical demand is kept at or above ``vertical_floor`` (``"auto"``: the lowest F_z at
+which thrust differences still give a pure roll or pitch moment of ``moment_reserve``, the same for every allocator). At
+F_z = 4 T_min every fan idles, so no thrust difference is left and the only roll/pitch lever is the lateral force
+at the nozzle exits, a = 6.2 cm below the centre (M_y = -a F_x, M_x = a F_y, whatever the allocator): a
+moment-first allocator then tilts every nozzle against the lateral demand, and leaving the floor the servos
+(250 deg/s of tilt) lag the fans (30 ms) by tenths of a second, the fans' moment unbalanced (docs/control.md).
+
 Anti-windup: integrators are advanced after the allocation, and an axis stops integrating while
 its demand was not delivered in the direction the integrator pushes (conditional integration),
 using the allocator's ``wrench_unallocated`` plus whatever the controller's own limits cut off.
@@ -30,6 +37,10 @@ from .base import ControlOutput, Controller, Mode, Reference
 
 #: An axis counts as saturated when more than this much of its demand was not delivered [N, N m].
 SATURATION_TOLERANCE = 1e-6
+#: Roll/pitch moment [N m] the vertical floor leaves to thrust differences (``CascadedPid(moment_reserve=...)``):
+#: above the largest the rate loop asked for while the demand sat on 4 T_min in saturation_steps (0.09 N m,
+#: lab seed 2). With a floor of 4 T_min (no reserve) qp tumbled in 16 of 100 lab flights; docs/control.md.
+MOMENT_RESERVE = 0.1
 
 
 def _vec3(name: str, value) -> np.ndarray:
@@ -237,6 +248,38 @@ def feasible_horizontal_ratio(allocator: Allocator, params: FlexbeeParams, direc
     return (1.0 - margin) * worst
 
 
+def moment_floor(params: FlexbeeParams, moment: float = MOMENT_RESERVE) -> float:
+    """Lowest body-vertical force [N] at which a pure roll or pitch moment of ``moment`` [N m] (either sign, no
+    lateral force) is attainable by thrust differences: the paper's pseudo-inverse allocation of it keeps every
+    nozzle inside its limits (to 1e-4 N); 4 T_min for ``moment`` 0.
+
+    A property of the vehicle, not of an allocator, so every allocator flies under the same floor. At 4 T_min
+    every fan idles and moments about x, y exist only through the lateral forces; above it each newton gives
+    l cos 45 deg = 7.07 cm of moment (the paper's X layout): 0.1 N m at 4 T_min + 1.41 N.
+    """
+    # searched in the band's lower half: there the room for thrust differences grows with F_z
+    low, high = 4 * params.thrust_min, 2 * (params.thrust_min + params.thrust_max)
+    if moment <= 0:
+        return low
+    pinv = make_allocator("pinv", params)
+
+    def attainable(fz: float) -> bool:
+        for axis in (3, 4):
+            for sign in (1.0, -1.0):
+                wrench = np.zeros(6)
+                wrench[2], wrench[axis] = fz, sign * moment
+                if pinv.allocate(wrench).limit_violation > 1e-9:
+                    return False
+        return True
+
+    if not attainable(high):
+        raise ValueError(f"moment_reserve = {moment!r} N m is not attainable by thrust differences at any F_z")
+    while high - low > 1e-4:
+        mid = 0.5 * (low + high)
+        low, high = (low, mid) if attainable(mid) else (mid, high)
+    return high
+
+
 class CascadedPid(Controller):
     """The paper's fully-actuated cascaded PID with an allocator chosen by name (default: the paper's ``pinv``).
 
@@ -249,6 +292,10 @@ class CascadedPid(Controller):
     (default) measures it from the allocator: the largest ratio whose allocation at hover keeps every
     nozzle inside its limits, in 8 directions, less 5 %. (The paper's pinv shares horizontal force
     unevenly, so its nozzles leave the 45 deg cone at about 0.45 m g, well before tan(45 deg) m g.)
+
+    ``vertical_floor`` [N]: the lowest body-vertical force demand; ``"auto"`` (default): :func:`moment_floor`
+    with ``moment_reserve`` [N m] (default :data:`MOMENT_RESERVE`; 0 gives 4 T_min, the earlier
+    floor). Module docstring: why the floor sits above 4 T_min.
     """
 
     name = "pid"
@@ -256,7 +303,8 @@ class CascadedPid(Controller):
     def __init__(self, params: FlexbeeParams | None = None, allocator: str | Allocator = "pinv", *,
                  translation: TranslationGains | None = None, rotation: RotationGains | None = None,
                  dt: float = 0.02, anti_windup: bool = True, acceleration_feedforward: bool = True,
-                 allocator_options: dict | None = None, horizontal_ratio: float | str = "auto"):
+                 allocator_options: dict | None = None, horizontal_ratio: float | str = "auto",
+                 vertical_floor: float | str = "auto", moment_reserve: float = MOMENT_RESERVE):
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive finite period, got {dt!r}")
         self.params = params if params is not None else FlexbeeParams()
@@ -273,6 +321,15 @@ class CascadedPid(Controller):
         elif isinstance(horizontal_ratio, str) or not (np.isfinite(horizontal_ratio) and horizontal_ratio > 0):
             raise ValueError(f"horizontal_ratio must be 'auto' or a positive number, got {horizontal_ratio!r}")
         self.horizontal_ratio = float(horizontal_ratio)
+        if not (isinstance(moment_reserve, (int, float)) and not isinstance(moment_reserve, bool)
+                and np.isfinite(moment_reserve) and moment_reserve >= 0):
+            raise ValueError(f"moment_reserve must be a finite number >= 0 [N m], got {moment_reserve!r}")
+        if vertical_floor == "auto":
+            vertical_floor = moment_floor(self.params, float(moment_reserve))
+        elif (isinstance(vertical_floor, (str, bool)) or not np.isfinite(vertical_floor)
+              or not 4 * self.params.thrust_min <= vertical_floor < 4 * self.params.thrust_max):
+            raise ValueError(f"vertical_floor must be 'auto' or a force in [4 T_min, 4 T_max) [N], got {vertical_floor!r}")
+        self.vertical_floor = float(vertical_floor)
 
     def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
         self.translation.reset()
@@ -305,7 +362,7 @@ class CascadedPid(Controller):
         force_world = prm.mass * (acceleration + np.array([0.0, 0.0, prm.gravity]))
         wanted = R.T @ force_world
         limited = wanted.copy()
-        limited[2] = min(max(limited[2], 4 * prm.thrust_min), 4 * prm.thrust_max)
+        limited[2] = min(max(limited[2], self.vertical_floor), 4 * prm.thrust_max)
         horizontal = np.hypot(limited[0], limited[1])
         horizontal_max = self.horizontal_ratio * limited[2]
         if horizontal > horizontal_max:  # keep the demand inside the nozzles' tilt cone
