@@ -70,6 +70,7 @@ static c_float ws_v[FB_N], ws_u[FB_N], ws_xold[FB_N];
  * ends as a fallback instead of writing past the buffers (a float factorisation at a degenerate vertex
  * of the polytope may not see a dependent row). */
 int fb_ws_full = 0;
+unsigned long fb_flipped = 0; /* structured_m.h: the flips of the two-sided rows in this solve */
 static c_float ws_lam[FB_WS_MAX], ws_lam_star[FB_WS_MAX], ws_D[FB_WS_MAX], ws_xldl[FB_WS_MAX], ws_zldl[FB_WS_MAX];
 static c_float ws_L[FB_WS_MAX * (FB_WS_MAX + 1) / 2];
 static int ws_WS[FB_WS_MAX];
@@ -471,6 +472,7 @@ static void fb_fresh_workspace(void) {
         ws_prox_mask[i] = 0;
     }
     reset_daqp_workspace(&fb_work);
+    fb_flipped = 0;
     fb_work.state = 0;
     fb_work.n_prox = 0;
     fb_work.soft_slack = 0;
@@ -731,6 +733,25 @@ static int fb_farkas_cannot_be_met(int start, int end) {
     return 0;
 }
 
+/* Before a far call's shortcut: 1 when the targets t of the wrench rows up to end cannot be met
+ * together, by the test of fb_farkas_cannot_be_met with y = t itself: a force meeting them within the
+ * shortcut's slab has c . f >= |t|^2 - FB_MET_SLAB |t|_1 (c = sum_r t_r a_r), and every force of the
+ * polytopes c . f <= sum_i support_i(c_i). Its margin (1e-4 of the terms) also covers a level met and
+ * then held within FB_MET_SLAB of what it achieved (the level-by-level path). */
+static int fb_targets_cannot_be_met(int end) {
+    c_float c[FB_N], target_sq = 0, slack = 0, most = 0;
+    int row, i, k;
+    for (k = 0; k < FB_N; k++) c[k] = 0;
+    for (row = FB_NC_HARD; row < end; row++) {
+        const c_float y = ws_dupper[row], size = y > 0 ? y : -y;
+        for (k = 0; k < FB_N; k++) c[k] += y * fb_wrench_rows[FB_N * (row - FB_NC_HARD) + k];
+        target_sq += y * y;
+        slack += size * (FB_MET_SLAB + (c_float)1e-4 * ((c_float)(4 * FB_THRUST_MAX) + size));
+    }
+    for (i = 0; i < 4; i++) most += fb_nozzle_support(c + 3 * i);
+    return target_sq > 0 && most < target_sq - slack;
+}
+
 /* The start of the next LDP as a list of rows (their sides in ws_sense): the working set is
  * activated from it (daqp_activate_listed, the fourth patch) instead of from a scan of all rows'
  * flags, and the flags are cleared row by row instead of all of them (fb_clear_sense). */
@@ -793,6 +814,7 @@ static int fb_level_ldp_again(int start, int end, int flags, int *iterations) {
 static int fb_level_continue(int *iterations) {
     int exitflag;
     fb_work.reuse_ind = 0; /* the cached forward substitution holds the old bounds */
+    fb_flipped = 0;
     exitflag = daqp_ldp(&fb_work);
     *iterations += fb_work.iterations;
     return exitflag;
@@ -825,6 +847,13 @@ static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv
         end = FB_NC_HARD;
         level = 0;
         first = shortcut ? 0 : fb_shortcut_level(near);
+        if (!shortcut && !near && first == FB_LEVELS - 1 && fb_targets_cannot_be_met(FB_NC - fb_level_sizes[FB_LEVELS - 1])) {
+            /* the far guess would fail (levels 1-2 cannot be met together; the box set: 'levels' in
+             * docs/codegen.md): level by level at once, level 2 soft if level 1 is met */
+            first = 0;
+            known_unmet = FB_LEVELS - 2;
+            shortcut = 2;
+        }
         if (first > 0) {
             for (; level < first; level++) {
                 start = end;

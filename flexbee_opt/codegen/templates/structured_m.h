@@ -30,6 +30,15 @@
 
 extern c_float fb_scan_y[FB_N]; /* Rinv v of the current solve (flexbee_alloc.c) */
 extern int fb_ws_full; /* set when a row would be added to a full working set (flexbee_alloc.c) */
+/* The exact levels' two-sided wrench rows change side instead of leaving (daqp/VENDORED.md, the fifth
+ * patch); fb_flipped counts each row's flips in this solve (4 bits a row, at most 6 rows after FB_NC_HARD) */
+#ifndef FB_FLIP_TWO_SIDED
+#define FB_FLIP_TWO_SIDED FB_EXACT_LEVELS
+#endif
+#ifndef FB_FLIP_LIMIT
+#define FB_FLIP_LIMIT 4
+#endif
+extern unsigned long fb_flipped; /* flexbee_alloc.c */
 
 static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const c_float ep, const c_float noise,
                                                 c_float *min_val, int *isupper) {
