@@ -238,10 +238,11 @@ static int fb_mix(const flexbee_real f[12], const flexbee_real *previous, flexbe
         flexbee_real a = FB_ATAN2(horizontal, fi[2]);
         flexbee_real b = FB_ATAN2(fi[1], fi[0]);
         flexbee_real cos_b, sin_b;
-        int clipped = 0, on_edge = 0;
+        int clipped = 0, on_edge = 0, own_azimuth = 1;
         if (horizontal <= FB_STRAIGHT_TOLERANCE * t || t <= FB_NO_THRUST) { /* no direction of its own */
             b = previous != NULL ? FB_ATAN2(previous[3 * i + 1], previous[3 * i]) : 0;
             a = (fi[2] >= 0 || t <= FB_NO_THRUST) ? 0 : FB_PI;
+            own_azimuth = 0;
         }
         if (a > FB_ALPHA_MAX) { /* outside the cone: its closest point */
             const flexbee_real along = FB_COS(a - FB_ALPHA_MAX);
@@ -254,8 +255,10 @@ static int fb_mix(const flexbee_real f[12], const flexbee_real *previous, flexbe
             clipped = 1;
             t = fb_clip(t, FB_THRUST_MIN, FB_THRUST_MAX);
         }
-        cos_b = FB_COS(b);
-        sin_b = FB_SIN(b);
+        /* b = atan2(f_y, f_x): its cosine and sine are f_x and f_y over the horizontal force (round-off
+         * apart; no trigonometric call: ~800 of a call's instructions on the Cortex-M4F) */
+        cos_b = own_azimuth ? fi[0] / horizontal : FB_COS(b);
+        sin_b = own_azimuth ? fi[1] / horizontal : FB_SIN(b);
         alpha[i] = a;
         beta[i] = b;
         omega[i] = FB_SQRT(t) / FB_SQRT_THRUST_COEFFICIENT;
