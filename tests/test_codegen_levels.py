@@ -154,6 +154,25 @@ def test_levels_near_calls_start_at_the_first_unmet_level_with_the_same_answers(
     assert np.median(warm_iterations) * 5 <= np.median(cold_iterations)  # measured: 1 against 19
 
 
+@needs_cc
+def test_two_sided_rows_changing_side_give_the_same_optimum_in_fewer_iterations(tmp_path, levels, seeded):
+    # The fifth DAQP patch (FB_FLIP_TWO_SIDED): a wrench row whose multiplier reaches zero changes side
+    # instead of leaving the working set. Each LDP is strictly convex, so the path changes, not the
+    # answer: the double build with and without the patch gives the same forces to round-off and the
+    # twin's statuses, and with it fewer iterations on the box demands.
+    wrenches, results = seeded
+    box = wrenches[:N_BOX]
+    runs = {}
+    for flip in (1, 0):
+        project = generate_allocator(tmp_path / f"levels_flip_{flip}", priorities="levels")
+        tc.make(project.path, f"CPPFLAGS_ALL=-I. -Idaqp -DDAQP_STRUCTURED_M -DFB_FLIP_TWO_SIDED={flip}")
+        runs[flip] = tc.run_harness(project.path, box)
+    np.testing.assert_array_equal(runs[1].status, [STATUS_CODE[r.status.value] for r in results[:N_BOX]])
+    np.testing.assert_array_equal(runs[1].status, runs[0].status)
+    assert np.abs(runs[1].forces - runs[0].forces).max() <= 1e-9  # measured 3e-13 N on 300 box demands
+    assert runs[1].iterations.sum() < runs[0].iterations.sum()  # measured 8276 against 8842 on 300
+
+
 @pytest.mark.skipif(not tc.have_m4_tools(), reason="needs arm-none-eabi-gcc and qemu-system-arm")
 def test_float32_levels_core_on_the_cortex_m4f_prints_the_host_statuses(tmp_path, levels):
     project = generate_allocator(tmp_path / "levels_m4", float32=True, priorities="levels")
