@@ -70,6 +70,7 @@ static c_float ws_v[FB_N], ws_u[FB_N], ws_xold[FB_N];
  * ends as a fallback instead of writing past the buffers (a float factorisation at a degenerate vertex
  * of the polytope may not see a dependent row). */
 int fb_ws_full = 0;
+unsigned long fb_flipped = 0; /* structured_m.h: the flips of the two-sided rows in this solve */
 static c_float ws_lam[FB_WS_MAX], ws_lam_star[FB_WS_MAX], ws_D[FB_WS_MAX], ws_xldl[FB_WS_MAX], ws_zldl[FB_WS_MAX];
 static c_float ws_L[FB_WS_MAX * (FB_WS_MAX + 1) / 2];
 static int ws_WS[FB_WS_MAX];
@@ -237,10 +238,11 @@ static int fb_mix(const flexbee_real f[12], const flexbee_real *previous, flexbe
         flexbee_real a = FB_ATAN2(horizontal, fi[2]);
         flexbee_real b = FB_ATAN2(fi[1], fi[0]);
         flexbee_real cos_b, sin_b;
-        int clipped = 0, on_edge = 0;
+        int clipped = 0, on_edge = 0, own_azimuth = 1;
         if (horizontal <= FB_STRAIGHT_TOLERANCE * t || t <= FB_NO_THRUST) { /* no direction of its own */
             b = previous != NULL ? FB_ATAN2(previous[3 * i + 1], previous[3 * i]) : 0;
             a = (fi[2] >= 0 || t <= FB_NO_THRUST) ? 0 : FB_PI;
+            own_azimuth = 0;
         }
         if (a > FB_ALPHA_MAX) { /* outside the cone: its closest point */
             const flexbee_real along = FB_COS(a - FB_ALPHA_MAX);
@@ -253,8 +255,10 @@ static int fb_mix(const flexbee_real f[12], const flexbee_real *previous, flexbe
             clipped = 1;
             t = fb_clip(t, FB_THRUST_MIN, FB_THRUST_MAX);
         }
-        cos_b = FB_COS(b);
-        sin_b = FB_SIN(b);
+        /* b = atan2(f_y, f_x): its cosine and sine are f_x and f_y over the horizontal force (round-off
+         * apart; no trigonometric call: ~800 of a call's instructions on the Cortex-M4F) */
+        cos_b = own_azimuth ? fi[0] / horizontal : FB_COS(b);
+        sin_b = own_azimuth ? fi[1] / horizontal : FB_SIN(b);
         alpha[i] = a;
         beta[i] = b;
         omega[i] = FB_SQRT(t) / FB_SQRT_THRUST_COEFFICIENT;
@@ -471,6 +475,7 @@ static void fb_fresh_workspace(void) {
         ws_prox_mask[i] = 0;
     }
     reset_daqp_workspace(&fb_work);
+    fb_flipped = 0;
     fb_work.state = 0;
     fb_work.n_prox = 0;
     fb_work.soft_slack = 0;
@@ -731,6 +736,25 @@ static int fb_farkas_cannot_be_met(int start, int end) {
     return 0;
 }
 
+/* Before a far call's shortcut: 1 when the targets t of the wrench rows up to end cannot be met
+ * together, by the test of fb_farkas_cannot_be_met with y = t itself: a force meeting them within the
+ * shortcut's slab has c . f >= |t|^2 - FB_MET_SLAB |t|_1 (c = sum_r t_r a_r), and every force of the
+ * polytopes c . f <= sum_i support_i(c_i). Its margin (1e-4 of the terms) also covers a level met and
+ * then held within FB_MET_SLAB of what it achieved (the level-by-level path). */
+static int fb_targets_cannot_be_met(int end) {
+    c_float c[FB_N], target_sq = 0, slack = 0, most = 0;
+    int row, i, k;
+    for (k = 0; k < FB_N; k++) c[k] = 0;
+    for (row = FB_NC_HARD; row < end; row++) {
+        const c_float y = ws_dupper[row], size = y > 0 ? y : -y;
+        for (k = 0; k < FB_N; k++) c[k] += y * fb_wrench_rows[FB_N * (row - FB_NC_HARD) + k];
+        target_sq += y * y;
+        slack += size * (FB_MET_SLAB + (c_float)1e-4 * ((c_float)(4 * FB_THRUST_MAX) + size));
+    }
+    for (i = 0; i < 4; i++) most += fb_nozzle_support(c + 3 * i);
+    return target_sq > 0 && most < target_sq - slack;
+}
+
 /* The start of the next LDP as a list of rows (their sides in ws_sense): the working set is
  * activated from it (daqp_activate_listed, the fourth patch) instead of from a scan of all rows'
  * flags, and the flags are cleared row by row instead of all of them (fb_clear_sense). */
@@ -793,6 +817,7 @@ static int fb_level_ldp_again(int start, int end, int flags, int *iterations) {
 static int fb_level_continue(int *iterations) {
     int exitflag;
     fb_work.reuse_ind = 0; /* the cached forward substitution holds the old bounds */
+    fb_flipped = 0;
     exitflag = daqp_ldp(&fb_work);
     *iterations += fb_work.iterations;
     return exitflag;
@@ -825,6 +850,13 @@ static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv
         end = FB_NC_HARD;
         level = 0;
         first = shortcut ? 0 : fb_shortcut_level(near);
+        if (!shortcut && !near && first == FB_LEVELS - 1 && fb_targets_cannot_be_met(FB_NC - fb_level_sizes[FB_LEVELS - 1])) {
+            /* the far guess would fail (levels 1-2 cannot be met together; the box set: 'levels' in
+             * docs/codegen.md): level by level at once, level 2 soft if level 1 is met */
+            first = 0;
+            known_unmet = FB_LEVELS - 2;
+            shortcut = 2;
+        }
         if (first > 0) {
             for (; level < first; level++) {
                 start = end;
