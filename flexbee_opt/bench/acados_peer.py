@@ -34,7 +34,8 @@ reference block (50)]; discrete dynamics = our RK4 step; NONLINEAR_LS cost with 
 residuals (stage 0 with the force-change term, terminal on the state terms); the exact penalty rho s
 of the slack is the residual's sqrt(c) s term with y_ref = -rho / sqrt(c) (1/2 c (s + rho / c)^2 =
 1/2 c s^2 + rho s + const: the same gradient and Hessian); our path rows h with bounds per stage; the
-input box as bounds on u. Gauss-Newton Hessian (acados adds no constraint curvature; ours adds the
+input box as bounds on u; HPIPM's mu0 (``qp_mu0``) when the spec gives ours. Gauss-Newton Hessian
+(acados adds no constraint curvature; ours adds the
 convex part weighted by |multiplier|, none at a cold start), HPIPM (no condensing: cond_N = N, as
 CasADi's hpipm plugin), mode and tolerance from the spec.
 """
@@ -159,7 +160,10 @@ def build_solver(spec: dict, folder: Path):
     o.print_level = 0
     json_file = folder / "acados_ocp.json"
     built = (folder / "c_generated_code" / f"libacados_ocp_solver_{model.name}.so").exists()
-    return AcadosOcpSolver(ocp, json_file=str(json_file), generate=not built, build=not built, verbose=False)
+    solver = AcadosOcpSolver(ocp, json_file=str(json_file), generate=not built, build=not built, verbose=False)
+    if spec.get("qp_mu0") is not None:  # HPIPM's initial barrier parameter, as ours
+        solver.options_set("qp_mu0", float(spec["qp_mu0"]))
+    return solver
 
 
 class Peer:

@@ -120,8 +120,10 @@ def _slack_residual(residual: ca.Function, n_in: int) -> tuple[int, float]:
     return int(rows[0]), float(column[rows[0]])
 
 
-def peer_spec(ocp: NmpcOcp, hpipm_mode: str, qp_max_iterations: int, qp_tolerance: float) -> dict:
-    """Everything the acados side needs: serialized CasADi functions of ``ocp`` and its numbers."""
+def peer_spec(ocp: NmpcOcp, hpipm_mode: str, qp_max_iterations: int, qp_tolerance: float,
+              qp_mu0: float | None = None) -> dict:
+    """Everything the acados side needs: serialized CasADi functions of ``ocp`` and its numbers (``qp_mu0``:
+    HPIPM's initial barrier parameter, None for acados' default)."""
     if any(nx != NX for nx in ocp.nx_stage):
         raise ValueError("acados 0.2.x needs one state size on every stage: NmpcSettings(actuator_stages=None)")
     stage, first, terminal, paths, _ = ocp.stage_functions  # the functions the OCP was built from
@@ -153,7 +155,7 @@ def peer_spec(ocp: NmpcOcp, hpipm_mode: str, qp_max_iterations: int, qp_toleranc
         "lh_free": lbg[path_rows[1]:path_rows[1] + n_path].tolist(),
         "uh_free": ubg[path_rows[1]:path_rows[1] + n_path].tolist(),
         "hpipm_mode": hpipm_mode.upper(), "qp_max_iterations": int(qp_max_iterations),
-        "qp_tolerance": float(qp_tolerance)}
+        "qp_tolerance": float(qp_tolerance), **({} if qp_mu0 is None else {"qp_mu0": float(qp_mu0)})}
 
 
 class AcadosPeerSolver(NmpcSolver):
@@ -282,7 +284,8 @@ def _start_peer(params: FlexbeeParams, scenario, compiled: bool, acados_python: 
     """A controller on the shared OCP whose solve is the acados peer's (started, solver built, ready)."""
     controller = _controller(params, scenario, None, compiled)
     options = controller.solver.options  # our RTI's HPIPM mode, iteration limit and tolerance
-    spec = peer_spec(controller.ocp, options.hpipm_mode, options.qp_max_iterations, options.hpipm_tolerance)
+    spec = peer_spec(controller.ocp, options.hpipm_mode, options.qp_max_iterations, options.hpipm_tolerance,
+                     options.hpipm_mu0)
     peer = AcadosPeerSolver(controller.ocp, acados_python, spec, peer_folder)
     controller.solver = peer  # the same controller around another solve
     return controller, peer
@@ -319,22 +322,46 @@ class _CallTimer:
         return getattr(self.inner, name)
 
 
-#: our RTI's two CasADi calls per solve: the QP data (linearization) and HPIPM (the solver's attribute names)
+#: our RTI's two CasADi calls per solve on the conic path: the QP data (linearization) and HPIPM (attribute names)
 SOLVE_PARTS = {"qp_data": "_qp_data", "hpipm": "_qp"}
+
+
+class _SplitRecorder:
+    """Wraps a direct-HPIPM solver's solve and keeps the C timers of its QP (data, HPIPM) after each call."""
+
+    def __init__(self, solver, seconds: dict):
+        self.solver, self.seconds, self.inner = solver, seconds, solver.solve
+
+    def __call__(self, instance, guess):
+        result = self.inner(instance, guess)
+        if self.solver.last_split is not None:
+            self.seconds["qp_data"].append(self.solver.last_split[0])
+            self.seconds["hpipm"].append(self.solver.last_split[1])
+            self.seconds["qp_iterations"].append(self.solver.last_qp_iterations)
+        return result
 
 
 def solve_split(params: FlexbeeParams, scenario, duration: float, conditions: str, seed: int,
                 compiled: bool) -> dict | None:
-    """An extra flight of ours on the shared OCP with its two solver calls timed apart (medians, ms), the
-    counterpart of acados' time_lin / time_qp; None when the solver is not built of those two calls."""
+    """An extra flight of ours on the shared OCP with its QP's two parts timed apart (medians, ms), the
+    counterpart of acados' time_lin / time_qp: on the direct path its C timers (QP data with the scatter into
+    HPIPM's blocks, HPIPM's solve), on the conic path the two CasADi calls; None for other solvers."""
     controller = _controller(params, scenario, None, compiled)
-    if not all(hasattr(controller.solver, name) for name in SOLVE_PARTS.values()):
-        return None
     seconds = {part: [] for part in SOLVE_PARTS}
-    for part, name in SOLVE_PARTS.items():
-        setattr(controller.solver, name, _CallTimer(getattr(controller.solver, name), seconds[part]))
+    solver = controller.solver
+    if getattr(solver, "_direct", None) is not None:
+        seconds["qp_iterations"] = []
+        solver.solve = _SplitRecorder(solver, seconds)
+    elif all(hasattr(solver, name) for name in SOLVE_PARTS.values()):
+        for part, name in SOLVE_PARTS.items():
+            setattr(solver, name, _CallTimer(getattr(solver, name), seconds[part]))
+    else:
+        return None
     _fly(controller, scenario, duration, conditions, seed)
-    return {part: stats_ms(values)["median"] for part, values in seconds.items()}
+    split = {part: stats_ms(values)["median"] for part, values in seconds.items() if part in SOLVE_PARTS}
+    if "qp_iterations" in seconds:
+        split["qp_iterations_median"] = float(np.median(seconds["qp_iterations"]))
+    return split
 
 
 class _FirstProblem(NmpcSolver):
@@ -446,8 +473,10 @@ def markdown(report: dict) -> str:
                      f"{acados_row['compute_ms_pipe_included']['median']:.2f} ms.")
         split = result["ours_solve_split_ms"]
         if split is not None:
+            iterations = (f", {split['qp_iterations_median']:g} HPIPM iterations (acados "
+                          f"{acados_row['qp_iterations_median']:g})" if "qp_iterations_median" in split else "")
             lines.append(f"  Ours, the same split (an extra flight, medians): QP data {split['qp_data']:.2f} ms, "
-                         f"HPIPM {split['hpipm']:.2f} ms.")
+                         f"HPIPM {split['hpipm']:.2f} ms{iterations}.")
         c = a["converged"]
         lines.append(f"  Solved to convergence from the first period's cold guess (ours gn-sqp: {c['ours_status']}, "
                      f"{c['ours_iterations']} iterations; acados SQP: {c['acados_status']}): u0 differs by "

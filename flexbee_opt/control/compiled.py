@@ -87,14 +87,16 @@ def _require_compiler() -> None:
         raise RuntimeError(f"compiling the NMPC needs the C compiler {COMPILER!r} on PATH")
 
 
-def _library_path(stem: str, digest_text: str, cache_dir: Path | None) -> Path:
+def _library_path(stem: str, digest_text: str, cache_dir: Path | None, extra_flags: Sequence[str] = ()) -> Path:
     cache = check_cache_dir(Path(cache_dir) if cache_dir is not None else default_cache_dir())
-    digest = hashlib.sha256("\n".join([digest_text, COMPILER, *COMPILER_FLAGS, ca.__version__]).encode()).hexdigest()
+    digest = hashlib.sha256("\n".join([digest_text, COMPILER, *COMPILER_FLAGS, *extra_flags,
+                                       ca.__version__]).encode()).hexdigest()
     return cache / f"{stem}_{digest[:20]}.so"
 
 
-def _build_library(source: str, stem: str, library: Path) -> Path:
-    """Compile C ``source`` into ``library`` (atomically, with its checksum record); callers check the compiler."""
+def _build_library(source: str, stem: str, library: Path, extra_flags: Sequence[str] = ()) -> Path:
+    """Compile C ``source`` into ``library`` (atomically, with its checksum record); callers check the compiler.
+    ``extra_flags``: include and link flags (``-I``, ``-L``, ``-l``, ``-Wl,...``), placed around the source."""
     if library.exists():
         log.warning("rebuilding %s: its checksum does not match the one recorded at build", library)
     started = time.perf_counter()
@@ -102,8 +104,12 @@ def _build_library(source: str, stem: str, library: Path) -> Path:
         c_file = Path(build) / f"{stem}.c"
         c_file.write_text(source)
         partial = Path(build) / library.name
-        subprocess.run([COMPILER, *COMPILER_FLAGS, str(c_file), "-o", str(partial), "-lm"], check=True,
-                       capture_output=True, text=True)
+        includes = [flag for flag in extra_flags if flag.startswith("-I")]
+        links = [flag for flag in extra_flags if not flag.startswith("-I")]
+        command = [COMPILER, *COMPILER_FLAGS, *includes, str(c_file), "-o", str(partial), *links, "-lm"]
+        built = subprocess.run(command, capture_output=True, text=True)
+        if built.returncode != 0:
+            raise RuntimeError(f"compiling {stem} failed ({' '.join(command)}):\n{built.stderr[-3000:]}")
         checksum = Path(build) / f"{library.name}.sha256"
         checksum.write_text(_sha256(partial) + "\n")
         os.replace(partial, library)  # atomic: a concurrent run never loads a half-written library
@@ -150,19 +156,27 @@ def package_digest() -> str:
     return digest.hexdigest()
 
 
-def cached_functions(stem: str, key: str, names: Sequence[str], build: Callable[[], list[ca.Function]],
-                     cache_dir: Path | None = None) -> list[ca.Function]:
-    """Functions ``names`` from the library cached under ``key``; on a miss ``build()`` makes them (in that
-    order) and they are compiled under that name. ``key`` must determine the functions: it is combined with
-    :func:`package_digest`, the compiler command and the CasADi version."""
+def cached_library(stem: str, key: str, names: Sequence[str], build: Callable[[], list[ca.Function]],
+                   cache_dir: Path | None = None, extra_source: str = "", extra_flags: Sequence[str] = ()) -> Path:
+    """The library cached under ``key`` holding functions ``names``; on a miss ``build()`` makes them (in that
+    order) and they are compiled under that name, with ``extra_source`` (C that may call them) after their
+    generated code and ``extra_flags`` on the compiler's command line. ``key`` must determine the functions: it
+    is combined with :func:`package_digest`, the compiler command and the CasADi version."""
     _require_compiler()
-    library = _library_path(stem, f"key:{key}:{package_digest()}", cache_dir)
+    library = _library_path(stem, f"key:{key}:{package_digest()}", cache_dir, extra_flags)
     if not _trusted(library):
         functions = build()
         found = [function.name() for function in functions]
         if found != list(names):
             raise ValueError(f"cached_functions({stem!r}): build() gave {found}, expected {list(names)}")
-        _build_library(_generate(functions, stem), stem, library)
+        _build_library(_generate(functions, stem) + extra_source, stem, library, extra_flags)
+    return library
+
+
+def cached_functions(stem: str, key: str, names: Sequence[str], build: Callable[[], list[ca.Function]],
+                     cache_dir: Path | None = None) -> list[ca.Function]:
+    """Functions ``names`` from the library :func:`cached_library` keeps under ``key``."""
+    library = cached_library(stem, key, names, build, cache_dir)
     return [ca.external(name, str(library)) for name in names]
 
 

@@ -22,7 +22,8 @@ from typing import ClassVar
 import casadi as ca
 import numpy as np
 
-from .compiled import cached_functions, compiled_nlpsol
+from . import hpipm_rti
+from .compiled import cached_library, compiled_nlpsol
 from .ocp import NmpcOcp
 
 
@@ -69,6 +70,14 @@ class GaussNewtonOptions:
     #: HPIPM's stationarity/equality/inequality/complementarity residual limit; None: HPIPM's own (1e-8).
     #: RTI takes 1e-6: 11 instead of 15 interior point iterations, the step within 6e-4 (docs/nmpc.md)
     hpipm_tolerance: float | None = None
+    #: compiled: the QP data and HPIPM in one C call, HPIPM's structures kept, only finite bounds boxed
+    #: (:mod:`.hpipm_rti`); False: CasADi's conic("hpipm") (always so uncompiled)
+    direct_hpipm: bool = True
+    #: HPIPM's initial barrier parameter mu0; None: its mode's default (balance: 1e1). RTI takes 1e2: 7 instead of
+    #: 10 interior point iterations on recorded lab QPs, the same steps (docs/nmpc.md)
+    hpipm_mu0: float | None = None
+    #: HPIPM's warm_start (direct path only): 0 cold, 1 the last QP's primal solution, 2 primal and dual
+    hpipm_warm_start: int = 0
 
 
 @dataclass(frozen=True)
@@ -149,18 +158,40 @@ class GaussNewtonSqp(NmpcSolver):
         super().__init__(ocp, options, compiled=compiled, cache_dir=cache_dir)
         self.options = _options(GaussNewtonOptions, self.name, {**self.default_options, **(options or {})})
         names = ["nmpc_gn_qp", "nmpc_gn_merit"]
+        o = self.options
+        if o.hpipm_warm_start not in (0, 1, 2):
+            raise ValueError(f"hpipm_warm_start must be 0, 1 or 2, got {o.hpipm_warm_start!r}")
+        hpipm_options = self._tolerances(o.hpipm_tolerance)
+        if o.hpipm_mu0 is not None:
+            if not (np.isfinite(o.hpipm_mu0) and o.hpipm_mu0 > 0):
+                raise ValueError(f"hpipm_mu0 must be a positive number, got {o.hpipm_mu0!r}")
+            hpipm_options["mu0"] = float(o.hpipm_mu0)
+        self._direct = None
         if compiled:  # a cache hit loads the library without deriving anything (docs/nmpc.md, speed)
-            qp_data, merit = cached_functions(f"nmpc_gn_qp_{ocp.fingerprint()}", ocp.fingerprint(), names,
-                                              lambda: self._functions(ocp), cache_dir)
+            direct = o.direct_hpipm
+            extra = (hpipm_rti.C_SOURCE, hpipm_rti.library_flags()) if direct else ("", ())
+            library = cached_library(f"nmpc_gn_qp_{ocp.fingerprint()}{'_hpipm' if direct else ''}",
+                                     ocp.fingerprint(), names, lambda: self._functions(ocp), cache_dir, *extra)
+            qp_data, merit = [ca.external(name, str(library)) for name in names]
         else:
             qp_data, merit = self._functions(ocp)
         self._qp_data, self._merit = qp_data, merit
         H_sp, A_sp = qp_data.sparsity_out(0), qp_data.sparsity_out(2)
-        s, o = ocp.structure, self.options
+        if compiled and o.direct_hpipm:
+            lbx, ubx = ocp.variable_bounds(np.zeros(ocp.nx_stage[0]))
+            self._direct = hpipm_rti.DirectHpipm(library, ocp, H_sp, A_sp, lbx, ubx, mode=o.hpipm_mode,
+                                                 iter_max=o.qp_max_iterations, tolerance=o.hpipm_tolerance,
+                                                 warm_start=o.hpipm_warm_start)
+            if o.hpipm_mu0 is not None:
+                self._direct.set_option("mu0", o.hpipm_mu0)
+            self.last_split: tuple[float, float] | None = None  #: the last QP's (data, HPIPM) seconds
+            self.last_qp_iterations = 0
+            return
+        s = ocp.structure
         self._qp = ca.conic("nmpc_qp", "hpipm", {"h": H_sp, "a": A_sp}, {
             "N": ocp.N, "nx": s.nx, "nu": s.nu, "ng": s.ng, "inf": o.hpipm_inf,
             "error_on_fail": False, "hpipm": {"mode": o.hpipm_mode, "iter_max": o.qp_max_iterations,
-                                              **self._tolerances(o.hpipm_tolerance)}})
+                                              **hpipm_options}})
 
     @staticmethod
     def _functions(ocp: NmpcOcp) -> list[ca.Function]:
@@ -210,16 +241,25 @@ class GaussNewtonSqp(NmpcSolver):
         # constraint curvature from the (shifted) multipliers of the last solve, zero on a cold start
         abs_lam = np.zeros(self.ocp.n_g) if guess.lam_g is None else np.abs(guess.lam_g)
         for iterations in range(1, o.max_iterations + 1):
-            H, grad, A, con, f = self._qp_data(w, instance.p, abs_lam)
-            con, grad = np.asarray(con).ravel(), np.asarray(grad).ravel()
-            qp = self._qp(h=H, g=grad, a=A, lbx=instance.lbx - w, ubx=instance.ubx - w,
-                          lba=instance.lbg - con, uba=instance.ubg - con)
-            stats = self._qp.stats()
-            step = np.asarray(qp["x"]).ravel()
-            if not stats.get("success", False) or not np.all(np.isfinite(step)):
-                success, status = False, f"QP: {stats.get('return_status', 'failed')}"
-                break
-            lam_g, lam_x = np.asarray(qp["lam_a"]).ravel(), np.asarray(qp["lam_x"]).ravel()
+            if self._direct is not None:
+                qp = self._direct.solve(w, instance.p, abs_lam, instance.lbx, instance.ubx, instance.lbg, instance.ubg)
+                self.last_split, self.last_qp_iterations = (qp.data_seconds, qp.hpipm_seconds), qp.iterations
+                step, grad, con, f = qp.step, qp.grad, qp.con, qp.f
+                if qp.status != 0 or not np.all(np.isfinite(step)):
+                    success, status = False, f"QP: {hpipm_rti.status_name(qp.status)}"
+                    break
+                lam_g, lam_x = qp.lam_g, qp.lam_x
+            else:
+                H, grad, A, con, f = self._qp_data(w, instance.p, abs_lam)
+                con, grad = np.asarray(con).ravel(), np.asarray(grad).ravel()
+                qp = self._qp(h=H, g=grad, a=A, lbx=instance.lbx - w, ubx=instance.ubx - w,
+                              lba=instance.lbg - con, uba=instance.ubg - con)
+                stats = self._qp.stats()
+                step = np.asarray(qp["x"]).ravel()
+                if not stats.get("success", False) or not np.all(np.isfinite(step)):
+                    success, status = False, f"QP: {stats.get('return_status', 'failed')}"
+                    break
+                lam_g, lam_x = np.asarray(qp["lam_a"]).ravel(), np.asarray(qp["lam_x"]).ravel()
             abs_lam = np.abs(lam_g)
             tau = self._step_length(w, step, grad, float(f), con, lam_g, instance) if o.line_search else 1.0
             w = w + tau * step
@@ -235,7 +275,8 @@ class GaussNewtonSqp(NmpcSolver):
 @register_solver
 class RealTimeIteration(GaussNewtonSqp):
     name = "rti"
-    default_options: ClassVar[dict] = {"max_iterations": 1, "line_search": False, "hpipm_tolerance": 1e-6}
+    default_options: ClassVar[dict] = {"max_iterations": 1, "line_search": False, "hpipm_tolerance": 1e-6,
+                                       "hpipm_mu0": 1e2}
 
 
 # --- interior point NLP solvers ------------------------------------------------------------------

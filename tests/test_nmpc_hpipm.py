@@ -1,0 +1,83 @@
+"""The direct HPIPM path (control/hpipm_rti.py) against CasADi's conic("hpipm") on the same Gauss-Newton QPs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flexbee_opt.control.base import Mode, Reference
+from flexbee_opt.control.compiled import compiler_available
+from flexbee_opt.control.hpipm_rti import environment_ok
+from flexbee_opt.control.nmpc import NmpcController
+from flexbee_opt.control.nmpc_solvers import Guess, OcpInstance, make_solver
+from flexbee_opt.control.ocp import N_FORCES, NmpcSettings
+from flexbee_opt.shapes import NozzleShape
+
+pytestmark = pytest.mark.skipif(not (compiler_available() and environment_ok()),
+                                reason="needs gcc and CasADi's HPIPM library with its headers")
+
+#: a short horizon with both kinds of stage (actuator states on the first three, then the body only)
+SETTINGS = NmpcSettings(horizon=6, actuator_stages=3)
+#: both solve their QP to 1e-7 (the conic path, with its +-1e3 state boxes, does not reach HPIPM's own 1e-8 on the
+#: locked QP within 100 iterations; the direct path takes 8)
+TIGHT = {"hpipm_tolerance": 1e-7, "qp_max_iterations": 100}
+
+
+def _problem(params, reference: Reference):
+    controller = NmpcController(params, settings=SETTINGS, compiled=False)
+    body = controller.ocp.model.hover_state(np.array([0.0, 0.0, 1.0]))
+    x0 = np.concatenate([body, controller.ocp.model.hover_input()])
+    instance, _ = controller._instance(0.0, x0, reference)
+    return controller, instance, controller._guess(x0, instance)
+
+
+@pytest.fixture(scope="module")
+def direct(params):
+    controller, _, _ = _problem(params, Reference(position=[0.0, 0.0, 1.0]))
+    return make_solver("rti", controller.ocp, TIGHT, compiled=True)  # the user's cache: built once
+
+
+@pytest.mark.parametrize("locked", [False, True])
+def test_direct_path_takes_the_conic_step(params, direct, locked):
+    """Same QP, two interfaces: the step, the constraint multipliers (gap rows included) and the bound
+    multipliers agree; from the multipliers of a first solve (constraint curvature in the Hessian) too. The
+    conic path boxes every state at +-1e3 (never active), the direct one only x0 and the inputs."""
+    shape = NozzleShape(alpha=np.radians([20.0, 20.0, 20.0, 20.0]), beta=np.radians([0.0, 90.0, 180.0, 270.0]))
+    reference = (Reference(position=[0.0, 0.0, 1.0], mode=Mode.LOCKED, nozzle_shape=shape) if locked
+                 else Reference(position=[0.3, 0.1, 0.9]))
+    controller, instance, guess = _problem(params, reference)
+    conic = make_solver("rti", controller.ocp, {**TIGHT, "direct_hpipm": False}, compiled=False)
+    for _ in range(2):
+        ours, theirs = direct.solve(instance, guess), conic.solve(instance, guess)
+        assert ours.success and theirs.success
+        force_scale = np.max(np.abs(theirs.w[controller.ocp.input_index(0)][0:N_FORCES]))
+        np.testing.assert_allclose(ours.w, theirs.w, atol=1e-6 * max(force_scale, 1.0))
+        lam_scale = max(np.max(np.abs(theirs.lam_g)), 1.0)
+        np.testing.assert_allclose(ours.lam_g, theirs.lam_g, atol=1e-5 * lam_scale)
+        np.testing.assert_allclose(ours.lam_x, theirs.lam_x, atol=1e-5 * lam_scale)
+        guess = Guess(w=theirs.w, lam_g=theirs.lam_g)  # the second QP carries the constraint curvature
+
+
+def test_direct_path_reports_hpipm_and_the_data_apart(params, direct):
+    _, instance, guess = _problem(params, Reference(position=[0.2, 0.0, 1.0]))
+    direct.solve(instance, guess)
+    data_s, hpipm_s = direct.last_split
+    assert 0.0 < data_s < 1.0 and 0.0 < hpipm_s < 1.0
+    assert 1 <= direct.last_qp_iterations <= direct.options.qp_max_iterations
+
+
+def test_direct_path_refuses_a_bound_it_was_built_without(params, direct):
+    controller, instance, guess = _problem(params, Reference(position=[0.0, 0.0, 1.0]))
+    lbx = instance.lbx.copy()
+    lbx[controller.ocp.state_index(2).start] = -5.0  # a state bound the QP layout has no box for
+    bounded = OcpInstance(p=instance.p, lbx=lbx, ubx=instance.ubx, lbg=instance.lbg, ubg=instance.ubg)
+    with pytest.raises(ValueError, match="bound"):
+        direct.solve(bounded, guess)
+
+
+def test_bad_hpipm_options_are_named(params):
+    controller, _, _ = _problem(params, Reference(position=[0.0, 0.0, 1.0]))
+    with pytest.raises(ValueError, match="hpipm_mu0"):
+        make_solver("rti", controller.ocp, {"hpipm_mu0": -1.0})
+    with pytest.raises(ValueError, match="hpipm_warm_start"):
+        make_solver("rti", controller.ocp, {"hpipm_warm_start": 5})
