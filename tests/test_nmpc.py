@@ -257,17 +257,20 @@ def test_back_ends_agree_on_the_first_control(params):
 
 
 def test_compiled_functions_match_and_are_cached(params, tmp_path):
+    """The compiled QP data gives the uncompiled step (same conic); the library is built once and then loaded.
+    (The compiled default, HPIPM called directly, is checked against the conic in tests/test_nmpc_hpipm.py.)"""
     ocp = NmpcOcp(params)
     controller = NmpcController(params, solver="rti")
     x0 = _ocp_state(controller, ocp.model.hover_state(HOVER_POSITION))
     instance, _ = controller._instance(0.0, x0, Reference(position=HOVER_POSITION + [0.3, 0.1, -0.1]))
     guess = controller._guess(x0, instance)
-    compiled = make_solver("rti", ocp, compiled=True, cache_dir=tmp_path)
+    conic = {"direct_hpipm": False}
+    compiled = make_solver("rti", ocp, conic, compiled=True, cache_dir=tmp_path)
     libraries = list(tmp_path.glob("*.so"))
     assert len(libraries) == 1
-    again = make_solver("rti", ocp, compiled=True, cache_dir=tmp_path)  # loads, does not rebuild
+    again = make_solver("rti", ocp, conic, compiled=True, cache_dir=tmp_path)  # loads, does not rebuild
     assert list(tmp_path.glob("*.so")) == libraries
-    plain = controller.solver.solve(instance, guess).w
+    plain = make_solver("rti", ocp, conic).solve(instance, guess).w
     np.testing.assert_allclose(compiled.solve(instance, guess).w, plain, atol=1e-9)
     np.testing.assert_allclose(again.solve(instance, guess).w, plain, atol=1e-9)
 
