@@ -24,7 +24,8 @@ Timed boundaries, per control period:
   step inside its process: setting the 21 stages' parameters (and path-row bounds when the lock
   schedule moved) and x0, ``solve()``, reading u0, shifting the guess (the issue's acados boundary);
 - solve alone: ours the back-end's ``solve`` (QP data + HPIPM), acados ``solve()`` (and its own timers:
-  total, linearization, QP). An extra flight of ours times its two CasADi calls apart (QP data, HPIPM).
+  total, linearization, QP). An extra flight of ours times its QP's two parts apart (QP data, HPIPM: the
+  direct path's C timers, or the conic path's two CasADi calls) and counts its HPIPM iterations.
 
 ``repeats``: each solver flies that many times, in turn, timings pooled (load that drifts during the run
 falls on every solver alike). The acados flight's ``compute`` (pipe included) is reported as well, for
