@@ -81,6 +81,10 @@ static void *fb_alloc(size_t size) {
   return p;
 }
 
+static double fb_pick(const double *s, int source) {
+  return source > 0 ? s[source - 1] : (source < 0 ? -s[-source - 1] : 0.0);
+}
+
 static double fb_seconds(void) {
   struct timespec t; clock_gettime(CLOCK_MONOTONIC, &t); return t.tv_sec + 1e-9 * t.tv_nsec;
 }
@@ -181,7 +185,7 @@ CASADI_SYMBOL_EXPORT int fb_rti_solve(fb_rti *m, const double *w, const double *
     const double *lbx, const double *ubx, const double *lbg, const double *ubg, double *grad, double *con,
     double *f, double *step, double *lam_g, double *lam_x, double *info) {
   int i, k, flag, status, iter;
-  double *d = m->data, *s = m->sol, t0, t1, t2, value;
+  double *d = m->data, *s = m->sol, t0, t1, t2;
   const int N = m->N;
   t0 = fb_seconds();
   m->arg[0] = w; m->arg[1] = p; m->arg[2] = abs_lam;
@@ -250,19 +254,9 @@ CASADI_SYMBOL_EXPORT int fb_rti_solve(fb_rti *m, const double *w, const double *
     }
   }
   for (i = 0; i < m->n_w; ++i) step[i] = s[m->w_src[i]];
-  /* a multiplier: (+- source) pairs, source index + 1 with its sign (0: none) */
-  for (i = 0; i < m->n_g; ++i) {
-    value = 0.0;
-    if (m->lam_g_src[2 * i]) value += m->lam_g_src[2 * i] > 0 ? s[m->lam_g_src[2 * i] - 1] : -s[-m->lam_g_src[2 * i] - 1];
-    if (m->lam_g_src[2 * i + 1]) value += m->lam_g_src[2 * i + 1] > 0 ? s[m->lam_g_src[2 * i + 1] - 1] : -s[-m->lam_g_src[2 * i + 1] - 1];
-    lam_g[i] = value;
-  }
-  for (i = 0; i < m->n_w; ++i) {
-    value = 0.0;
-    if (m->lam_x_src[2 * i]) value += m->lam_x_src[2 * i] > 0 ? s[m->lam_x_src[2 * i] - 1] : -s[-m->lam_x_src[2 * i] - 1];
-    if (m->lam_x_src[2 * i + 1]) value += m->lam_x_src[2 * i + 1] > 0 ? s[m->lam_x_src[2 * i + 1] - 1] : -s[-m->lam_x_src[2 * i + 1] - 1];
-    lam_x[i] = value;
-  }
+  /* a multiplier: two signed sources, index + 1 with its sign (0: none) */
+  for (i = 0; i < m->n_g; ++i) lam_g[i] = fb_pick(s, m->lam_g_src[2 * i]) + fb_pick(s, m->lam_g_src[2 * i + 1]);
+  for (i = 0; i < m->n_w; ++i) lam_x[i] = fb_pick(s, m->lam_x_src[2 * i]) + fb_pick(s, m->lam_x_src[2 * i + 1]);
   info[0] = status; info[1] = iter; info[2] = t1 - t0; info[3] = t2 - t1;
   d_ocp_qp_ipm_get_max_res_stat(&m->ws, info + 4);
   d_ocp_qp_ipm_get_max_res_eq(&m->ws, info + 5);
@@ -433,7 +427,8 @@ def qp_layout(ocp: NmpcOcp, H_sp: ca.Sparsity, A_sp: ca.Sparsity, lbx: np.ndarra
         if row_gap[r]:
             lam_g_src[r, 0] = -(at(S, SOLUTION_PIECES, "pi", k) + lr + 1)
         else:
-            lam_g_src[r] = [at(S, SOLUTION_PIECES, "lam_ug", k) + lr + 1, -(at(S, SOLUTION_PIECES, "lam_lg", k) + lr + 1)]
+            lam_g_src[r] = [at(S, SOLUTION_PIECES, "lam_ug", k) + lr + 1,
+                            -(at(S, SOLUTION_PIECES, "lam_lg", k) + lr + 1)]
     dims = np.array([nx, nu, nbx, nbu, ng], dtype=np.int32)
     return QpLayout(dims=dims, idxbx=np.array(idxbx, dtype=np.int32), idxbu=np.array(idxbu, dtype=np.int32),
                     data_off=np.ascontiguousarray(D), sol_off=np.ascontiguousarray(S), n_data=data.size,

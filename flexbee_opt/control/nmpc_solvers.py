@@ -13,6 +13,7 @@ raises ``ValueError`` naming the available back-ends or the bad option.
 
 from __future__ import annotations
 
+import logging
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, fields
@@ -25,6 +26,8 @@ import numpy as np
 from . import hpipm_rti
 from .compiled import cached_library, compiled_nlpsol
 from .ocp import NmpcOcp
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -65,7 +68,7 @@ class GaussNewtonOptions:
     tolerance: float = 1e-4  #: stop when the step's infinity norm is below this [N, m, rad]
     qp_max_iterations: int = 50
     hpipm_mode: str = "balance"  #: HPIPM's speed_abs | speed | balance | robust
-    hpipm_inf: float = 1e3  #: HPIPM does not converge with its default 1e8 for free variables
+    hpipm_inf: float = 1e3  #: conic path: HPIPM does not converge with its default 1e8 for free variables
     line_search: bool = True  #: backtracking on an l1 merit function (off for real-time iteration)
     #: HPIPM's stationarity/equality/inequality/complementarity residual limit; None: HPIPM's own (1e-8).
     #: RTI takes 1e-6: 11 instead of 15 interior point iterations, the step within 6e-4 (docs/nmpc.md)
@@ -167,8 +170,12 @@ class GaussNewtonSqp(NmpcSolver):
                 raise ValueError(f"hpipm_mu0 must be a positive number, got {o.hpipm_mu0!r}")
             hpipm_options["mu0"] = float(o.hpipm_mu0)
         self._direct = None
+        # the direct path needs CasADi's HPIPM headers and library; without them the conic path (logged)
+        direct = compiled and o.direct_hpipm and hpipm_rti.environment_ok()
+        if compiled and o.direct_hpipm and not direct:
+            log.warning("this CasADi ships no HPIPM headers/library to link: the compiled %s uses conic('hpipm')",
+                        self.name)
         if compiled:  # a cache hit loads the library without deriving anything (docs/nmpc.md, speed)
-            direct = o.direct_hpipm
             extra = (hpipm_rti.C_SOURCE, hpipm_rti.library_flags()) if direct else ("", ())
             library = cached_library(f"nmpc_gn_qp_{ocp.fingerprint()}{'_hpipm' if direct else ''}",
                                      ocp.fingerprint(), names, lambda: self._functions(ocp), cache_dir, *extra)
@@ -177,7 +184,7 @@ class GaussNewtonSqp(NmpcSolver):
             qp_data, merit = self._functions(ocp)
         self._qp_data, self._merit = qp_data, merit
         H_sp, A_sp = qp_data.sparsity_out(0), qp_data.sparsity_out(2)
-        if compiled and o.direct_hpipm:
+        if direct:
             lbx, ubx = ocp.variable_bounds(np.zeros(ocp.nx_stage[0]))
             self._direct = hpipm_rti.DirectHpipm(library, ocp, H_sp, A_sp, lbx, ubx, mode=o.hpipm_mode,
                                                  iter_max=o.qp_max_iterations, tolerance=o.hpipm_tolerance,
