@@ -18,9 +18,9 @@ pytestmark = pytest.mark.skipif(not (compiler_available() and environment_ok()),
 
 #: a short horizon with both kinds of stage (actuator states on the first three, then the body only)
 SETTINGS = NmpcSettings(horizon=6, actuator_stages=3)
-#: both solve their QP to 1e-7 (the conic path, with its +-1e3 state boxes, does not reach HPIPM's own 1e-8 on the
-#: locked QP within 100 iterations; the direct path takes 8)
-TIGHT = {"hpipm_tolerance": 1e-7, "qp_max_iterations": 100}
+#: both solve their QP to 1e-7 with HPIPM's own mu0 (the conic path, with its +-1e3 state boxes, does not reach 1e-8
+#: on the locked QP within 100 iterations, nor 1e-7 from mu0 1e2; the direct path does both)
+TIGHT = {"hpipm_tolerance": 1e-7, "qp_max_iterations": 100, "hpipm_mu0": None}
 
 
 def _problem(params, reference: Reference):
