@@ -266,6 +266,9 @@ def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, 
     adopt_delay = getattr(controller, "adopt_command_delay", None)  # Controller has it; a duck-typed one may not
     if adopt_delay is not None:
         adopt_delay(flight.command_delay)  # the NMPC predicts to when its command acts
+    adopt_drag = getattr(controller, "adopt_drag", None)
+    if adopt_drag is not None:  # the NMPC's prediction model carries the vehicle's drag
+        adopt_drag(flight.settings.drag.quadratic, flight.settings.drag.linear)
     model = flight.plant_model(scenario)
     plant = Plant(model, flight.plant_parameters(scenario, model), method=scenario.plant.method,
                   abstol=scenario.plant.tolerance, reltol=scenario.plant.tolerance,

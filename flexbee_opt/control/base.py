@@ -111,6 +111,11 @@ class Controller(ABC):
     def compute(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
         """The command to hold over [t, t + dt)."""
 
+    def adopt_drag(self, quadratic, linear) -> None:
+        """The flight's body-axis drag coefficients (quadratic [N/(m/s)^2], linear [N/(m/s)], 3 each), which
+        :func:`~flexbee_opt.simulation.simulate` passes on; a controller with a drag model uses them, unless given
+        its own. The others ignore them."""
+
     def adopt_command_delay(self, delay: float) -> None:
         """The flight's command delay [s] (its commands act this long after the state they read), which
         :func:`~flexbee_opt.simulation.simulate` passes on; controllers that predict across it use it, unless

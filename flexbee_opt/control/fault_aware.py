@@ -135,6 +135,9 @@ class FaultInformed(Controller):
     def adopt_command_delay(self, delay: float) -> None:
         self.controller.adopt_command_delay(delay)
 
+    def adopt_drag(self, quadratic, linear) -> None:
+        self.controller.adopt_drag(quadratic, linear)
+
 
 def fault_informed_pid(scenario, params: FlexbeeParams, faults, *, base: str = "qp") -> FaultInformed:
     """The ``pid`` stack of ``scenario`` whose allocator is told of ``faults`` (see the module docstring)."""

@@ -119,14 +119,16 @@ class NmpcController(Controller):
     moment disturbance (a CoM offset, a fan's thrust error). ``delay`` [s] >= 0: a command acts this long
     after the state it is computed from (compute and actuation delay); None (the default): the flight's,
     which :func:`~flexbee_opt.simulation.simulate` passes on (the conditions' compute delay, 5 ms under
-    ``lab``), else 0.
+    ``lab``), else 0. ``drag``: (quadratic (3) [N/(m/s)^2], linear (3) [N/(m/s)]) body-axis drag coefficients of
+    the prediction model; None (the default): the flight's, which ``simulate()`` passes on (its conditions'
+    drag: none under ``ideal``), else none.
     """
 
     def __init__(self, params: FlexbeeParams | None = None, *, trajectory: Trajectory | None = None,
                  fallback: Controller | None = None, solver: str = "rti", solver_options: dict | None = None,
                  settings: NmpcSettings | None = None, model_parameters=None, compiled: bool | None = None,
                  cache_dir: str | Path | None = None, disturbance_gain: float = 0.1, moment_gain: float = 0.1,
-                 delay: float | None = None):
+                 delay: float | None = None, drag=None):
         self.params = params if params is not None else FlexbeeParams()
         self.ocp = NmpcOcp(self.params, settings)
         self.settings = self.ocp.settings
@@ -152,6 +154,8 @@ class NmpcController(Controller):
         self.moment_gain = float(moment_gain)
         self._delay_given = delay is not None
         self.delay = self._checked_delay(0.0 if delay is None else delay)
+        self._drag_given = drag is not None
+        self.drag = self._checked_drag(((0.0,) * 3, (0.0,) * 3) if drag is None else drag)
         if fallback is not None and not isinstance(fallback, Controller):
             raise ValueError(f"fallback must be a Controller, got {type(fallback).__name__}")
         self.fallback = fallback
@@ -173,6 +177,24 @@ class NmpcController(Controller):
         if not (isinstance(delay, (int, float, np.floating)) and np.isfinite(delay) and delay >= 0.0):
             raise ValueError(f"delay must be a finite number of seconds >= 0, got {delay!r}")
         return float(delay)
+
+    @staticmethod
+    def _checked_drag(drag) -> np.ndarray:
+        try:
+            quadratic, linear = (np.asarray(part, dtype=float) for part in drag)
+        except (TypeError, ValueError):
+            raise ValueError(f"drag must be (quadratic (3), linear (3)) coefficients, got {drag!r}") from None
+        if quadratic.shape != (3,) or linear.shape != (3,) or not (np.all(np.isfinite(quadratic))
+                                                                  and np.all(np.isfinite(linear))):
+            raise ValueError(f"drag must be (quadratic (3), linear (3)) finite coefficients, got {drag!r}")
+        if np.any(quadratic < 0) or np.any(linear < 0):
+            raise ValueError(f"drag coefficients must be >= 0, got {drag!r}")
+        return np.concatenate([quadratic, linear])
+
+    def adopt_drag(self, quadratic, linear) -> None:
+        """The flight's body-axis drag coefficients, used unless the controller was built with its own ``drag``."""
+        if not self._drag_given:
+            self.drag = self._checked_drag((quadratic, linear))
 
     def adopt_command_delay(self, delay: float) -> None:
         """The flight's command delay, used unless the controller was built with its own ``delay``."""
@@ -256,10 +278,10 @@ class NmpcController(Controller):
         return blocks, locked
 
     def _prediction_parameters(self) -> np.ndarray:
-        """The OCP's model parameters: the vehicle with the estimated wind force, then the moment estimate."""
+        """The OCP's model parameters: the vehicle with the estimated wind force, the moment estimate, the drag."""
         p = self.model_parameters.copy()
         p[self.ocp.model.parameters.wind] += self.disturbance_estimate
-        return np.concatenate([p, self.moment_estimate])
+        return np.concatenate([p, self.moment_estimate, self.drag])
 
     def _segments(self, t0: float, t1: float) -> list[tuple[float, np.ndarray]]:
         """(duration, commanded forces) pieces covering [t0, t1) from the commands sent."""
@@ -272,10 +294,14 @@ class NmpcController(Controller):
         return pieces
 
     def _actuator_at(self, t: float) -> np.ndarray:
-        """The applied forces at ``t`` from the lag model run on the commands sent (exact for first order)."""
+        """The applied forces at ``t`` from the OCP's actuator model run on the commands sent (the lag model:
+        its closed form)."""
         t_model, applied = self._actuator
         for duration, command in self._segments(t_model, t):
-            applied = command + (applied - command) * np.exp(-duration / self._tau)
+            if self.settings.actuator_model == "lag":
+                applied = command + (applied - command) * np.exp(-duration / self._tau)
+            elif duration > 1e-12:
+                applied = np.asarray(self.ocp.actuator_advance(applied, command, duration)).ravel()
         self._actuator = (t, applied)
         return applied
 

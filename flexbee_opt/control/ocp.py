@@ -70,6 +70,7 @@ PATH_ROWS_PER_NOZZLE = 10
 #: lead_max f_z >= 0 and never bind; dropping them cuts HPIPM's work on those stages, docs/nmpc.md)
 BODY_PATH_ROWS_PER_NOZZLE = 4
 ROPE_AZIMUTHS = np.radians([90.0, 210.0, 330.0])  #: rope j of nozzle i at gamma_i + this (docs/conventions.md)
+ACTUATOR_MODELS = ("split", "lag")  #: NmpcSettings.actuator_model
 
 
 @dataclass(frozen=True)
@@ -109,6 +110,10 @@ class NmpcSettings:
     #: largest lead of a commanded over the applied thrust direction (tangent-vector units) [1];
     #: default actuator_time_constant x servo_rope_rate_max / rope_radius (docs/nmpc.md)
     lead_max: float | None = None
+    #: how the applied forces follow the command: "lag" (one first-order lag of actuator_time_constant on all
+    #: three components) or "split" (the fans' lag along the applied force, the servo loop's across it);
+    #: both with the slew rows on the command's lead (docs/nmpc.md)
+    actuator_model: str = "lag"
     #: stages 0 .. K-1 carry the applied forces (and the slew rows); from stage K on the prediction takes
     #: the command as applied (13 states: HPIPM's cost per stage is about a third). None: every stage.
     #: 6 (0.12 s, four fan time constants): docs/nmpc.md (2 was too few: 18 fallbacks on lab circle_fast)
@@ -122,6 +127,8 @@ class NmpcSettings:
             raise ValueError(f"NmpcSettings.dt must be a positive number, got {self.dt!r}")
         if int(self.rk4_steps) != self.rk4_steps or self.rk4_steps < 1:
             raise ValueError(f"NmpcSettings.rk4_steps must be an integer >= 1, got {self.rk4_steps!r}")
+        if self.actuator_model not in ACTUATOR_MODELS:
+            raise ValueError(f"NmpcSettings.actuator_model must be one of {ACTUATOR_MODELS}, got {self.actuator_model!r}")
         if self.arm not in ("exact", "paper"):
             raise ValueError(f"NmpcSettings.arm must be 'exact' or 'paper', got {self.arm!r}")
         if self.attitude_max is not None and not 0.0 < self.attitude_max < math.pi / 2:
@@ -153,12 +160,14 @@ class StageReference:
 
 
 class ParameterLayout:
-    """The OCP's parameter vector: model parameters, body moment disturbance, last commanded forces,
-    then N + 1 stage blocks."""
+    """The OCP's parameter vector: model parameters, body moment disturbance, drag coefficients, last
+    commanded forces, then N + 1 stage blocks."""
 
     model = slice(0, PARAMETERS.size)
     moment = slice(PARAMETERS.size, PARAMETERS.size + 3)  #: body moment disturbance [N m]
-    previous_force = slice(PARAMETERS.size + 3, PARAMETERS.size + 15)
+    #: body-axis drag of the velocity, as the plant's: quadratic (3) [N/(m/s)^2] and linear (3) [N/(m/s)]
+    drag = slice(PARAMETERS.size + 3, PARAMETERS.size + 9)
+    previous_force = slice(PARAMETERS.size + 9, PARAMETERS.size + 21)
     stage = StageReference()
 
     def __init__(self, horizon: int):
@@ -206,25 +215,55 @@ class NmpcOcp:
                                             else max(prm.motor_time_constant, prm.servo_time_constant))
         # the applied direction turns at lead / tau: with the lag model's tau the slew rate is reached at the
         # bound (the servo loop's 0.02 s instead made it 2/3 of it: 10.6 cm on lab circle_limit, 2.1 with this)
+        # split: the direction lags by the servo loop's own time constant
+        lead_time = prm.servo_time_constant if s.actuator_model == "split" else self.actuator_time_constant
         self.lead_max = float(s.lead_max if s.lead_max is not None
-                              else self.actuator_time_constant * prm.servo_rope_rate_max / prm.rope_radius)
-        self.n_model_parameters = self.layout.moment.stop  #: model p and the moment disturbance
+                              else lead_time * prm.servo_rope_rate_max / prm.rope_radius)
+        self.n_model_parameters = self.layout.drag.stop  #: model p, the moment disturbance and the drag
+
         self.rate = self._rate()
         self.step = self._rk4_step()
         self.advance = self._advance()
+        self.actuator_advance = self._actuator_advance()
         self._build()
 
     # ------------------------------------------------------------------------------------------
     def _rate(self) -> ca.Function:
-        """z' of the prediction: the shared model driven by the applied forces, the moment disturbance,
-        and the applied forces' lag behind the command (the slack does not enter)."""
+        """z' of the prediction: the shared model driven by the applied forces, the moment disturbance, the
+        drag, and the actuators' response to the command (the slack does not enter)."""
         z, u, p = ca.SX.sym("z", NX), ca.SX.sym("u", NU), ca.SX.sym("p", self.n_model_parameters)
         body, applied, p_model = z[0:NX_BODY], z[ACTUATOR], p[self.layout.model]
         body_rate = self.model.f(body, applied, p_model)
-        inertia = p_model[self.model.parameters.inertia]
-        disturbance = ca.vertcat(ca.SX.zeros(10), p[self.layout.moment] / inertia)
-        zdot = ca.vertcat(body_rate + disturbance, (u[0:N_FORCES] - applied) / self.actuator_time_constant)
+        inertia, mass = p_model[self.model.parameters.inertia], p_model[self.model.parameters.mass]
+        # drag of the ground velocity in body axes, the plant's form (it knows no wind: the force estimate
+        # takes the rest): -(|v_b| c_q + c_l) v_b, smooth at rest
+        rotation = rotation_from_quat(body[STATE.quaternion])
+        v_body = ca.mtimes(rotation.T, body[STATE.velocity])
+        drag = p[self.layout.drag]
+        drag_body = -(ca.sqrt(ca.sumsqr(v_body) + 1e-6) * drag[0:3] + drag[3:6]) * v_body
+        disturbance = ca.vertcat(ca.SX.zeros(3), ca.mtimes(rotation, drag_body) / mass, ca.SX.zeros(4),
+                                 p[self.layout.moment] / inertia)
+        zdot = ca.vertcat(body_rate + disturbance, self._actuator_rate(applied, u[0:N_FORCES]))
         return ca.Function("nmpc_rate", [z, u, p], [zdot], ["z", "u", "p"], ["zdot"])
+
+    def _actuator_rate(self, applied, command):
+        if self.settings.actuator_model == "split":  # fans along the applied force, servos across it
+            prm, rates = self.params, []
+            for i in range(N_NOZZLES):
+                a, lead = applied[3 * i:3 * i + 3], command[3 * i:3 * i + 3] - applied[3 * i:3 * i + 3]
+                n = a / ca.norm_2(a)
+                rates.append(lead / prm.servo_time_constant
+                             + n * ca.dot(n, lead) * (1 / prm.motor_time_constant - 1 / prm.servo_time_constant))
+            return ca.vertcat(*rates)
+        return (command - applied) / self.actuator_time_constant
+
+    def _actuator_advance(self) -> ca.Function:
+        """The applied forces after h [s] under a held command (RK4, steps of at most dt / 2): what the
+        controller runs on the commands it has sent (there are no actuator sensors)."""
+        a, u, h = ca.SX.sym("a", N_FORCES), ca.SX.sym("u", N_FORCES), ca.SX.sym("h")
+        rate = ca.Function("nmpc_actuator_rate", [a, u], [self._actuator_rate(a, u)])
+        a_next = rk4_states(rate, a, (u,), h / 2, 2)[-1]
+        return ca.Function("nmpc_actuator_advance", [a, u, h], [a_next], ["a", "u", "h"], ["a_next"])
 
     def _rk4_step(self) -> ca.Function:
         x, u, p = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", self.n_model_parameters)
@@ -349,6 +388,7 @@ class NmpcOcp:
     def has_actuator(self, k: int) -> bool:
         """Stage k carries the applied forces (and so the servo slew rows)."""
         return self.nx_stage[k] == NX
+
 
     def rows_per_nozzle(self, k: int) -> int:
         return PATH_ROWS_PER_NOZZLE if self.has_actuator(k) else BODY_PATH_ROWS_PER_NOZZLE
