@@ -8,8 +8,9 @@ the median of the ratios resampled over seeds), and the NMPC's fallback count (t
 ratio <= 0.5 with the CI below 1 under ``lab``; no fallback). Scenarios of :data:`SCENARIOS` that are not in
 ``problems/`` are skipped (named in the report). Flights run in ``jobs`` processes.
 
-Run: ``flexbee bench nmpc-robustness [--quick] [--seeds 20] [--conditions lab] [--jobs 2]``; writes
-nmpc_robustness.{json,md}.
+Run: ``flexbee bench nmpc-robustness [--quick] [--seeds 20] [--conditions lab] [--jobs 2] [--allocator qp]``;
+writes nmpc_robustness.{json,md}. ``--allocator``: the PID's (and the NMPC fallback's) allocator, default the
+paper's pinv; the controller campaign flies qp.
 """
 
 from __future__ import annotations
@@ -44,14 +45,15 @@ class Flight:
     simulated_s: float
 
 
-def fly(scenario: str, controller: str, conditions: str, seed: int, duration: float | None) -> Flight:
+def fly(scenario: str, controller: str, conditions: str, seed: int, duration: float | None,
+        allocator: str = "pinv") -> Flight:
     from ..simulation import PlantFailure, simulate
 
     logging.getLogger("flexbee_opt.control.nmpc").setLevel(logging.ERROR)  # fallbacks are counted, not printed
     started = time.perf_counter()
     failed = False
     try:
-        log = simulate(scenario, controller, duration=duration, conditions=conditions, seed=seed)
+        log = simulate(scenario, controller, allocator=allocator, duration=duration, conditions=conditions, seed=seed)
     except PlantFailure as failure:
         log, failed = failure.log, True
     error = log.position - log.position_ref
@@ -83,8 +85,8 @@ def summarise(flights: list[Flight], scenario: str) -> dict:
                                                / sum(f.simulated_s for f in nmpc_flights))}
 
 
-def markdown(rows: list[dict], conditions: str) -> str:
-    lines = [f"Under `{conditions}`: position RMSE median over seeds, paired ratio NMPC / PID (bootstrap 95 % CI "
+def markdown(rows: list[dict], conditions: str, allocator: str = "pinv") -> str:
+    lines = [f"Under `{conditions}`, allocator `{allocator}` (PID and NMPC fallback): position RMSE median over seeds, paired ratio NMPC / PID (bootstrap 95 % CI "
              "of its median)", "",
              "| scenario | seeds | PID RMSE cm | NMPC RMSE cm | ratio median | ratio 95 % CI | NMPC fallbacks "
              "(flights) | plant failures PID/NMPC | max tilt deg PID/NMPC | NMPC wall s per sim s |",
@@ -101,7 +103,8 @@ def markdown(rows: list[dict], conditions: str) -> str:
 
 
 def main(quick: bool = False, out="benchmarks/results", seed: int = 0, *, seeds: int | None = None,
-         conditions: str = "lab", scenarios=None, jobs: int = 1, duration: float | None = None) -> int:
+         conditions: str = "lab", scenarios=None, jobs: int = 1, duration: float | None = None,
+         allocator: str = "pinv") -> int:
     """Seeds ``seed .. seed + seeds - 1`` (default 20; --quick 3 seeds of 3 s) of each scenario, both controllers."""
     from ..conditions.presets import available_conditions
     from ..scenarios import PROBLEMS_DIR
@@ -111,6 +114,10 @@ def main(quick: bool = False, out="benchmarks/results", seed: int = 0, *, seeds:
     seeds = seeds if seeds is not None else (QUICK["seeds"] if quick else 20)
     if seeds < 2:
         raise ValueError(f"seeds must be >= 2 for a confidence interval, got {seeds!r}")
+    from ..allocation import available_allocators
+
+    if allocator not in available_allocators():
+        raise ValueError(f"unknown allocator {allocator!r}; available: {available_allocators()}")
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs!r}")
     duration = duration if duration is not None else (QUICK["duration"] if quick else None)
@@ -119,7 +126,8 @@ def main(quick: bool = False, out="benchmarks/results", seed: int = 0, *, seeds:
     missing = [s for s in wanted if s not in present]
     if scenarios and missing:
         raise ValueError(f"unknown scenario(s) {missing}; problems/ has none of that name")
-    tasks = [(s, c, conditions, seed + k, duration) for s in present for k in range(seeds) for c in CONTROLLERS]
+    tasks = [(s, c, conditions, seed + k, duration, allocator) for s in present for k in range(seeds)
+             for c in CONTROLLERS]
     started = time.perf_counter()
     if jobs == 1:
         flights = [fly(*task) for task in tasks]
@@ -128,9 +136,9 @@ def main(quick: bool = False, out="benchmarks/results", seed: int = 0, *, seeds:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             flights = list(pool.map(fly, *zip(*tasks)))
     rows = [summarise(flights, s) for s in present]
-    report = {"conditions": conditions, "seeds": list(range(seed, seed + seeds)), "duration_s": duration,
+    report = {"conditions": conditions, "allocator": allocator, "seeds": list(range(seed, seed + seeds)), "duration_s": duration,
               "skipped_scenarios": missing, "jobs": jobs, "machine_cores": os.cpu_count(),
               "load_average_end": os.getloadavg()[0], "wall_s": time.perf_counter() - started, "rows": rows,
               "flights": [f.__dict__ for f in flights]}
-    write_report(out, "nmpc_robustness", report, markdown(rows, conditions))
+    write_report(out, "nmpc_robustness", report, markdown(rows, conditions, allocator))
     return 0

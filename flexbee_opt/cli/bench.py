@@ -136,6 +136,9 @@ def _nmpc_robustness_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--conditions", default="lab", help="conditions preset (default lab)")
     parser.add_argument("--scenarios", nargs="+", help="default: circle_fast, transition and the stress set")
     parser.add_argument("--jobs", type=int, default=1, help="flights in parallel processes (default 1)")
+    parser.add_argument("--allocator", default="pinv",
+                        help="the PID's and the NMPC fallback's allocator (default pinv, the paper's; the controller "
+                             "campaign flies qp)")
 
 
 @bench_target("nmpc-robustness", "NMPC vs PID over seeds under lab: paired RMSE ratio, bootstrap CI, fallbacks",
@@ -146,7 +149,8 @@ def _nmpc_robustness(options: BenchOptions) -> int:
     extra = options.target_args
     try:
         return main(quick=options.quick, out=options.out, seed=options.seed, seeds=extra.seeds,
-                    conditions=extra.conditions, scenarios=extra.scenarios, jobs=extra.jobs)
+                    conditions=extra.conditions, scenarios=extra.scenarios, jobs=extra.jobs,
+                    allocator=extra.allocator)
     except ValueError as error:
         print(f"flexbee bench nmpc-robustness: {error}", file=sys.stderr)
         return 2

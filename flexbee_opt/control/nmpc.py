@@ -294,14 +294,10 @@ class NmpcController(Controller):
         return pieces
 
     def _actuator_at(self, t: float) -> np.ndarray:
-        """The applied forces at ``t`` from the OCP's actuator model run on the commands sent (the lag model:
-        its closed form)."""
+        """The applied forces at ``t`` from the lag model run on the commands sent (exact for first order)."""
         t_model, applied = self._actuator
         for duration, command in self._segments(t_model, t):
-            if self.settings.actuator_model == "lag":
-                applied = command + (applied - command) * np.exp(-duration / self._tau)
-            elif duration > 1e-12:
-                applied = np.asarray(self.ocp.actuator_advance(applied, command, duration)).ravel()
+            applied = command + (applied - command) * np.exp(-duration / self._tau)
         self._actuator = (t, applied)
         return applied
 

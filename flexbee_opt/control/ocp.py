@@ -5,8 +5,9 @@ with the actuators in front of it. State (25): the rigid body (13) and the twelv
 actuators apply now (body axes); input (13): the twelve commanded nozzle forces u and one slack s
 of the attitude limit. The applied forces follow the command with the actuators' lag,
 a' = (u - a) / tau (tau: the slower of fan lag and servo loop), a body moment disturbance M_d
-(a parameter, estimated by the controller) adds J^-1 M_d to the angular acceleration; RK4 over
-each interval:
+(a parameter, estimated by the controller) adds J^-1 M_d to the angular acceleration, and the vehicle's
+body-axis drag of its velocity, -(|v_b| c_q + c_l) v_b (the plant's form, coefficients a parameter: the
+flight's), its acceleration; RK4 over each interval:
 
     min  1/2 sum_k |r_k(x_k, u_k)|^2 + 1/2 |r_N(x_N)|^2 + rho sum_k s_k
     s.t. x_{k+1} = RK4(x_k, u_k),                      k = 0 .. N-1
@@ -70,7 +71,6 @@ PATH_ROWS_PER_NOZZLE = 10
 #: lead_max f_z >= 0 and never bind; dropping them cuts HPIPM's work on those stages, docs/nmpc.md)
 BODY_PATH_ROWS_PER_NOZZLE = 4
 ROPE_AZIMUTHS = np.radians([90.0, 210.0, 330.0])  #: rope j of nozzle i at gamma_i + this (docs/conventions.md)
-ACTUATOR_MODELS = ("split", "lag")  #: NmpcSettings.actuator_model
 
 
 @dataclass(frozen=True)
@@ -110,10 +110,6 @@ class NmpcSettings:
     #: largest lead of a commanded over the applied thrust direction (tangent-vector units) [1];
     #: default actuator_time_constant x servo_rope_rate_max / rope_radius (docs/nmpc.md)
     lead_max: float | None = None
-    #: how the applied forces follow the command: "lag" (one first-order lag of actuator_time_constant on all
-    #: three components) or "split" (the fans' lag along the applied force, the servo loop's across it);
-    #: both with the slew rows on the command's lead (docs/nmpc.md)
-    actuator_model: str = "lag"
     #: stages 0 .. K-1 carry the applied forces (and the slew rows); from stage K on the prediction takes
     #: the command as applied (13 states: HPIPM's cost per stage is about a third). None: every stage.
     #: 6 (0.12 s, four fan time constants): docs/nmpc.md (2 was too few: 18 fallbacks on lab circle_fast)
@@ -127,8 +123,6 @@ class NmpcSettings:
             raise ValueError(f"NmpcSettings.dt must be a positive number, got {self.dt!r}")
         if int(self.rk4_steps) != self.rk4_steps or self.rk4_steps < 1:
             raise ValueError(f"NmpcSettings.rk4_steps must be an integer >= 1, got {self.rk4_steps!r}")
-        if self.actuator_model not in ACTUATOR_MODELS:
-            raise ValueError(f"NmpcSettings.actuator_model must be one of {ACTUATOR_MODELS}, got {self.actuator_model!r}")
         if self.arm not in ("exact", "paper"):
             raise ValueError(f"NmpcSettings.arm must be 'exact' or 'paper', got {self.arm!r}")
         if self.attitude_max is not None and not 0.0 < self.attitude_max < math.pi / 2:
@@ -215,16 +209,12 @@ class NmpcOcp:
                                             else max(prm.motor_time_constant, prm.servo_time_constant))
         # the applied direction turns at lead / tau: with the lag model's tau the slew rate is reached at the
         # bound (the servo loop's 0.02 s instead made it 2/3 of it: 10.6 cm on lab circle_limit, 2.1 with this)
-        # split: the direction lags by the servo loop's own time constant
-        lead_time = prm.servo_time_constant if s.actuator_model == "split" else self.actuator_time_constant
         self.lead_max = float(s.lead_max if s.lead_max is not None
-                              else lead_time * prm.servo_rope_rate_max / prm.rope_radius)
+                              else self.actuator_time_constant * prm.servo_rope_rate_max / prm.rope_radius)
         self.n_model_parameters = self.layout.drag.stop  #: model p, the moment disturbance and the drag
-
         self.rate = self._rate()
         self.step = self._rk4_step()
         self.advance = self._advance()
-        self.actuator_advance = self._actuator_advance()
         self._build()
 
     # ------------------------------------------------------------------------------------------
@@ -243,27 +233,8 @@ class NmpcOcp:
         drag_body = -(ca.sqrt(ca.sumsqr(v_body) + 1e-6) * drag[0:3] + drag[3:6]) * v_body
         disturbance = ca.vertcat(ca.SX.zeros(3), ca.mtimes(rotation, drag_body) / mass, ca.SX.zeros(4),
                                  p[self.layout.moment] / inertia)
-        zdot = ca.vertcat(body_rate + disturbance, self._actuator_rate(applied, u[0:N_FORCES]))
+        zdot = ca.vertcat(body_rate + disturbance, (u[0:N_FORCES] - applied) / self.actuator_time_constant)
         return ca.Function("nmpc_rate", [z, u, p], [zdot], ["z", "u", "p"], ["zdot"])
-
-    def _actuator_rate(self, applied, command):
-        if self.settings.actuator_model == "split":  # fans along the applied force, servos across it
-            prm, rates = self.params, []
-            for i in range(N_NOZZLES):
-                a, lead = applied[3 * i:3 * i + 3], command[3 * i:3 * i + 3] - applied[3 * i:3 * i + 3]
-                n = a / ca.norm_2(a)
-                rates.append(lead / prm.servo_time_constant
-                             + n * ca.dot(n, lead) * (1 / prm.motor_time_constant - 1 / prm.servo_time_constant))
-            return ca.vertcat(*rates)
-        return (command - applied) / self.actuator_time_constant
-
-    def _actuator_advance(self) -> ca.Function:
-        """The applied forces after h [s] under a held command (RK4, steps of at most dt / 2): what the
-        controller runs on the commands it has sent (there are no actuator sensors)."""
-        a, u, h = ca.SX.sym("a", N_FORCES), ca.SX.sym("u", N_FORCES), ca.SX.sym("h")
-        rate = ca.Function("nmpc_actuator_rate", [a, u], [self._actuator_rate(a, u)])
-        a_next = rk4_states(rate, a, (u,), h / 2, 2)[-1]
-        return ca.Function("nmpc_actuator_advance", [a, u, h], [a_next], ["a", "u", "h"], ["a_next"])
 
     def _rk4_step(self) -> ca.Function:
         x, u, p = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", self.n_model_parameters)
@@ -388,7 +359,6 @@ class NmpcOcp:
     def has_actuator(self, k: int) -> bool:
         """Stage k carries the applied forces (and so the servo slew rows)."""
         return self.nx_stage[k] == NX
-
 
     def rows_per_nozzle(self, k: int) -> int:
         return PATH_ROWS_PER_NOZZLE if self.has_actuator(k) else BODY_PATH_ROWS_PER_NOZZLE
