@@ -1,6 +1,7 @@
 """NMPC under mismatch: fallback takeover from the disturbance estimate, the locked tilt reference, the servo gate."""
 
 import numpy as np
+import pytest
 
 from flexbee_opt.control.base import Reference
 from flexbee_opt.control.nmpc import NmpcController
@@ -203,3 +204,11 @@ def test_robustness_benchmark_pairs_flights_by_seed():
                 for k, r in reversed(list(enumerate(rmse)))]
     row = summarise(flights, "circle_fast")
     assert row["ratio_median"] == 0.5 and row["ratio_ci95"] == [0.5, 0.5]
+
+
+def test_robustness_benchmark_names_an_unknown_allocator(tmp_path):
+    from flexbee_opt.bench.nmpc_robustness import main
+
+    with pytest.raises(ValueError, match="allocator 'nope'"):
+        main(out=tmp_path, seeds=2, scenarios=["circle_limit"], allocator="nope")
+    assert not any(tmp_path.iterdir())  # refused before any flight or report
