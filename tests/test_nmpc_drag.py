@@ -69,3 +69,26 @@ def test_nmpc_keeps_its_own_drag_and_names_bad_drag(params):
         NmpcController(params, compiled=False, drag=((0.1, 0.1), (0.2, 0.2, 0.0)))
     with pytest.raises(ValueError, match="drag"):
         NmpcController(params, compiled=False, drag=((0.1, 0.1, -0.1), (0.2, 0.2, 0.0)))
+
+
+def test_reference_force_carries_the_drag_at_the_reference_velocity(params):
+    # cruising level at 2 m/s along x: the nozzles must push m g up and the drag's c_l v + c_q v^2 forward;
+    # without the drag in the reference force, the force cost would pull the plan off the model's equilibrium
+    from flexbee_opt.control.base import Reference
+
+    quadratic, linear = (0.015, 0.015, 0.037), (0.34, 0.34, 0.0)
+    controller = NmpcController(params, compiled=False, drag=(quadratic, linear))
+    cruise = Reference(position=np.array([0.0, 0.0, 1.0]), velocity=np.array([2.0, 0.0, 0.0]))
+    blocks, _ = controller._stage_blocks([cruise] * (controller.ocp.N + 1), np.array([1.0, 0.0, 0.0, 0.0]))
+    total = blocks[0, controller.ocp.layout.stage.force].reshape(4, 3).sum(axis=0)
+    speed = np.sqrt(4.0 + 1e-6)
+    np.testing.assert_allclose(total, [(speed * quadratic[0] + linear[0]) * 2.0, 0.0, params.mass * params.gravity],
+                               atol=1e-9)
+    # the same reference force holds the prediction's velocity: its rate there is (nearly) zero
+    ocp = controller.ocp
+    body = ocp.model.hover_state((0.0, 0.0, 1.0))
+    body[3:6] = cruise.velocity
+    forces = blocks[0, ocp.layout.stage.force]
+    rate = np.asarray(ocp.rate(np.concatenate([body, forces]), np.append(forces, 0.0),
+                               controller._prediction_parameters())).ravel()
+    np.testing.assert_allclose(rate[3:6], 0.0, atol=1e-9)

@@ -246,6 +246,12 @@ class NmpcController(Controller):
         mass = self.model_parameters[layout.mass]
         wind = self.model_parameters[layout.wind] + self.disturbance_estimate
         force_world = mass * (np.array([r.acceleration for r in refs], dtype=float) + [0.0, 0.0, prm.gravity]) - wind
+        if np.any(self.drag):  # and the drag the prediction adds at the reference velocity (the model's form)
+            rotation = rotation_from_quat_np(q_ref)
+            v_body = np.einsum("kji,kj->ki", rotation, np.array([r.velocity for r in refs], dtype=float))
+            speed = np.sqrt(np.sum(v_body ** 2, axis=1, keepdims=True) + 1e-6)
+            drag_body = -(speed * self.drag[0:3] + self.drag[3:6]) * v_body
+            force_world -= np.einsum("kij,kj->ki", rotation, drag_body)
         locked = np.array([r.mode in SCHEDULED_MODES and r.nozzle_shape is not None for r in refs])
         for k in np.flatnonzero(locked):
             # with the shapes locked the body must tilt to hold a horizontal force: a level attitude
