@@ -5,8 +5,9 @@ with the actuators in front of it. State (25): the rigid body (13) and the twelv
 actuators apply now (body axes); input (13): the twelve commanded nozzle forces u and one slack s
 of the attitude limit. The applied forces follow the command with the actuators' lag,
 a' = (u - a) / tau (tau: the slower of fan lag and servo loop), a body moment disturbance M_d
-(a parameter, estimated by the controller) adds J^-1 M_d to the angular acceleration; RK4 over
-each interval:
+(a parameter, estimated by the controller) adds J^-1 M_d to the angular acceleration, and the vehicle's
+body-axis drag of its velocity, -(|v_b| c_q + c_l) v_b (the plant's form, coefficients a parameter: the
+flight's), its acceleration; RK4 over each interval:
 
     min  1/2 sum_k |r_k(x_k, u_k)|^2 + 1/2 |r_N(x_N)|^2 + rho sum_k s_k
     s.t. x_{k+1} = RK4(x_k, u_k),                      k = 0 .. N-1
@@ -153,12 +154,14 @@ class StageReference:
 
 
 class ParameterLayout:
-    """The OCP's parameter vector: model parameters, body moment disturbance, last commanded forces,
-    then N + 1 stage blocks."""
+    """The OCP's parameter vector: model parameters, body moment disturbance, drag coefficients, last
+    commanded forces, then N + 1 stage blocks."""
 
     model = slice(0, PARAMETERS.size)
     moment = slice(PARAMETERS.size, PARAMETERS.size + 3)  #: body moment disturbance [N m]
-    previous_force = slice(PARAMETERS.size + 3, PARAMETERS.size + 15)
+    #: body-axis drag of the velocity, as the plant's: quadratic (3) [N/(m/s)^2] and linear (3) [N/(m/s)]
+    drag = slice(PARAMETERS.size + 3, PARAMETERS.size + 9)
+    previous_force = slice(PARAMETERS.size + 9, PARAMETERS.size + 21)
     stage = StageReference()
 
     def __init__(self, horizon: int):
@@ -208,7 +211,7 @@ class NmpcOcp:
         # bound (the servo loop's 0.02 s instead made it 2/3 of it: 10.6 cm on lab circle_limit, 2.1 with this)
         self.lead_max = float(s.lead_max if s.lead_max is not None
                               else self.actuator_time_constant * prm.servo_rope_rate_max / prm.rope_radius)
-        self.n_model_parameters = self.layout.moment.stop  #: model p and the moment disturbance
+        self.n_model_parameters = self.layout.drag.stop  #: model p, the moment disturbance and the drag
         self.rate = self._rate()
         self.step = self._rk4_step()
         self.advance = self._advance()
@@ -216,13 +219,20 @@ class NmpcOcp:
 
     # ------------------------------------------------------------------------------------------
     def _rate(self) -> ca.Function:
-        """z' of the prediction: the shared model driven by the applied forces, the moment disturbance,
-        and the applied forces' lag behind the command (the slack does not enter)."""
+        """z' of the prediction: the shared model driven by the applied forces, the moment disturbance, the
+        drag, and the actuators' response to the command (the slack does not enter)."""
         z, u, p = ca.SX.sym("z", NX), ca.SX.sym("u", NU), ca.SX.sym("p", self.n_model_parameters)
         body, applied, p_model = z[0:NX_BODY], z[ACTUATOR], p[self.layout.model]
         body_rate = self.model.f(body, applied, p_model)
-        inertia = p_model[self.model.parameters.inertia]
-        disturbance = ca.vertcat(ca.SX.zeros(10), p[self.layout.moment] / inertia)
+        inertia, mass = p_model[self.model.parameters.inertia], p_model[self.model.parameters.mass]
+        # drag of the ground velocity in body axes, the plant's form (it knows no wind: the force estimate
+        # takes the rest): -(|v_b| c_q + c_l) v_b, smooth at rest
+        rotation = rotation_from_quat(body[STATE.quaternion])
+        v_body = ca.mtimes(rotation.T, body[STATE.velocity])
+        drag = p[self.layout.drag]
+        drag_body = -(ca.sqrt(ca.sumsqr(v_body) + 1e-6) * drag[0:3] + drag[3:6]) * v_body
+        disturbance = ca.vertcat(ca.SX.zeros(3), ca.mtimes(rotation, drag_body) / mass, ca.SX.zeros(4),
+                                 p[self.layout.moment] / inertia)
         zdot = ca.vertcat(body_rate + disturbance, (u[0:N_FORCES] - applied) / self.actuator_time_constant)
         return ca.Function("nmpc_rate", [z, u, p], [zdot], ["z", "u", "p"], ["zdot"])
 
