@@ -30,7 +30,7 @@ from flexbee_opt.campaign.flight import STATUS_ERROR, STATUS_OK, check_condition
 from flexbee_opt.campaign.overrides import turbulence_available
 from flexbee_opt.campaign.replay import replay_row
 from flexbee_opt.campaign.report import write_report
-from flexbee_opt.campaign.runner import check_runnable, missing_flights
+from flexbee_opt.campaign.runner import DASK_LOG_LENGTH, check_runnable, missing_flights
 from flexbee_opt.campaign.spec import FlightKey, tomllib
 from flexbee_opt.campaign.stats import ratio_ci, wilson
 from flexbee_opt.campaign.store import KEY_COLUMNS, TIMING_COLUMNS, FolderLock, StoreError, read_results
@@ -402,6 +402,29 @@ def test_scheduler_address_sends_the_flights_to_that_cluster(tmp_path):
     write_report(tmp_path / "out", resamples=200)
     report = (tmp_path / "out" / "_report" / "report.md").read_text()
     assert "so they are 1 flight, not 2" in report and "agree exactly" in report
+
+
+def test_own_cluster_keeps_dask_logs_bounded_and_reports_each_flight(tmp_path):
+    """The local scheduler lives in the client process: the logs of its comms (each batch of tasks sent) must be
+    bounded by DASK_LOG_LENGTH, not Dask's 1000, for the client's memory to be flat (flexbee bench campaign).
+    Checked from inside the run (on_flight_done), where the run's own client and cluster exist."""
+    from distributed import default_client
+
+    text = SPEC.replace("count = 4", "count = 3").replace('["pinv", "qp"]', '["pinv"]').replace("[0.0, 1.0]", "[0.0]")
+    spec = load_spec(write_spec(tmp_path, text))
+    seen: list[tuple[int, list[int | None]]] = []
+
+    def look(done: int) -> None:
+        client = default_client()
+        scheduler = client.cluster.scheduler
+        logs = [comm.recent_message_log for comm in scheduler.stream_comms.values()]
+        logs += [scheduler.transition_log, client.scheduler_comm.recent_message_log]
+        seen.append((done, [log.maxlen for log in logs]))
+
+    summary = run_campaign(spec, tmp_path / "out", RunOptions(workers=1, progress=False, on_flight_done=look))
+    assert summary.flown == 3
+    assert [done for done, _ in seen] == [1, 2, 3]
+    assert all(maxlens == [DASK_LOG_LENGTH] * 3 for _, maxlens in seen), seen
 
 
 # --------------------------------------------------------------------------------------------------- statistics

@@ -4,8 +4,13 @@ campaign, and the time to resume a finished one.
 - Scaling: the same campaign (``circle``, PID, pinv, ``lab``, 4 s flights) on a LocalCluster of 1 and
   then of 2 worker processes; flights per hour over the flight phase (cluster start-up timed apart).
 - Memory: a long campaign of short flights (0.1 s: the per-flight overheads of Dask, the store and the
-  worker dominate, the worst case for the client), the client process's resident memory sampled
-  every 0.2 s; its growth from the first quarter to the end of the run, per 1000 flights.
+  worker dominate, the worst case for the client), each in a fresh interpreter, twice side by side: under
+  Dask's default developer logs and under the campaign's bound (``runner.dask_config``: the local
+  scheduler lives in the client process and its logs hold the last batches of tasks sent to each worker).
+  The client's resident memory is sampled after every flight (less tracemalloc's own bookkeeping); the
+  trend is the least-squares slope after the warm-up (the first quarter of the flights, while bounded
+  buffers fill), with the old first-to-last-quarter growth beside it, and tracemalloc (running from the
+  start) names the sites whose live memory grew most between the end of the warm-up and the end.
 - Resume: ``run_campaign(resume=True)`` on the finished memory campaign (no flight may be flown).
 
 Timings are only comparable on an idle machine: the report carries the 1-minute load averages and
@@ -14,20 +19,24 @@ the core count. Run: ``flexbee bench campaign [--quick] [--out DIR]`` (JSON + ma
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import json
 import os
 import platform
+import subprocess
+import sys
 import tempfile
 import threading
 import time
+import tracemalloc
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import psutil
 
 from ..campaign import RunOptions, parse_spec, run_campaign
-from ..campaign.runner import local_cluster
+from ..campaign.runner import dask_config, local_cluster
 from ..io_safety import prepare_output_dir, write_text_atomic
 
 SCALING_FLIGHTS = (24, 160)  # (quick, full)
@@ -37,6 +46,12 @@ SCALING_FLIGHTS = (24, 160)  # (quick, full)
 SCALING_DURATION, SCALING_CONDITIONS = 4.0, "lab"
 MEMORY_FLIGHTS = (200, 2000)  # (quick, full), 0.1 s each
 SAMPLE_PERIOD_S = 0.2
+WARMUP_FRACTION = 0.25  # the first quarter of the flights: bounded buffers filling, not a trend
+TRACE_FRAMES = 8  # tracemalloc's traceback depth: enough to reach the caller that keeps the memory
+TOP_SITES = 3
+RSS_POINTS = 9  # RSS by flights in the report: 0, 1/8, ..., all
+#: the two memory runs side by side: Dask's own default developer logs, and the campaign's bound
+MEMORY_SETUPS = ("dask-default-logs", "campaign")
 
 
 @dataclass(frozen=True)
@@ -53,12 +68,21 @@ class ScalingRun:
 class MemoryRun:
     flights: int
     workers: int
-    flight_phase_s: float
+    flight_phase_s: float  # tracemalloc on: slower than an untraced run
     rss_start_mb: float  # client RSS when the flights were submitted [MB]
-    rss_first_quarter_mb: float  # median RSS over the first quarter of the run [MB]
+    rss_first_quarter_mb: float  # median RSS over the first quarter of the flights [MB]
     rss_last_quarter_mb: float  # median RSS over the last quarter [MB]
     rss_peak_mb: float
     growth_mb_per_1000_flights: float  # (last quarter - first quarter) per 1000 flights in between
+    setup: str  # one of MEMORY_SETUPS
+    dask_log_length: int  # distributed.admin.low-level-log-length the run had
+    warmup_flights: int
+    rss_by_flights: list  # [[flights done, RSS MB], ...] at RSS_POINTS points
+    rss_end_mb: float
+    slope_after_warmup_mb_per_1000_flights: float  # least squares over every flight after the warm-up
+    traced_growth_after_warmup_mb: float  # tracemalloc: live Python memory at the end less at the warm-up's end
+    top_growth_sites: list  # [{"growth_kb", "blocks", "traceback": ["file:line", ...]}], largest first
+    tracemalloc_overhead_mb: float  # tracemalloc's own memory at the end (taken off every RSS sample)
 
 
 @dataclass(frozen=True)
@@ -93,23 +117,22 @@ class _RssSampler(threading.Thread):
         return self.samples
 
 
-def _timed_campaign(spec, out: Path, workers: int, sampler: _RssSampler | None = None):
+def _timed_campaign(spec, out: Path, workers: int):
     from distributed import Client
 
     started = time.perf_counter()
-    cluster = local_cluster(workers)
-    try:
-        with Client(cluster) as client:
-            client.wait_for_workers(workers)
-            # the workers' imports (casadi, the package) count as start-up, not as flight time
-            client.run(importlib.import_module, "flexbee_opt.campaign.flight")
-            ready = time.perf_counter()
-            if sampler is not None:
-                sampler.start()
-            summary = run_campaign(spec, out, RunOptions(workers=workers, progress=False), client=client)
-            done = time.perf_counter()
-    finally:
-        cluster.close()
+    with dask_config():  # the campaign's own Dask configuration, as `flexbee campaign run` has it
+        cluster = local_cluster(workers)
+        try:
+            with Client(cluster) as client:
+                client.wait_for_workers(workers)
+                # the workers' imports (casadi, the package) count as start-up, not as flight time
+                client.run(importlib.import_module, "flexbee_opt.campaign.flight")
+                ready = time.perf_counter()
+                summary = run_campaign(spec, out, RunOptions(workers=workers, progress=False), client=client)
+                done = time.perf_counter()
+        finally:
+            cluster.close()
     if summary.flown != len(spec.flights()):
         raise RuntimeError(f"{summary.flown} of {len(spec.flights())} flights flown")
     return ready - started, done - ready
@@ -124,27 +147,116 @@ def scaling(flights: int, folder: Path) -> list[ScalingRun]:
     return runs
 
 
-def memory(flights: int, folder: Path) -> tuple[MemoryRun, ResumeRun]:
+class _FlightMemoryProbe:
+    """``RunOptions.on_flight_done``: the client's RSS after every flight (less tracemalloc's own memory), and
+    tracemalloc snapshots at the end of the warm-up and at the last flight."""
+
+    def __init__(self, flights: int, warmup: int, scratch: Path):
+        self.flights, self.warmup, self.scratch = flights, warmup, scratch
+        self._process = psutil.Process()
+        self.samples: list[tuple[int, float]] = []
+        self.traced_at_warmup = self.traced_at_end = 0
+        self.end_snapshot: tracemalloc.Snapshot | None = None
+
+    def rss_mb(self) -> float:
+        return (self._process.memory_info().rss - tracemalloc.get_tracemalloc_memory()) / 1e6
+
+    def __call__(self, done: int) -> None:
+        if done == self.warmup:
+            # kept on disk, not in memory, until the end: it must not be counted as the client's growth
+            tracemalloc.take_snapshot().dump(self.scratch / "warmup.tracemalloc")
+            self.traced_at_warmup = tracemalloc.get_traced_memory()[0]
+        if done == self.flights:
+            self.traced_at_end = tracemalloc.get_traced_memory()[0]
+            self.end_snapshot = tracemalloc.take_snapshot()
+        self.samples.append((done, self.rss_mb()))
+
+    def growth_sites(self) -> list[dict]:
+        ignored = [tracemalloc.Filter(False, tracemalloc.__file__), tracemalloc.Filter(False, "<frozen *>")]
+        warm = tracemalloc.Snapshot.load(self.scratch / "warmup.tracemalloc").filter_traces(ignored)
+        stats = self.end_snapshot.filter_traces(ignored).compare_to(warm, "traceback")
+        grown = sorted((st for st in stats if st.size_diff > 0), key=lambda st: -st.size_diff)
+        return [{"growth_kb": round(st.size_diff / 1e3, 1), "blocks": st.count_diff,
+                 "traceback": [f"{_short_path(f.filename)}:{f.lineno}" for f in st.traceback]}  # oldest first
+                for st in grown[:TOP_SITES]]
+
+
+def _short_path(filename: str) -> str:
+    """site-packages/distributed/batched.py rather than the whole path."""
+    for marker in ("site-packages/", "flexbee_opt/"):
+        if marker in filename:
+            return (marker if marker == "flexbee_opt/" else "") + filename.split(marker, 1)[1]
+    return filename
+
+
+def memory_run(flights: int, folder: Path, setup: str) -> MemoryRun:
+    """One memory campaign in this process (see :func:`memory`, which gives it a fresh interpreter)."""
+    import dask
     import numpy as np
+    from distributed import Client
 
-    spec = _spec(flights, 0.1)
-    out = folder / "memory"
-    sampler = _RssSampler()
-    _, phase = _timed_campaign(spec, out, 2, sampler)
-    samples = np.array(sampler.stop())
-    t, rss = samples[:, 0] - samples[0, 0], samples[:, 1]
-    quarter = max(1, len(t) // 4)
-    first, last = float(np.median(rss[:quarter])), float(np.median(rss[-quarter:]))
-    # flights between the middles of the first and last quarters, at the run's mean rate
-    span = (t[-quarter // 2 - 1] - t[quarter // 2]) if len(t) > 2 else phase
-    between = max(flights * span / phase, 1.0)
-    run = MemoryRun(flights, 2, phase, float(rss[0]), first, last, float(rss.max()), (last - first) / between * 1000)
+    if setup not in MEMORY_SETUPS:
+        raise ValueError(f"setup must be one of {MEMORY_SETUPS}, got {setup!r}")
+    tracemalloc.start(TRACE_FRAMES)
+    spec, workers, warmup = _spec(flights, 0.1), 2, max(1, int(flights * WARMUP_FRACTION))
+    probe = _FlightMemoryProbe(flights, warmup, folder)
+    with dask_config() if setup == "campaign" else contextlib.nullcontext():
+        log_length = dask.config.get("distributed.admin.low-level-log-length")
+        cluster = local_cluster(workers)
+        try:
+            with Client(cluster) as client:
+                client.wait_for_workers(workers)
+                client.run(importlib.import_module, "flexbee_opt.campaign.flight")
+                sampler = _RssSampler()  # for the peak, between flights too
+                sampler.start()
+                probe.samples.append((0, probe.rss_mb()))
+                started = time.perf_counter()
+                summary = run_campaign(spec, folder / "memory", RunOptions(workers=workers, progress=False,
+                                                                           on_flight_done=probe), client=client)
+                phase = time.perf_counter() - started
+                peak = max(rss for _, rss in sampler.stop())
+        finally:
+            cluster.close()
+    if summary.flown != flights:
+        raise RuntimeError(f"{summary.flown} of {flights} flights flown")
+    done, rss = np.array(probe.samples).T
+    first, last = done <= flights * 0.25, done >= flights * 0.75
+    between = max(float(done[last].mean() - done[first].mean()), 1.0)
+    after = done >= warmup
+    slope = float(np.polyfit(done[after], rss[after], 1)[0]) * 1000 if after.sum() > 1 else float("nan")
+    points = np.linspace(0, flights, RSS_POINTS).round().astype(int)
+    return MemoryRun(
+        flights, workers, phase, float(rss[0]), float(np.median(rss[first])), float(np.median(rss[last])),
+        max(peak - tracemalloc.get_tracemalloc_memory() / 1e6, float(rss.max())),
+        (float(np.median(rss[last])) - float(np.median(rss[first]))) / between * 1000,
+        setup, int(log_length), warmup, [[int(n), round(float(rss[done == n][-1]), 1)] for n in points],
+        float(rss[-1]), slope, (probe.traced_at_end - probe.traced_at_warmup) / 1e6, probe.growth_sites(),
+        tracemalloc.get_tracemalloc_memory() / 1e6)
+
+
+def _memory_child() -> None:
+    """Entry point of the fresh interpreter: argv = flights, folder, setup, JSON file to write."""
+    flights, folder, setup, result = int(sys.argv[1]), Path(sys.argv[2]), sys.argv[3], Path(sys.argv[4])
+    write_text_atomic(result, json.dumps(asdict(memory_run(flights, folder, setup))))
+
+
+def memory(flights: int, folder: Path) -> tuple[list[MemoryRun], ResumeRun]:
+    """The memory campaign under each of MEMORY_SETUPS, each in a fresh interpreter (the allocator's state of a
+    previous run must not flatter the next), then the resume of the last one's finished campaign."""
+    runs = []
+    for setup in MEMORY_SETUPS:
+        run_folder = folder / f"memory-{setup}"
+        run_folder.mkdir()
+        result = run_folder / "_memory.json"
+        subprocess.run([sys.executable, "-c", "from flexbee_opt.bench.campaign import _memory_child; "
+                        "_memory_child()", str(flights), str(run_folder), setup, str(result)], check=True)
+        runs.append(MemoryRun(**json.loads(result.read_text())))
     started = time.perf_counter()
-    summary = run_campaign(spec, out, RunOptions(resume=True, progress=False))
-    return run, ResumeRun(flights, time.perf_counter() - started, summary.flown)
+    summary = run_campaign(_spec(flights, 0.1), run_folder / "memory", RunOptions(resume=True, progress=False))
+    return runs, ResumeRun(flights, time.perf_counter() - started, summary.flown)
 
 
-def markdown(scaling_runs: list[ScalingRun], memory_run: MemoryRun, resume: ResumeRun, machine: dict) -> str:
+def markdown(scaling_runs: list[ScalingRun], memory_runs: list[MemoryRun], resume: ResumeRun, machine: dict) -> str:
     lines = [f"Machine: {machine['cores']} cores, 1-minute load average {machine['load_before']:.2f} before and "
              f"{machine['load_after']:.2f} after (other processes share the cores: rates are lower bounds).", "",
              f"| workers | flights ({SCALING_DURATION:g} s under {SCALING_CONDITIONS}) | cluster start [s] | flight phase [s] | flights/hour | speed-up |",
@@ -153,16 +265,41 @@ def markdown(scaling_runs: list[ScalingRun], memory_run: MemoryRun, resume: Resu
     for r in scaling_runs:
         lines.append(f"| {r.workers} | {r.flights} | {r.cluster_start_s:.1f} | {r.flight_phase_s:.1f} | "
                      f"{r.flights_per_hour:.0f} | {r.flights_per_hour / base:.2f}x |")
-    m = memory_run
-    lines += ["", "| client memory, 2 workers | value |", "|---|---|",
-              f"| flights (0.1 s each) | {m.flights} |", f"| flight phase | {m.flight_phase_s:.1f} s |",
-              f"| RSS at submission | {m.rss_start_mb:.0f} MB |",
-              f"| RSS median, first / last quarter | {m.rss_first_quarter_mb:.0f} / {m.rss_last_quarter_mb:.0f} MB |",
-              f"| RSS peak | {m.rss_peak_mb:.0f} MB |",
-              f"| growth | {m.growth_mb_per_1000_flights:+.1f} MB per 1000 flights |",
-              "", f"Resume of the finished {resume.flights}-flight campaign: {resume.seconds:.2f} s, "
+    m = memory_runs
+    lines += ["", f"Client memory over {m[0].flights} flights of 0.1 s on {m[0].workers} workers, each run in a fresh "
+              f"interpreter (RSS less tracemalloc's own memory; warm-up: the first {m[0].warmup_flights} flights):",
+              "", "| client memory | " + " | ".join(f"{r.setup} (log length {r.dask_log_length})" for r in m) + " |",
+              "|---|" + "---|" * len(m)]
+
+    def row(label, values):
+        lines.append(f"| {label} | " + " | ".join(values) + " |")
+
+    row("flight phase (tracemalloc on)", [f"{r.flight_phase_s:.1f} s" for r in m])
+    row("RSS by flights done [MB]", [", ".join(f"{n}: {v:.0f}" for n, v in r.rss_by_flights) for r in m])
+    row("RSS at submission / end / peak", [f"{r.rss_start_mb:.0f} / {r.rss_end_mb:.0f} / {r.rss_peak_mb:.0f} MB"
+                                           for r in m])
+    row("RSS median, first / last quarter", [f"{r.rss_first_quarter_mb:.0f} / {r.rss_last_quarter_mb:.0f} MB"
+                                             for r in m])
+    row("growth, first to last quarter", [f"{r.growth_mb_per_1000_flights:+.1f} MB per 1000 flights" for r in m])
+    row("**slope after the warm-up**", [f"**{r.slope_after_warmup_mb_per_1000_flights:+.2f} MB per 1000 flights**"
+                                        for r in m])
+    row("live Python memory (tracemalloc), end less warm-up", [f"{r.traced_growth_after_warmup_mb:+.2f} MB"
+                                                                for r in m])
+    row("top growth site after the warm-up", [_site(r.top_growth_sites) for r in m])
+    lines += ["", f"Resume of the finished {resume.flights}-flight campaign: {resume.seconds:.2f} s, "
                   f"{resume.flown} flights flown."]
     return "\n".join(lines) + "\n"
+
+
+def _site(sites: list[dict]) -> str:
+    """The largest growth site: its size, where it was allocated and the outermost frames of its traceback in this
+    package or in Dask (the caller that asked for it)."""
+    if not sites:
+        return "none"
+    top = sites[0]
+    ours = [f for f in top["traceback"] if f.startswith(("flexbee_opt/", "distributed/", "dask/"))]
+    frames = [top["traceback"][-1]] + [f for f in reversed(ours[:2]) if f != top["traceback"][-1]]
+    return f"{top['growth_kb']:+.0f} kB in {top['blocks']:+d} blocks: " + " < ".join(f"`{f}`" for f in frames)
 
 
 def main(quick: bool = False, out: Path = Path("benchmarks/results"), seed: int = 0) -> int:
@@ -173,14 +310,15 @@ def main(quick: bool = False, out: Path = Path("benchmarks/results"), seed: int 
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="flexbee-bench-campaign-") as scratch:
         scaling_runs = scaling(SCALING_FLIGHTS[not quick], Path(scratch))
-        memory_run, resume = memory(MEMORY_FLIGHTS[not quick], Path(scratch))
+        memory_runs, resume = memory(MEMORY_FLIGHTS[not quick], Path(scratch))
     machine = {"cores": os.cpu_count(), "python": platform.python_version(), "load_before": load_before,
                "load_after": os.getloadavg()[0]}
     report = {"benchmark": "campaign", "quick": quick, "machine": machine,
               "wall_time_s": time.perf_counter() - started, "scaling": [asdict(r) for r in scaling_runs],
               "speed_up_2_workers": scaling_runs[1].flights_per_hour / scaling_runs[0].flights_per_hour,
-              "memory": asdict(memory_run), "resume": asdict(resume)}
-    table = markdown(scaling_runs, memory_run, resume, machine)
+              "memory": asdict(memory_runs[-1]), "memory_side_by_side": [asdict(r) for r in memory_runs],
+              "resume": asdict(resume)}
+    table = markdown(scaling_runs, memory_runs, resume, machine)
     write_text_atomic(out / "campaign.json", json.dumps(report, indent=2) + "\n")
     write_text_atomic(out / "campaign.md", table)
     print(json.dumps(report, indent=2))

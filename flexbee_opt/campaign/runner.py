@@ -16,6 +16,7 @@ import time
 import uuid
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Callable
 
 from ..io_safety import write_text_atomic
 from .flight import STATUS_ERROR, FlightResult, check_conditions, fly, nmpc_options, worker_provenance
@@ -27,6 +28,13 @@ from .store import SPEC_FILE, FolderLock, ResultWriter, StoreError, drop_failed,
 MIN_WINDOW, WINDOW_PER_WORKER = 256, 32
 #: One BLAS/OpenMP thread per worker process: the flights are the parallelism.
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: Dask's developer logs (``distributed.admin.low-level-log-length``, 1000 by default) keep the last entries of
+#: every comm's sent batches (``BatchedSend.recent_message_log``: each batch with its flights' tasks, about 5 kB a
+#: flight), of the scheduler's transitions and of its events. A local cluster's scheduler lives in the client
+#: process, so at Dask's default the client grew by ~10 MB over its first ~1500 flights (2 workers) before
+#: levelling off, and by more with more workers (one log per worker comm). The campaign keeps this many entries:
+#: flat after ~100 flights (``flexbee bench campaign`` measures both bounds).
+DASK_LOG_LENGTH = 100
 
 
 @dataclass(frozen=True)
@@ -39,6 +47,9 @@ class RunOptions:
     flush_seconds: float = 10.0  # ... or when the oldest unwritten one is this old [s] (checked as flights arrive)
     progress: bool = True
     window: int | None = None  # flights submitted ahead of the results; None: MIN_WINDOW or WINDOW_PER_WORKER each
+    # called in the client's result loop with the number of flights this run has received (stored or buffered),
+    # after each one: e.g. the benchmark samples the client's memory by flights
+    on_flight_done: Callable[[int], None] | None = None
 
 
 @dataclass(frozen=True)
@@ -139,6 +150,15 @@ def warm_nmpc(spec: CampaignSpec) -> None:
                          nmpc_options=nmpc_options(spec))
 
 
+def dask_config():
+    """The Dask configuration a campaign's client, local cluster and their workers are made under (a context
+    manager): bounded developer logs (:data:`DASK_LOG_LENGTH`). Dask reads it when each comm opens, also that of a
+    worker restarted mid-run, so it must span the whole run."""
+    import dask
+
+    return dask.config.set({"distributed.admin.low-level-log-length": DASK_LOG_LENGTH})
+
+
 def local_cluster(workers: int | None):
     from distributed import LocalCluster
 
@@ -151,7 +171,8 @@ def local_cluster(workers: int | None):
 
 def run_campaign(spec: CampaignSpec, out: Path, options: RunOptions = RunOptions(), *, client=None
                  ) -> CampaignSummary:
-    """Fly what ``out`` lacks of ``spec``; ``client``: an existing ``distributed.Client`` (else one is made)."""
+    """Fly what ``out`` lacks of ``spec``; ``client``: an existing ``distributed.Client`` (else one is made, under
+    :func:`dask_config`; make your own client and local cluster under it too, or their logs are Dask's)."""
     started = time.perf_counter()
     check_runnable(spec)
     prepare_directory(out, spec, options)
@@ -173,15 +194,16 @@ def _fly_missing(spec: CampaignSpec, out: Path, options: RunOptions, missing: li
         return _fly_all(client, spec, missing, writer, options)
     from distributed import Client
 
-    cluster = local_cluster(options.workers) if options.scheduler is None else None
-    try:
-        with Client(options.scheduler if cluster is None else cluster) as own_client:
-            if cluster is None:
-                _warm_remote(own_client, spec)
-            return _fly_all(own_client, spec, missing, writer, options)
-    finally:
-        if cluster is not None:
-            cluster.close()
+    with dask_config():
+        cluster = local_cluster(options.workers) if options.scheduler is None else None
+        try:
+            with Client(options.scheduler if cluster is None else cluster) as own_client:
+                if cluster is None:
+                    _warm_remote(own_client, spec)
+                return _fly_all(own_client, spec, missing, writer, options)
+        finally:
+            if cluster is not None:
+                cluster.close()
 
 
 def _fly_all(client, spec: CampaignSpec, missing: list[FlightKey], writer: ResultWriter,
@@ -209,7 +231,7 @@ def _fly_all(client, spec: CampaignSpec, missing: list[FlightKey], writer: Resul
         raise ValueError(f"the submission window must be >= 1 flight, got {window}")
     completed = as_completed([f for f in (submit_next() for _ in range(window)) if f is not None],
                              with_results=True, raise_errors=False)
-    raised = 0
+    raised = received = 0
     # disable=None: the bar shows on a terminal only, so redirected logs and CI output stay clean
     with tqdm(total=len(missing), desc="flights", unit="flight", disable=None if options.progress else True) as bar:
         try:
@@ -224,6 +246,9 @@ def _fly_all(client, spec: CampaignSpec, missing: list[FlightKey], writer: Resul
                 if following is not None:
                     completed.add(following)
                 bar.update(1)
+                received += 1
+                if options.on_flight_done is not None:
+                    options.on_flight_done(received)
         finally:
             writer.flush()  # an interrupted run keeps every flight that finished
     return raised, workers
