@@ -7,10 +7,11 @@ campaign, and the time to resume a finished one.
   worker dominate, the worst case for the client), each in a fresh interpreter, twice side by side: under
   Dask's default developer logs and under the campaign's bound (``runner.dask_config``: the local
   scheduler lives in the client process and its logs hold the last batches of tasks sent to each worker).
-  The client's resident memory is sampled after every flight (less tracemalloc's own bookkeeping); the
-  trend is the least-squares slope after the warm-up (the first quarter of the flights, while bounded
-  buffers fill), with the old first-to-last-quarter growth beside it, and tracemalloc (running from the
-  start) names the sites whose live memory grew most between the end of the warm-up and the end.
+  The client's resident memory is sampled after every flight; the trend is the least-squares slope after
+  the warm-up (the first quarter of the flights, while bounded buffers fill), with the old first-to-last-quarter
+  growth beside it, and the Python objects (``gc.get_objects()`` by type) that grew most in number between the
+  end of the warm-up and the end name what grows (they named the cause: copies of the flights' tasks). Not
+  tracemalloc: its snapshots twice stalled a 2000-flight run under load (workers idle, the client waiting).
 - Resume: ``run_campaign(resume=True)`` on the finished memory campaign (no flight may be flown).
 
 Timings are only comparable on an idle machine: the report carries the 1-minute load averages and
@@ -19,7 +20,9 @@ the core count. Run: ``flexbee bench campaign [--quick] [--out DIR]`` (JSON + ma
 
 from __future__ import annotations
 
+import collections
 import contextlib
+import gc
 import importlib
 import json
 import os
@@ -29,7 +32,6 @@ import sys
 import tempfile
 import threading
 import time
-import tracemalloc
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -47,8 +49,7 @@ SCALING_DURATION, SCALING_CONDITIONS = 4.0, "lab"
 MEMORY_FLIGHTS = (200, 2000)  # (quick, full), 0.1 s each
 SAMPLE_PERIOD_S = 0.2
 WARMUP_FRACTION = 0.25  # the first quarter of the flights: bounded buffers filling, not a trend
-TRACE_FRAMES = 8  # tracemalloc's traceback depth: enough to reach the caller that keeps the memory
-TOP_SITES = 3
+TOP_GROWING_TYPES = 5
 RSS_POINTS = 9  # RSS by flights in the report: 0, 1/8, ..., all
 #: the two memory runs side by side: Dask's own default developer logs, and the campaign's bound
 MEMORY_SETUPS = ("dask-default-logs", "campaign")
@@ -68,7 +69,7 @@ class ScalingRun:
 class MemoryRun:
     flights: int
     workers: int
-    flight_phase_s: float  # tracemalloc on: slower than an untraced run
+    flight_phase_s: float
     rss_start_mb: float  # client RSS when the flights were submitted [MB]
     rss_first_quarter_mb: float  # median RSS over the first quarter of the flights [MB]
     rss_last_quarter_mb: float  # median RSS over the last quarter [MB]
@@ -80,9 +81,8 @@ class MemoryRun:
     rss_by_flights: list  # [[flights done, RSS MB], ...] at RSS_POINTS points
     rss_end_mb: float
     slope_after_warmup_mb_per_1000_flights: float  # least squares over every flight after the warm-up
-    traced_growth_after_warmup_mb: float  # tracemalloc: live Python memory at the end less at the warm-up's end
-    top_growth_sites: list  # [{"growth_kb", "blocks", "traceback": ["file:line", ...]}], largest first
-    tracemalloc_overhead_mb: float  # tracemalloc's own memory at the end (taken off every RSS sample)
+    objects_after_warmup: int  # live Python objects (gc) at the end less at the warm-up's end
+    top_growing_types: list  # [[type name, more objects at the end than at the warm-up's end], ...], most first
 
 
 @dataclass(frozen=True)
@@ -148,45 +148,29 @@ def scaling(flights: int, folder: Path) -> list[ScalingRun]:
 
 
 class _FlightMemoryProbe:
-    """``RunOptions.on_flight_done``: the client's RSS after every flight (less tracemalloc's own memory), and
-    tracemalloc snapshots at the end of the warm-up and at the last flight."""
+    """``RunOptions.on_flight_done``: the client's RSS after every flight, and the live Python objects by type at
+    the end of the warm-up and at the last flight."""
 
-    def __init__(self, flights: int, warmup: int, scratch: Path):
-        self.flights, self.warmup, self.scratch = flights, warmup, scratch
+    def __init__(self, flights: int, warmup: int):
+        self.flights, self.warmup = flights, warmup
         self._process = psutil.Process()
         self.samples: list[tuple[int, float]] = []
-        self.traced_at_warmup = self.traced_at_end = 0
-        self.end_snapshot: tracemalloc.Snapshot | None = None
+        self.objects: dict[str, collections.Counter] = {}
 
     def rss_mb(self) -> float:
-        return (self._process.memory_info().rss - tracemalloc.get_tracemalloc_memory()) / 1e6
+        return self._process.memory_info().rss / 1e6
 
     def __call__(self, done: int) -> None:
-        if done == self.warmup:
-            # kept on disk, not in memory, until the end: it must not be counted as the client's growth
-            tracemalloc.take_snapshot().dump(self.scratch / "warmup.tracemalloc")
-            self.traced_at_warmup = tracemalloc.get_traced_memory()[0]
-        if done == self.flights:
-            self.traced_at_end = tracemalloc.get_traced_memory()[0]
-            self.end_snapshot = tracemalloc.take_snapshot()
+        for name, at in (("warmup", self.warmup), ("end", self.flights)):
+            if done == at:
+                gc.collect()
+                self.objects[name] = collections.Counter(type(o).__name__ for o in gc.get_objects())
         self.samples.append((done, self.rss_mb()))
 
-    def growth_sites(self) -> list[dict]:
-        ignored = [tracemalloc.Filter(False, tracemalloc.__file__), tracemalloc.Filter(False, "<frozen *>")]
-        warm = tracemalloc.Snapshot.load(self.scratch / "warmup.tracemalloc").filter_traces(ignored)
-        stats = self.end_snapshot.filter_traces(ignored).compare_to(warm, "traceback")
-        grown = sorted((st for st in stats if st.size_diff > 0), key=lambda st: -st.size_diff)
-        return [{"growth_kb": round(st.size_diff / 1e3, 1), "blocks": st.count_diff,
-                 "traceback": [f"{_short_path(f.filename)}:{f.lineno}" for f in st.traceback]}  # oldest first
-                for st in grown[:TOP_SITES]]
-
-
-def _short_path(filename: str) -> str:
-    """site-packages/distributed/batched.py rather than the whole path."""
-    for marker in ("site-packages/", "flexbee_opt/"):
-        if marker in filename:
-            return (marker if marker == "flexbee_opt/" else "") + filename.split(marker, 1)[1]
-    return filename
+    def growth(self) -> tuple[int, list]:
+        grown = self.objects["end"] - self.objects["warmup"]  # Counter subtraction keeps the positive counts
+        total = sum(self.objects["end"].values()) - sum(self.objects["warmup"].values())
+        return total, [[name, count] for name, count in grown.most_common(TOP_GROWING_TYPES)]
 
 
 def memory_run(flights: int, folder: Path, setup: str) -> MemoryRun:
@@ -197,9 +181,8 @@ def memory_run(flights: int, folder: Path, setup: str) -> MemoryRun:
 
     if setup not in MEMORY_SETUPS:
         raise ValueError(f"setup must be one of {MEMORY_SETUPS}, got {setup!r}")
-    tracemalloc.start(TRACE_FRAMES)
     spec, workers, warmup = _spec(flights, 0.1), 2, max(1, int(flights * WARMUP_FRACTION))
-    probe = _FlightMemoryProbe(flights, warmup, folder)
+    probe = _FlightMemoryProbe(flights, warmup)
     with dask_config() if setup == "campaign" else contextlib.nullcontext():
         log_length = dask.config.get("distributed.admin.low-level-log-length")
         cluster = local_cluster(workers)
@@ -227,11 +210,10 @@ def memory_run(flights: int, folder: Path, setup: str) -> MemoryRun:
     points = np.linspace(0, flights, RSS_POINTS).round().astype(int)
     return MemoryRun(
         flights, workers, phase, float(rss[0]), float(np.median(rss[first])), float(np.median(rss[last])),
-        max(peak - tracemalloc.get_tracemalloc_memory() / 1e6, float(rss.max())),
+        max(peak, float(rss.max())),
         (float(np.median(rss[last])) - float(np.median(rss[first]))) / between * 1000,
         setup, int(log_length), warmup, [[int(n), round(float(rss[done == n][-1]), 1)] for n in points],
-        float(rss[-1]), slope, (probe.traced_at_end - probe.traced_at_warmup) / 1e6, probe.growth_sites(),
-        tracemalloc.get_tracemalloc_memory() / 1e6)
+        float(rss[-1]), slope, *probe.growth())
 
 
 def _memory_child() -> None:
@@ -267,14 +249,14 @@ def markdown(scaling_runs: list[ScalingRun], memory_runs: list[MemoryRun], resum
                      f"{r.flights_per_hour:.0f} | {r.flights_per_hour / base:.2f}x |")
     m = memory_runs
     lines += ["", f"Client memory over {m[0].flights} flights of 0.1 s on {m[0].workers} workers, each run in a fresh "
-              f"interpreter (RSS less tracemalloc's own memory; warm-up: the first {m[0].warmup_flights} flights):",
+              f"interpreter (warm-up: the first {m[0].warmup_flights} flights):",
               "", "| client memory | " + " | ".join(f"{r.setup} (log length {r.dask_log_length})" for r in m) + " |",
               "|---|" + "---|" * len(m)]
 
     def row(label, values):
         lines.append(f"| {label} | " + " | ".join(values) + " |")
 
-    row("flight phase (tracemalloc on)", [f"{r.flight_phase_s:.1f} s" for r in m])
+    row("flight phase", [f"{r.flight_phase_s:.1f} s" for r in m])
     row("RSS by flights done [MB]", [", ".join(f"{n}: {v:.0f}" for n, v in r.rss_by_flights) for r in m])
     row("RSS at submission / end / peak", [f"{r.rss_start_mb:.0f} / {r.rss_end_mb:.0f} / {r.rss_peak_mb:.0f} MB"
                                            for r in m])
@@ -283,23 +265,12 @@ def markdown(scaling_runs: list[ScalingRun], memory_runs: list[MemoryRun], resum
     row("growth, first to last quarter", [f"{r.growth_mb_per_1000_flights:+.1f} MB per 1000 flights" for r in m])
     row("**slope after the warm-up**", [f"**{r.slope_after_warmup_mb_per_1000_flights:+.2f} MB per 1000 flights**"
                                         for r in m])
-    row("live Python memory (tracemalloc), end less warm-up", [f"{r.traced_growth_after_warmup_mb:+.2f} MB"
-                                                                for r in m])
-    row("top growth site after the warm-up", [_site(r.top_growth_sites) for r in m])
+    row("Python objects, end less warm-up", [f"{r.objects_after_warmup:+d}" for r in m])
+    row("types that grew most after the warm-up", [", ".join(f"{name} {count:+d}" for name, count in
+                                                             r.top_growing_types) or "none" for r in m])
     lines += ["", f"Resume of the finished {resume.flights}-flight campaign: {resume.seconds:.2f} s, "
                   f"{resume.flown} flights flown."]
     return "\n".join(lines) + "\n"
-
-
-def _site(sites: list[dict]) -> str:
-    """The largest growth site: its size, where it was allocated and the outermost frames of its traceback in this
-    package or in Dask (the caller that asked for it)."""
-    if not sites:
-        return "none"
-    top = sites[0]
-    ours = [f for f in top["traceback"] if f.startswith(("flexbee_opt/", "distributed/", "dask/"))]
-    frames = [top["traceback"][-1]] + [f for f in reversed(ours[:2]) if f != top["traceback"][-1]]
-    return f"{top['growth_kb']:+.0f} kB in {top['blocks']:+d} blocks: " + " < ".join(f"`{f}`" for f in frames)
 
 
 def main(quick: bool = False, out: Path = Path("benchmarks/results"), seed: int = 0) -> int:
