@@ -29,11 +29,11 @@ MIN_WINDOW, WINDOW_PER_WORKER = 256, 32
 #: One BLAS/OpenMP thread per worker process: the flights are the parallelism.
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 #: Dask's developer logs (``distributed.admin.low-level-log-length``, 1000 by default) keep the last entries of
-#: every comm's sent batches (``BatchedSend.recent_message_log``: each batch with its flights' tasks, about 5 kB a
-#: flight), of the scheduler's transitions and of its events. A local cluster's scheduler lives in the client
-#: process, so at Dask's default the client grew by ~10 MB over its first ~1500 flights (2 workers) before
-#: levelling off, and by more with more workers (one log per worker comm). The campaign keeps this many entries:
-#: flat after ~100 flights (``flexbee bench campaign`` measures both bounds).
+#: every comm's sent batches (``BatchedSend.recent_message_log``: each batch with its flights' tasks, the scheduler's
+#: unpickled copies of the spec and the key), of the scheduler's transitions and of its events. A local cluster's
+#: scheduler lives in the client process, so at Dask's default the client grew from 169 MB at flight 200 to
+#: 178 MB at flight 1000 of a 2000-flight run (2 workers), flat after that; more with more workers (one log per
+#: worker comm). The campaign keeps this many entries (``flexbee bench campaign`` measures both bounds).
 DASK_LOG_LENGTH = 100
 
 
