@@ -32,8 +32,8 @@ WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THRE
 #: every comm's sent batches (``BatchedSend.recent_message_log``: each batch with its flights' tasks, the scheduler's
 #: unpickled copies of the spec and the key), of the scheduler's transitions and of its events. A local cluster's
 #: scheduler lives in the client process, so at Dask's default the client grew from 169 MB at flight 200 to
-#: 178 MB at flight 1000 of a 2000-flight run (2 workers), flat after that; more with more workers (one log per
-#: worker comm). The campaign keeps this many entries (``flexbee bench campaign`` measures both bounds).
+#: 178 MB at flight 1000 of a 2000-flight run (2 workers), 178.6 MB at flight 2000; more with more workers (one
+#: log per worker comm). The campaign keeps this many entries (``flexbee bench campaign`` measures both bounds).
 DASK_LOG_LENGTH = 100
 
 
