@@ -119,16 +119,22 @@ def _flight_cost_arguments(parser: argparse.ArgumentParser) -> None:
                              "interleaved with this tree's, in processes of their own, and tabled beside them")
 
 
+def _run_checked(target: str, main, **options) -> int:
+    """Run a benchmark's ``main``; a bad option (its ValueError) is printed naming the target: exit status 2."""
+    try:
+        return main(**options)
+    except ValueError as error:
+        print(f"flexbee bench {target}: {error}", file=sys.stderr)
+        return 2
+
+
 @bench_target("flight-cost", "wall s per simulated s of circle: pid/nmpc x ideal/lab x compiled/uncompiled rk4/cvodes, "
               "profiled", arguments=_flight_cost_arguments)
 def _flight_cost(options: BenchOptions) -> int:
     from ..bench.flight_cost import main
 
-    try:
-        return main(quick=options.quick, out=options.out, seed=options.seed, baseline=options.target_args.baseline)
-    except ValueError as error:
-        print(f"flexbee bench flight-cost: {error}", file=sys.stderr)
-        return 2
+    return _run_checked("flight-cost", main, quick=options.quick, out=options.out, seed=options.seed,
+                        baseline=options.target_args.baseline)
 
 
 def _nmpc_robustness_arguments(parser: argparse.ArgumentParser) -> None:
@@ -147,13 +153,9 @@ def _nmpc_robustness(options: BenchOptions) -> int:
     from ..bench.nmpc_robustness import main
 
     extra = options.target_args
-    try:
-        return main(quick=options.quick, out=options.out, seed=options.seed, seeds=extra.seeds,
-                    conditions=extra.conditions, scenarios=extra.scenarios, jobs=extra.jobs,
-                    allocator=extra.allocator)
-    except ValueError as error:
-        print(f"flexbee bench nmpc-robustness: {error}", file=sys.stderr)
-        return 2
+    return _run_checked("nmpc-robustness", main, quick=options.quick, out=options.out, seed=options.seed,
+                        seeds=extra.seeds, conditions=extra.conditions, scenarios=extra.scenarios, jobs=extra.jobs,
+                        allocator=extra.allocator)
 
 
 def _nmpc_wrapped_arguments(parser: argparse.ArgumentParser) -> None:
@@ -168,12 +170,8 @@ def _nmpc_wrapped(options: BenchOptions) -> int:
     from ..bench.nmpc_wrapped import main
 
     extra = options.target_args
-    try:
-        return main(quick=options.quick, out=options.out, seed=options.seed, seeds=extra.seeds,
-                    scenarios=extra.scenarios, jobs=extra.jobs)
-    except ValueError as error:
-        print(f"flexbee bench nmpc-wrapped: {error}", file=sys.stderr)
-        return 2
+    return _run_checked("nmpc-wrapped", main, quick=options.quick, out=options.out, seed=options.seed,
+                        seeds=extra.seeds, scenarios=extra.scenarios, jobs=extra.jobs)
 
 
 def _nmpc_peers_arguments(parser: argparse.ArgumentParser) -> None:
