@@ -73,6 +73,16 @@ class ConditionsParameterLayout:
     size: int = 23
 
 
+#: [(m/s)^2] added under the square root of |v|^2: the drag is smooth at zero airspeed (1 mm/s)
+DRAG_SMOOTHING = 1e-6
+
+
+def body_drag(airspeed, quadratic, linear):
+    """Body-axis drag force [N] of the body-axis airspeed [m/s] (CasADi): -(|v| c_q + c_l) v, quadratic body drag
+    and linear duct momentum drag; the plant's and the NMPC prediction's one form."""
+    return -(ca.sqrt(ca.sumsqr(airspeed) + DRAG_SMOOTHING) * quadratic + linear) * airspeed
+
+
 class FlexbeeModel:
     """Symbolic model: ``model.f(x, u, p) -> x'`` plus the layouts and equilibrium helpers.
 
@@ -170,8 +180,7 @@ class FlexbeeModel:
         c = self.conditions
         R = rotation_from_quat(x[self.state.quaternion])
         airspeed = ca.mtimes(R.T, x[self.state.velocity] - p[c.wind_velocity])  # body axes
-        speed = ca.sqrt(ca.sumsqr(airspeed) + 1e-6)  # smooth at zero airspeed (1 mm/s)
-        drag = -(speed * p[c.drag_quadratic] + p[c.drag_linear]) * airspeed
+        drag = body_drag(airspeed, p[c.drag_quadratic], p[c.drag_linear])
         moment = -ca.cross(p[c.com_offset], wrench[0:3])  # nozzle moments are about the geometric centre
         wrench = wrench + ca.vertcat(drag, moment)
         if self.state.thrust is not None:

@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from ..allocation import SoftMixer, forces_from_commands
-from ..dynamics import STATE
+from ..dynamics import DRAG_SMOOTHING, STATE
 from ..effectiveness import N_NOZZLES
 from ..params import FlexbeeParams
 from ..rotations import balancing_attitude, euler_from_quat, rotation_from_quat_np
@@ -249,7 +249,7 @@ class NmpcController(Controller):
         if np.any(self.drag):  # and the drag the prediction adds at the reference velocity (the model's form)
             rotation = rotation_from_quat_np(q_ref)
             v_body = np.einsum("kji,kj->ki", rotation, np.array([r.velocity for r in refs], dtype=float))
-            speed = np.sqrt(np.sum(v_body ** 2, axis=1, keepdims=True) + 1e-6)
+            speed = np.sqrt(np.sum(v_body ** 2, axis=1, keepdims=True) + DRAG_SMOOTHING)  # dynamics.body_drag's form
             drag_body = -(speed * self.drag[0:3] + self.drag[3:6]) * v_body
             force_world -= np.einsum("kij,kj->ki", rotation, drag_body)
         locked = np.array([r.mode in SCHEDULED_MODES and r.nozzle_shape is not None for r in refs])

@@ -54,7 +54,7 @@ from dataclasses import asdict, dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..dynamics import PARAMETERS, STATE, FlexbeeModel
+from ..dynamics import PARAMETERS, STATE, FlexbeeModel, body_drag
 from ..effectiveness import N_NOZZLES
 from ..params import FlexbeeParams
 from ..rk4 import rk4_states
@@ -230,7 +230,7 @@ class NmpcOcp:
         rotation = rotation_from_quat(body[STATE.quaternion])
         v_body = ca.mtimes(rotation.T, body[STATE.velocity])
         drag = p[self.layout.drag]
-        drag_body = -(ca.sqrt(ca.sumsqr(v_body) + 1e-6) * drag[0:3] + drag[3:6]) * v_body
+        drag_body = body_drag(v_body, drag[0:3], drag[3:6])
         disturbance = ca.vertcat(ca.SX.zeros(3), ca.mtimes(rotation, drag_body) / mass, ca.SX.zeros(4),
                                  p[self.layout.moment] / inertia)
         zdot = ca.vertcat(body_rate + disturbance, (u[0:N_FORCES] - applied) / self.actuator_time_constant)
