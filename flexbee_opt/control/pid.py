@@ -25,6 +25,7 @@ The two loops are classes of their own because the locked-nozzle controller uses
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -248,6 +249,7 @@ def feasible_horizontal_ratio(allocator: Allocator, params: FlexbeeParams, direc
     return (1.0 - margin) * worst
 
 
+@functools.lru_cache(maxsize=64)  # a property of the vehicle: 40 ms of bisection, not once per controller
 def moment_floor(params: FlexbeeParams, moment: float = MOMENT_RESERVE) -> float:
     """Lowest body-vertical force [N] at which a pure roll or pitch moment of ``moment`` [N m] (either sign, no
     lateral force) is attainable by thrust differences: the paper's pseudo-inverse allocation of it keeps every
