@@ -43,6 +43,7 @@ from dataclasses import dataclass
 import daqp
 import numpy as np
 
+from .base import ATTAINED_TOLERANCE
 from .qp_backends import DAQP_INF, QPSolution
 from .qp_problem import N_FORCES, N_NOZZLES, AllocationQP
 
@@ -69,6 +70,14 @@ NEAR_MISS_GAIN = 0.02
 #: (the miss shrinks by about NEAR_MISS_GAIN |lambda| a solve).
 NEAR_MISS_PASSES = 4
 NEAR_MISS_STEP = 0.5
+#: A level whose miss after those passes is within NEAR_MISS_REACH x ATTAINED_TOLERANCE x max(|w|, 1) of
+#: being met (the relative wrench error of an ``ok``; |w| the demand solved for) gets up to
+#: NEAR_MISS_FINE_PASSES more, at the smaller gain NEAR_MISS_FINE_GAIN (multipliers ~|miss| / rho up to
+#: 1 / NEAR_MISS_FINE_GAIN, still small there since the miss is): such a demand is met to its least
+#: squares, where the soft level's rho |lambda| alone kept it off (docs/codegen.md, coverage). 0: none.
+NEAR_MISS_REACH = 5.0
+NEAR_MISS_FINE_GAIN = 0.005
+NEAR_MISS_FINE_PASSES = 4
 #: The slab of a level that could not be met (exact levels): wider than SLAB, so that a float
 #: factorisation does not meet a held level's two sides and a vertex's facets in one degenerate working
 #: set. Float core against its double twin, 300 box demands: 23 fallbacks at 1e-5, 18 at 1e-4, 2 at 1e-3
@@ -126,7 +135,15 @@ class PriorityHierarchy:
             return self.soft_rho
         return float(self.soft_rho * max(1.0, float(np.linalg.norm(level_targets)) / self.demand_scale))
 
-    def near_miss_rho(self, miss, rho_first: float | None = None) -> float:
+    def within_reach(self, miss, start: int, end: int, wrench_norm: float) -> bool:
+        """Whether a level's miss (its rows' residuals, rows start..end of the level order) is within
+        NEAR_MISS_REACH of the tolerance of an ``ok`` (exact levels): its error in the wrench's own units
+        (residual / wrench_scale) against NEAR_MISS_REACH x ATTAINED_TOLERANCE x max(|w|, 1)."""
+        wrench_miss = np.asarray(miss, dtype=float) / self.wrench_scale[start:end]
+        return bool(self.exact and np.linalg.norm(wrench_miss)
+                    <= NEAR_MISS_REACH * ATTAINED_TOLERANCE * max(1.0, float(wrench_norm)))
+
+    def near_miss_rho(self, miss, rho_first: float | None = None, gain: float = NEAR_MISS_GAIN) -> float:
         """rho of the next soft solve of a level that cannot be met (exact levels), from the last one's
         miss (its rows' residuals): NEAR_MISS_GAIN |miss|, within [SOFT_RHO, soft_rho]. A demand just
         outside the polytope is then met to its least squares (as the weighted qp and the hierarchy meet
@@ -134,7 +151,7 @@ class PriorityHierarchy:
         precision's reach. Continuous in the miss, so the float C's slightly different miss gives a
         slightly different rho, not another branch."""
         top = self.soft_rho if rho_first is None else rho_first
-        return float(min(top, max(SOFT_RHO, NEAR_MISS_GAIN * float(np.linalg.norm(miss)))))
+        return float(min(top, max(SOFT_RHO, gain * float(np.linalg.norm(miss)))))
 
     def targets(self, wrench) -> np.ndarray:
         """The wrench rows' right-hand sides (6) for the demand, in level order."""
@@ -143,6 +160,7 @@ class PriorityHierarchy:
     def solve(self, wrench, primal_tol: float = 1e-9) -> QPSolution:
         """The levels one after the other with DAQP (double), each from scratch."""
         targets = self.targets(wrench)
+        wrench_norm = float(np.linalg.norm(np.asarray(wrench, dtype=float)))
         n_hard = len(self.hard_upper)
         rows = np.vstack([self.hard_rows, self.wrench_rows])
         upper = np.concatenate([self.hard_upper, targets])
@@ -160,16 +178,26 @@ class PriorityHierarchy:
             if exitflag not in (1, 2):  # it cannot be met (or exact=False): soft rows
                 sense[start:end] = DAQP_SOFT
                 rho = first = self.level_rho(upper[start:end])
-                for attempt in range(1 + (NEAR_MISS_PASSES if self.exact else 0)):
+                passes, gain, fine = (NEAR_MISS_PASSES if self.exact else 0), NEAR_MISS_GAIN, False
+                while True:
                     x, _, exitflag, info = daqp.solve(identity, zeros, rows[:end], upper[:end], lower[:end],
                                                       sense[:end], rho_soft=rho, primal_tol=primal_tol)
                     iterations += int(info["iterations"])
-                    if exitflag not in (1, 2) or attempt == NEAR_MISS_PASSES:
+                    if exitflag not in (1, 2) or not self.exact:
                         break
                     # a level missed by little: again with rho shrunk with that miss (near_miss_rho)
-                    shrunk = self.near_miss_rho(rows[start:end] @ np.asarray(x, dtype=float) - upper[start:end], first)
-                    if shrunk >= NEAR_MISS_STEP * rho:
-                        break
+                    miss = rows[start:end] @ np.asarray(x, dtype=float) - upper[start:end]
+                    shrunk = self.near_miss_rho(miss, first, gain)
+                    if passes == 0 or shrunk >= NEAR_MISS_STEP * rho:
+                        # within reach of being met: a few more at the smaller gain (within_reach)
+                        if fine or level < len(self.level_sizes) - 1 or not self.within_reach(
+                                miss, start - n_hard, end - n_hard, wrench_norm):
+                            break
+                        passes, gain, fine = NEAR_MISS_FINE_PASSES, NEAR_MISS_FINE_GAIN, True
+                        shrunk = self.near_miss_rho(miss, first, gain)
+                        if shrunk >= NEAR_MISS_STEP * rho:
+                            break
+                    passes -= 1
                     rho = shrunk
             x = np.asarray(x, dtype=float)
             if exitflag not in (1, 2) or not np.isfinite(x).all():

@@ -18,7 +18,8 @@ import numpy as np
 from ..analysis.attainable import hover_wrench
 from ..analysis.demand_sets import BOX_HALF_WIDTH, box_demands
 from ..allocation.qp import INSIDE_TOLERANCE as QP_INSIDE_TOLERANCE
-from ..allocation.qp_hierarchy import NEAR_MISS_GAIN, NEAR_MISS_PASSES, NEAR_MISS_STEP, SOFT_RHO
+from ..allocation.qp_hierarchy import (NEAR_MISS_FINE_GAIN, NEAR_MISS_FINE_PASSES, NEAR_MISS_GAIN, NEAR_MISS_PASSES,
+                                       NEAR_MISS_REACH, NEAR_MISS_STEP, SOFT_RHO)
 from ..allocation.qp_problem import ALONG_SHARE_OF_THRUST, BISECTION_STEPS, RADIAL_SHARE
 from ..params import FlexbeeParams
 from .output import MANIFEST_NAME, OutputLocationError, check_output_folder, read_manifest, write_files
@@ -292,6 +293,9 @@ def data_header(tables: AllocatorTables, warm_start: bool, pinv_start: bool = Fa
                   f"#define FB_FORCE_NORM_MAX_SQ ((c_float){c_number(4 * tables.thrust_max ** 2)})",
                   f"#define FB_DEMAND_SCALE ((c_float){c_number(h.demand_scale)})",
                   f"#define FB_NEAR_MISS_STEP ((c_float){c_number(NEAR_MISS_STEP)})",
+                  f"#define FB_NEAR_MISS_REACH ((c_float){c_number(NEAR_MISS_REACH)})",
+                  f"#define FB_NEAR_MISS_FINE_GAIN ((c_float){c_number(NEAR_MISS_FINE_GAIN)})",
+                  f"#define FB_NEAR_MISS_FINE_PASSES {NEAR_MISS_FINE_PASSES}",
                   "extern const c_float fb_wrench_scale[6]; /* 1 / |A_r|, rows in level order */",
                   "extern const int fb_level_order[6]; /* wrench component of each level row */",
                   "extern const int fb_level_sizes[FB_LEVELS];",

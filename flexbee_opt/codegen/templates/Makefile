@@ -11,6 +11,7 @@
 #   make run-m4-count  instructions per call on the M4F (QEMU -icount: an instruction count, not cycles); the
 #                   output ends with one JSON line per seeded set (box, walk: m4/count_sets.c):
 #                   {"target", "precision", "set", "calls", "median", "p99", "max"}
+#   make run-m4-count-each  the same, every call's count printed first (which calls make the max)
 #   make run-m7-count  the same on a Cortex-M7 with a double-precision FPU (fpv5-d16, QEMU mps2-an500)
 CC ?= cc
 CFLAGS ?= -std=c99 -Wall -Wextra -Werror -O2
@@ -42,7 +43,7 @@ M7_FLAGS = -mcpu=cortex-m7 -mthumb -mfpu=fpv5-d16 -mfloat-abi=hard
 M7_CFLAGS = -std=c99 -Wall -Wextra -Werror $(M4_OPT) $(M7_FLAGS) -ffunction-sections -fdata-sections -ffp-contract=off
 M7_OBJ = $(patsubst %.c,build/m7/%.o,$(LIB_SRC) m4/count_m4.c m4/demands.c m4/count_sets.c m4/startup.c)
 
-.PHONY: all host shared bench daqp-scan sanitize m4 run-m4 size-m4 m4-count run-m4-count m7-count run-m7-count clean
+.PHONY: all host shared bench daqp-scan sanitize m4 run-m4 size-m4 m4-count run-m4-count run-m4-count-each m7-count run-m7-count clean
 
 all: host
 host: build/host/flexbee_alloc_host build/host/libflexbee_alloc.a
@@ -117,6 +118,15 @@ build/m4/flexbee_alloc_count.elf: $(M4_LIB_OBJ) build/m4/m4/count_m4.o build/m4/
 	$(ARM_CC) $(M4_LDFLAGS) --specs=nano.specs --specs=rdimon.specs $(filter %.o,$^) -lm -lc -lrdimon -o $@
 
 run-m4-count: build/m4/flexbee_alloc_count.elf
+	$(QEMU_RUN) -M mps2-an386 -icount shift=0 -kernel $<
+
+# the same counter printing every call first ("each SET CALL STATUS INSTRUCTIONS ITERATIONS"): which calls are the max
+build/m4/m4/count_m4_each.o: m4/count_m4.c $(LIB_HDR) m4/demands.h m4/count_sets.h
+	@mkdir -p $(dir $@)
+	$(ARM_CC) $(M4_CFLAGS) $(CPPFLAGS_ALL) -DFLEXBEE_COUNT_EACH -c $< -o $@
+build/m4/flexbee_alloc_count_each.elf: $(M4_LIB_OBJ) build/m4/m4/count_m4_each.o build/m4/m4/demands.o build/m4/m4/count_sets.o build/m4/m4/startup.o m4/mps2_an386.ld
+	$(ARM_CC) $(M4_LDFLAGS) --specs=nano.specs --specs=rdimon.specs $(filter %.o,$^) -lm -lc -lrdimon -o $@
+run-m4-count-each: build/m4/flexbee_alloc_count_each.elf
 	$(QEMU_RUN) -M mps2-an386 -icount shift=0 -kernel $<
 
 build/m7/daqp/%.o: daqp/%.c $(LIB_HDR)

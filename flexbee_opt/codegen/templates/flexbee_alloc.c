@@ -649,11 +649,17 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
 #define FB_SOLVE fb_solve_hierarchy
 
 #else /* FB_EXACT_LEVELS */
-#ifndef FB_SHORTCUT_ITERATIONS /* the shortcut's LDPs end here (then level by level) */
-#define FB_SHORTCUT_ITERATIONS 35
+#ifndef FB_SHORTCUT_ITERATIONS /* the shortcut's LDPs end here (then the one a level up, or level by level) */
+#define FB_SHORTCUT_ITERATIONS 45
 #endif
 #ifndef FB_COLD_WRENCH_START
 #define FB_COLD_WRENCH_START 1
+#endif
+#ifndef FB_SHORTCUT_LADDER /* a failed shortcut tries the one a level up before going level by level */
+#define FB_SHORTCUT_LADDER 1
+#endif
+#ifndef FB_PASSES_FIRST /* 1: an uncertified soft-first level runs its near-miss passes before the hard attempt */
+#define FB_PASSES_FIRST 1
 #endif
 #ifndef FB_COLD_GUESS /* 0: a far call solves the levels one by one (the measured alternative) */
 #define FB_COLD_GUESS 1
@@ -671,6 +677,31 @@ static c_float fb_level_miss_sq(int start, int end) {
         miss_sq += miss * miss;
     }
     return miss_sq;
+}
+
+/* rho of a level's next soft solve (qp_hierarchy near_miss_rho): gain |miss|, within [FB_RHO_MIN, top] */
+static c_float fb_near_miss_rho(int start, int end, c_float gain, c_float top) {
+    c_float shrunk = gain * FB_C_SQRT(fb_level_miss_sq(start, end));
+    if (shrunk < FB_RHO_MIN) shrunk = FB_RHO_MIN;
+    return shrunk > top ? top : shrunk;
+}
+
+/* Whether the level's miss, in the wrench's own units, is within FB_NEAR_MISS_REACH x the tolerance of an
+ * ok (FB_ATTAINED_TOLERANCE x max(|w|, 1)) of being met (qp_hierarchy within_reach) */
+static int fb_within_reach(int start, int end, const flexbee_real wrench[6]) {
+    c_float miss_sq = 0, wrench_sq = 0, reach = (c_float)(FB_NEAR_MISS_REACH * FB_ATTAINED_TOLERANCE);
+    int row, i;
+    if (!(FB_NEAR_MISS_REACH > 0)) return 0;
+    for (i = 0; i < 6; i++) wrench_sq += (c_float)wrench[i] * (c_float)wrench[i];
+    for (row = start; row < end; row++) {
+        const c_float *m = fb_wrench_rows + FB_N * (row - FB_NC_HARD);
+        c_float miss = -ws_dupper[row];
+        for (i = 0; i < FB_N; i++) miss += m[i] * ws_u[i];
+        miss /= fb_wrench_scale[row - FB_NC_HARD];
+        miss_sq += miss * miss;
+    }
+    if (wrench_sq > 1) reach *= FB_C_SQRT(wrench_sq);
+    return miss_sq <= reach * reach;
 }
 
 /* The level's first rho (qp_hierarchy level_rho): FB_SOFT_RHO, times |targets| / FB_DEMAND_SCALE
@@ -737,22 +768,41 @@ static int fb_farkas_cannot_be_met(int start, int end) {
 }
 
 /* Before a far call's shortcut: 1 when the targets t of the wrench rows up to end cannot be met
- * together, by the test of fb_farkas_cannot_be_met with y = t itself: a force meeting them within the
- * shortcut's slab has c . f >= |t|^2 - FB_MET_SLAB |t|_1 (c = sum_r t_r a_r), and every force of the
- * polytopes c . f <= sum_i support_i(c_i). Its margin (1e-4 of the terms) also covers a level met and
- * then held within FB_MET_SLAB of what it achieved (the level-by-level path). */
+ * together, by the test of fb_farkas_cannot_be_met with y = the targets of the rows before the last
+ * (the moments) and y_last = t_last + k |t_before| for k = 0, -1, -2 (FB_TARGETS_OFFSETS): a force
+ * meeting them within the shortcut's slab has c . f >= sum_r y_r t_r - sum_r |y_r| FB_MET_SLAB
+ * (c = sum_r y_r a_r), and every force of the polytopes c . f <= sum_i support_i(c_i). y = t alone misses
+ * the demands whose Fz is too small for their moments (the moments need thrust the Fz target does not
+ * leave; Fz's multiplier below its target shows it): on the counters' box set y = t certified 12 far
+ * calls, the three 56, and the shortcuts that failed went from 57 to 4 (each further k costs ~350
+ * instructions a far call; k = 1, 2, 4, -4, -8 certified none more). Its margin (1e-4 of the terms) also covers a level met and then held
+ * within FB_MET_SLAB of what it achieved (the level-by-level path). */
+#define FB_TARGETS_OFFSETS 3
 static int fb_targets_cannot_be_met(int end) {
-    c_float c[FB_N], target_sq = 0, slack = 0, most = 0;
-    int row, i, k;
-    for (k = 0; k < FB_N; k++) c[k] = 0;
-    for (row = FB_NC_HARD; row < end; row++) {
+    static const c_float offsets[FB_TARGETS_OFFSETS] = {0, -1, -2};
+    const int last = end - 1;
+    const c_float *last_row = fb_wrench_rows + FB_N * (last - FB_NC_HARD);
+    const c_float t_last = ws_dupper[last], t_last_size = t_last > 0 ? t_last : -t_last;
+    c_float before[FB_N], before_sq = 0, before_slack = 0, before_norm;
+    int row, i, k, trial;
+    for (k = 0; k < FB_N; k++) before[k] = 0;
+    for (row = FB_NC_HARD; row < last; row++) {
         const c_float y = ws_dupper[row], size = y > 0 ? y : -y;
-        for (k = 0; k < FB_N; k++) c[k] += y * fb_wrench_rows[FB_N * (row - FB_NC_HARD) + k];
-        target_sq += y * y;
-        slack += size * (FB_MET_SLAB + (c_float)1e-4 * ((c_float)(4 * FB_THRUST_MAX) + size));
+        for (k = 0; k < FB_N; k++) before[k] += y * fb_wrench_rows[FB_N * (row - FB_NC_HARD) + k];
+        before_sq += y * y;
+        before_slack += size * (FB_MET_SLAB + (c_float)1e-4 * ((c_float)(4 * FB_THRUST_MAX) + size));
     }
-    for (i = 0; i < 4; i++) most += fb_nozzle_support(c + 3 * i);
-    return target_sq > 0 && most < target_sq - slack;
+    before_norm = FB_C_SQRT(before_sq);
+    for (trial = 0; trial < FB_TARGETS_OFFSETS; trial++) {
+        const c_float y = t_last + offsets[trial] * before_norm, size = y > 0 ? y : -y;
+        const c_float bound = before_sq + y * t_last;
+        const c_float slack = before_slack + size * (FB_MET_SLAB + (c_float)1e-4 * ((c_float)(4 * FB_THRUST_MAX) + t_last_size));
+        c_float c[FB_N], most = 0;
+        for (k = 0; k < FB_N; k++) c[k] = before[k] + y * last_row[k];
+        for (i = 0; i < 4; i++) most += fb_nozzle_support(c + 3 * i);
+        if (bound > 0 && most < bound - slack) return 1;
+    }
+    return 0;
 }
 
 /* The start of the next LDP as a list of rows (their sides in ws_sense): the working set is
@@ -823,6 +873,34 @@ static int fb_level_continue(int *iterations) {
     return exitflag;
 }
 
+/* A level that could not be met, missed by little: again with rho shrunk with the miss (qp_hierarchy
+ * near_miss_rho), from the working set it ended with; within reach of being met, a few more at a smaller
+ * gain (qp_hierarchy within_reach). Returns the last exit flag; *rho_last: the rho of the last solve. */
+#define FB_PASSES_REGULAR 1
+#define FB_PASSES_FINE 2
+static int fb_near_miss_passes(int start, int end, c_float first_rho, const flexbee_real wrench[6], int exitflag,
+                               int *iterations, c_float *rho_last, int stages) {
+    int passes = stages & FB_PASSES_REGULAR ? FB_NEAR_MISS_PASSES : 0, fine = 0;
+    c_float rho = stages & FB_PASSES_REGULAR ? first_rho : *rho_last, gain = FB_NEAR_MISS_GAIN;
+    while (!fb_ws_full && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL)) {
+        c_float shrunk = fb_near_miss_rho(start, end, gain, first_rho);
+        if (passes == 0 || shrunk >= FB_NEAR_MISS_STEP * rho) {
+            if (fine || !(stages & FB_PASSES_FINE) || end < FB_NC || !fb_within_reach(start, end, wrench)) break;
+            passes = FB_NEAR_MISS_FINE_PASSES;
+            gain = FB_NEAR_MISS_FINE_GAIN;
+            fine = 1;
+            shrunk = fb_near_miss_rho(start, end, gain, first_rho);
+            if (shrunk >= FB_NEAR_MISS_STEP * rho) break;
+        }
+        passes--;
+        rho = shrunk;
+        fb_settings.rho_soft = rho;
+        exitflag = fb_level_ldp_again(start, end, DAQP_SOFT, iterations);
+    }
+    *rho_last = rho;
+    return exitflag;
+}
+
 /* The level a call starts at (the shortcut of fb_solve_levels): for a near call the last call's first
  * level that could not be met, or its last level when it met them all; a far call guesses that only
  * the last level cannot be met (FB_COLD_GUESS: on the counters' box set 164 of 260 QP calls). The
@@ -837,26 +915,28 @@ static int fb_shortcut_level(int near) {
 
 static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv_forces[12], flexbee_real f[12]) {
     int i, row, level, start, end, exitflag = DAQP_EXIT_OPTIMAL, iterations = 0, near, soft, keep, first;
-    int shortcut = 0; /* 1 while the call's first LDP skips levels (fb_shortcut_level), 2 after */
+    int shortcut = 0, guess; /* 1 while the call's first LDP skips levels (fb_shortcut_level), 2 after */
     int known_unmet = -1; /* the level that cannot be met if the ones above it are (the shortcut failed) */
     int soft_now[FB_LEVELS]; /* whether this call's level could not be met */
     int level_start[FB_WS_MAX + 6], level_start_count, soft_first;
-    c_float first_rho;
+    int passes_done; /* the near-miss passes of this level ran before its hard attempt (FB_PASSES_FIRST) */
+    c_float first_rho, rho_last = 0;
     fb_set_level_bounds(wrench);
     near = FB_WARM_START && fb_near_last_solve(pinv_forces) && fb_level_memory;
     fb_ws_full = 0;
-    for (;;) { /* at most twice: the shortcut, then level by level if it failed */
+    guess = fb_shortcut_level(near);
+    if (!near && guess == FB_LEVELS - 1 && fb_targets_cannot_be_met(FB_NC - fb_level_sizes[FB_LEVELS - 1])) {
+        /* the far guess would fail (levels 1-2 cannot be met together; the box set: 'levels' in
+         * docs/codegen.md): level 2 soft if level 1 is met, from the shortcut a level up (or level by level) */
+        guess = FB_SHORTCUT_LADDER ? FB_LEVELS - 2 : 0;
+        known_unmet = FB_LEVELS - 2;
+    }
+    for (;;) { /* the shortcut, then (FB_SHORTCUT_LADDER) the one a level up, then level by level */
         fb_clear_sense(); /* the wrench rows start inactive */
         end = FB_NC_HARD;
         level = 0;
-        first = shortcut ? 0 : fb_shortcut_level(near);
-        if (!shortcut && !near && first == FB_LEVELS - 1 && fb_targets_cannot_be_met(FB_NC - fb_level_sizes[FB_LEVELS - 1])) {
-            /* the far guess would fail (levels 1-2 cannot be met together; the box set: 'levels' in
-             * docs/codegen.md): level by level at once, level 2 soft if level 1 is met */
-            first = 0;
-            known_unmet = FB_LEVELS - 2;
-            shortcut = 2;
-        }
+        first = guess;
+        shortcut = first > 0 ? 0 : 2;
         if (first > 0) {
             for (; level < first; level++) {
                 start = end;
@@ -894,6 +974,7 @@ static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv
             first_rho = fb_level_rho(start, end);
             fb_settings.rho_soft = first_rho;
             soft = -1;
+            passes_done = 0;
             /* met exactly if it can be: this level's rows hard (d_lower = d_upper = target); if that LDP
              * is infeasible, again from the same start with them soft. Soft first where the level is
              * expected not to be met: the last near call could not (fb_level_soft), the shortcut guesses
@@ -910,8 +991,17 @@ static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv
                 fb_mark_ws(level_start, level_start_count, start, end, DAQP_SOFT);
                 exitflag = fb_level_ldp(&iterations);
                 soft = 1;
-                if (!fb_ws_full && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL)
+                rho_last = first_rho;
+                if (FB_PASSES_FIRST && !fb_ws_full && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL)
                     && !fb_cannot_be_met(start, end, first_rho) && !fb_farkas_cannot_be_met(start, end)) {
+                    /* uncertified: the passes first (needed if it cannot be met), whose smaller rho makes
+                     * the certificates stronger, then the hard attempt only if still uncertified */
+                    exitflag = fb_near_miss_passes(start, end, first_rho, wrench, exitflag, &iterations, &rho_last,
+                                                   FB_PASSES_REGULAR);
+                    passes_done = 1; /* the fine ones only if the hard attempt fails (it may meet the level) */
+                }
+                if (!fb_ws_full && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL)
+                    && !fb_cannot_be_met(start, end, rho_last) && !fb_farkas_cannot_be_met(start, end)) {
                     int soft_rows[FB_WS_MAX];
                     c_float soft_u[FB_N];
                     const int count = fb_save_ws(soft_rows), soft_exitflag = exitflag;
@@ -941,21 +1031,9 @@ static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv
                     exitflag = fb_level_ldp(&iterations);
                 }
             }
-            if (soft) { /* missed by little: again with rho shrunk with the miss (qp_hierarchy near_miss_rho),
-                         * from the working set it ended with */
-                int pass;
-                c_float rho = first_rho;
-                for (pass = 0; pass < FB_NEAR_MISS_PASSES && !fb_ws_full
-                               && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL); pass++) {
-                    c_float shrunk = FB_NEAR_MISS_GAIN * FB_C_SQRT(fb_level_miss_sq(start, end));
-                    if (shrunk < FB_RHO_MIN) shrunk = FB_RHO_MIN;
-                    if (shrunk > first_rho) shrunk = first_rho;
-                    if (shrunk >= FB_NEAR_MISS_STEP * rho) break;
-                    rho = shrunk;
-                    fb_settings.rho_soft = rho;
-                    exitflag = fb_level_ldp_again(start, end, DAQP_SOFT, &iterations);
-                }
-            }
+            if (soft) /* missed by little: the near-miss passes */
+                exitflag = fb_near_miss_passes(start, end, first_rho, wrench, exitflag, &iterations, &rho_last,
+                                               passes_done ? FB_PASSES_FINE : FB_PASSES_REGULAR | FB_PASSES_FINE);
             fb_settings.rho_soft = FB_SOFT_RHO;
             if (shortcut == 1 && (fb_ws_full || (exitflag != DAQP_EXIT_OPTIMAL && exitflag != DAQP_EXIT_SOFT_OPTIMAL)))
                 break; /* the levels it held cannot be met together (or it did not finish): level by level */
@@ -970,13 +1048,14 @@ static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv
         }
         fb_settings.iter_limit = FLEXBEE_ALLOC_MAX_ITERATIONS;
         if (shortcut != 1) break;
-        /* the shortcut failed: its levels' targets back, then level by level (known_unmet: if its
-         * infeasible LDP held levels that were all met, the last of them is the one that cannot be) */
-        known_unmet = fb_ws_full || exitflag != DAQP_EXIT_INFEASIBLE ? -1 : level - 1;
+        /* the shortcut failed: its levels' targets back, then the shortcut a level up or level by level
+         * (known_unmet: if its infeasible LDP held levels that were all met, the last of them is the one
+         * that cannot be; a shortcut that did not finish tells nothing) */
+        if (!fb_ws_full && exitflag == DAQP_EXIT_INFEASIBLE) known_unmet = level - 1;
+        guess = FB_SHORTCUT_LADDER && !near && first > 1 ? first - 1 : 0;
         fb_set_level_bounds(wrench);
         fb_ws_full = 0;
         exitflag = DAQP_EXIT_OPTIMAL;
-        shortcut = 2;
     }
     return fb_levels_answer(exitflag, iterations, f);
 }

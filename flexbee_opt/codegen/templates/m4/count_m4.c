@@ -3,6 +3,7 @@
  * measured here first on a loop of known length. Prints, over semihosting:
  *   calibrate LOOPS INSTRUCTIONS_PER_LOOP TICKS
  *   status iterations qp_ticks pinv_ticks            (one line a demand of demands.c, in order)
+ *   each SET CALL STATUS INSTRUCTIONS ITERATIONS     (built with COUNT_EACH=1 only: every call of the sets)
  * and ends with one JSON line per seeded set of count_sets.c (the contract of issue 15), e.g.
  *   {"target": "m4f", "precision": "float32", "set": "box", "calls": 300, "median": 91234, "p99": 250210, "max": 353456}
  * with instructions per flexbee_alloc call (median, p99 = the ceil(0.99 calls)-th smallest, max); each
@@ -62,10 +63,15 @@ static void count_set(int set, unsigned long long instructions, unsigned long ti
         flexbee_real forces[12], alpha[4], beta[4], omega[4], ropes[12];
         unsigned long t0, t1;
         t0 = SYST_CVR;
-        (void)flexbee_alloc(flexbee_count_wrenches[set][d], NULL, forces, alpha, beta, omega, ropes);
+        const int status = flexbee_alloc(flexbee_count_wrenches[set][d], NULL, forces, alpha, beta, omega, ropes);
         t1 = SYST_CVR;
         /* instructions = ticks x (calibration instructions / calibration ticks), rounded */
         set_counts[d] = (unsigned long)((ticks_between(t0, t1) * instructions + ticks / 2) / ticks);
+#ifdef FLEXBEE_COUNT_EACH /* make run-m4-count COUNT_EACH=1: also "each SET CALL STATUS INSTRUCTIONS ITERATIONS" */
+        printf("each %d %d %d %lu %d\n", set, d, status, set_counts[d], flexbee_alloc_iterations());
+#else
+        (void)status;
+#endif
     }
     sort_counts(set_counts, FLEXBEE_COUNT_CALLS);
     printf("{\"target\": \"%s\", \"precision\": \"%s\", \"set\": \"%s\", \"calls\": %d, \"median\": %lu, "
