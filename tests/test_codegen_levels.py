@@ -15,6 +15,7 @@ import pytest
 
 from flexbee_opt.allocation import make_allocator
 from flexbee_opt.allocation.limits import limit_violation
+from flexbee_opt.analysis.wrench_tolerance import wrench_met
 from flexbee_opt.codegen import generate_allocator, write_demo_demands
 from flexbee_opt.codegen import toolchain as tc
 from flexbee_opt.codegen.generator import count_sets
@@ -30,6 +31,10 @@ N_BOX, N_WALK = 150, 100
 EDGE_DEMANDS = np.array([[0, 0, 11.76, 0, 0, 0], [0, 0, 40, 0, 0, 0], [0, 0, -12, 0, 0, 0], [0, 0, 12, 0, 0, 0.5],
                          [12, 0, 12, 0.3, 0, 0], [30, 30, 5, 1, 1, 1], [1e5, 0, 1e5, 0, 0, 1e4],
                          [-3e4, 2e4, -1e5, 5e3, 0, 0]])
+
+#: An attainable demand the levels meet only thanks to the fine near-miss passes (index 138 of the allocation
+#: benchmark's attainable box set; test_levels_meet_a_demand_just_within_reach_to_its_least_squares).
+NEAR_MISS_DEMAND = np.array([-3.460280517, -6.2232754267, 24.2948626522, 0.1278311095, -0.080051344, 0.0890262398])
 
 
 @pytest.fixture(scope="module")
@@ -113,6 +118,10 @@ def test_float32_levels_build_a_single_precision_core_equal_to_the_python_twin(t
     sanitized = tc.run_harness(project.path, wrenches, harness=tc.ASAN_HARNESS)
     np.testing.assert_array_equal(sanitized.status, c.status)
     # far beyond the attainable set too (the soft levels' rho grows with such targets: qp_hierarchy level_rho)
+    # a demand within reach of being met (the fine near-miss passes; test below) is met by the float C too
+    near = tc.run_harness(project.path, NEAR_MISS_DEMAND[None, :])
+    assert near.status[0] == STATUS_CODE["ok"]
+    assert wrench_met(NEAR_MISS_DEMAND, levels.effectiveness.matrix_paper @ near.forces[0])
     edge = tc.run_harness(project.path, EDGE_DEMANDS)
     edge_py = [levels.allocate(w) for w in EDGE_DEMANDS]
     np.testing.assert_array_equal(edge.status, [STATUS_CODE[r.status.value] for r in edge_py])
@@ -188,3 +197,70 @@ def test_float32_levels_core_on_the_cortex_m4f_prints_the_host_statuses(tmp_path
     counts = tc.count_instructions(project.path, "m4")
     assert [(line["target"], line["precision"], line["set"]) for line in counts.sets] == [
         ("m4f", "float32", "box"), ("m4f", "float32", "walk")]
+
+
+def true_set_support(c, thrust_max, alpha_max):
+    """NumPy mirror of the C's fb_nozzle_support: max c . f over {|f| <= T_max, tilt <= alpha_max}."""
+    horizontal, norm = np.hypot(c[0], c[1]), np.linalg.norm(c)
+    if c[2] >= norm * np.cos(alpha_max):
+        return thrust_max * norm
+    return max(0.0, thrust_max * (c[2] * np.cos(alpha_max) + horizontal * np.sin(alpha_max)))
+
+
+def targets_cannot_be_met(hierarchy, problem, targets, offsets) -> bool:
+    """NumPy mirror of the C's fb_targets_cannot_be_met for levels 1-2 (the moments, then Fz)."""
+    rows = hierarchy.wrench_rows[:4]
+    before = targets[:3] @ rows[:3]
+    before_sq = float(targets[:3] @ targets[:3])
+    margin = lambda y, t: abs(y) * (hierarchy.met_slab + 1e-4 * (4 * problem.thrust_max + abs(t)))
+    slack_before = sum(margin(t, t) for t in targets[:3])
+    for k in offsets:
+        y = targets[3] + k * np.sqrt(before_sq)
+        c = before + y * rows[3]
+        most = sum(true_set_support(c[3 * i:3 * i + 3], problem.thrust_max, problem.alpha_max) for i in range(4))
+        if before_sq + y * targets[3] > 0 and most < before_sq + y * targets[3] - slack_before - margin(y, targets[3]):
+            return True
+    return False
+
+
+def test_far_calls_targets_test_certifies_only_moments_and_fz_that_cannot_be_met(levels):
+    # Before a far call's shortcut (moments and Fz held at their targets, Fx/Fy soft) the C tries three
+    # Farkas vectors: y = the targets, and Fz's multiplier lowered by one and two |moment targets| (a Fz
+    # too small for the moments: they need more thrust than it leaves). Any y is a valid certificate, so
+    # every demand certified must have no force in the polytope meeting moments and Fz (the hard LDP in
+    # double is infeasible), and the lowered multipliers must certify demands y = t misses.
+    hierarchy, problem = levels.hierarchy, levels.problem
+    wrenches = count_sets(levels.params)["box"]
+    rows = np.vstack([hierarchy.hard_rows, hierarchy.wrench_rows[:4]])
+    certified = {offsets: 0 for offsets in ((0,), (0, -1, -2))}
+    for w in wrenches:
+        targets = hierarchy.targets(w)
+        upper = np.concatenate([hierarchy.hard_upper, targets[:4] + hierarchy.met_slab])
+        lower = np.concatenate([np.full(len(hierarchy.hard_upper), -1e30), targets[:4] - hierarchy.met_slab])
+        _, _, flag, _ = daqp.solve(np.eye(12), np.zeros(12), rows, upper, lower,
+                                   np.zeros(len(upper), dtype=np.int32), primal_tol=1e-9)
+        for offsets in certified:
+            if targets_cannot_be_met(hierarchy, problem, targets, offsets):
+                assert flag == -1  # infeasible: the certificate was right
+                certified[offsets] += 1
+    assert certified[(0, -1, -2)] >= 3 * certified[(0,)] >= 30  # measured in the C: 56 against 12 of 300
+
+
+def test_levels_meet_a_demand_just_within_reach_to_its_least_squares(levels, monkeypatch):
+    # An attainable demand (the exact SOCP says so) whose Fx/Fy the levels meet only to the soft level's
+    # least squares: after the near-miss passes its miss (84 mN) is within a few tolerances, and the fine
+    # passes (qp_hierarchy within_reach) bring it within the benchmarks' 1e-3 (25 mN), as the weighted qp
+    # meets it; without them it stays degraded. Index 138 of the allocation benchmark's attainable box set.
+    from flexbee_opt.allocation import qp_hierarchy
+    from flexbee_opt.analysis.attainable import AttainabilityProblem, AttainabilitySolver, Verdict
+
+    w = NEAR_MISS_DEMAND
+    assert AttainabilitySolver(AttainabilityProblem.from_params(levels.params)).check(w).verdict is Verdict.ATTAINABLE
+    paper = levels.effectiveness.matrix_paper
+    result = levels.allocate(w)
+    assert result.status.value == "ok" and wrench_met(w, paper @ result.forces_flat)
+    assert wrench_met(w, paper @ make_allocator("qp").allocate(w).forces_flat)
+    monkeypatch.setattr(qp_hierarchy, "NEAR_MISS_REACH", 0.0)
+    without = make_allocator("qp", priorities="levels").allocate(w)
+    assert not wrench_met(w, paper @ without.forces_flat)
+    assert np.linalg.norm((paper @ without.forces_flat - w)[:2]) > 3 * np.linalg.norm((paper @ result.forces_flat - w)[:2])

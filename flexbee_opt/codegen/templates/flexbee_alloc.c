@@ -983,7 +983,8 @@ static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv
              * else it is tried from the soft LDP's working set (the same answers, fewer iterations) */
             soft_first = shortcut == 1 ? (near ? fb_level_soft[level] : FB_COLD_GUESS && level == FB_LEVELS - 1)
                                        : (near && fb_level_soft[level]) || (level > 0 && soft_now[level - 1]);
-            if (level == known_unmet) { /* the shortcut's infeasible LDP proved it, the levels above being met */
+            if (level == known_unmet && (level == 0 || !soft_now[level - 1])) {
+                /* the shortcut's infeasible LDP (or the targets test) proved it, the levels above being met */
                 fb_mark_ws(level_start, level_start_count, start, end, DAQP_SOFT);
                 exitflag = fb_level_ldp(&iterations);
                 soft = 1;
