@@ -777,9 +777,11 @@ static int fb_farkas_cannot_be_met(int start, int end) {
  * calls, the three 56, and the shortcuts that failed went from 57 to 4 (each further k costs ~350
  * instructions a far call; k = 1, 2, 4, -4, -8 certified none more). Its margin (1e-4 of the terms) also covers a level met and then held
  * within FB_MET_SLAB of what it achieved (the level-by-level path). */
+#ifndef FB_TARGETS_OFFSETS /* 1..3: how many of the offsets k the test tries */
 #define FB_TARGETS_OFFSETS 3
+#endif
 static int fb_targets_cannot_be_met(int end) {
-    static const c_float offsets[FB_TARGETS_OFFSETS] = {0, -1, -2};
+    static const c_float offsets[3] = {0, -1, -2};
     const int last = end - 1;
     const c_float *last_row = fb_wrench_rows + FB_N * (last - FB_NC_HARD);
     const c_float t_last = ws_dupper[last], t_last_size = t_last > 0 ? t_last : -t_last;
