@@ -28,7 +28,8 @@ The generated C (``flexbee codegen allocator --priorities hierarchy``) runs the 
 first hard equalities (met exactly: an LDP with unit rows and the identity Hessian); only when that LDP
 is infeasible (the level cannot be met given the earlier ones) are they soft, with the larger
 ``EXACT_SOFT_RHO`` (``level_rho``, ``near_miss_rho``), and held within ``EXACT_SLAB`` for the levels
-below (a met level within ``MET_SLAB``). A demand that every level
+below (a met level within ``MET_SLAB``); re-solved with a smaller rho while the miss shrinks, and on the
+last level with a smaller gain still where it is within reach of an ``ok`` (``within_reach``). A demand that every level
 meets is then answered by min |f|^2 subject to A f = w in the polytope exactly (the weighted ``qp``'s
 answer up to its rho / weight trade-off), with no soft pivot of 1e-4 in the factorisation: measured,
 a float DAQP solves these hard LDPs and soft rows at rho >= 1e-3 to the 5 mN of its double twin,
@@ -64,17 +65,21 @@ EXACT_SOFT_RHO = 1e-1
 MET_SLAB = 1e-5
 #: rho = NEAR_MISS_GAIN x the last soft solve's miss for the next one (PriorityHierarchy.near_miss_rho).
 #: 0.005 with 8 passes met one more attainable demand of 527 (0.9905) at +19 % instructions in the float
-#: C and its forces off the twin's tolerance on 0.3-0.4 % of the box (docs/codegen.md).
+#: C and its forces off the twin's tolerance on 0.3-0.4 % of the box (docs/codegen.md): hence that gain
+#: only within reach (NEAR_MISS_REACH).
 NEAR_MISS_GAIN = 0.02
 #: At most this many such solves after the first, each while rho shrinks below NEAR_MISS_STEP x the last
 #: (the miss shrinks by about NEAR_MISS_GAIN |lambda| a solve).
 NEAR_MISS_PASSES = 4
 NEAR_MISS_STEP = 0.5
-#: A level whose miss after those passes is within NEAR_MISS_REACH x ATTAINED_TOLERANCE x max(|w|, 1) of
-#: being met (the relative wrench error of an ``ok``; |w| the demand solved for) gets up to
-#: NEAR_MISS_FINE_PASSES more, at the smaller gain NEAR_MISS_FINE_GAIN (multipliers ~|miss| / rho up to
-#: 1 / NEAR_MISS_FINE_GAIN, still small there since the miss is): such a demand is met to its least
-#: squares, where the soft level's rho |lambda| alone kept it off (docs/codegen.md, coverage). 0: none.
+#: The last level, if its miss after those passes is within NEAR_MISS_REACH x ATTAINED_TOLERANCE x
+#: max(|w|, 1) of being met (the relative wrench error of an ``ok``; |w| the demand solved for), gets up
+#: to NEAR_MISS_FINE_PASSES more at the smaller gain NEAR_MISS_FINE_GAIN (the fine passes; multipliers
+#: ~|miss| / rho up to 1 / NEAR_MISS_FINE_GAIN, where the miss is small): such a demand is met to its
+#: least squares, where the soft level's rho |lambda| alone kept it off. Measured (docs/codegen.md,
+#: coverage): the allocation benchmark's attainable box demand 138 (Fx/Fy 84 mN off, 3.3 tolerances) is met
+#: (19.6 mN), coverage 0.989 -> 0.9905 (the weighted qp's); reach 4 the same; on every level instead of
+#: the last one no demand more, and the float C's max +5 %. 0: none.
 NEAR_MISS_REACH = 5.0
 NEAR_MISS_FINE_GAIN = 0.005
 NEAR_MISS_FINE_PASSES = 4
