@@ -650,15 +650,18 @@ static int fb_solve_hierarchy(const flexbee_real wrench[6], const flexbee_real p
 
 #else /* FB_EXACT_LEVELS */
 #ifndef FB_SHORTCUT_ITERATIONS /* the shortcut's LDPs end here (then the one a level up, or level by level) */
-#define FB_SHORTCUT_ITERATIONS 45
+#define FB_SHORTCUT_ITERATIONS 45 /* 35 cut right guesses of 36-39 iterations short: box max 417 080 -> 392 080 */
 #endif
 #ifndef FB_COLD_WRENCH_START
 #define FB_COLD_WRENCH_START 1
 #endif
-#ifndef FB_SHORTCUT_LADDER /* a failed shortcut tries the one a level up before going level by level */
+#ifndef FB_SHORTCUT_LADDER /* a failed far shortcut tries the one a level up before going level by level
+                            * (0: level by level at once; M4F box max 417 440 against 392 080) */
 #define FB_SHORTCUT_LADDER 1
 #endif
-#ifndef FB_PASSES_FIRST /* 1: an uncertified soft-first level runs its near-miss passes before the hard attempt */
+#ifndef FB_PASSES_FIRST /* an uncertified soft-first level runs its regular near-miss passes before the hard
+                         * attempt, whose smaller rho makes the certificates stronger (0: after; box median
+                         * 100 720 against 99 320) */
 #define FB_PASSES_FIRST 1
 #endif
 #ifndef FB_COLD_GUESS /* 0: a far call solves the levels one by one (the measured alternative) */
