@@ -28,7 +28,8 @@ The generated C (``flexbee codegen allocator --priorities hierarchy``) runs the 
 first hard equalities (met exactly: an LDP with unit rows and the identity Hessian); only when that LDP
 is infeasible (the level cannot be met given the earlier ones) are they soft, with the larger
 ``EXACT_SOFT_RHO`` (``level_rho``, ``near_miss_rho``), and held within ``EXACT_SLAB`` for the levels
-below (a met level within ``MET_SLAB``). A demand that every level
+below (a met level within ``MET_SLAB``); re-solved with a smaller rho while the miss shrinks, and on the
+last level with a smaller gain still where it is within reach of an ``ok`` (``within_reach``). A demand that every level
 meets is then answered by min |f|^2 subject to A f = w in the polytope exactly (the weighted ``qp``'s
 answer up to its rho / weight trade-off), with no soft pivot of 1e-4 in the factorisation: measured,
 a float DAQP solves these hard LDPs and soft rows at rho >= 1e-3 to the 5 mN of its double twin,
@@ -43,6 +44,7 @@ from dataclasses import dataclass
 import daqp
 import numpy as np
 
+from .base import ATTAINED_TOLERANCE
 from .qp_backends import DAQP_INF, QPSolution
 from .qp_problem import N_FORCES, N_NOZZLES, AllocationQP
 
@@ -63,12 +65,24 @@ EXACT_SOFT_RHO = 1e-1
 MET_SLAB = 1e-5
 #: rho = NEAR_MISS_GAIN x the last soft solve's miss for the next one (PriorityHierarchy.near_miss_rho).
 #: 0.005 with 8 passes met one more attainable demand of 527 (0.9905) at +19 % instructions in the float
-#: C and its forces off the twin's tolerance on 0.3-0.4 % of the box (docs/codegen.md).
+#: C and its forces off the twin's tolerance on 0.3-0.4 % of the box (docs/codegen.md): hence that gain
+#: only within reach (NEAR_MISS_REACH).
 NEAR_MISS_GAIN = 0.02
 #: At most this many such solves after the first, each while rho shrinks below NEAR_MISS_STEP x the last
 #: (the miss shrinks by about NEAR_MISS_GAIN |lambda| a solve).
 NEAR_MISS_PASSES = 4
 NEAR_MISS_STEP = 0.5
+#: The last level, if its miss after those passes is within NEAR_MISS_REACH x ATTAINED_TOLERANCE x
+#: max(|w|, 1) of being met (the relative wrench error of an ``ok``; |w| the demand solved for), gets up
+#: to NEAR_MISS_FINE_PASSES more at the smaller gain NEAR_MISS_FINE_GAIN (the fine passes; multipliers
+#: ~|miss| / rho up to 1 / NEAR_MISS_FINE_GAIN, where the miss is small): such a demand is met to its
+#: least squares, where the soft level's rho |lambda| alone kept it off. Measured (docs/codegen.md,
+#: coverage): the allocation benchmark's attainable box demand 138 (Fx/Fy 84 mN off, 3.3 tolerances) is met
+#: (19.6 mN), coverage 0.989 -> 0.9905 (the weighted qp's); reach 4 the same; on every level instead of
+#: the last one no demand more, and the float C's max +5 %. 0: none.
+NEAR_MISS_REACH = 5.0
+NEAR_MISS_FINE_GAIN = 0.005
+NEAR_MISS_FINE_PASSES = 4
 #: The slab of a level that could not be met (exact levels): wider than SLAB, so that a float
 #: factorisation does not meet a held level's two sides and a vertex's facets in one degenerate working
 #: set. Float core against its double twin, 300 box demands: 23 fallbacks at 1e-5, 18 at 1e-4, 2 at 1e-3
@@ -126,7 +140,15 @@ class PriorityHierarchy:
             return self.soft_rho
         return float(self.soft_rho * max(1.0, float(np.linalg.norm(level_targets)) / self.demand_scale))
 
-    def near_miss_rho(self, miss, rho_first: float | None = None) -> float:
+    def within_reach(self, miss, start: int, end: int, wrench_norm: float) -> bool:
+        """Whether a level's miss (its rows' residuals, rows start..end of the level order) is within
+        NEAR_MISS_REACH of the tolerance of an ``ok`` (exact levels): its error in the wrench's own units
+        (residual / wrench_scale) against NEAR_MISS_REACH x ATTAINED_TOLERANCE x max(|w|, 1)."""
+        wrench_miss = np.asarray(miss, dtype=float) / self.wrench_scale[start:end]
+        return bool(self.exact and np.linalg.norm(wrench_miss)
+                    <= NEAR_MISS_REACH * ATTAINED_TOLERANCE * max(1.0, float(wrench_norm)))
+
+    def near_miss_rho(self, miss, rho_first: float | None = None, gain: float = NEAR_MISS_GAIN) -> float:
         """rho of the next soft solve of a level that cannot be met (exact levels), from the last one's
         miss (its rows' residuals): NEAR_MISS_GAIN |miss|, within [SOFT_RHO, soft_rho]. A demand just
         outside the polytope is then met to its least squares (as the weighted qp and the hierarchy meet
@@ -134,7 +156,7 @@ class PriorityHierarchy:
         precision's reach. Continuous in the miss, so the float C's slightly different miss gives a
         slightly different rho, not another branch."""
         top = self.soft_rho if rho_first is None else rho_first
-        return float(min(top, max(SOFT_RHO, NEAR_MISS_GAIN * float(np.linalg.norm(miss)))))
+        return float(min(top, max(SOFT_RHO, gain * float(np.linalg.norm(miss)))))
 
     def targets(self, wrench) -> np.ndarray:
         """The wrench rows' right-hand sides (6) for the demand, in level order."""
@@ -143,6 +165,7 @@ class PriorityHierarchy:
     def solve(self, wrench, primal_tol: float = 1e-9) -> QPSolution:
         """The levels one after the other with DAQP (double), each from scratch."""
         targets = self.targets(wrench)
+        wrench_norm = float(np.linalg.norm(np.asarray(wrench, dtype=float)))
         n_hard = len(self.hard_upper)
         rows = np.vstack([self.hard_rows, self.wrench_rows])
         upper = np.concatenate([self.hard_upper, targets])
@@ -160,16 +183,26 @@ class PriorityHierarchy:
             if exitflag not in (1, 2):  # it cannot be met (or exact=False): soft rows
                 sense[start:end] = DAQP_SOFT
                 rho = first = self.level_rho(upper[start:end])
-                for attempt in range(1 + (NEAR_MISS_PASSES if self.exact else 0)):
+                passes, gain, fine = (NEAR_MISS_PASSES if self.exact else 0), NEAR_MISS_GAIN, False
+                while True:
                     x, _, exitflag, info = daqp.solve(identity, zeros, rows[:end], upper[:end], lower[:end],
                                                       sense[:end], rho_soft=rho, primal_tol=primal_tol)
                     iterations += int(info["iterations"])
-                    if exitflag not in (1, 2) or attempt == NEAR_MISS_PASSES:
+                    if exitflag not in (1, 2) or not self.exact:
                         break
                     # a level missed by little: again with rho shrunk with that miss (near_miss_rho)
-                    shrunk = self.near_miss_rho(rows[start:end] @ np.asarray(x, dtype=float) - upper[start:end], first)
-                    if shrunk >= NEAR_MISS_STEP * rho:
-                        break
+                    miss = rows[start:end] @ np.asarray(x, dtype=float) - upper[start:end]
+                    shrunk = self.near_miss_rho(miss, first, gain)
+                    if passes == 0 or shrunk >= NEAR_MISS_STEP * rho:
+                        # within reach of being met: a few more at the smaller gain (within_reach)
+                        if fine or level < len(self.level_sizes) - 1 or not self.within_reach(
+                                miss, start - n_hard, end - n_hard, wrench_norm):
+                            break
+                        passes, gain, fine = NEAR_MISS_FINE_PASSES, NEAR_MISS_FINE_GAIN, True
+                        shrunk = self.near_miss_rho(miss, first, gain)
+                        if shrunk >= NEAR_MISS_STEP * rho:
+                            break
+                    passes -= 1
                     rho = shrunk
             x = np.asarray(x, dtype=float)
             if exitflag not in (1, 2) or not np.isfinite(x).all():
