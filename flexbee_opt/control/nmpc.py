@@ -50,6 +50,7 @@ from ..dynamics import DRAG_SMOOTHING, STATE
 from ..effectiveness import N_NOZZLES
 from ..params import FlexbeeParams
 from ..rotations import balancing_attitude, euler_from_quat, rotation_from_quat_np
+from .adaptation import ActuationEstimator, AdaptationSettings
 from .base import ControlOutput, Controller, Mode, Reference, Trajectory
 from .compiled import compiler_available
 from .nmpc_solvers import Guess, OcpInstance, SolveResult, make_solver
@@ -121,14 +122,18 @@ class NmpcController(Controller):
     which :func:`~flexbee_opt.simulation.simulate` passes on (the conditions' compute delay, 5 ms under
     ``lab``), else 0. ``drag``: (quadratic (3) [N/(m/s)^2], linear (3) [N/(m/s)]) body-axis drag coefficients of
     the prediction model; None (the default): the flight's, which ``simulate()`` passes on (its conditions'
-    drag: none under ``ideal``), else none.
+    drag: none under ``ideal``), else none. ``adaptation`` (default True): estimate a thrust-gain error and a CoM
+    offset from the same prediction errors (:class:`~flexbee_opt.control.adaptation.ActuationEstimator`, tuned by
+    ``adaptation_settings``) and predict with them: the force and moment errors they cause turn with the forces,
+    which the constant estimates cannot follow; False: the prediction keeps the nominal fans and CoM.
     """
 
     def __init__(self, params: FlexbeeParams | None = None, *, trajectory: Trajectory | None = None,
                  fallback: Controller | None = None, solver: str = "rti", solver_options: dict | None = None,
                  settings: NmpcSettings | None = None, model_parameters=None, compiled: bool | None = None,
                  cache_dir: str | Path | None = None, disturbance_gain: float = 0.1, moment_gain: float = 0.1,
-                 delay: float | None = None, drag=None):
+                 delay: float | None = None, drag=None, adaptation: bool = True,
+                 adaptation_settings: AdaptationSettings | None = None):
         self.params = params if params is not None else FlexbeeParams()
         self.ocp = NmpcOcp(self.params, settings)
         self.settings = self.ocp.settings
@@ -152,6 +157,12 @@ class NmpcController(Controller):
         if not 0.0 <= moment_gain <= 1.0:
             raise ValueError(f"moment_gain must be in [0, 1], got {moment_gain!r}")
         self.moment_gain = float(moment_gain)
+        if not isinstance(adaptation, bool):
+            raise ValueError(f"adaptation must be True or False, got {adaptation!r}")
+        if adaptation_settings is not None and not isinstance(adaptation_settings, AdaptationSettings):
+            raise ValueError(f"adaptation_settings must be AdaptationSettings, got {type(adaptation_settings).__name__}")
+        #: the thrust-gain and CoM estimate (None: off)
+        self.adaptation = ActuationEstimator(adaptation_settings) if adaptation else None
         self._delay_given = delay is not None
         self.delay = self._checked_delay(0.0 if delay is None else delay)
         self._drag_given = drag is not None
@@ -208,6 +219,8 @@ class NmpcController(Controller):
         self.disturbance_estimate = np.zeros(3)  #: estimated constant world force [N]
         self.moment_estimate = np.zeros(3)  #: estimated constant body moment [N m]
         self.disturbance_holds = 0  #: steps the estimate was held because the nozzles were being re-aimed
+        if self.adaptation is not None:
+            self.adaptation.reset()
         self._earlier_forces: np.ndarray | None = None  # the forces commanded the period before the last
         self._previous_step: tuple[float, np.ndarray] | None = None  # (t, z) of the last compute (z: 25)
         # the commands sent, (time it acts [s], forces (12)), oldest first; the hover input before any
@@ -265,7 +278,8 @@ class NmpcController(Controller):
         blocks[:, st.attitude] = q_ref
         blocks[:, st.angular_velocity] = [r.angular_velocity for r in refs]
         force_body = np.einsum("kji,kj->ki", rotation_from_quat_np(q_ref), force_world)
-        blocks[:, st.force] = np.tile(force_body / 4.0, (1, 4))
+        # split equally over fans of the estimated gain (the prediction scales each applied force by it)
+        blocks[:, st.force] = np.tile(force_body / (4.0 * (1.0 + self._thrust_gain_error())), (1, 4))
         blocks[:, st.lock_e1] = np.tile([1.0, 0.0, 0.0], 4)
         blocks[:, st.lock_e2] = np.tile([0.0, 1.0, 0.0], 4)
         weights = self.settings.weights
@@ -277,17 +291,23 @@ class NmpcController(Controller):
             u, e1, e2 = direction_basis(alpha, beta)  # (stages, 4, 3)
             # reference thrusts: least squares fit of the hover force along the scheduled directions
             thrusts = np.einsum("kij,kj->ki", np.linalg.pinv(np.swapaxes(u, 1, 2)), force_body[stages])
+            thrusts = thrusts / (1.0 + self._thrust_gain_error())
             thrusts = np.clip(thrusts, prm.thrust_min, prm.thrust_max)
             blocks[stages, st.force] = (thrusts[:, :, None] * u).reshape(stages.size, -1)
             blocks[stages, st.lock_e1] = e1.reshape(stages.size, -1)
             blocks[stages, st.lock_e2] = e2.reshape(stages.size, -1)
         return blocks, locked
 
+    def _thrust_gain_error(self) -> float:
+        return 0.0 if self.adaptation is None else self.adaptation.gain_error
+
     def _prediction_parameters(self) -> np.ndarray:
-        """The OCP's model parameters: the vehicle with the estimated wind force, the moment estimate, the drag."""
+        """The OCP's model parameters: the vehicle with the estimated wind force, the moment estimate, the drag,
+        the estimated thrust-gain error (each fan) and CoM offset."""
         p = self.model_parameters.copy()
         p[self.ocp.model.parameters.wind] += self.disturbance_estimate
-        return np.concatenate([p, self.moment_estimate, self.drag])
+        offset = np.zeros(3) if self.adaptation is None else self.adaptation.com_offset
+        return np.concatenate([p, self.moment_estimate, self.drag, np.full(4, self._thrust_gain_error()), offset])
 
     def _segments(self, t0: float, t1: float) -> list[tuple[float, np.ndarray]]:
         """(duration, commanded forces) pieces covering [t0, t1) from the commands sent."""
@@ -330,13 +350,26 @@ class NmpcController(Controller):
         layout = self.ocp.model.parameters
         mass, inertia = self.model_parameters[layout.mass], self.model_parameters[layout.inertia]
         innovation = mass * (z[STATE.velocity] - predicted[STATE.velocity]) / self.dt
+        moment = inertia * (z[STATE.angular_velocity] - predicted[STATE.angular_velocity]) / self.dt
+        transfer = np.zeros(6)
+        if self.adaptation is not None:
+            # the gain and CoM estimate first; the constant estimates integrate what it leaves unexplained and
+            # give back the mean part of its step (transfer), so that only the turning part of the prediction moves
+            p = self._prediction_parameters()
+            sensitivity = 0.5 * (np.asarray(self.ocp.adaptation_sensitivity(previous[1], p))
+                                 + np.asarray(self.ocp.adaptation_sensitivity(z, p)))
+            explained, transfer = self.adaptation.step(
+                sensitivity, np.concatenate([innovation, moment]),
+                np.concatenate([self.disturbance_estimate, self.moment_estimate]),
+                z[ACTUATOR].reshape(N_NOZZLES, 3).sum(axis=0), self.dt, mass * self.params.gravity)
+            innovation, moment = innovation - explained[0:3], moment - explained[3:6]
         # bounded: a disturbance beyond half the weight is a fault, not something to integrate
         bound = 0.5 * mass * self.params.gravity
-        self.disturbance_estimate = np.clip(self.disturbance_estimate + self.disturbance_gain * innovation,
-                                            -bound, bound)
-        moment = inertia * (z[STATE.angular_velocity] - predicted[STATE.angular_velocity]) / self.dt
+        self.disturbance_estimate = np.clip(self.disturbance_estimate + self.disturbance_gain * innovation
+                                            - transfer[0:3], -bound, bound)
         moment_bound = 0.25 * self.params.thrust_max * self.params.arm_length  # a quarter of one nozzle's
-        self.moment_estimate = np.clip(self.moment_estimate + self.moment_gain * moment, -moment_bound, moment_bound)
+        self.moment_estimate = np.clip(self.moment_estimate + self.moment_gain * moment - transfer[3:6],
+                                       -moment_bound, moment_bound)
 
     def _send(self, t: float, forces: np.ndarray) -> None:
         """Remember a command that acts from ``t + delay`` (and forget those that no longer act)."""

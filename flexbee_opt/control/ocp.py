@@ -7,7 +7,10 @@ of the attitude limit. The applied forces follow the command with the actuators'
 a' = (u - a) / tau (tau: the slower of fan lag and servo loop), a body moment disturbance M_d
 (a parameter, estimated by the controller) adds J^-1 M_d to the angular acceleration, and the vehicle's
 body-axis drag of its velocity, -(|v_b| c_q + c_l) v_b (the plant's form, coefficients a parameter: the
-flight's), its acceleration; RK4 over each interval:
+flight's), its acceleration. Each nozzle's applied force acts times (1 + g_i) (a thrust-gain error, a parameter)
+and the nozzle moments, taken about the geometric centre, get -r x F about a centre of mass at r (a parameter;
+the plant's form); the controller estimates both (:mod:`.adaptation`), zero is the nominal vehicle. RK4 over each
+interval:
 
     min  1/2 sum_k |r_k(x_k, u_k)|^2 + 1/2 |r_N(x_N)|^2 + rho sum_k s_k
     s.t. x_{k+1} = RK4(x_k, u_k),                      k = 0 .. N-1
@@ -154,14 +157,18 @@ class StageReference:
 
 
 class ParameterLayout:
-    """The OCP's parameter vector: model parameters, body moment disturbance, drag coefficients, last
-    commanded forces, then N + 1 stage blocks."""
+    """The OCP's parameter vector: model parameters, body moment disturbance, drag coefficients, thrust-gain
+    errors and CoM offset, last commanded forces, then N + 1 stage blocks."""
 
     model = slice(0, PARAMETERS.size)
     moment = slice(PARAMETERS.size, PARAMETERS.size + 3)  #: body moment disturbance [N m]
     #: body-axis drag of the velocity, as the plant's: quadratic (3) [N/(m/s)^2] and linear (3) [N/(m/s)]
     drag = slice(PARAMETERS.size + 3, PARAMETERS.size + 9)
-    previous_force = slice(PARAMETERS.size + 9, PARAMETERS.size + 21)
+    #: per nozzle, its force over the one the model's forces say, minus 1 (0: the nominal fan) [1]
+    thrust_gain = slice(PARAMETERS.size + 9, PARAMETERS.size + 13)
+    #: the centre of mass from the geometric centre the nozzle moments are taken about [m, body]
+    com_offset = slice(PARAMETERS.size + 13, PARAMETERS.size + 16)
+    previous_force = slice(PARAMETERS.size + 16, PARAMETERS.size + 28)
     stage = StageReference()
 
     def __init__(self, horizon: int):
@@ -211,8 +218,10 @@ class NmpcOcp:
         # bound (the servo loop's 0.02 s instead made it 2/3 of it: 10.6 cm on lab circle_limit, 2.1 with this)
         self.lead_max = float(s.lead_max if s.lead_max is not None
                               else self.actuator_time_constant * prm.servo_rope_rate_max / prm.rope_radius)
-        self.n_model_parameters = self.layout.drag.stop  #: model p, the moment disturbance and the drag
+        #: model p, the moment disturbance, the drag, the thrust-gain errors and the CoM offset
+        self.n_model_parameters = self.layout.com_offset.stop
         self.rate = self._rate()
+        self.adaptation_sensitivity = self._adaptation_sensitivity()
         self.step = self._rk4_step()
         self.advance = self._advance()
         self._build()
@@ -223,8 +232,14 @@ class NmpcOcp:
         drag, and the actuators' response to the command (the slack does not enter)."""
         z, u, p = ca.SX.sym("z", NX), ca.SX.sym("u", NU), ca.SX.sym("p", self.n_model_parameters)
         body, applied, p_model = z[0:NX_BODY], z[ACTUATOR], p[self.layout.model]
-        body_rate = self.model.f(body, applied, p_model)
+        # each nozzle's force (and with it its moment: the wrench is homogeneous in it) times its gain
+        gains = 1.0 + p[self.layout.thrust_gain]
+        acting = ca.vertcat(*[gains[i] * applied[3 * i:3 * i + 3] for i in range(N_NOZZLES)])
+        body_rate = self.model.f(body, acting, p_model)
         inertia, mass = p_model[self.model.parameters.inertia], p_model[self.model.parameters.mass]
+        # the nozzle moments are about the geometric centre: about the CoM add -r x F (the plant's form)
+        force = sum(acting[3 * i:3 * i + 3] for i in range(N_NOZZLES))
+        com_moment = -ca.cross(p[self.layout.com_offset], force)
         # drag of the ground velocity in body axes, the plant's form (it knows no wind: the force estimate
         # takes the rest): -(|v_b| c_q + c_l) v_b, smooth at rest
         rotation = rotation_from_quat(body[STATE.quaternion])
@@ -232,9 +247,25 @@ class NmpcOcp:
         drag = p[self.layout.drag]
         drag_body = body_drag(v_body, drag[0:3], drag[3:6])
         disturbance = ca.vertcat(ca.SX.zeros(3), ca.mtimes(rotation, drag_body) / mass, ca.SX.zeros(4),
-                                 p[self.layout.moment] / inertia)
+                                 (p[self.layout.moment] + com_moment) / inertia)
         zdot = ca.vertcat(body_rate + disturbance, (u[0:N_FORCES] - applied) / self.actuator_time_constant)
         return ca.Function("nmpc_rate", [z, u, p], [zdot], ["z", "u", "p"], ["zdot"])
+
+    def _adaptation_sensitivity(self) -> ca.Function:
+        """d(m v', J w') / d(g, r) (6 x 4) at z: g one thrust-gain error of all four fans, r the CoM offset; the
+        regressor of :class:`~flexbee_opt.control.adaptation.ActuationEstimator` (the prediction's own)."""
+        z, p = ca.SX.sym("z", NX), ca.SX.sym("p", self.n_model_parameters)
+        gain, offset = ca.SX.sym("g"), ca.SX.sym("r", 3)
+        lay, parameters = self.layout, self.model.parameters
+        p_theta = ca.vertcat(p[0:lay.thrust_gain.start], p[lay.thrust_gain] + gain, offset,
+                             p[lay.com_offset.stop:self.n_model_parameters])
+        zdot = self.rate(z, ca.SX.zeros(NU), p_theta)
+        scaled = ca.vertcat(p[parameters.mass] * zdot[STATE.velocity],
+                            p[parameters.inertia] * zdot[STATE.angular_velocity])
+        theta = ca.vertcat(gain, offset)
+        # at the estimate p carries (gain 0 on top of p's gains, the offset p's)
+        jacobian = ca.substitute(ca.jacobian(scaled, theta), theta, ca.vertcat(0, p[lay.com_offset]))
+        return ca.Function("nmpc_adaptation_sensitivity", [z, p], [jacobian], ["z", "p"], ["sensitivity"])
 
     def _rk4_step(self) -> ca.Function:
         x, u, p = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", self.n_model_parameters)
