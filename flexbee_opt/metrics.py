@@ -7,6 +7,10 @@
   transition, the locked phase and the return); None when the run never leaves full actuation.
 - ``solve_time_ms``: {median, p99, max} of the controller's reported solve time per step.
 - counts of steps whose status was not ``ok`` and of steps the actuators saturated.
+
+Apart from :class:`FlightMetrics` (a field there would change the metrics.json contract of every flight):
+:func:`body_rate_band_power`, the body-rate power in a frequency band after the last return to full actuation
+(issue 13's oscillation target, ``flexbee bench nmpc-rate-power``).
 """
 
 from __future__ import annotations
@@ -15,8 +19,13 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from .control.base import Mode
+from .dynamics import STATE
 from .rotations import quat_error_angle
 from .simulation import FlightLog
+
+#: Welch segment of the band power [samples]: 1.28 s at 50 Hz, 0.78 Hz bins (the scratch measurement's choice)
+RATE_POWER_SEGMENT = 64
 
 
 @dataclass(frozen=True)
@@ -79,3 +88,42 @@ def compute_metrics(log: FlightLog) -> FlightMetrics:
         wall_time_per_simulated_s=log.wall_time / simulated if simulated > 0 else 0.0,
         conditions=log.conditions, seed=log.seed,
         estimator=log.conditions_log.summary() if log.conditions_log is not None else {})
+
+
+def last_return_to_full_actuation(log: FlightLog) -> float:
+    """Time [s] of the first fully actuated row after the last row in another mode (ValueError if none)."""
+    fully = np.array([mode == Mode.FULLY_ACTUATED.value for mode in log.mode])
+    other = np.flatnonzero(~fully)
+    if other.size == 0 or other[-1] + 1 >= len(fully):
+        raise ValueError(f"log of {log.scenario!r} has no return to full actuation (mode column)")
+    return float(log.t[other[-1] + 1])
+
+
+def band_power(signal: np.ndarray, dt: float, band: tuple[float, float],
+               segment: int = RATE_POWER_SEGMENT) -> float:
+    """Power of ``signal`` (n, axes) in ``band`` [Hz], summed over its columns [unit^2]: Welch's density (Hann
+    segments of ``segment`` samples, half overlap, each segment's mean removed) integrated over the bins in the
+    band. A sine of amplitude A inside the band (its main lobe, +-2 bins, too) gives A^2 / 2."""
+    from scipy.signal import welch
+
+    signal = np.asarray(signal, dtype=float)
+    signal = signal[:, None] if signal.ndim == 1 else signal
+    low, high = (float(f) for f in band)
+    if not (0.0 <= low < high <= 0.5 / dt):
+        raise ValueError(f"band must be 0 <= low < high <= the Nyquist frequency {0.5 / dt:g} Hz, got {band!r}")
+    if signal.shape[0] < segment:
+        raise ValueError(f"band power needs at least {segment} samples (one Welch segment), got {signal.shape[0]}")
+    if not np.all(np.isfinite(signal)):
+        raise ValueError("band power of a signal with non-finite samples")
+    frequency, density = welch(signal, fs=1.0 / dt, nperseg=segment, axis=0, detrend="constant")
+    inside = (frequency >= low) & (frequency <= high)
+    return float(np.sum(density[inside]) * (frequency[1] - frequency[0]))
+
+
+def body_rate_band_power(log: FlightLog, band: tuple[float, float] = (3.0, 8.0), after: float | None = None,
+                         segment: int = RATE_POWER_SEGMENT) -> float:
+    """Body-rate power [(rad/s)^2] in ``band`` [Hz] over the rows from ``after`` [s] on (default: the last return
+    to full actuation), summed over the three axes (:func:`band_power`)."""
+    start = last_return_to_full_actuation(log) if after is None else float(after)
+    rows = log.t >= start - 1e-9
+    return band_power(log.state[rows][:, STATE.angular_velocity], log.dt, band, segment)

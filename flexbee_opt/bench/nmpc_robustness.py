@@ -10,7 +10,8 @@ ratio <= 0.5 with the CI below 1 under ``lab``; no fallback). Scenarios of :data
 
 Run: ``flexbee bench nmpc-robustness [--quick] [--seeds 20] [--conditions lab] [--jobs 2] [--allocator qp]``;
 writes nmpc_robustness.{json,md}. ``--allocator``: the PID's (and the NMPC fallback's) allocator, default the
-paper's pinv; the controller campaign flies qp.
+paper's pinv; the controller campaign flies qp. ``--no-adaptation``: the NMPC without its thrust-gain and CoM
+estimate (docs/nmpc.md), to pair against the default on the same seeds.
 """
 
 from __future__ import annotations
@@ -45,17 +46,29 @@ class Flight:
     simulated_s: float
 
 
-def fly(scenario: str, controller: str, conditions: str, seed: int, duration: float | None,
-        allocator: str = "pinv") -> Flight:
-    from ..simulation import PlantFailure, simulate
+def fly_log(scenario: str, controller: str, conditions: str, seed: int, duration: float | None,
+             allocator: str = "pinv", nmpc_options: dict | None = None):
+    """One flight's log and whether the plant failed (the log then ends there); ``nmpc_options`` go to the
+    NMPC (``NmpcController`` keywords, e.g. ``{"adaptation": False}``)."""
+    from ..params import FlexbeeParams
+    from ..scenarios import load_scenario
+    from ..simulation import PlantFailure, build_controller, simulate
 
     logging.getLogger("flexbee_opt.control.nmpc").setLevel(logging.ERROR)  # fallbacks are counted, not printed
-    started = time.perf_counter()
-    failed = False
+    flown = controller
+    if controller == "nmpc" and nmpc_options:  # else simulate() builds the same controller from its name
+        flown = build_controller("nmpc", load_scenario(scenario), FlexbeeParams(), allocator, nmpc_options=nmpc_options)
     try:
-        log = simulate(scenario, controller, allocator=allocator, duration=duration, conditions=conditions, seed=seed)
+        return simulate(scenario, flown, allocator=allocator, duration=duration, conditions=conditions,
+                        seed=seed), False
     except PlantFailure as failure:
-        log, failed = failure.log, True
+        return failure.log, True
+
+
+def fly(scenario: str, controller: str, conditions: str, seed: int, duration: float | None,
+        allocator: str = "pinv", nmpc_options: dict | None = None) -> Flight:
+    started = time.perf_counter()
+    log, failed = fly_log(scenario, controller, conditions, seed, duration, allocator, nmpc_options)
     error = log.position - log.position_ref
     fallbacks = sum(status == "fallback" for status in log.status) if controller == "nmpc" else 0
     return Flight(scenario, controller, seed, float(np.sqrt(np.mean(np.sum(error ** 2, axis=1)))),
@@ -63,17 +76,23 @@ def fly(scenario: str, controller: str, conditions: str, seed: int, duration: fl
                   time.perf_counter() - started, log.simulated_time)
 
 
+def median_ci(values: np.ndarray) -> list[float]:
+    """Bootstrap 95 % CI of the median of ``values`` (percentile method, 5000 resamples, seeded); the range of the
+    values when they cannot be resampled (one value, or all equal)."""
+    values = np.asarray(values, dtype=float)
+    if len(values) >= 2 and np.ptp(values) > 0:
+        ci = bootstrap((values,), np.median, confidence_level=0.95, method="percentile", n_resamples=5000,
+                       random_state=np.random.default_rng(0)).confidence_interval
+        return [float(ci.low), float(ci.high)]
+    return [float(np.min(values)), float(np.max(values))]
+
+
 def summarise(flights: list[Flight], scenario: str) -> dict:
     by = {c: sorted((f for f in flights if f.scenario == scenario and f.controller == c), key=lambda f: f.seed)
           for c in CONTROLLERS}
     pid, nmpc = (np.array([f.rmse_m for f in by[c]]) for c in CONTROLLERS)
     ratios = nmpc / pid
-    if len(ratios) >= 2 and np.ptp(ratios) > 0:
-        ci = bootstrap((ratios,), np.median, confidence_level=0.95, method="percentile", n_resamples=5000,
-                       random_state=np.random.default_rng(0)).confidence_interval
-        ci = [float(ci.low), float(ci.high)]
-    else:
-        ci = [float(np.min(ratios)), float(np.max(ratios))]
+    ci = median_ci(ratios)
     nmpc_flights = by["nmpc"]
     return {"scenario": scenario, "seeds": len(ratios), "pid_rmse_median_m": float(np.median(pid)),
             "nmpc_rmse_median_m": float(np.median(nmpc)), "ratio_median": float(np.median(ratios)),
@@ -104,8 +123,9 @@ def markdown(rows: list[dict], conditions: str, allocator: str = "pinv") -> str:
 
 def main(quick: bool = False, out="benchmarks/results", seed: int = 0, *, seeds: int | None = None,
          conditions: str = "lab", scenarios=None, jobs: int = 1, duration: float | None = None,
-         allocator: str = "pinv") -> int:
-    """Seeds ``seed .. seed + seeds - 1`` (default 20; --quick 3 seeds of 3 s) of each scenario, both controllers."""
+         allocator: str = "pinv", adaptation: bool = True) -> int:
+    """Seeds ``seed .. seed + seeds - 1`` (default 20; --quick 3 seeds of 3 s) of each scenario, both controllers;
+    ``adaptation=False``: the NMPC without its thrust-gain and CoM estimate (the prediction's nominal vehicle)."""
     from ..conditions.presets import available_conditions
     from ..scenarios import PROBLEMS_DIR
 
@@ -126,7 +146,8 @@ def main(quick: bool = False, out="benchmarks/results", seed: int = 0, *, seeds:
     missing = [s for s in wanted if s not in present]
     if scenarios and missing:
         raise ValueError(f"unknown scenario(s) {missing}; problems/ has none of that name")
-    tasks = [(s, c, conditions, seed + k, duration, allocator) for s in present for k in range(seeds)
+    nmpc_options = None if adaptation else {"adaptation": False}
+    tasks = [(s, c, conditions, seed + k, duration, allocator, nmpc_options) for s in present for k in range(seeds)
              for c in CONTROLLERS]
     started = time.perf_counter()
     if jobs == 1:
@@ -136,7 +157,7 @@ def main(quick: bool = False, out="benchmarks/results", seed: int = 0, *, seeds:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
             flights = list(pool.map(fly, *zip(*tasks)))
     rows = [summarise(flights, s) for s in present]
-    report = {"conditions": conditions, "allocator": allocator, "seeds": list(range(seed, seed + seeds)), "duration_s": duration,
+    report = {"conditions": conditions, "allocator": allocator, "nmpc_adaptation": adaptation, "seeds": list(range(seed, seed + seeds)), "duration_s": duration,
               "skipped_scenarios": missing, "jobs": jobs, "machine_cores": os.cpu_count(),
               "load_average_end": os.getloadavg()[0], "wall_s": time.perf_counter() - started, "rows": rows,
               "flights": [f.__dict__ for f in flights]}

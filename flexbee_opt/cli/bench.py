@@ -145,6 +145,12 @@ def _nmpc_robustness_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--allocator", default="pinv",
                         help="the PID's and the NMPC fallback's allocator (default pinv, the paper's; the controller "
                              "campaign flies qp)")
+    _no_adaptation_argument(parser)
+
+
+def _no_adaptation_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--no-adaptation", action="store_true",
+                        help="fly the NMPC without its thrust-gain and CoM estimate (docs/nmpc.md)")
 
 
 @bench_target("nmpc-robustness", "NMPC vs PID over seeds under lab: paired RMSE ratio, bootstrap CI, fallbacks",
@@ -155,7 +161,26 @@ def _nmpc_robustness(options: BenchOptions) -> int:
     extra = options.target_args
     return _run_checked("nmpc-robustness", main, quick=options.quick, out=options.out, seed=options.seed,
                         seeds=extra.seeds, conditions=extra.conditions, scenarios=extra.scenarios, jobs=extra.jobs,
-                        allocator=extra.allocator)
+                        allocator=extra.allocator, adaptation=not extra.no_adaptation)
+
+
+def _nmpc_rate_power_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seeds", type=int, help="seeds (default 5: 0-4 from --seed; --quick: 2)")
+    parser.add_argument("--conditions", default="lab", help="conditions preset (default lab)")
+    parser.add_argument("--jobs", type=int, default=1, help="flights in parallel processes (default 1)")
+    parser.add_argument("--allocator", default="qp", help="the NMPC fallback's allocator (default qp)")
+    _no_adaptation_argument(parser)
+
+
+@bench_target("nmpc-rate-power", "NMPC body-rate power 3-8 Hz after the return to full actuation: "
+              "transition_disturbed over transition, per seed, bootstrap CI", arguments=_nmpc_rate_power_arguments)
+def _nmpc_rate_power(options: BenchOptions) -> int:
+    from ..bench.nmpc_rate_power import main
+
+    extra = options.target_args
+    return _run_checked("nmpc-rate-power", main, quick=options.quick, out=options.out, seed=options.seed,
+                        seeds=extra.seeds, conditions=extra.conditions, jobs=extra.jobs, allocator=extra.allocator,
+                        adaptation=not extra.no_adaptation)
 
 
 def _nmpc_wrapped_arguments(parser: argparse.ArgumentParser) -> None:
