@@ -15,13 +15,12 @@ from __future__ import annotations
 
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import write_report
-from .nmpc_robustness import fly_log, median_ci
+from .nmpc_robustness import fly_log, median_ci, run_flights
 
 SCENARIOS = ("transition", "transition_disturbed")  #: nominal first: the ratio is the second over the first
 BAND_HZ = (3.0, 8.0)
@@ -119,12 +118,7 @@ def main(quick: bool = False, out="benchmarks/results", seed: int = 0, *, seeds:
     options = None if adaptation else {"adaptation": False}
     tasks = [(s, conditions, seed + k, allocator, options) for k in range(seeds) for s in SCENARIOS]
     started = time.perf_counter()
-    if jobs == 1:
-        flights = [fly(*task) for task in tasks]
-    else:
-        fly_log("circle_fast", "nmpc", "ideal", 0, 0.04)  # build (or load) the compiled NMPC once, before the workers
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            flights = list(pool.map(fly, *zip(*tasks)))
+    flights = run_flights(fly, tasks, jobs)
     summary = summarise(flights)
     report = {"conditions": conditions, "allocator": allocator, "nmpc_adaptation": adaptation,
               "band_hz": list(BAND_HZ), "seeds": list(range(seed, seed + seeds)), "jobs": jobs,

@@ -76,6 +76,15 @@ def fly(scenario: str, controller: str, conditions: str, seed: int, duration: fl
                   time.perf_counter() - started, log.simulated_time)
 
 
+def run_flights(flight, tasks: list[tuple], jobs: int) -> list:
+    """``flight(*task)`` for each task, in ``jobs`` processes (results in task order)."""
+    if jobs == 1:
+        return [flight(*task) for task in tasks]
+    fly_log("circle_fast", "nmpc", "ideal", 0, 0.04)  # build (or load) the compiled NMPC once, before the workers
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        return list(pool.map(flight, *zip(*tasks)))
+
+
 def median_ci(values: np.ndarray) -> list[float]:
     """Bootstrap 95 % CI of the median of ``values`` (percentile method, 5000 resamples, seeded); the range of the
     values when they cannot be resampled (one value, or all equal)."""
@@ -150,12 +159,7 @@ def main(quick: bool = False, out="benchmarks/results", seed: int = 0, *, seeds:
     tasks = [(s, c, conditions, seed + k, duration, allocator, nmpc_options) for s in present for k in range(seeds)
              for c in CONTROLLERS]
     started = time.perf_counter()
-    if jobs == 1:
-        flights = [fly(*task) for task in tasks]
-    else:
-        fly("circle_fast", "nmpc", "ideal", 0, 0.04)  # build (or load) the compiled NMPC once, before the workers
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            flights = list(pool.map(fly, *zip(*tasks)))
+    flights = run_flights(fly, tasks, jobs)
     rows = [summarise(flights, s) for s in present]
     report = {"conditions": conditions, "allocator": allocator, "nmpc_adaptation": adaptation, "seeds": list(range(seed, seed + seeds)), "duration_s": duration,
               "skipped_scenarios": missing, "jobs": jobs, "machine_cores": os.cpu_count(),
