@@ -355,9 +355,9 @@ class NmpcController(Controller):
         if self.adaptation is not None:
             # the gain and CoM estimate first; the constant estimates integrate what it leaves unexplained and
             # give back the mean part of its step (transfer), so that only the turning part of the prediction moves
-            p = self._prediction_parameters()
-            sensitivity = 0.5 * (np.asarray(self.ocp.adaptation_sensitivity(previous[1], p))
-                                 + np.asarray(self.ocp.adaptation_sensitivity(z, p)))
+            middle = 0.5 * (previous[1] + z)  # the period's mean state: one call (0.1-0.4 ms each, loaded)
+            middle[STATE.quaternion] /= np.linalg.norm(middle[STATE.quaternion])
+            sensitivity = np.asarray(self.ocp.adaptation_sensitivity(middle, self._prediction_parameters()))
             explained, transfer = self.adaptation.step(
                 sensitivity, np.concatenate([innovation, moment]),
                 np.concatenate([self.disturbance_estimate, self.moment_estimate]),
