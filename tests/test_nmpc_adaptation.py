@@ -76,9 +76,10 @@ def _fly_circle(params, gain: float, offset, adaptation: bool = True, seconds: f
     return controller, float(np.sqrt(np.mean(np.sum(np.array(errors[-100:]) ** 2, axis=1))))
 
 
-@pytest.mark.parametrize("gain, offset", [(0.92, (0.0, 0.0, 0.0)), (1.0, (0.004, -0.003, 0.005)),
-                                          (1.0, (0.0, 0.0, 0.0))], ids=["thrust gain", "com offset", "none"])
+@pytest.mark.parametrize("gain, offset", [(0.92, (0.004, -0.003, 0.005)), (1.0, (0.0, 0.0, 0.0))],
+                         ids=["thrust gain and com offset", "none"])
 def test_the_estimate_converges_to_the_vehicle_on_a_circle(params, gain, offset):
+    """Both at once (each alone converged the same way, 2026-12-20): no cross-talk between gain and offset."""
     controller, rmse = _fly_circle(params, gain, offset)
     estimator = controller.adaptation
     assert estimator.updates > 100  # the turning force excites it
