@@ -9,7 +9,7 @@ from flexbee_opt.control.base import Mode, Reference
 from flexbee_opt.control.compiled import compiler_available
 from flexbee_opt.control.hpipm_rti import environment_ok
 from flexbee_opt.control.nmpc import NmpcController
-from flexbee_opt.control.nmpc_solvers import Guess, OcpInstance, make_solver
+from flexbee_opt.control.nmpc_solvers import GaussNewtonSqp, Guess, OcpInstance, make_solver
 from flexbee_opt.control.ocp import N_FORCES, NmpcSettings
 from flexbee_opt.shapes import NozzleShape
 
@@ -23,8 +23,8 @@ SETTINGS = NmpcSettings(horizon=6, actuator_stages=3)
 TIGHT = {"hpipm_tolerance": 1e-7, "qp_max_iterations": 100, "hpipm_mu0": None}
 
 
-def _problem(params, reference: Reference):
-    controller = NmpcController(params, settings=SETTINGS, compiled=False)
+def _problem(params, reference: Reference, settings: NmpcSettings = SETTINGS):
+    controller = NmpcController(params, settings=settings, compiled=False)
     body = controller.ocp.model.hover_state(np.array([0.0, 0.0, 1.0]))
     x0 = np.concatenate([body, controller.ocp.model.hover_input()])
     instance, _ = controller._instance(0.0, x0, reference)
@@ -56,6 +56,62 @@ def test_direct_path_takes_the_conic_step(params, direct, locked):
         np.testing.assert_allclose(ours.lam_g, theirs.lam_g, atol=1e-5 * lam_scale)
         np.testing.assert_allclose(ours.lam_x, theirs.lam_x, atol=1e-5 * lam_scale)
         guess = Guess(w=theirs.w, lam_g=theirs.lam_g)  # the second QP carries the constraint curvature
+
+
+def _whole_horizon_from_blocks(ocp, layout, data):
+    """The QP's Hessian and constraint Jacobian put together from HPIPM's stage blocks (dense, CasADi's signs:
+    the gap row x_{k+1} - F has -[A B] on stage k and +I on x_{k+1})."""
+    H, A = np.zeros((ocp.n_w, ocp.n_w)), np.zeros((ocp.n_g, ocp.n_w))
+    for k in range(ocp.N + 1):
+        xs = ocp.state_index(k)
+        H[xs, xs] = layout.block(data, "Q", k)
+        if k == ocp.N:
+            continue
+        us, gap = ocp.input_index(k), slice(layout.row_off[k], layout.row_off[k] + ocp.nx_stage[k + 1])
+        path = slice(gap.stop, layout.row_off[k + 1])
+        H[us, xs], H[xs, us], H[us, us] = layout.block(data, "S", k), layout.block(data, "S", k).T, layout.block(
+            data, "R", k)
+        A[gap, xs], A[gap, us] = -layout.block(data, "A", k), -layout.block(data, "B", k)
+        A[gap, ocp.state_index(k + 1)] = np.eye(ocp.nx_stage[k + 1])
+        A[path, xs], A[path, us] = layout.block(data, "C", k), layout.block(data, "D", k)
+    return H, A
+
+
+@pytest.mark.parametrize("settings", [SETTINGS, NmpcSettings(horizon=3, actuator_stages=None)],
+                         ids=["mixed stages", "actuators on every stage"])
+def test_per_stage_qp_data_is_the_whole_horizon_qp(params, settings):
+    """What HPIPM is given, from the small per-stage SX functions, equals to rounding (1e-12 of the largest entry)
+    the QP of the one MX Function over the whole horizon that they replace: Hessian (with constraint curvature),
+    gradient, constraint Jacobian, the bound vectors, the cost; away from hover, on free and locked stages."""
+    shape = NozzleShape(alpha=np.radians([20.0, 20.0, 20.0, 20.0]), beta=np.radians([0.0, 90.0, 180.0, 270.0]))
+    rng = np.random.default_rng(7)
+    whole = None
+    for reference in (Reference(position=[0.3, 0.1, 0.9]),
+                      Reference(position=[0.0, 0.0, 1.0], mode=Mode.LOCKED, nozzle_shape=shape)):
+        controller, instance, guess = _problem(params, reference, settings)
+        ocp = controller.ocp
+        if whole is None:
+            solver = make_solver("rti", ocp, compiled=True)
+            whole = GaussNewtonSqp._functions(ocp)[0]  # the whole horizon's QP data, as the conic path has it
+        for _ in range(2):
+            w = guess.w + 0.05 * rng.standard_normal(ocp.n_w)  # not a hover plan: residuals and rates everywhere
+            abs_lam = rng.uniform(0.0, 2.0, ocp.n_g)  # every path row's curvature weighted
+            data, grad, con, f = solver._direct.qp_data(w, instance.p, abs_lam, instance.lbx, instance.ubx,
+                                                        instance.lbg, instance.ubg)
+            H_ref, g_ref, A_ref, con_ref, f_ref = (np.asarray(value.full()) for value in
+                                                   whole(w, instance.p, abs_lam))
+            H, A = _whole_horizon_from_blocks(ocp, solver._direct.layout, data)
+            for name, ours, theirs in (("H", H, H_ref), ("grad", grad, g_ref.ravel()), ("A", A, A_ref),
+                                       ("con", con, con_ref.ravel()), ("f", f, f_ref.item())):
+                np.testing.assert_allclose(ours, theirs, rtol=0.0, atol=1e-12 * max(1.0, np.max(np.abs(theirs))),
+                                           err_msg=name)
+            layout = solver._direct.layout
+            for k in range(ocp.N):
+                path = slice(layout.row_off[k] + ocp.nx_stage[k + 1], layout.row_off[k + 1])
+                np.testing.assert_allclose(layout.block(data, "lg", k), instance.lbg[path] - con_ref.ravel()[path],
+                                           atol=1e-12 * max(1.0, np.max(np.abs(con_ref))))
+                np.testing.assert_allclose(layout.block(data, "ubu", k),
+                                           (instance.ubx - w)[ocp.input_index(k)], atol=1e-15)
 
 
 def test_direct_path_reports_hpipm_and_the_data_apart(params, direct):

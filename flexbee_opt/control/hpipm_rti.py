@@ -3,16 +3,20 @@
 CasADi's ``conic("hpipm")`` converts its sparse matrices to HPIPM's stage blocks, creates HPIPM's
 workspace (malloc) at every call and boxes every variable: the states, unbounded in our OCP, get
 +-``inf`` bounds (1e3 here, because HPIPM did not converge with 1e8), 50 inequalities a stage that
-the OCP does not have. Here the QP data Function (CasADi-generated C, in the same shared library)
-and HPIPM are called from one C function: the data are scattered into HPIPM's column-major stage
-blocks through index maps computed once (below, in Python), only the variables with finite bounds
+the OCP does not have. Here the QP data functions (CasADi-generated C, in the same shared library)
+and HPIPM are called from one C function: each stage's function writes its blocks where HPIPM
+reads them (offsets computed once, below, in Python), only the variables with finite bounds
 are boxed (x0 and the inputs, as acados does), and HPIPM's structures live as long as the solver.
+The QP data are per-stage SX Functions (:meth:`NmpcOcp.stage_qp_functions`, acados' layout: small
+function per kind of stage, called for each stage), which write their dense blocks straight into
+HPIPM's buffers; the one MX Function over the whole horizon they replace needed an 800 KB work
+vector and three times the build (docs/nmpc.md).
 HPIPM and BLASFEO are the ones CasADi installs (``casadi/libhpipm.so``, its headers in
 ``casadi/include``): the library is linked against them, nothing is swapped.
 
 Sign conventions (checked against CasADi's plugin on recorded QPs, tests/test_nmpc_hpipm.py): the
-gap rows x_{k+1} - F(x_k, u_k) linearise to dx_{k+1} = -F_x dx_k - F_u du_k + (lbg - con), so HPIPM's
-A_k = -F_x, B_k = -F_u, b_k = lbg - con; a multiplier in CasADi's sense (the Lagrangian f + lam' g)
+gap rows con = x_{k+1} - F(x_k, u_k) linearise to dx_{k+1} = F_x dx_k + F_u du_k + (lbg - con), so HPIPM's
+A_k = F_x, B_k = F_u (the stage function's [dF/dx dF/du]), b_k = lbg - con; a multiplier in CasADi's sense (the Lagrangian f + lam' g)
 is lam_ug - lam_lg for a path row and lam_ub - lam_lb for a bound, and -pi_k for a gap row.
 """
 
@@ -31,10 +35,11 @@ from .ocp import NmpcOcp
 #: HPIPM's modes, as its enum hpipm_mode numbers them
 HPIPM_MODES = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}
 #: the per-stage pieces of the column-major data buffer, in the order the C code reads their offsets
-DATA_PIECES = ("A", "B", "b", "Q", "S", "R", "q", "r", "C", "D", "lg", "ug", "lbx", "ubx", "lbu", "ubu")
+#: (A, B and C, D adjacent: a stage function writes [dF/dx dF/du] and [C D] in one column-major block each; the
+#: gradient q, r is read from the QP's gradient vector itself)
+DATA_PIECES = ("A", "B", "b", "Q", "S", "R", "C", "D", "lg", "ug", "lbx", "ubx", "lbu", "ubu")
 #: the per-stage pieces of the solution buffer
 SOLUTION_PIECES = ("u", "x", "pi", "lam_lbu", "lam_ubu", "lam_lbx", "lam_ubx", "lam_lg", "lam_ug")
-QP_DATA_FUNCTION = "nmpc_gn_qp"  #: (w, p, abs_lam) -> (H, g, A, con, f), generated into the same library
 
 
 def casadi_hpipm_flags() -> tuple[str, ...]:
@@ -47,7 +52,7 @@ def casadi_hpipm_flags() -> tuple[str, ...]:
 
 
 C_SOURCE = r"""
-/* ---- flexbee_opt.control.hpipm_rti: the QP data above, solved by HPIPM, in one call ---- */
+/* ---- flexbee_opt.control.hpipm_rti: the per-stage QP data above, solved by HPIPM, in one call ---- */
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
@@ -55,23 +60,37 @@ C_SOURCE = r"""
 #include "hpipm_d_ocp_qp_dim.h"
 #include "hpipm_d_ocp_qp.h"
 #include "hpipm_d_ocp_qp_sol.h"
+#include "hpipm_d_ocp_qp_red.h"
 
-#define FB_NDATA 16
+#define FB_NDATA 14
 #define FB_NSOL 9
-enum {FB_A, FB_B, FB_b, FB_Q, FB_S, FB_R, FB_q, FB_r, FB_C, FB_D, FB_lg, FB_ug, FB_lbx, FB_ubx, FB_lbu, FB_ubu};
+enum {FB_A, FB_B, FB_b, FB_Q, FB_S, FB_R, FB_C, FB_D, FB_lg, FB_ug, FB_lbx, FB_ubx, FB_lbu, FB_ubu};
 enum {FB_u, FB_x, FB_pi, FB_lbu_l, FB_ubu_l, FB_lbx_l, FB_ubx_l, FB_lg_l, FB_ug_l};
+/* stage k's functions (NmpcOcp.stage_qp_functions): dynamics (x_k, u_k, p_model) -> (F, [dF/dx dF/du]);
+   cost (x_k, u_k, ref_k, u_prev, |lam| of its path rows) -> (Q, S, R, grad, cost); path (x_k, u_k, ref_k) ->
+   (rows, [C D]); the terminal (x_N, ref_N) -> (Q, grad, cost) */
+#define FB_STAGE_ARGS 5
+#define FB_STAGE_RES 5
 
 typedef struct {
-  int N, n_w, n_g, nnz_h, nnz_a;
+  int N, n_w, n_g, prev_off;
   int *nx, *nu, *nbx, *nbu, *ng, *ns;
   const int *data_off, *sol_off;           /* FB_NDATA x (N+1), FB_NSOL x (N+1); -1: absent */
-  const int *h_dst, *a_dst, *g_dst, *con_lo, *con_hi, *box_lo, *box_hi, *w_src, *lam_g_src, *lam_x_src;
-  const double *a_sign;
-  double *data, *sol, *H, *A;
+  const int *x_off, *ref_off, *row_off;    /* per stage: x_k in w, ref_k in p, its first constraint row */
+  const int *con_lo, *con_hi, *box_lo, *box_hi, *w_src, *lam_g_src, *lam_x_src;
+  double *data, *sol;
   const casadi_real **arg; casadi_real **res; casadi_int *iw; casadi_real *w;
   void *mem_dim, *mem_qp, *mem_sol, *mem_arg, *mem_ws;
   struct d_ocp_qp_dim dim; struct d_ocp_qp qp; struct d_ocp_qp_sol qp_sol;
   struct d_ocp_qp_ipm_arg ipm_arg; struct d_ocp_qp_ipm_ws ws;
+  /* eliminate: x0 (lbx = ubx on stage 0) taken out of the QP by HPIPM's reduce_eq_dof, as acados does */
+  int eliminate, fallback;
+  void *mem_dim_red, *mem_qp_red, *mem_sol_red, *mem_red_arg, *mem_red_ws;
+  struct d_ocp_qp_dim dim_red; struct d_ocp_qp qp_red; struct d_ocp_qp_sol sol_red;
+  struct d_ocp_qp_reduce_eq_dof_arg red_arg; struct d_ocp_qp_reduce_eq_dof_ws red_ws;
+  /* fallback: a second HPIPM mode that solves again a QP the first did not */
+  void *mem_arg2, *mem_ws2;
+  struct d_ocp_qp_ipm_arg ipm_arg2; struct d_ocp_qp_ipm_ws ws2;
 } fb_rti;
 
 static void *fb_alloc(size_t size) {
@@ -91,66 +110,113 @@ static double fb_seconds(void) {
 
 CASADI_SYMBOL_EXPORT void fb_rti_free(fb_rti *m) {
   if (!m) return;
-  free(m->nx); free(m->data); free(m->sol); free(m->H); free(m->A);
+  free(m->nx); free(m->data); free(m->sol);
   free(m->arg); free(m->res); free(m->iw); free(m->w);
   free(m->mem_dim); free(m->mem_qp); free(m->mem_sol); free(m->mem_arg); free(m->mem_ws);
+  free(m->mem_dim_red); free(m->mem_qp_red); free(m->mem_sol_red); free(m->mem_red_arg); free(m->mem_red_ws);
+  free(m->mem_arg2); free(m->mem_ws2);
   free(m);
 }
 
+static void fb_arg_defaults(struct d_ocp_qp_ipm_arg *arg, int mode, int iter_max, int warm_start, double tolerance) {
+  d_ocp_qp_ipm_arg_set_default((enum hpipm_mode) mode, arg);
+  d_ocp_qp_ipm_arg_set_iter_max(&iter_max, arg);
+  d_ocp_qp_ipm_arg_set_warm_start(&warm_start, arg);
+  if (tolerance > 0) {
+    d_ocp_qp_ipm_arg_set_tol_stat(&tolerance, arg);
+    d_ocp_qp_ipm_arg_set_tol_eq(&tolerance, arg);
+    d_ocp_qp_ipm_arg_set_tol_ineq(&tolerance, arg);
+    d_ocp_qp_ipm_arg_set_tol_comp(&tolerance, arg);
+  }
+}
+
 /* dims: nx, nu, nbx, nbu, ng (N+1 each); idxbx, idxbu: the boxed indices, stage after stage;
-   options: iter_max, warm_start (ints), tolerance, mu0 (doubles) */
-CASADI_SYMBOL_EXPORT fb_rti *fb_rti_create(int N, int n_w, int n_g, int n_data, int n_sol, const int *dims,
-    const int *idxbx, const int *idxbu, const int *data_off, const int *sol_off,
-    const int *h_dst, const int *a_dst, const double *a_sign, const int *g_dst, const int *con_lo,
-    const int *con_hi, const int *box_lo, const int *box_hi, const int *w_src, const int *lam_g_src,
-    const int *lam_x_src, int mode, int iter_max, int warm_start, double tolerance) {
-  casadi_int sz_arg, sz_res, sz_iw, sz_w;
-  int k, i, off;
+   x_off, ref_off, row_off: N+1 each; prev_off: the last forces in p; eliminate: take x0 out (stage 0's
+   boxes are all of x0, lbx = ubx); fallback_mode: a mode that solves again what mode did not (-1: none) */
+CASADI_SYMBOL_EXPORT fb_rti *fb_rti_create(int N, int n_w, int n_g, int n_data, int n_sol, int prev_off,
+    const int *dims, const int *idxbx, const int *idxbu, const int *data_off, const int *sol_off,
+    const int *x_off, const int *ref_off, const int *row_off, const int *con_lo, const int *con_hi,
+    const int *box_lo, const int *box_hi, const int *w_src, const int *lam_g_src, const int *lam_x_src,
+    int mode, int iter_max, int warm_start, double tolerance, int eliminate, int fallback_mode) {
+  casadi_int sz_arg = FB_STAGE_ARGS, sz_res = FB_STAGE_RES, sz_iw = 0, sz_w = 0, a, r, iw, w;
+  int k, off, *idxbxe;
+  struct d_ocp_qp_dim *solved;
   fb_rti *m = fb_alloc(sizeof(fb_rti));
   if (!m) return NULL;
-  m->N = N; m->n_w = n_w; m->n_g = n_g;
+  m->N = N; m->n_w = n_w; m->n_g = n_g; m->prev_off = prev_off;
   m->nx = malloc(6 * (N + 1) * sizeof(int));
   memcpy(m->nx, dims, 5 * (N + 1) * sizeof(int));
   m->nu = m->nx + (N + 1); m->nbx = m->nu + (N + 1); m->nbu = m->nbx + (N + 1); m->ng = m->nbu + (N + 1);
   m->ns = m->ng + (N + 1);
   for (k = 0; k <= N; ++k) m->ns[k] = 0;
-  m->data_off = data_off; m->sol_off = sol_off;
-  m->h_dst = h_dst; m->a_dst = a_dst; m->a_sign = a_sign; m->g_dst = g_dst; m->con_lo = con_lo;
-  m->con_hi = con_hi; m->box_lo = box_lo; m->box_hi = box_hi; m->w_src = w_src;
+  m->data_off = data_off; m->sol_off = sol_off; m->x_off = x_off; m->ref_off = ref_off; m->row_off = row_off;
+  m->con_lo = con_lo; m->con_hi = con_hi; m->box_lo = box_lo; m->box_hi = box_hi; m->w_src = w_src;
   m->lam_g_src = lam_g_src; m->lam_x_src = lam_x_src;
-  m->nnz_h = (int) nmpc_gn_qp_sparsity_out(0)[2 + nmpc_gn_qp_sparsity_out(0)[1]];
-  m->nnz_a = (int) nmpc_gn_qp_sparsity_out(2)[2 + nmpc_gn_qp_sparsity_out(2)[1]];
   m->data = fb_alloc(n_data * sizeof(double));
   m->sol = fb_alloc(n_sol * sizeof(double));
-  m->H = fb_alloc(m->nnz_h * sizeof(double));
-  m->A = fb_alloc(m->nnz_a * sizeof(double));
-  nmpc_gn_qp_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-  m->arg = fb_alloc((sz_arg + 3) * sizeof(void *));
-  m->res = fb_alloc((sz_res + 5) * sizeof(void *));
+  for (k = 0; k < FB_N_WORK; ++k) {  /* one work vector, the largest any stage function needs */
+    FB_WORK[k](&a, &r, &iw, &w);
+    if (a > sz_arg) sz_arg = a;
+    if (r > sz_res) sz_res = r;
+    if (iw > sz_iw) sz_iw = iw;
+    if (w > sz_w) sz_w = w;
+  }
+  m->arg = fb_alloc(sz_arg * sizeof(void *));
+  m->res = fb_alloc(sz_res * sizeof(void *));
   m->iw = fb_alloc((sz_iw + 1) * sizeof(casadi_int));
   m->w = fb_alloc((sz_w + 1) * sizeof(casadi_real));
 
   m->mem_dim = fb_alloc(d_ocp_qp_dim_memsize(N));
   d_ocp_qp_dim_create(N, &m->dim, m->mem_dim);
   d_ocp_qp_dim_set_all(m->nx, m->nu, m->nbx, m->nbu, m->ng, m->ns, &m->dim);
+  m->eliminate = eliminate && m->nbx[0] == m->nx[0];
+  if (m->eliminate) d_ocp_qp_dim_set_nbxe(0, m->nbx[0], &m->dim);
   m->mem_qp = fb_alloc(d_ocp_qp_memsize(&m->dim));
   d_ocp_qp_create(&m->dim, &m->qp, m->mem_qp);
   m->mem_sol = fb_alloc(d_ocp_qp_sol_memsize(&m->dim));
   d_ocp_qp_sol_create(&m->dim, &m->qp_sol, m->mem_sol);
-  m->mem_arg = fb_alloc(d_ocp_qp_ipm_arg_memsize(&m->dim));
-  d_ocp_qp_ipm_arg_create(&m->dim, &m->ipm_arg, m->mem_arg);
-  d_ocp_qp_ipm_arg_set_default((enum hpipm_mode) mode, &m->ipm_arg);
-  d_ocp_qp_ipm_arg_set_iter_max(&iter_max, &m->ipm_arg);
-  d_ocp_qp_ipm_arg_set_warm_start(&warm_start, &m->ipm_arg);
-  if (tolerance > 0) {
-    d_ocp_qp_ipm_arg_set_tol_stat(&tolerance, &m->ipm_arg);
-    d_ocp_qp_ipm_arg_set_tol_eq(&tolerance, &m->ipm_arg);
-    d_ocp_qp_ipm_arg_set_tol_ineq(&tolerance, &m->ipm_arg);
-    d_ocp_qp_ipm_arg_set_tol_comp(&tolerance, &m->ipm_arg);
+  solved = &m->dim;
+  if (m->eliminate) {
+    m->mem_dim_red = fb_alloc(d_ocp_qp_dim_memsize(N));
+    d_ocp_qp_dim_create(N, &m->dim_red, m->mem_dim_red);
+    d_ocp_qp_dim_reduce_eq_dof(&m->dim, &m->dim_red);
+    m->mem_qp_red = fb_alloc(d_ocp_qp_memsize(&m->dim_red));
+    d_ocp_qp_create(&m->dim_red, &m->qp_red, m->mem_qp_red);
+    m->mem_sol_red = fb_alloc(d_ocp_qp_sol_memsize(&m->dim_red));
+    d_ocp_qp_sol_create(&m->dim_red, &m->sol_red, m->mem_sol_red);
+    m->mem_red_arg = fb_alloc(d_ocp_qp_reduce_eq_dof_arg_memsize());
+    d_ocp_qp_reduce_eq_dof_arg_create(&m->red_arg, m->mem_red_arg);
+    d_ocp_qp_reduce_eq_dof_arg_set_default(&m->red_arg);
+    { int one = 1;  /* every part of the solution back, the unchanged stages not copied */
+      d_ocp_qp_reduce_eq_dof_arg_set_alias_unchanged(&one, &m->red_arg);
+      d_ocp_qp_reduce_eq_dof_arg_set_comp_prim_sol(&one, &m->red_arg);
+      d_ocp_qp_reduce_eq_dof_arg_set_comp_dual_sol_eq(&one, &m->red_arg);
+      d_ocp_qp_reduce_eq_dof_arg_set_comp_dual_sol_ineq(&one, &m->red_arg); }
+    m->mem_red_ws = fb_alloc(d_ocp_qp_reduce_eq_dof_ws_memsize(&m->dim));
+    d_ocp_qp_reduce_eq_dof_ws_create(&m->dim, &m->red_ws, m->mem_red_ws);
+    solved = &m->dim_red;
   }
-  m->mem_ws = fb_alloc(d_ocp_qp_ipm_ws_memsize(&m->dim, &m->ipm_arg));
-  d_ocp_qp_ipm_ws_create(&m->dim, &m->ipm_arg, &m->ws, m->mem_ws);
-  if (!m->data || !m->sol || !m->H || !m->A || !m->mem_ws) { fb_rti_free(m); return NULL; }
+  m->mem_arg = fb_alloc(d_ocp_qp_ipm_arg_memsize(solved));
+  d_ocp_qp_ipm_arg_create(solved, &m->ipm_arg, m->mem_arg);
+  fb_arg_defaults(&m->ipm_arg, mode, iter_max, warm_start, tolerance);
+  m->mem_ws = fb_alloc(d_ocp_qp_ipm_ws_memsize(solved, &m->ipm_arg));
+  d_ocp_qp_ipm_ws_create(solved, &m->ipm_arg, &m->ws, m->mem_ws);
+  m->fallback = fallback_mode >= 0;
+  if (m->fallback) {
+    m->mem_arg2 = fb_alloc(d_ocp_qp_ipm_arg_memsize(solved));
+    d_ocp_qp_ipm_arg_create(solved, &m->ipm_arg2, m->mem_arg2);
+    fb_arg_defaults(&m->ipm_arg2, fallback_mode, iter_max, warm_start, tolerance);
+    m->mem_ws2 = fb_alloc(d_ocp_qp_ipm_ws_memsize(solved, &m->ipm_arg2));
+    d_ocp_qp_ipm_ws_create(solved, &m->ipm_arg2, &m->ws2, m->mem_ws2);
+  }
+  if (!m->data || !m->sol || !m->arg || !m->res || !m->iw || !m->w || !m->mem_ws || (m->fallback && !m->mem_ws2)
+      || (m->eliminate && !m->mem_red_ws)) { fb_rti_free(m); return NULL; }
+  if (m->eliminate) {
+    idxbxe = malloc(m->nbx[0] * sizeof(int));
+    for (k = 0; k < m->nbx[0]; ++k) idxbxe[k] = k;
+    d_ocp_qp_set_idxbxe(0, idxbxe, &m->qp);
+    free(idxbxe);
+  }
   for (k = 0, off = 0; k <= N; ++k) {  /* the boxed indices do not change: set once */
     if (m->nbx[k]) d_ocp_qp_set_idxbx(k, (int *) idxbx + off, &m->qp);
     off += m->nbx[k];
@@ -159,42 +225,75 @@ CASADI_SYMBOL_EXPORT fb_rti *fb_rti_create(int N, int n_w, int n_g, int n_data, 
     if (m->nbu[k]) d_ocp_qp_set_idxbu(k, (int *) idxbu + off, &m->qp);
     off += m->nbu[k];
   }
-  (void) i;
   return m;
 }
 
-/* one HPIPM option by its name (d_ocp_qp_ipm_arg_set), then the workspace built again for it */
-CASADI_SYMBOL_EXPORT int fb_rti_set_option(fb_rti *m, const char *field, double value, int is_int) {
+/* one HPIPM option by its name into arg; the fields its setter by name does not know (it would exit) are
+   written into the structure */
+static void fb_arg_set(struct d_ocp_qp_ipm_arg *arg, const char *field, double value, int is_int) {
   int integer = (int) value;
-  if (is_int) d_ocp_qp_ipm_arg_set((char *) field, &integer, &m->ipm_arg);
-  else d_ocp_qp_ipm_arg_set((char *) field, &value, &m->ipm_arg);
-  free(m->mem_ws);
-  m->mem_ws = fb_alloc(d_ocp_qp_ipm_ws_memsize(&m->dim, &m->ipm_arg));
-  if (!m->mem_ws) return 1;
-  d_ocp_qp_ipm_ws_create(&m->dim, &m->ipm_arg, &m->ws, m->mem_ws);
+  if (!strcmp(field, "abs_form")) arg->abs_form = integer;
+  else if (!strcmp(field, "lq_fact")) arg->lq_fact = integer;
+  else if (!strcmp(field, "itref_pred_max")) arg->itref_pred_max = integer;
+  else if (!strcmp(field, "itref_corr_max")) arg->itref_corr_max = integer;
+  else if (!strcmp(field, "stat_max")) arg->stat_max = integer;
+  else if (is_int) d_ocp_qp_ipm_arg_set((char *) field, &integer, arg);
+  else d_ocp_qp_ipm_arg_set((char *) field, &value, arg);
+}
+
+static int fb_ws_rebuild(struct d_ocp_qp_dim *dim, struct d_ocp_qp_ipm_arg *arg, struct d_ocp_qp_ipm_ws *ws,
+                         void **mem) {
+  free(*mem);
+  *mem = fb_alloc(d_ocp_qp_ipm_ws_memsize(dim, arg));
+  if (!*mem) return 1;
+  d_ocp_qp_ipm_ws_create(dim, arg, ws, *mem);
+  return 0;
+}
+
+/* one HPIPM option (of the main mode and, with which 0, of the fallback's too), its workspace built again */
+CASADI_SYMBOL_EXPORT int fb_rti_set_option(fb_rti *m, const char *field, double value, int is_int, int main_only) {
+  struct d_ocp_qp_dim *solved = m->eliminate ? &m->dim_red : &m->dim;
+  fb_arg_set(&m->ipm_arg, field, value, is_int);
+  if (fb_ws_rebuild(solved, &m->ipm_arg, &m->ws, &m->mem_ws)) return 1;
+  if (m->fallback && !main_only) {
+    fb_arg_set(&m->ipm_arg2, field, value, is_int);
+    if (fb_ws_rebuild(solved, &m->ipm_arg2, &m->ws2, &m->mem_ws2)) return 1;
+  }
   return 0;
 }
 
 #define FB_OFF(piece, k) m->data_off[(piece) * (m->N + 1) + (k)]
 #define FB_SOFF(piece, k) m->sol_off[(piece) * (m->N + 1) + (k)]
 
-/* One QP: its data at (w, p, abs_lam), the step, multipliers (CasADi's signs), gradient, constraint
-   values and cost. info: status, iterations, seconds of the data, seconds of HPIPM, and HPIPM's
-   residuals (stationarity, equality, inequality, complementarity). Returns the data's error code. */
-CASADI_SYMBOL_EXPORT int fb_rti_solve(fb_rti *m, const double *w, const double *p, const double *abs_lam,
-    const double *lbx, const double *ubx, const double *lbg, const double *ubg, double *grad, double *con,
-    double *f, double *step, double *lam_g, double *lam_x, double *info) {
-  int i, k, flag, status, iter;
-  double *d = m->data, *s = m->sol, t0, t1, t2;
+/* The QP at (w, p, abs_lam) into HPIPM's blocks (m->data), its gradient, constraint values and cost:
+   each stage's function writes its blocks where HPIPM reads them. Returns a stage function's error code. */
+static int fb_rti_fill(fb_rti *m, const double *w, const double *p, const double *abs_lam, const double *lbx,
+    const double *ubx, const double *lbg, const double *ubg, double *grad, double *con, double *f) {
+  int i, k, flag;
+  double *d = m->data, cost;
   const int N = m->N;
-  t0 = fb_seconds();
-  m->arg[0] = w; m->arg[1] = p; m->arg[2] = abs_lam;
-  m->res[0] = m->H; m->res[1] = grad; m->res[2] = m->A; m->res[3] = con; m->res[4] = f;
-  flag = nmpc_gn_qp(m->arg, m->res, m->iw, m->w, 0);
-  if (flag) return flag;
-  for (i = 0; i < m->nnz_h; ++i) if (m->h_dst[i] >= 0) d[m->h_dst[i]] = m->H[i];
-  for (i = 0; i < m->nnz_a; ++i) if (m->a_dst[i] >= 0) d[m->a_dst[i]] = m->a_sign[i] * m->A[i];
-  for (i = 0; i < m->n_w; ++i) d[m->g_dst[i]] = grad[i];
+  *f = 0.0;
+  for (k = 0; k <= N; ++k) {
+    const int x = m->x_off[k], rows = m->row_off[k];
+    if (k == N) {
+      m->arg[0] = w + x; m->arg[1] = p + m->ref_off[k];
+      m->res[0] = d + FB_OFF(FB_Q, k); m->res[1] = grad + x; m->res[2] = &cost;
+      if ((flag = FB_COST[k](m->arg, m->res, m->iw, m->w, 0))) return flag;
+      *f += cost;
+      continue;
+    }
+    m->arg[0] = w + x; m->arg[1] = w + x + m->nx[k]; m->arg[2] = p;
+    m->res[0] = con + rows; m->res[1] = d + FB_OFF(FB_A, k);  /* F, then [A B] */
+    if ((flag = FB_DYNAMICS[k](m->arg, m->res, m->iw, m->w, 0))) return flag;
+    for (i = 0; i < m->nx[k + 1]; ++i) con[rows + i] = w[m->x_off[k + 1] + i] - con[rows + i];  /* x_{k+1} - F */
+    m->arg[2] = p + m->ref_off[k]; m->arg[3] = p + m->prev_off; m->arg[4] = abs_lam + rows + m->nx[k + 1];
+    m->res[0] = d + FB_OFF(FB_Q, k); m->res[1] = d + FB_OFF(FB_S, k); m->res[2] = d + FB_OFF(FB_R, k);
+    m->res[3] = grad + x; m->res[4] = &cost;
+    if ((flag = FB_COST[k](m->arg, m->res, m->iw, m->w, 0))) return flag;
+    *f += cost;
+    m->res[0] = con + rows + m->nx[k + 1]; m->res[1] = d + FB_OFF(FB_C, k);  /* the path rows, then [C D] */
+    if ((flag = FB_PATH[k](m->arg, m->res, m->iw, m->w, 0))) return flag;
+  }
   for (i = 0; i < m->n_g; ++i) {
     d[m->con_lo[i]] = lbg[i] - con[i];
     if (m->con_hi[i] >= 0) d[m->con_hi[i]] = ubg[i] - con[i];
@@ -203,6 +302,33 @@ CASADI_SYMBOL_EXPORT int fb_rti_solve(fb_rti *m, const double *w, const double *
     d[m->box_lo[i]] = lbx[i] - w[i];
     d[m->box_hi[i]] = ubx[i] - w[i];
   }
+  return 0;
+}
+
+/* The QP's data alone (what HPIPM would be given), copied into data_out (n_data): for tests. */
+CASADI_SYMBOL_EXPORT int fb_rti_qp_data(fb_rti *m, const double *w, const double *p, const double *abs_lam,
+    const double *lbx, const double *ubx, const double *lbg, const double *ubg, double *grad, double *con,
+    double *f, double *data_out, int n_data) {
+  int flag = fb_rti_fill(m, w, p, abs_lam, lbx, ubx, lbg, ubg, grad, con, f);
+  if (!flag) memcpy(data_out, m->data, n_data * sizeof(double));
+  return flag;
+}
+
+/* One QP: its data at (w, p, abs_lam), the step, multipliers (CasADi's signs), gradient, constraint
+   values and cost. info: status, iterations, seconds of the data, seconds of HPIPM, and HPIPM's
+   residuals (stationarity, equality, inequality, complementarity). Returns the data's error code. */
+CASADI_SYMBOL_EXPORT int fb_rti_solve(fb_rti *m, const double *w, const double *p, const double *abs_lam,
+    const double *lbx, const double *ubx, const double *lbg, const double *ubg, double *grad, double *con,
+    double *f, double *step, double *lam_g, double *lam_x, double *info) {
+  int i, k, flag, status, iter, iter2 = 0, fallback = 0;
+  double *d = m->data, *s = m->sol, t0, t1, t2;
+  struct d_ocp_qp *qp = m->eliminate ? &m->qp_red : &m->qp;
+  struct d_ocp_qp_sol *qp_sol = m->eliminate ? &m->sol_red : &m->qp_sol;
+  struct d_ocp_qp_ipm_ws *ws = &m->ws;
+  const int N = m->N;
+  t0 = fb_seconds();
+  flag = fb_rti_fill(m, w, p, abs_lam, lbx, ubx, lbg, ubg, grad, con, f);
+  if (flag) return flag;
   for (k = 0; k <= N; ++k) {
     if (k < N) {
       d_ocp_qp_set_A(k, d + FB_OFF(FB_A, k), &m->qp);
@@ -210,11 +336,11 @@ CASADI_SYMBOL_EXPORT int fb_rti_solve(fb_rti *m, const double *w, const double *
       d_ocp_qp_set_b(k, d + FB_OFF(FB_b, k), &m->qp);
     }
     d_ocp_qp_set_Q(k, d + FB_OFF(FB_Q, k), &m->qp);
-    d_ocp_qp_set_q(k, d + FB_OFF(FB_q, k), &m->qp);
+    d_ocp_qp_set_q(k, grad + m->x_off[k], &m->qp);
     if (m->nu[k]) {
       d_ocp_qp_set_S(k, d + FB_OFF(FB_S, k), &m->qp);
       d_ocp_qp_set_R(k, d + FB_OFF(FB_R, k), &m->qp);
-      d_ocp_qp_set_r(k, d + FB_OFF(FB_r, k), &m->qp);
+      d_ocp_qp_set_r(k, grad + m->x_off[k] + m->nx[k], &m->qp);
     }
     if (m->ng[k]) {
       d_ocp_qp_set_C(k, d + FB_OFF(FB_C, k), &m->qp);
@@ -231,11 +357,20 @@ CASADI_SYMBOL_EXPORT int fb_rti_solve(fb_rti *m, const double *w, const double *
       d_ocp_qp_set_ubu(k, d + FB_OFF(FB_ubu, k), &m->qp);
     }
   }
+  if (m->eliminate) d_ocp_qp_reduce_eq_dof(&m->qp, &m->qp_red, &m->red_arg, &m->red_ws);
   t1 = fb_seconds();
-  d_ocp_qp_ipm_solve(&m->qp, &m->qp_sol, &m->ipm_arg, &m->ws);
+  d_ocp_qp_ipm_solve(qp, qp_sol, &m->ipm_arg, ws);
+  d_ocp_qp_ipm_get_status(ws, &status);
+  d_ocp_qp_ipm_get_iter(ws, &iter);
+  if (status != 0 && m->fallback) {
+    fallback = 1; iter2 = iter; ws = &m->ws2;
+    d_ocp_qp_ipm_solve(qp, qp_sol, &m->ipm_arg2, ws);
+    d_ocp_qp_ipm_get_status(ws, &status);
+    d_ocp_qp_ipm_get_iter(ws, &iter);
+    iter += iter2;
+  }
   t2 = fb_seconds();
-  d_ocp_qp_ipm_get_status(&m->ws, &status);
-  d_ocp_qp_ipm_get_iter(&m->ws, &iter);
+  if (m->eliminate) d_ocp_qp_restore_eq_dof(&m->qp, &m->sol_red, &m->qp_sol, &m->red_arg, &m->red_ws);
   for (k = 0; k <= N; ++k) {
     if (m->nu[k]) d_ocp_qp_sol_get_u(k, &m->qp_sol, s + FB_SOFF(FB_u, k));
     d_ocp_qp_sol_get_x(k, &m->qp_sol, s + FB_SOFF(FB_x, k));
@@ -258,19 +393,42 @@ CASADI_SYMBOL_EXPORT int fb_rti_solve(fb_rti *m, const double *w, const double *
   for (i = 0; i < m->n_g; ++i) lam_g[i] = fb_pick(s, m->lam_g_src[2 * i]) + fb_pick(s, m->lam_g_src[2 * i + 1]);
   for (i = 0; i < m->n_w; ++i) lam_x[i] = fb_pick(s, m->lam_x_src[2 * i]) + fb_pick(s, m->lam_x_src[2 * i + 1]);
   info[0] = status; info[1] = iter; info[2] = t1 - t0; info[3] = t2 - t1;
-  d_ocp_qp_ipm_get_max_res_stat(&m->ws, info + 4);
-  d_ocp_qp_ipm_get_max_res_eq(&m->ws, info + 5);
-  d_ocp_qp_ipm_get_max_res_ineq(&m->ws, info + 6);
-  d_ocp_qp_ipm_get_max_res_comp(&m->ws, info + 7);
+  d_ocp_qp_ipm_get_max_res_stat(ws, info + 4);
+  d_ocp_qp_ipm_get_max_res_eq(ws, info + 5);
+  d_ocp_qp_ipm_get_max_res_ineq(ws, info + 6);
+  d_ocp_qp_ipm_get_max_res_comp(ws, info + 7);
+  info[8] = fallback;
   return 0;
 }
 """
 
-INFO_SIZE = 8
-#: HPIPM options settable by name (d_ocp_qp_ipm_arg_set), integer ones; the others are real
+
+def c_source(ocp: NmpcOcp) -> str:
+    """The C above with its tables of stage k's QP data functions (:meth:`NmpcOcp.stage_qp_names`), k = 0 .. N
+    (the terminal's is its cost; its dynamics and path entries are unused)."""
+    parts = [ocp.stage_qp_names(k) for k in range(ocp.N + 1)]
+    terminal = parts[-1][0]
+    dynamics = [names[0] for names in parts[:-1]] + [terminal]
+    cost = [names[1] for names in parts[:-1]] + [terminal]
+    path = [names[2] for names in parts[:-1]] + [terminal]
+    unique = list(dict.fromkeys(name for names in parts for name in names))
+    n = len(parts)
+    lines = ["typedef int (*fb_stage_fn)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int);",
+             "typedef int (*fb_work_fn)(casadi_int *, casadi_int *, casadi_int *, casadi_int *);",
+             f"static const fb_stage_fn FB_DYNAMICS[{n}] = {{{', '.join(dynamics)}}};",
+             f"static const fb_stage_fn FB_COST[{n}] = {{{', '.join(cost)}}};",
+             f"static const fb_stage_fn FB_PATH[{n}] = {{{', '.join(path)}}};",
+             f"#define FB_N_WORK {len(unique)}",
+             f"static const fb_work_fn FB_WORK[{len(unique)}] = {{{', '.join(name + '_work' for name in unique)}}};"]
+    return "\n" + "\n".join(lines) + "\n" + C_SOURCE
+
+
+INFO_SIZE = 9
+#: HPIPM options settable by name (d_ocp_qp_ipm_arg_set; abs_form, lq_fact, itref_*, stat_max, which that setter does
+#: not know, are written into the structure), integer ones; the others are real
 INTEGER_OPTIONS = ("iter_max", "stat_max", "pred_corr", "cond_pred_corr", "ric_alg", "comp_dual_sol_eq",
                    "comp_res_exit", "comp_res_pred", "split_step", "var_init_scheme", "t_lam_min", "t0_init",
-                   "update_fact_exit", "warm_start", "abs_form")
+                   "update_fact_exit", "warm_start", "abs_form", "lq_fact", "itref_pred_max", "itref_corr_max")
 REAL_OPTIONS = ("mu0", "alpha_min", "tol_stat", "tol_eq", "tol_ineq", "tol_comp", "tol_dual_gap", "reg_prim",
                 "lam_min", "t_min", "tau_min", "lam0_min", "t0_min")
 #: HPIPM's return status (enum hpipm_status)
@@ -299,7 +457,8 @@ class _Offsets:
 
 @dataclass
 class QpLayout:
-    """Index maps from CasADi's stage-ordered QP (sparse H and A, vectors over w and g) to HPIPM's stage blocks."""
+    """Where HPIPM's stage blocks live in the data buffer, and index maps from CasADi's stage-ordered vectors
+    (over w and g) to them."""
 
     dims: np.ndarray  #: nx, nu, nbx, nbu, ng (5 x (N + 1))
     idxbx: np.ndarray
@@ -308,11 +467,10 @@ class QpLayout:
     sol_off: np.ndarray
     n_data: int
     n_sol: int
-    h_dst: np.ndarray
-    a_dst: np.ndarray
-    a_sign: np.ndarray
-    identity: np.ndarray  #: the A entries of the gap rows' +I on x_{k+1} (not passed: must be 1)
-    g_dst: np.ndarray
+    x_off: np.ndarray  #: x_k's start in w (u_k follows it)
+    ref_off: np.ndarray  #: stage k's reference block in p
+    row_off: np.ndarray  #: stage k's first constraint row (its gap rows, then its path rows)
+    prev_off: int  #: the last commanded forces in p
     con_lo: np.ndarray
     con_hi: np.ndarray
     box_lo: np.ndarray
@@ -322,8 +480,20 @@ class QpLayout:
     lam_x_src: np.ndarray
     unboxed: np.ndarray  #: variables without a box: their bounds must stay infinite
 
+    def block(self, data: np.ndarray, piece: str, k: int) -> np.ndarray:
+        """Piece ``piece`` (DATA_PIECES) of stage k in a data buffer, as HPIPM reads it (matrices column-major)."""
+        nx, nu, nbx, nbu, ng = (int(v) for v in self.dims[:, k])
+        nxn = int(self.dims[0, k + 1]) if k + 1 < self.dims.shape[1] else 0
+        shape = {"A": (nxn, nx), "B": (nxn, nu), "b": (nxn,), "Q": (nx, nx), "S": (nu, nx), "R": (nu, nu),
+                 "C": (ng, nx), "D": (ng, nu), "lg": (ng,), "ug": (ng,), "lbx": (nbx,), "ubx": (nbx,),
+                 "lbu": (nbu,), "ubu": (nbu,)}[piece]
+        start = int(self.data_off[DATA_PIECES.index(piece), k])
+        if start < 0:
+            return np.zeros(shape)
+        return data[start:start + int(np.prod(shape))].reshape(shape, order="F")
 
-def qp_layout(ocp: NmpcOcp, H_sp: ca.Sparsity, A_sp: ca.Sparsity, lbx: np.ndarray, ubx: np.ndarray) -> QpLayout:
+
+def qp_layout(ocp: NmpcOcp, lbx: np.ndarray, ubx: np.ndarray) -> QpLayout:
     """The maps for ``ocp``'s QP; the boxed variables are those with a finite bound in ``lbx``/``ubx``."""
     N, s = ocp.N, ocp.structure
     nx, nu, ng = list(s.nx), list(s.nu), list(s.ng)
@@ -348,10 +518,10 @@ def qp_layout(ocp: NmpcOcp, H_sp: ca.Sparsity, A_sp: ca.Sparsity, lbx: np.ndarra
     sol = _Offsets(SOLUTION_PIECES, N + 1)
     for k in range(N + 1):
         nxk, nuk, nxn = nx[k], nu[k], (nx[k + 1] if k < N else 0)
+        # A, B and C, D in this order: a stage function writes each pair as one column-major block
         for piece, size in (("A", nxn * nxk), ("B", nxn * nuk), ("b", nxn), ("Q", nxk * nxk), ("S", nuk * nxk),
-                            ("R", nuk * nuk), ("q", nxk), ("r", nuk), ("C", ng[k] * nxk), ("D", ng[k] * nuk),
-                            ("lg", ng[k]), ("ug", ng[k]), ("lbx", nbx[k]), ("ubx", nbx[k]), ("lbu", nbu[k]),
-                            ("ubu", nbu[k])):
+                            ("R", nuk * nuk), ("C", ng[k] * nxk), ("D", ng[k] * nuk), ("lg", ng[k]), ("ug", ng[k]),
+                            ("lbx", nbx[k]), ("ubx", nbx[k]), ("lbu", nbu[k]), ("ubu", nbu[k])):
             data.take(piece, k, size)
         for piece, size in (("u", nuk), ("x", nxk), ("pi", nxn), ("lam_lbu", nbu[k]), ("lam_ubu", nbu[k]),
                             ("lam_lbx", nbx[k]), ("lam_ubx", nbx[k]), ("lam_lg", ng[k]), ("lam_ug", ng[k])):
@@ -361,52 +531,23 @@ def qp_layout(ocp: NmpcOcp, H_sp: ca.Sparsity, A_sp: ca.Sparsity, lbx: np.ndarra
     def at(table, pieces, piece, k):
         return table[pieces.index(piece), k]
 
-    # H: block diagonal by stage; Q (x, x), R (u, u), S (u rows, x columns); the x-u block is S' (skipped)
-    h_dst = np.full(H_sp.nnz(), -1, dtype=np.int32)
-    for n, (i, j) in enumerate(zip(H_sp.row(), H_sp.get_col())):
-        k = stage_of[i]
-        if stage_of[j] != k:
-            raise ValueError(f"the QP Hessian couples stages {stage_of[j]} and {k}: HPIPM needs it block diagonal")
-        li, lj = local[i], local[j]
-        if not is_input[i] and not is_input[j]:
-            h_dst[n] = at(D, DATA_PIECES, "Q", k) + li + lj * nx[k]
-        elif is_input[i] and is_input[j]:
-            h_dst[n] = at(D, DATA_PIECES, "R", k) + li + lj * nu[k]
-        elif is_input[i]:
-            h_dst[n] = at(D, DATA_PIECES, "S", k) + li + lj * nu[k]
+    for k in range(N):
+        if at(D, DATA_PIECES, "B", k) != at(D, DATA_PIECES, "A", k) + nx[k + 1] * nx[k] or (
+                at(D, DATA_PIECES, "D", k) != at(D, DATA_PIECES, "C", k) + ng[k] * nx[k]):
+            raise ValueError(f"stage {k}: the blocks [A B] and [C D] must be adjacent in the data buffer")
     # constraint rows: stage k's gap rows (nx[k+1]), then its path rows (ng[k])
     row_stage, row_gap, row_local = np.zeros(ocp.n_g, int), np.zeros(ocp.n_g, bool), np.zeros(ocp.n_g, int)
-    start = 0
+    row_off, start = [], 0
     for k in range(N):
+        row_off.append(start)
         row_stage[start:start + nx[k + 1]], row_gap[start:start + nx[k + 1]] = k, True
         row_local[start:start + nx[k + 1]] = np.arange(nx[k + 1])
         start += nx[k + 1]
         row_stage[start:start + ng[k]], row_local[start:start + ng[k]] = k, np.arange(ng[k])
         start += ng[k]
+    row_off.append(start)
     if start != ocp.n_g:
         raise ValueError(f"the OCP has {ocp.n_g} constraint rows, its structure {start}")
-    a_dst = np.full(A_sp.nnz(), -1, dtype=np.int32)
-    a_sign = np.ones(A_sp.nnz())
-    identity = []
-    for n, (r, j) in enumerate(zip(A_sp.row(), A_sp.get_col())):
-        k, lr, lj = row_stage[r], row_local[r], local[j]
-        if row_gap[r]:
-            if stage_of[j] == k + 1 and not is_input[j] and lj == lr:
-                identity.append(n)
-                continue
-            if stage_of[j] != k:
-                raise ValueError(f"gap row {r} of stage {k} depends on a variable of stage {stage_of[j]}")
-            piece, rows = ("B" if is_input[j] else "A"), nx[k + 1]
-            a_sign[n] = -1.0
-        else:
-            if stage_of[j] != k:
-                raise ValueError(f"path row {r} of stage {k} depends on a variable of stage {stage_of[j]}")
-            piece, rows = ("D" if is_input[j] else "C"), ng[k]
-        a_dst[n] = at(D, DATA_PIECES, piece, k) + lr + lj * rows
-    if len(identity) != sum(nx[1:]):
-        raise ValueError(f"expected a +I on x_(k+1) in every gap row, found {len(identity)} of {sum(nx[1:])}")
-    g_dst = np.array([at(D, DATA_PIECES, "r" if is_input[i] else "q", stage_of[i]) + local[i]
-                      for i in range(ocp.n_w)], dtype=np.int32)
     con_lo = np.array([at(D, DATA_PIECES, "b" if row_gap[r] else "lg", row_stage[r]) + row_local[r]
                        for r in range(ocp.n_g)], dtype=np.int32)
     con_hi = np.array([-1 if row_gap[r] else at(D, DATA_PIECES, "ug", row_stage[r]) + row_local[r]
@@ -430,10 +571,13 @@ def qp_layout(ocp: NmpcOcp, H_sp: ca.Sparsity, A_sp: ca.Sparsity, lbx: np.ndarra
             lam_g_src[r] = [at(S, SOLUTION_PIECES, "lam_ug", k) + lr + 1,
                             -(at(S, SOLUTION_PIECES, "lam_lg", k) + lr + 1)]
     dims = np.array([nx, nu, nbx, nbu, ng], dtype=np.int32)
+    lay = ocp.layout
     return QpLayout(dims=dims, idxbx=np.array(idxbx, dtype=np.int32), idxbu=np.array(idxbu, dtype=np.int32),
                     data_off=np.ascontiguousarray(D), sol_off=np.ascontiguousarray(S), n_data=data.size,
-                    n_sol=sol.size, h_dst=h_dst, a_dst=a_dst, a_sign=a_sign, identity=np.array(identity),
-                    g_dst=g_dst, con_lo=con_lo, con_hi=con_hi, box_lo=box_lo, box_hi=box_hi, w_src=w_src,
+                    n_sol=sol.size, x_off=np.array([ocp.state_index(k).start for k in range(N + 1)], dtype=np.int32),
+                    ref_off=np.array([lay.stage_block(k).start for k in range(N + 1)], dtype=np.int32),
+                    row_off=np.array(row_off, dtype=np.int32), prev_off=int(lay.previous_force.start),
+                    con_lo=con_lo, con_hi=con_hi, box_lo=box_lo, box_hi=box_hi, w_src=w_src,
                     lam_g_src=np.ascontiguousarray(lam_g_src.ravel()),
                     lam_x_src=np.ascontiguousarray(lam_x_src.ravel()), unboxed=np.flatnonzero(~boxed))
 
@@ -448,9 +592,10 @@ class QpSolution:
     f: float
     status: int  #: HPIPM's: 0 success, 1 iteration limit, 2 minimum step, 3 NaN
     iterations: int
-    data_seconds: float  #: the QP data and its scatter into HPIPM's blocks
-    hpipm_seconds: float  #: HPIPM's solve alone
+    data_seconds: float  #: the QP data, written into HPIPM's blocks (and x0 taken out, when it is)
+    hpipm_seconds: float  #: HPIPM's solve alone (both modes', when the fallback mode solved it again)
     residuals: np.ndarray  #: HPIPM's stationarity, equality, inequality, complementarity
+    fallback: bool = False  #: the first mode failed and the fallback mode solved it again
 
 
 def _pointer(array: np.ndarray) -> ctypes.c_void_p:
@@ -458,40 +603,47 @@ def _pointer(array: np.ndarray) -> ctypes.c_void_p:
 
 
 class DirectHpipm:
-    """The QP data Function and HPIPM of one compiled library, called once per QP through ctypes."""
+    """The per-stage QP data functions and HPIPM of one compiled library (:func:`c_source`), called once per QP
+    through ctypes."""
 
-    def __init__(self, library: Path, ocp: NmpcOcp, H_sp: ca.Sparsity, A_sp: ca.Sparsity, lbx: np.ndarray,
-                 ubx: np.ndarray, *, mode: str, iter_max: int, tolerance: float | None, warm_start: int = 0):
+    def __init__(self, library: Path, ocp: NmpcOcp, lbx: np.ndarray, ubx: np.ndarray, *, mode: str, iter_max: int,
+                 tolerance: float | None, warm_start: int = 0, eliminate_x0: bool = False,
+                 fallback_mode: str | None = None):
         if mode not in HPIPM_MODES:
             raise ValueError(f"hpipm_mode must be one of {sorted(HPIPM_MODES)}, got {mode!r}")
-        self.layout = layout = qp_layout(ocp, H_sp, A_sp, lbx, ubx)
+        if fallback_mode is not None and fallback_mode not in HPIPM_MODES:
+            raise ValueError(f"hpipm_fallback_mode must be None or one of {sorted(HPIPM_MODES)}, got {fallback_mode!r}")
+        self.layout = layout = qp_layout(ocp, lbx, ubx)
         self.n_w, self.n_g = ocp.n_w, ocp.n_g
         self._lib = ctypes.CDLL(str(library))
         create, solve, self._free = self._lib.fb_rti_create, self._lib.fb_rti_solve, self._lib.fb_rti_free
-        create.restype, create.argtypes = ctypes.c_void_p, [ctypes.c_int] * 5 + [ctypes.c_void_p] * 16 + [
-            ctypes.c_int] * 3 + [ctypes.c_double]
+        create.restype, create.argtypes = ctypes.c_void_p, [ctypes.c_int] * 6 + [ctypes.c_void_p] * 15 + [
+            ctypes.c_int] * 3 + [ctypes.c_double] + [ctypes.c_int] * 2
         solve.restype, solve.argtypes = ctypes.c_int, [ctypes.c_void_p] * 15
         self._free.restype, self._free.argtypes = None, [ctypes.c_void_p]
-        arrays = [layout.dims, layout.idxbx, layout.idxbu, layout.data_off, layout.sol_off, layout.h_dst,
-                  layout.a_dst, layout.a_sign, layout.g_dst, layout.con_lo, layout.con_hi, layout.box_lo,
-                  layout.box_hi, layout.w_src, layout.lam_g_src, layout.lam_x_src]
-        self._keep = [np.ascontiguousarray(a, dtype=np.float64 if a.dtype.kind == "f" else np.int32) for a in arrays]
-        self._handle = create(ocp.N, ocp.n_w, ocp.n_g, layout.n_data, layout.n_sol,
+        self._data = self._lib.fb_rti_qp_data
+        self._data.restype, self._data.argtypes = ctypes.c_int, [ctypes.c_void_p] * 12 + [ctypes.c_int]
+        arrays = [layout.dims, layout.idxbx, layout.idxbu, layout.data_off, layout.sol_off, layout.x_off,
+                  layout.ref_off, layout.row_off, layout.con_lo, layout.con_hi, layout.box_lo, layout.box_hi,
+                  layout.w_src, layout.lam_g_src, layout.lam_x_src]
+        self._keep = [np.ascontiguousarray(a, dtype=np.int32) for a in arrays]
+        self._handle = create(ocp.N, ocp.n_w, ocp.n_g, layout.n_data, layout.n_sol, layout.prev_off,
                               *[_pointer(a) for a in self._keep], HPIPM_MODES[mode], int(iter_max), int(warm_start),
-                              float(tolerance) if tolerance is not None else -1.0)
+                              float(tolerance) if tolerance is not None else -1.0, int(bool(eliminate_x0)),
+                              -1 if fallback_mode is None else HPIPM_MODES[fallback_mode])
         if not self._handle:
             raise RuntimeError("HPIPM's workspace could not be allocated")
         self._handle = ctypes.c_void_p(self._handle)
         self._solve = solve
         self._set = self._lib.fb_rti_set_option
         self._set.restype, self._set.argtypes = ctypes.c_int, [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_double,
-                                                               ctypes.c_int]
+                                                               ctypes.c_int, ctypes.c_int]
 
-    def set_option(self, name: str, value: float) -> None:
-        """One of HPIPM's options by its name (INTEGER_OPTIONS, REAL_OPTIONS)."""
+    def set_option(self, name: str, value: float, *, main_only: bool = False) -> None:
+        """One of HPIPM's options by its name (INTEGER_OPTIONS, REAL_OPTIONS), for both modes unless ``main_only``."""
         if name not in INTEGER_OPTIONS + REAL_OPTIONS:
             raise ValueError(f"unknown HPIPM option {name!r}; known: {sorted(INTEGER_OPTIONS + REAL_OPTIONS)}")
-        if self._set(self._handle, name.encode(), float(value), int(name in INTEGER_OPTIONS)):
+        if self._set(self._handle, name.encode(), float(value), int(name in INTEGER_OPTIONS), int(main_only)):
             raise RuntimeError("HPIPM's workspace could not be allocated")
 
     def __del__(self):
@@ -500,21 +652,37 @@ class DirectHpipm:
             self._free(handle)
             self._handle = None
 
-    def solve(self, w: np.ndarray, p: np.ndarray, abs_lam: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
-              lbg: np.ndarray, ubg: np.ndarray) -> QpSolution:
+    def _inputs(self, w, p, abs_lam, lbx, ubx, lbg, ubg) -> list[np.ndarray]:
         inputs = [np.ascontiguousarray(a, dtype=np.float64) for a in (w, p, abs_lam, lbx, ubx, lbg, ubg)]
         if np.any(np.isfinite(inputs[3][self.layout.unboxed])) or np.any(np.isfinite(inputs[4][self.layout.unboxed])):
             raise ValueError("a variable the QP was built without a bound on got a finite bound: rebuild the solver "
                              "with bounds of that pattern")
+        return inputs
+
+    def qp_data(self, w: np.ndarray, p: np.ndarray, abs_lam: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
+                lbg: np.ndarray, ubg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """What HPIPM would be given for this QP: the data buffer (read it with ``layout.block``), the gradient
+        (q, r), the constraint values and the cost; nothing is solved."""
+        inputs = self._inputs(w, p, abs_lam, lbx, ubx, lbg, ubg)
+        grad, con, f, data = np.empty(self.n_w), np.empty(self.n_g), np.empty(1), np.empty(self.layout.n_data)
+        flag = self._data(self._handle, *[_pointer(a) for a in inputs], *[_pointer(a) for a in (grad, con, f, data)],
+                          self.layout.n_data)
+        if flag:
+            raise RuntimeError(f"a QP data function failed (code {flag})")
+        return data, grad, con, float(f[0])
+
+    def solve(self, w: np.ndarray, p: np.ndarray, abs_lam: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
+              lbg: np.ndarray, ubg: np.ndarray) -> QpSolution:
+        inputs = self._inputs(w, p, abs_lam, lbx, ubx, lbg, ubg)
         grad, con, f = np.empty(self.n_w), np.empty(self.n_g), np.empty(1)
         step, lam_g, lam_x, info = np.empty(self.n_w), np.empty(self.n_g), np.empty(self.n_w), np.empty(INFO_SIZE)
         flag = self._solve(self._handle, *[_pointer(a) for a in inputs],
                            *[_pointer(a) for a in (grad, con, f, step, lam_g, lam_x, info)])
         if flag:
-            raise RuntimeError(f"the QP data function failed (code {flag})")
+            raise RuntimeError(f"a QP data function failed (code {flag})")
         return QpSolution(step=step, lam_g=lam_g, lam_x=lam_x, grad=grad, con=con, f=float(f[0]), status=int(info[0]),
                           iterations=int(info[1]), data_seconds=float(info[2]), hpipm_seconds=float(info[3]),
-                          residuals=info[4:8].copy())
+                          residuals=info[4:8].copy(), fallback=bool(info[8]))
 
 
 def library_flags() -> tuple[str, ...]:

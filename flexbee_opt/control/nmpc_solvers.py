@@ -81,6 +81,13 @@ class GaussNewtonOptions:
     hpipm_mu0: float | None = None
     #: HPIPM's warm_start (direct path only): 0 cold, 1 the last QP's primal solution, 2 primal and dual
     hpipm_warm_start: int = 0
+    #: direct path: x0 (fixed by its bounds) taken out of the QP by HPIPM's reduce_eq_dof, as acados does
+    hpipm_eliminate_x0: bool = False
+    #: direct path: a second HPIPM mode (same limits) that solves again a QP ``hpipm_mode`` did not; None: none
+    hpipm_fallback_mode: str | None = None
+    #: direct path: further fields of HPIPM's ipm arg by name (hpipm_rti.INTEGER_OPTIONS, REAL_OPTIONS), e.g.
+    #: {"ric_alg": 0}, set on ``hpipm_mode`` only (the fallback mode keeps its defaults)
+    hpipm_arg: dict | None = None
 
 
 @dataclass(frozen=True)
@@ -160,7 +167,6 @@ class GaussNewtonSqp(NmpcSolver):
     def __init__(self, ocp, options, *, compiled, cache_dir):
         super().__init__(ocp, options, compiled=compiled, cache_dir=cache_dir)
         self.options = _options(GaussNewtonOptions, self.name, {**self.default_options, **(options or {})})
-        names = ["nmpc_gn_qp", "nmpc_gn_merit"]
         o = self.options
         if o.hpipm_warm_start not in (0, 1, 2):
             raise ValueError(f"hpipm_warm_start must be 0, 1 or 2, got {o.hpipm_warm_start!r}")
@@ -175,25 +181,34 @@ class GaussNewtonSqp(NmpcSolver):
         if compiled and o.direct_hpipm and not direct:
             log.warning("this CasADi ships no HPIPM headers/library to link: the compiled %s uses conic('hpipm')",
                         self.name)
+        self._qp_data = None
+        if direct:  # per-stage QP data functions, called from C beside HPIPM (hpipm_rti); the merit for gn-sqp
+            library = cached_library(f"nmpc_gn_stages_{ocp.fingerprint()}_hpipm", ocp.fingerprint(),
+                                     self._direct_names(ocp), lambda: self._direct_functions(ocp), cache_dir,
+                                     hpipm_rti.c_source(ocp), hpipm_rti.library_flags())
+            self._merit = ca.external("nmpc_gn_merit", str(library))
+            lbx, ubx = ocp.variable_bounds(np.zeros(ocp.nx_stage[0]))
+            self._direct = hpipm_rti.DirectHpipm(library, ocp, lbx, ubx, mode=o.hpipm_mode,
+                                                 iter_max=o.qp_max_iterations, tolerance=o.hpipm_tolerance,
+                                                 warm_start=o.hpipm_warm_start, eliminate_x0=o.hpipm_eliminate_x0,
+                                                 fallback_mode=o.hpipm_fallback_mode)
+            if o.hpipm_mu0 is not None:
+                self._direct.set_option("mu0", o.hpipm_mu0)
+            for name, value in (o.hpipm_arg or {}).items():
+                self._direct.set_option(name, value, main_only=True)
+            self.qp_fallbacks = 0  #: QPs the fallback mode solved again
+            self.last_split: tuple[float, float] | None = None  #: the last QP's (data, HPIPM) seconds
+            self.last_qp_iterations = 0
+            return
+        names = ["nmpc_gn_qp", "nmpc_gn_merit"]
         if compiled:  # a cache hit loads the library without deriving anything (docs/nmpc.md, speed)
-            extra = (hpipm_rti.C_SOURCE, hpipm_rti.library_flags()) if direct else ("", ())
-            library = cached_library(f"nmpc_gn_qp_{ocp.fingerprint()}{'_hpipm' if direct else ''}",
-                                     ocp.fingerprint(), names, lambda: self._functions(ocp), cache_dir, *extra)
+            library = cached_library(f"nmpc_gn_qp_{ocp.fingerprint()}", ocp.fingerprint(), names,
+                                     lambda: self._functions(ocp), cache_dir)
             qp_data, merit = [ca.external(name, str(library)) for name in names]
         else:
             qp_data, merit = self._functions(ocp)
         self._qp_data, self._merit = qp_data, merit
         H_sp, A_sp = qp_data.sparsity_out(0), qp_data.sparsity_out(2)
-        if direct:
-            lbx, ubx = ocp.variable_bounds(np.zeros(ocp.nx_stage[0]))
-            self._direct = hpipm_rti.DirectHpipm(library, ocp, H_sp, A_sp, lbx, ubx, mode=o.hpipm_mode,
-                                                 iter_max=o.qp_max_iterations, tolerance=o.hpipm_tolerance,
-                                                 warm_start=o.hpipm_warm_start)
-            if o.hpipm_mu0 is not None:
-                self._direct.set_option("mu0", o.hpipm_mu0)
-            self.last_split: tuple[float, float] | None = None  #: the last QP's (data, HPIPM) seconds
-            self.last_qp_iterations = 0
-            return
         s = ocp.structure
         self._qp = ca.conic("nmpc_qp", "hpipm", {"h": H_sp, "a": A_sp}, {
             "N": ocp.N, "nx": s.nx, "nu": s.nu, "ng": s.ng, "inf": o.hpipm_inf,
@@ -211,8 +226,21 @@ class GaussNewtonSqp(NmpcSolver):
                               [hessian, ca.mtimes(jac_r.T, ocp.r) + ca.DM(ocp.linear_cost), ca.jacobian(ocp.g, w),
                                ocp.g, ocp.nlp["f"]],
                               ["w", "p", "abs_lam"], ["H", "g", "A", "con", "f"])
-        merit = ca.Function("nmpc_gn_merit", [w, p], [ocp.nlp["f"], ocp.g], ["w", "p"], ["f", "con"])
-        return [qp_data, merit]
+        return [qp_data, GaussNewtonSqp._merit_function(ocp)]
+
+    @staticmethod
+    def _merit_function(ocp: NmpcOcp) -> ca.Function:
+        """The line search's cost and constraint values over the whole horizon."""
+        return ca.Function("nmpc_gn_merit", [ocp.w, ocp.p], [ocp.nlp["f"], ocp.g], ["w", "p"], ["f", "con"])
+
+    @staticmethod
+    def _direct_names(ocp: NmpcOcp) -> list[str]:
+        """The direct path's library: the QP data functions of every kind of stage, then the merit."""
+        return [*dict.fromkeys(name for k in range(ocp.N + 1) for name in ocp.stage_qp_names(k)), "nmpc_gn_merit"]
+
+    @staticmethod
+    def _direct_functions(ocp: NmpcOcp) -> list[ca.Function]:
+        return [*ocp.stage_qp_functions(), GaussNewtonSqp._merit_function(ocp)]
 
     @staticmethod
     def _tolerances(tolerance: float | None) -> dict:
@@ -251,6 +279,7 @@ class GaussNewtonSqp(NmpcSolver):
             if self._direct is not None:
                 qp = self._direct.solve(w, instance.p, abs_lam, instance.lbx, instance.ubx, instance.lbg, instance.ubg)
                 self.last_split, self.last_qp_iterations = (qp.data_seconds, qp.hpipm_seconds), qp.iterations
+                self.qp_fallbacks += qp.fallback
                 step, grad, con, f = qp.step, qp.grad, qp.con, qp.f
                 if qp.status != 0 or not np.all(np.isfinite(step)):
                     success, status = False, f"QP: {hpipm_rti.status_name(qp.status)}"

@@ -337,42 +337,30 @@ class NmpcOcp:
     def _build(self):
         N, lay = self.N, self.layout
         self.stage_functions = self._stage_functions()  # also what a peer solver is given (bench nmpc-peers)
-        stage_res, first_res, terminal_res, path, path_curv = self.stage_functions
         p = ca.MX.sym("p", lay.size)
         K = N + 1 if self.settings.actuator_stages is None else min(int(self.settings.actuator_stages), N + 1)
         self.actuator_stages = K
         self.nx_stage = [NX if k < K else NX_BODY for k in range(N + 1)]
+        self.ng_stage = [self.path_rows(k) for k in range(N)]
         xs = [ca.MX.sym(f"x{k}", self.nx_stage[k]) for k in range(N + 1)]
         us = [ca.MX.sym(f"u{k}", NU) for k in range(N)]
         p_model, u_prev = p[0:self.n_model_parameters], p[lay.previous_force]
-
-        def full(k, x, u):
-            """The 25-state of stage k: a body-only stage's applied forces are its command."""
-            return x if self.nx_stage[k] == NX else ca.vertcat(x, u[0:N_FORCES])
-
-        def step(k):
-            z_next = self.step(full(k, xs[k], us[k]), us[k], p_model)
-            return z_next if self.nx_stage[k + 1] == NX else z_next[0:NX_BODY]
-
-        variables, gaps_and_paths, residuals = [], [], []
-        for k in range(N):
-            ref, z = p[lay.stage_block(k)], full(k, xs[k], us[k])
-            variables += [xs[k], us[k]]
-            gaps_and_paths += [xs[k + 1] - step(k), path[self.has_actuator(k)](z, us[k], ref)]
-            residuals.append(first_res(z, us[k], ref, u_prev) if k == 0 else stage_res(z, us[k], ref))
-        variables.append(xs[N])  # x_N has no input, so no slack: its attitude is left to the cost
         # sum_j |lam_j| c_j(w): the convex constraint curvature a Gauss-Newton Hessian may add
-        self.ng_stage = [self.path_rows(k) for k in range(N)]
         self.abs_multipliers = ca.MX.sym("abs_lam_g", sum(self.nx_stage[1:]) + sum(self.ng_stage))
-        curvature, start = 0, 0
+        variables, gaps_and_paths, residuals, curvature, start = [], [], [], 0, 0
         for k in range(N):
             start += self.nx_stage[k + 1]
-            curvature += path_curv[self.has_actuator(k)](full(k, xs[k], us[k]), us[k],
-                                                         self.abs_multipliers[start:start + self.ng_stage[k]])
+            lam = self.abs_multipliers[start:start + self.ng_stage[k]]
+            residual, x_next, path, stage_curvature = self.stage_terms(k, xs[k], us[k], p_model,
+                                                                       p[lay.stage_block(k)], u_prev, lam)
             start += self.ng_stage[k]
+            variables += [xs[k], us[k]]
+            gaps_and_paths += [xs[k + 1] - x_next, path]
+            residuals.append(residual)
+            curvature += stage_curvature
+        variables.append(xs[N])  # x_N has no input, so no slack: its attitude is left to the cost
         self.constraint_curvature = curvature
-        x_terminal = xs[N] if self.nx_stage[N] == NX else ca.vertcat(xs[N], ca.MX.zeros(N_FORCES))
-        residuals.append(terminal_res(x_terminal, p[lay.stage_block(N)]))
+        residuals.append(self.terminal_terms(xs[N], p[lay.stage_block(N)]))
         self.w = ca.vertcat(*variables)
         self.p = p
         self.r = ca.vertcat(*residuals)
@@ -385,6 +373,109 @@ class NmpcOcp:
         self.linear_cost = linear
         self.nlp = {"x": self.w, "p": p, "f": 0.5 * ca.sumsqr(self.r) + ca.dot(ca.DM(linear), self.w), "g": self.g}
         self.structure = OcpStructure(nx=list(self.nx_stage), nu=[NU] * N + [0], ng=list(self.ng_stage) + [0])
+
+    def stage_terms(self, k: int, x, u, p_model, ref, u_prev, abs_lam):
+        """Stage k < N's least squares residual, next state F(x_k, u_k) (its gap row is x_{k+1} - F), path rows
+        and |multiplier|-weighted path curvature, for MX symbols (the whole NLP) or SX ones (one stage's QP data,
+        :meth:`stage_qp_functions`): one definition for both."""
+        stage_res, first_res, _, path, path_curvature = self.stage_functions
+        z = x if self.nx_stage[k] == NX else ca.vertcat(x, u[0:N_FORCES])  # a body-only stage applies its command
+        z_next = self.step(z, u, p_model)
+        x_next = z_next if self.nx_stage[k + 1] == NX else z_next[0:NX_BODY]
+        residual = first_res(z, u, ref, u_prev) if k == 0 else stage_res(z, u, ref)
+        actuated = self.has_actuator(k)
+        return residual, x_next, path[actuated](z, u, ref), path_curvature[actuated](z, u, abs_lam)
+
+    def terminal_terms(self, x, ref):
+        """The terminal residual of x_N (a body-only x_N is padded with zero forces, which it does not weigh)."""
+        terminal = self.stage_functions[2]
+        return terminal(x if self.nx_stage[self.N] == NX else ca.vertcat(x, type(x).zeros(N_FORCES)), ref)
+
+    def stage_qp_names(self, k: int) -> tuple[str, ...]:
+        """The QP data functions of stage k < N: (dynamics, cost, path rows), of stage N: (terminal cost,). Stages
+        of one kind share a function: the dynamics by their state sizes, the cost by (first stage or not, state
+        size), the path rows by whether the stage carries the actuator states."""
+        nx = self.nx_stage[k]
+        if k == self.N:
+            return (f"nmpc_qp_terminal_{nx}",)
+        return (f"nmpc_qp_dynamics_{nx}_{self.nx_stage[k + 1]}", f"nmpc_qp_cost{'0' if k == 0 else ''}_{nx}",
+                f"nmpc_qp_path_{nx}")
+
+    def stage_qp_functions(self) -> list[ca.Function]:
+        """The Gauss-Newton QP's data as small SX Functions per kind of stage, as acados lays it out (together, what
+        the whole horizon's MX Function gives, block by block: tests/test_nmpc_hpipm.py), in the order of
+        :meth:`stage_qp_names` over the stages, each once. Matrices dense and column-major, over (x_k, u_k):
+
+        - dynamics (x_k, u_k, p_model) -> (F(x_k, u_k), [dF/dx dF/du]);
+        - cost (x_k, u_k, ref_k, u_prev, |lam| of its path rows) -> (Q, S, R: the blocks of J'J plus the path rows'
+          |lam|-weighted convex curvature, grad = J'r + the slack's exact penalty, the stage cost);
+        - path (x_k, u_k, ref_k) -> (the path rows, their Jacobian [C D]);
+        - terminal (x_N, ref_N) -> (Q, grad, cost).
+
+        One function per part keeps each small: the dynamics Jacobian (16-20 k instructions) is compiled once per
+        pair of state sizes, and gcc's time grows faster than a function's length (docs/nmpc.md)."""
+        functions = {}
+        for k in range(self.N + 1):
+            for name in self.stage_qp_names(k):
+                if name not in functions:
+                    functions[name] = self._stage_qp_function(k, name)
+        return list(functions.values())
+
+    def _full_dynamics(self) -> ca.Function:
+        """(z, u, p_model) -> (RK4 step, its dense Jacobian [d/dz d/du]) of the 25-state: the one large QP data
+        function (16 k instructions), which every kind of stage evaluates."""
+        if getattr(self, "_full_dynamics_function", None) is None:
+            z, u, p_model = ca.SX.sym("z", NX), ca.SX.sym("u", NU), ca.SX.sym("p_model", self.n_model_parameters)
+            z_next = self.step(z, u, p_model)
+            self._full_dynamics_function = ca.Function(
+                f"nmpc_qp_dynamics_{NX}_{NX}", [z, u, p_model],
+                [z_next, ca.densify(ca.jacobian(z_next, ca.vertcat(z, u)))], ["x", "u", "p_model"], ["x_next", "AB"])
+        return self._full_dynamics_function
+
+    def _stage_dynamics(self, k: int, name: str) -> ca.Function:
+        """Stage k's (F, [dF/dx dF/du]) from the 25-state's: a body-only stage k is the 25-state step from its
+        applied forces equal to its command (their lag then keeps them there: the same F), so its Jacobian in
+        the command is the sum of the columns of applied force and command (chain rule); a stage followed by a
+        body-only one keeps the rigid-body rows. One compiled Jacobian serves every kind (an MX call of it)."""
+        full = self._full_dynamics()
+        nx, nx_next = self.nx_stage[k], self.nx_stage[k + 1]
+        if (nx, nx_next) == (NX, NX):
+            return full
+        x, u, p_model = ca.MX.sym("x", nx), ca.MX.sym("u", NU), ca.MX.sym("p_model", self.n_model_parameters)
+        z = x if nx == NX else ca.vertcat(x, u[0:N_FORCES])
+        z_next, jac = full(z, u, p_model)
+        jac = jac[0:nx_next, :]
+        if nx != NX:  # columns: body (13), applied forces (12), command (12), slack (1)
+            jac = ca.horzcat(jac[:, 0:NX_BODY], jac[:, NX_BODY:NX] + jac[:, NX:NX + N_FORCES], jac[:, NX + N_FORCES:])
+        return ca.Function(name, [x, u, p_model], [z_next[0:nx_next], jac], ["x", "u", "p_model"], ["x_next", "AB"])
+
+    def _stage_qp_function(self, k: int, name: str) -> ca.Function:
+        st, nx = self.layout.stage, self.nx_stage[k]
+        x, ref = ca.SX.sym("x", nx), ca.SX.sym("ref", st.size)
+        if k == self.N:
+            residual = self.terminal_terms(x, ref)
+            jac = ca.jacobian(residual, x)
+            return ca.Function(name, [x, ref], [ca.densify(ca.mtimes(jac.T, jac)), ca.densify(ca.mtimes(jac.T, residual)),
+                                                0.5 * ca.sumsqr(residual)], ["x", "ref"], ["Q", "grad", "f"])
+        u, p_model = ca.SX.sym("u", NU), ca.SX.sym("p_model", self.n_model_parameters)
+        u_prev, abs_lam = ca.SX.sym("u_prev", N_FORCES), ca.SX.sym("abs_lam", self.ng_stage[k])
+        residual, x_next, path, curvature = self.stage_terms(k, x, u, p_model, ref, u_prev, abs_lam)
+        v = ca.vertcat(x, u)
+        dynamics, cost, _ = self.stage_qp_names(k)
+        if name == dynamics:
+            return self._stage_dynamics(k, name)
+        if name == cost:
+            jac = ca.jacobian(residual, v)
+            hessian = ca.mtimes(jac.T, jac) + ca.hessian(curvature, v)[0]
+            rho = self.settings.weights.attitude_slack
+            penalty = ca.DM.zeros(nx + NU)
+            penalty[nx + SLACK] = rho
+            outputs = [hessian[0:nx, 0:nx], hessian[nx:, 0:nx], hessian[nx:, nx:], ca.mtimes(jac.T, residual) + penalty]
+            return ca.Function(name, [x, u, ref, u_prev, abs_lam],
+                               [ca.densify(out) for out in outputs] + [0.5 * ca.sumsqr(residual) + rho * u[SLACK]],
+                               ["x", "u", "ref", "u_prev", "abs_lam"], ["Q", "S", "R", "grad", "f"])
+        return ca.Function(name, [x, u, ref], [path, ca.densify(ca.jacobian(path, v))], ["x", "u", "ref"],
+                           ["path", "CD"])
 
     # ------------------------------------------------------------------------------------------
     def has_actuator(self, k: int) -> bool:
