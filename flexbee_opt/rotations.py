@@ -62,32 +62,34 @@ def rotation_from_quat_np(q) -> np.ndarray:
     return matrix if matrix.ndim == 2 else np.moveaxis(matrix, (0, 1), (-2, -1))
 
 
-def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Quaternion of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+def quat_from_euler(roll, pitch, yaw) -> np.ndarray:
+    """Quaternion of R = Rz(yaw) Ry(pitch) Rx(roll); angles of one shape (...) give quaternions (..., 4)."""
     cr, sr = np.cos(roll / 2), np.sin(roll / 2)
     cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
     cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
-    return np.array([
+    return np.stack([
         cr * cp * cy + sr * sp * sy,
         sr * cp * cy - cr * sp * sy,
         cr * sp * cy + sr * cp * sy,
         cr * cp * sy - sr * sp * cy,
-    ])
+    ], axis=-1)
 
 
-def balancing_attitude(force_world, yaw: float, roll_max: float, pitch_max: float) -> np.ndarray:
+def balancing_attitude(force_world, yaw, roll_max: float, pitch_max: float) -> np.ndarray:
     """The attitude at ``yaw`` whose body z lies along ``force_world`` (world ENU), roll and pitch clipped.
 
     What a vehicle that can only push along body z must tilt to: the quadrotor's attitude reference.
-    A force pointing down or sideways is taken as pointing up by at least 1e-6 N (no flip).
+    A force pointing down or sideways is taken as pointing up by at least 1e-6 N (no flip). Forces (..., 3)
+    and yaws (...) give quaternions (..., 4) (the NMPC's scheduled stages, all at once).
     """
+    force_world = np.asarray(force_world, dtype=float)
     c, s = np.cos(yaw), np.sin(yaw)
-    forward, left = c * force_world[0] + s * force_world[1], -s * force_world[0] + c * force_world[1]
-    up = max(float(force_world[2]), 1e-6)
+    east, north = force_world[..., 0], force_world[..., 1]
+    forward, left = c * east + s * north, -s * east + c * north
+    up = np.maximum(force_world[..., 2], 1e-6)
     pitch = np.arctan2(forward, up)
     roll = np.arctan2(-left, np.hypot(forward, up))
-    return quat_from_euler(float(np.clip(roll, -roll_max, roll_max)), float(np.clip(pitch, -pitch_max, pitch_max)),
-                           yaw)
+    return quat_from_euler(np.clip(roll, -roll_max, roll_max), np.clip(pitch, -pitch_max, pitch_max), yaw)
 
 
 def euler_from_quat(q) -> np.ndarray:

@@ -357,3 +357,22 @@ def test_the_warm_start_gathers_equal_the_reference_shift(params):
     np.testing.assert_array_equal(guess.lam_g, shift_constraints(lam_g, ocp))
     np.testing.assert_array_equal(guess.lam_x, shift(lam_x, None, ocp))
     assert ocp.ng_stage[ocp.actuator_stages - 1] == 41 and ocp.ng_stage[ocp.actuator_stages] == 17
+
+
+def test_compiled_prediction_kernels_are_the_casadi_functions(rti, params):
+    """The compiled controller's native prediction (advance through a delay, away from hover, drag and a moment
+    disturbance on) and wrench give what the OCP's CasADi Functions give, to round-off."""
+    kernels = rti._kernels
+    if kernels is None:
+        pytest.skip("no C compiler: the controller runs the CasADi Functions themselves")
+    rng = np.random.default_rng(1)
+    ocp = rti.ocp
+    p = np.concatenate([ocp.model.default_parameters(), [0.02, -0.01, 0.005], [0.1, 0.1, 0.2, 0.05, 0.05, 0.1]])
+    for _ in range(3):
+        z = np.concatenate([ocp.model.hover_state(HOVER_POSITION), ocp.model.hover_input()]) + 0.1 * rng.normal(size=25)
+        command, duration = ocp.model.hover_input() + rng.normal(size=12), float(rng.uniform(0.001, 0.02))
+        expected = np.asarray(ocp.advance(z, np.append(command, 0.0), p, duration)).ravel()
+        np.testing.assert_allclose(kernels.advance(z, command, p, duration), expected, rtol=0, atol=1e-12)
+        assert np.max(np.abs(expected - z)) > 1e-4  # it did move
+        expected = np.asarray(ocp.model.wrench(z[0:13], command)).ravel()
+        np.testing.assert_allclose(kernels.wrench(z[0:13], command), expected, rtol=0, atol=1e-12)

@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import native
 from ..allocation import SoftMixer, forces_from_commands
 from ..dynamics import DRAG_SMOOTHING, STATE
 from ..effectiveness import N_NOZZLES
@@ -53,8 +54,10 @@ from ..rotations import balancing_attitude, euler_from_quat, rotation_from_quat_
 from .adaptation import ActuationEstimator, AdaptationSettings
 from .base import ControlOutput, Controller, Mode, Reference, Trajectory
 from .compiled import compiler_available
+from .nmpc_native import PredictionKernels
 from .nmpc_solvers import Guess, OcpInstance, SolveResult, make_solver
 from .ocp import ACTUATOR, N_FORCES, NX, NX_BODY, SLACK, NmpcOcp, NmpcSettings
+from .ocp import StageReference as StageBlock
 from .pid import IntegratorState
 
 log = logging.getLogger(__name__)
@@ -103,6 +106,32 @@ def direction_basis(alpha: np.ndarray, beta: np.ndarray) -> tuple[np.ndarray, np
     e1 = np.stack([-sin_b, cos_b, np.zeros_like(sin_b)], axis=-1)
     e2 = np.stack([cos_a * cos_b, cos_a * sin_b, -sin_a], axis=-1)
     return u, e1, e2
+
+
+class _StageReference:
+    """What a stage's block takes from its Reference and keeps while the reference is in the horizon (a stage
+    time stays there N + 1 periods): its numbers in one row, whether its nozzle shape is scheduled, and then the
+    shape's directions, the yaw and the least squares thrust fit of the scheduled directions."""
+
+    #: the row: the stage block's position, velocity, attitude (raw), angular velocity, then the acceleration, then
+    #: the lock rows and the force weight as the block has them
+    attitude, velocity, acceleration = StageBlock.attitude, StageBlock.velocity, slice(13, 16)
+    schedule = slice(16, 16 + StageBlock.size - StageBlock.lock_e1.start)
+
+    def __init__(self, reference: Reference, weights):
+        self.locked = reference.mode in SCHEDULED_MODES and reference.nozzle_shape is not None
+        lock_e1, lock_e2 = np.tile([1.0, 0.0, 0.0], 4), np.tile([0.0, 1.0, 0.0], 4)
+        if self.locked:
+            shape = reference.nozzle_shape
+            u, e1, e2 = direction_basis(np.asarray(shape.alpha, dtype=float)[None], np.asarray(shape.beta, dtype=float)[None])
+            self.directions = u[0]
+            self.thrust_fit = np.linalg.pinv(np.swapaxes(u, 1, 2))[0]  # (4 x 3): thrusts of a body force
+            lock_e1, lock_e2 = e1.reshape(-1), e2.reshape(-1)
+            q = np.asarray(reference.attitude, dtype=float)[None]
+            self.yaw = float(euler_from_quat(q / np.linalg.norm(q, axis=1, keepdims=True))[0, 2])
+        self.row = np.concatenate([reference.position, reference.velocity, reference.attitude,
+                                   reference.angular_velocity, reference.acceleration, lock_e1, lock_e2,
+                                   [weights.locked_force if self.locked else weights.force]]).astype(float)
 
 
 class NmpcController(Controller):
@@ -181,6 +210,18 @@ class NmpcController(Controller):
         # the warm start's shift as index gathers (shift of the indices themselves; -1: a multiplier set to 0)
         self._w_shift = shift(np.arange(self.ocp.n_w, dtype=float), None, self.ocp).astype(int)
         self._lam_shift = shift_constraints(np.arange(1, self.ocp.n_g + 1, dtype=float), self.ocp).astype(int) - 1
+        # the plan's inputs (N x 13) and 25-states (N+1 x 25) as gathers from w: a stage without actuator states
+        # takes its command as applied (the last stage: the last command)
+        ocp = self.ocp
+        self._plan_inputs = np.array([np.arange(ocp.input_index(k).start, ocp.input_index(k).stop)
+                                      for k in range(ocp.N)])
+        self._plan_states = np.array([np.concatenate([np.arange(ocp.state_index(k).start, ocp.state_index(k).stop),
+                                                      self._plan_inputs[min(k, ocp.N - 1), 0:N_FORCES]])[0:NX]
+                                      for k in range(ocp.N + 1)])
+        # compiled: the per-period prediction and wrench as native kernels (the same numbers, fewer microseconds)
+        kernel_cache = None if cache_dir is None else Path(cache_dir)
+        self._kernels = native.kernels_or_none(lambda: PredictionKernels(self.ocp, kernel_cache), True,
+                                               "NMPC prediction") if self.compiled else None
         self.reset(model.hover_state())
 
     @staticmethod
@@ -232,70 +273,63 @@ class NmpcController(Controller):
         self._last_good_commands = np.concatenate([np.zeros(8), np.full(4, self.params.hover_thrust)])
         self.prediction = None
         self._fallback_t: float | None = None  # time of the fallback's last use (consecutive: it stays warm)
-        self._reference_cache: tuple[Trajectory | None, dict] = (None, {})  # (trajectory, stage key -> Reference)
+        self._reference_cache: tuple[Trajectory | None, dict] = (None, {})  # (trajectory, key -> _StageReference)
         if self.fallback is not None:
             self.fallback.reset(x0, t0)
 
     # ------------------------------------------------------------------------------------------
-    def _references(self, t: float, reference: Reference) -> list[Reference]:
+    def _references(self, t: float, reference: Reference) -> list[_StageReference]:
         """The N + 1 stage references from ``t`` (the time the first command acts) on."""
         if self.trajectory is None:
-            return [reference] * (self.ocp.N + 1)
+            return [_StageReference(reference, self.settings.weights)] * (self.ocp.N + 1)
         # consecutive periods share N of their N + 1 stage times: evaluate the trajectory once per time
         keys = [round((t + k * self.dt) / self.dt * 1e6) for k in range(self.ocp.N + 1)]
         known = self._reference_cache if self._reference_cache[0] is self.trajectory else (self.trajectory, {})
-        cache = {key: known[1][key] if key in known[1] else self.trajectory.reference(t + k * self.dt)
+        cache = {key: known[1][key] if key in known[1] else
+                 _StageReference(self.trajectory.reference(t + k * self.dt), self.settings.weights)
                  for k, key in enumerate(keys)}
         self._reference_cache = (self.trajectory, cache)
         return list(cache.values())
 
-    def _stage_blocks(self, refs: list[Reference], q_now: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _stage_blocks(self, refs: list[_StageReference], q_now: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The N + 1 stage parameter blocks (rows) and which stages have a scheduled nozzle shape."""
         st, prm = self.ocp.layout.stage, self.params
-        blocks = np.zeros((len(refs), st.size))
-        q_ref = np.array([r.attitude for r in refs], dtype=float)
+        rows = np.array([r.row for r in refs])
+        q_ref = rows[:, _StageReference.attitude]
         q_ref /= np.linalg.norm(q_ref, axis=1, keepdims=True)
         layout = self.ocp.model.parameters
         mass = self.model_parameters[layout.mass]
         wind = self.model_parameters[layout.wind] + self.disturbance_estimate
-        force_world = mass * (np.array([r.acceleration for r in refs], dtype=float) + [0.0, 0.0, prm.gravity]) - wind
+        force_world = mass * (rows[:, _StageReference.acceleration] + [0.0, 0.0, prm.gravity]) - wind
         if np.any(self.drag):  # and the drag the prediction adds at the reference velocity (the model's form)
             rotation = rotation_from_quat_np(q_ref)
-            v_body = np.einsum("kji,kj->ki", rotation, np.array([r.velocity for r in refs], dtype=float))
+            v_body = np.einsum("kji,kj->ki", rotation, rows[:, _StageReference.velocity])
             speed = np.sqrt(np.sum(v_body ** 2, axis=1, keepdims=True) + DRAG_SMOOTHING)  # dynamics.body_drag's form
             drag_body = -(speed * self.drag[0:3] + self.drag[3:6]) * v_body
             force_world -= np.einsum("kij,kj->ki", rotation, drag_body)
-        locked = np.array([r.mode in SCHEDULED_MODES and r.nozzle_shape is not None for r in refs])
-        for k in np.flatnonzero(locked):
+        locked = np.array([r.locked for r in refs])
+        stages = np.flatnonzero(locked)
+        if stages.size:
             # with the shapes locked the body must tilt to hold a horizontal force: a level attitude
             # reference would make the cost fight the physics (a standing offset and a slow pitch
             # oscillation in transition_disturbed); the reference is the tilt that carries force_world
-            q_ref[k] = balancing_attitude(force_world[k], float(euler_from_quat(q_ref[k])[2]), prm.roll_max,
-                                          prm.pitch_max)
+            yaws = np.array([refs[k].yaw for k in stages])
+            q_ref[stages] = balancing_attitude(force_world[stages], yaws, prm.roll_max, prm.pitch_max)
         q_ref[q_ref @ q_now < 0] *= -1  # same rotation, in the hemisphere of the measured attitude
-        blocks[:, st.position] = [r.position for r in refs]
-        blocks[:, st.velocity] = [r.velocity for r in refs]
+        blocks = np.empty((len(refs), st.size))
+        blocks[:, 0:st.angular_velocity.stop] = rows[:, 0:st.angular_velocity.stop]  # position .. angular velocity
         blocks[:, st.attitude] = q_ref
-        blocks[:, st.angular_velocity] = [r.angular_velocity for r in refs]
         force_body = np.einsum("kji,kj->ki", rotation_from_quat_np(q_ref), force_world)
         # split equally over fans of the estimated gain (the prediction scales each applied force by it)
         blocks[:, st.force] = np.tile(force_body / (4.0 * (1.0 + self._thrust_gain_error())), (1, 4))
-        blocks[:, st.lock_e1] = np.tile([1.0, 0.0, 0.0], 4)
-        blocks[:, st.lock_e2] = np.tile([0.0, 1.0, 0.0], 4)
-        weights = self.settings.weights
-        blocks[:, st.force_weight] = np.where(locked, weights.locked_force, weights.force)
-        stages = np.flatnonzero(locked)
+        blocks[:, st.lock_e1.start:] = rows[:, _StageReference.schedule]  # lock rows and the force weight
         if stages.size:
-            alpha = np.array([refs[k].nozzle_shape.alpha for k in stages], dtype=float)
-            beta = np.array([refs[k].nozzle_shape.beta for k in stages], dtype=float)
-            u, e1, e2 = direction_basis(alpha, beta)  # (stages, 4, 3)
             # reference thrusts: least squares fit of the hover force along the scheduled directions
-            thrusts = np.einsum("kij,kj->ki", np.linalg.pinv(np.swapaxes(u, 1, 2)), force_body[stages])
-            thrusts = thrusts / (1.0 + self._thrust_gain_error())
+            directions = np.array([refs[k].directions for k in stages])  # (stages, 4, 3)
+            fit = np.array([refs[k].thrust_fit for k in stages])
+            thrusts = np.einsum("kij,kj->ki", fit, force_body[stages]) / (1.0 + self._thrust_gain_error())
             thrusts = np.clip(thrusts, prm.thrust_min, prm.thrust_max)
-            blocks[stages, st.force] = (thrusts[:, :, None] * u).reshape(stages.size, -1)
-            blocks[stages, st.lock_e1] = e1.reshape(stages.size, -1)
-            blocks[stages, st.lock_e2] = e2.reshape(stages.size, -1)
+            blocks[stages, st.force] = (thrusts[:, :, None] * directions).reshape(stages.size, -1)
         return blocks, locked
 
     def _thrust_gain_error(self) -> float:
@@ -332,8 +366,14 @@ class NmpcController(Controller):
         p = self._prediction_parameters()
         for duration, command in self._segments(t0, t1):
             if duration > 1e-12:
-                z = np.asarray(self.ocp.advance(z, np.append(command, 0.0), p, duration)).ravel()
+                z = (self._kernels.advance(z, command, p, duration) if self._kernels is not None
+                     else np.asarray(self.ocp.advance(z, np.append(command, 0.0), p, duration)).ravel())
         return z
+
+    def _wrench(self, body: np.ndarray, forces: np.ndarray) -> np.ndarray:
+        if self._kernels is not None:
+            return self._kernels.wrench(body, forces)
+        return np.asarray(self.ocp.model.wrench(body, forces)).ravel()
 
     def _update_disturbance(self, t: float, z: np.ndarray) -> None:
         """Integrate the one-step velocity and rate prediction errors into the force and moment estimates."""
@@ -443,14 +483,11 @@ class NmpcController(Controller):
         self._beta, self._applied_forces, self._last = mixed.beta, forces, result
         self._send(t, forces)
         self._last_good_commands = commands
-        inputs = np.array([result.w[ocp.input_index(k)] for k in range(ocp.N)])
-        # stages without actuator states take their command as applied (the last stage: the last command)
-        states = np.array([np.concatenate([result.w[ocp.state_index(k)], inputs[min(k, ocp.N - 1), 0:N_FORCES]])[0:NX]
-                           for k in range(ocp.N + 1)])
+        inputs, states = result.w[self._plan_inputs], result.w[self._plan_states]
         self.prediction = Prediction(t=t_acts + self.dt * np.arange(ocp.N + 1), x=states[:, 0:NX_BODY],
                                      u=inputs[:, 0:N_FORCES], locked=locked, applied=states[:, ACTUATOR],
                                      slack=inputs[:, SLACK])
-        wrench = np.asarray(ocp.model.wrench(body, forces)).ravel()
+        wrench = self._wrench(body, forces)
         message = f"{self.solver_name}: {result.status}"
         if excess > 0.0:
             message += f"; first-stage limits exceeded by {excess:.2e} (rad or N), saturated"
@@ -489,7 +526,7 @@ class NmpcController(Controller):
             message += "; the fallback's command was not finite, held the last good command"
         forces = forces_from_commands(commands[0:4], commands[4:8], commands[8:12]).reshape(-1)
         if wrench is None or not np.all(np.isfinite(wrench)):
-            wrench = np.asarray(self.ocp.model.wrench(x_full[STATE.rigid_body], forces)).ravel()
+            wrench = self._wrench(x_full[STATE.rigid_body], forces)
         self._applied_forces, self._beta = forces, commands[4:8].copy()
         self._send(t, forces)
         return ControlOutput(commands=commands, wrench=np.asarray(wrench, dtype=float), mode=reference.mode,
