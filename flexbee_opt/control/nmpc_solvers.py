@@ -170,6 +170,9 @@ class GaussNewtonSqp(NmpcSolver):
         o = self.options
         if o.hpipm_warm_start not in (0, 1, 2):
             raise ValueError(f"hpipm_warm_start must be 0, 1 or 2, got {o.hpipm_warm_start!r}")
+        if o.hpipm_arg is not None and not (isinstance(o.hpipm_arg, dict) and all(
+                isinstance(value, (int, float)) and np.isfinite(value) for value in o.hpipm_arg.values())):
+            raise ValueError(f"hpipm_arg must be a dict of HPIPM option names to finite numbers, got {o.hpipm_arg!r}")
         hpipm_options = self._tolerances(o.hpipm_tolerance)
         if o.hpipm_mu0 is not None:
             if not (np.isfinite(o.hpipm_mu0) and o.hpipm_mu0 > 0):
@@ -311,8 +314,12 @@ class GaussNewtonSqp(NmpcSolver):
 @register_solver
 class RealTimeIteration(GaussNewtonSqp):
     name = "rti"
+    #: HPIPM: balance without its iterative refinement and LQ factorisation, x0 taken out (as acados does), and
+    #: plain balance solving again the few QPs that fails (3 of 150 on lab transition): 14-16 % less per QP on
+    #: recorded lab QPs, the same steps to the QP tolerance (docs/nmpc.md, "HPIPM's settings")
     default_options: ClassVar[dict] = {"max_iterations": 1, "line_search": False, "hpipm_tolerance": 1e-6,
-                                       "hpipm_mu0": 1e2}
+                                       "hpipm_mu0": 1e2, "hpipm_eliminate_x0": True, "hpipm_fallback_mode": "balance",
+                                       "hpipm_arg": {"itref_corr_max": 0, "lq_fact": 0}}
 
 
 # --- interior point NLP solvers ------------------------------------------------------------------
