@@ -137,3 +137,9 @@ def test_bad_hpipm_options_are_named(params):
         make_solver("rti", controller.ocp, {"hpipm_mu0": -1.0})
     with pytest.raises(ValueError, match="hpipm_warm_start"):
         make_solver("rti", controller.ocp, {"hpipm_warm_start": 5})
+    with pytest.raises(ValueError, match="hpipm_arg"):
+        make_solver("rti", controller.ocp, {"hpipm_arg": {"mu0": "large"}})
+    with pytest.raises(ValueError, match="hpipm_fallback_mode"):
+        make_solver("rti", controller.ocp, {"hpipm_fallback_mode": "fastest"}, compiled=True)
+    with pytest.raises(ValueError, match="unknown HPIPM option 'mu_zero'"):  # named, not HPIPM's exit(1)
+        make_solver("rti", controller.ocp, {"hpipm_arg": {"mu_zero": 1.0}}, compiled=True)

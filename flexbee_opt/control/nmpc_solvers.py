@@ -314,12 +314,13 @@ class GaussNewtonSqp(NmpcSolver):
 @register_solver
 class RealTimeIteration(GaussNewtonSqp):
     name = "rti"
-    #: HPIPM: balance without its iterative refinement and LQ factorisation, x0 taken out (as acados does), and
-    #: plain balance solving again the few QPs that fails (3 of 150 on lab transition): 14-16 % less per QP on
-    #: recorded lab QPs, the same steps to the QP tolerance (docs/nmpc.md, "HPIPM's settings")
+    #: HPIPM: balance without its iterative refinement and LQ factorisation, x0 taken out (as acados does), at
+    #: most 15 iterations (speed mode's limit; these QPs take 5-8), and plain balance (qp_max_iterations) solving
+    #: again the few QPs that fails (3 of 150 on lab transition): 14-16 % less per QP on recorded lab QPs, the
+    #: same steps to the QP tolerance (docs/nmpc.md, "Per-stage QP data, ..., HPIPM's settings")
     default_options: ClassVar[dict] = {"max_iterations": 1, "line_search": False, "hpipm_tolerance": 1e-6,
                                        "hpipm_mu0": 1e2, "hpipm_eliminate_x0": True, "hpipm_fallback_mode": "balance",
-                                       "hpipm_arg": {"itref_corr_max": 0, "lq_fact": 0}}
+                                       "hpipm_arg": {"itref_corr_max": 0, "lq_fact": 0, "iter_max": 15}}
 
 
 # --- interior point NLP solvers ------------------------------------------------------------------
