@@ -10,7 +10,7 @@ are boxed (x0 and the inputs, as acados does), and HPIPM's structures live as lo
 The QP data are per-stage SX Functions (:meth:`NmpcOcp.stage_qp_functions`, acados' layout: small
 function per kind of stage, called for each stage), which write their dense blocks straight into
 HPIPM's buffers; the one MX Function over the whole horizon they replace needed an 800 KB work
-vector and three times the build (docs/nmpc.md).
+vector and 5-7 times the compile time (docs/nmpc.md).
 HPIPM and BLASFEO are the ones CasADi installs (``casadi/libhpipm.so``, its headers in
 ``casadi/include``): the library is linked against them, nothing is swapped.
 

@@ -291,9 +291,11 @@ class NmpcController(Controller):
         self._reference_cache = (self.trajectory, cache)
         return list(cache.values())
 
-    def _stage_blocks(self, refs: list[_StageReference], q_now: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _stage_blocks(self, refs: list[_StageReference | Reference],
+                      q_now: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The N + 1 stage parameter blocks (rows) and which stages have a scheduled nozzle shape."""
         st, prm = self.ocp.layout.stage, self.params
+        refs = [r if isinstance(r, _StageReference) else _StageReference(r, self.settings.weights) for r in refs]
         rows = np.array([r.row for r in refs])
         q_ref = rows[:, _StageReference.attitude]
         q_ref /= np.linalg.norm(q_ref, axis=1, keepdims=True)

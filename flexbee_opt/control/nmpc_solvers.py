@@ -86,7 +86,8 @@ class GaussNewtonOptions:
     #: direct path: a second HPIPM mode (same limits) that solves again a QP ``hpipm_mode`` did not; None: none
     hpipm_fallback_mode: str | None = None
     #: direct path: further fields of HPIPM's ipm arg by name (hpipm_rti.INTEGER_OPTIONS, REAL_OPTIONS), e.g.
-    #: {"ric_alg": 0}, set on ``hpipm_mode`` only (the fallback mode keeps its defaults)
+    #: {"ric_alg": 0}, set on ``hpipm_mode`` only (the fallback mode keeps its defaults; an iter_max here is at most
+    #: qp_max_iterations)
     hpipm_arg: dict | None = None
 
 
@@ -197,8 +198,9 @@ class GaussNewtonSqp(NmpcSolver):
                                                  fallback_mode=o.hpipm_fallback_mode)
             if o.hpipm_mu0 is not None:
                 self._direct.set_option("mu0", o.hpipm_mu0)
-            for name, value in (o.hpipm_arg or {}).items():
-                self._direct.set_option(name, value, main_only=True)
+            for name, value in (o.hpipm_arg or {}).items():  # qp_max_iterations bounds both modes
+                self._direct.set_option(name, min(value, o.qp_max_iterations) if name == "iter_max" else value,
+                                        main_only=True)
             self.qp_fallbacks = 0  #: QPs the fallback mode solved again
             self.last_split: tuple[float, float] | None = None  #: the last QP's (data, HPIPM) seconds
             self.last_qp_iterations = 0
