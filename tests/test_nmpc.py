@@ -367,7 +367,10 @@ def test_compiled_prediction_kernels_are_the_casadi_functions(rti, params):
         pytest.skip("no C compiler: the controller runs the CasADi Functions themselves")
     rng = np.random.default_rng(1)
     ocp = rti.ocp
-    p = np.concatenate([ocp.model.default_parameters(), [0.02, -0.01, 0.005], [0.1, 0.1, 0.2, 0.05, 0.05, 0.1]])
+    lay, p = ocp.layout, np.zeros(ocp.n_model_parameters)
+    p[lay.model], p[lay.moment], p[lay.drag] = ocp.model.default_parameters(), [0.02, -0.01, 0.005], [
+        0.1, 0.1, 0.2, 0.05, 0.05, 0.1]
+    p[lay.drag.stop:] = 0.01 * rng.normal(size=ocp.n_model_parameters - lay.drag.stop)  # any further model terms
     for _ in range(3):
         z = np.concatenate([ocp.model.hover_state(HOVER_POSITION), ocp.model.hover_input()]) + 0.1 * rng.normal(size=25)
         command, duration = ocp.model.hover_input() + rng.normal(size=12), float(rng.uniform(0.001, 0.02))
