@@ -361,7 +361,8 @@ def test_the_warm_start_gathers_equal_the_reference_shift(params):
 
 def test_compiled_prediction_kernels_are_the_casadi_functions(rti, params):
     """The compiled controller's native prediction (advance through a delay, away from hover, drag and a moment
-    disturbance on) and wrench give what the OCP's CasADi Functions give, to round-off."""
+    disturbance on), wrench and the thrust-gain / CoM estimate's regressor give what the OCP's CasADi Functions
+    give, to round-off."""
     kernels = rti._kernels
     if kernels is None:
         pytest.skip("no C compiler: the controller runs the CasADi Functions themselves")
@@ -379,3 +380,6 @@ def test_compiled_prediction_kernels_are_the_casadi_functions(rti, params):
         assert np.max(np.abs(expected - z)) > 1e-4  # it did move
         expected = np.asarray(ocp.model.wrench(z[0:13], command)).ravel()
         np.testing.assert_allclose(kernels.wrench(z[0:13], command), expected, rtol=0, atol=1e-12)
+        expected = np.asarray(ocp.adaptation_sensitivity(z, p))
+        assert expected.shape == (6, 4) and np.abs(expected).max() > 1e-3  # a real regressor, not zeros
+        np.testing.assert_allclose(kernels.sensitivity(z, p), expected, rtol=0, atol=1e-12)

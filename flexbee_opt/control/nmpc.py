@@ -399,7 +399,9 @@ class NmpcController(Controller):
             # give back the mean part of its step (transfer), so that only the turning part of the prediction moves
             middle = 0.5 * (previous[1] + z)  # the period's mean state: one call (0.1-0.4 ms each, loaded)
             middle[STATE.quaternion] /= np.linalg.norm(middle[STATE.quaternion])
-            sensitivity = np.asarray(self.ocp.adaptation_sensitivity(middle, self._prediction_parameters()))
+            parameters = self._prediction_parameters()
+            sensitivity = (self._kernels.sensitivity(middle, parameters) if self._kernels is not None
+                           else np.asarray(self.ocp.adaptation_sensitivity(middle, parameters)))
             explained, transfer = self.adaptation.step(
                 sensitivity, np.concatenate([innovation, moment]),
                 np.concatenate([self.disturbance_estimate, self.moment_estimate]),

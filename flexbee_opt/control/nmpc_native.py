@@ -21,13 +21,16 @@ STEM = "flexbee_nmpc_prediction"
 
 
 class PredictionKernels:
-    """``advance`` (x, u, p, h) -> x(h) and ``wrench`` (body state, forces) of one OCP, compiled and cached."""
+    """``advance`` (x, u, p, h) -> x(h), ``wrench`` (body state, forces) and ``sensitivity`` (z, p) -> the thrust-gain
+    and CoM estimate's regressor of one OCP, compiled and cached."""
 
     def __init__(self, ocp: NmpcOcp, cache_dir: Path | None = None):
         path, functions = native.library(ocp.fingerprint(), STEM,
-                                         lambda: [native.dense(ocp.advance), native.dense(ocp.model.wrench)], cache_dir)
+                                         lambda: [native.dense(ocp.advance), native.dense(ocp.model.wrench),
+                                                         native.dense(ocp.adaptation_sensitivity)], cache_dir)
         self._advance = native.NativeKernel(path, functions[0], STEM)
         self._wrench = native.NativeKernel(path, functions[1], STEM)
+        self._sensitivity = native.NativeKernel(path, functions[2], STEM)
         self._advance.inputs[1][:] = 0.0  # the attitude slack does not enter the prediction
 
     def advance(self, z: np.ndarray, command: np.ndarray, p: np.ndarray, duration: float) -> np.ndarray:
@@ -41,5 +44,12 @@ class PredictionKernels:
         """The model's body wrench (6) of the nozzle forces (12) at the rigid-body state ``body`` (13)."""
         k = self._wrench
         k.inputs[0][:], k.inputs[1][:] = body, forces
+        k()
+        return k.outputs[0].copy()
+
+    def sensitivity(self, z: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """d(m v', J w') / d(g, r) (6 x 4) at the OCP state ``z``, parameters ``p`` (``NmpcOcp.adaptation_sensitivity``)."""
+        k = self._sensitivity
+        k.inputs[0][:], k.inputs[1][:] = z, p
         k()
         return k.outputs[0].copy()
