@@ -6,6 +6,8 @@ logs and reports. Euler angles are only ever for reports and references (docs/co
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 
@@ -83,6 +85,8 @@ def balancing_attitude(force_world, yaw, roll_max: float, pitch_max: float) -> n
     and yaws (...) give quaternions (..., 4) (the NMPC's scheduled stages, all at once).
     """
     force_world = np.asarray(force_world, dtype=float)
+    if force_world.ndim == 1 and np.ndim(yaw) == 0:  # one force (the locked controller, every period): scalar math
+        return _balancing_attitude_one(force_world, float(yaw), roll_max, pitch_max)
     c, s = np.cos(yaw), np.sin(yaw)
     east, north = force_world[..., 0], force_world[..., 1]
     forward, left = c * east + s * north, -s * east + c * north
@@ -90,6 +94,17 @@ def balancing_attitude(force_world, yaw, roll_max: float, pitch_max: float) -> n
     pitch = np.arctan2(forward, up)
     roll = np.arctan2(-left, np.hypot(forward, up))
     return quat_from_euler(np.clip(roll, -roll_max, roll_max), np.clip(pitch, -pitch_max, pitch_max), yaw)
+
+
+def _balancing_attitude_one(force_world: np.ndarray, yaw: float, roll_max: float, pitch_max: float) -> np.ndarray:
+    """:func:`balancing_attitude` of one force in math-module scalars (the array form costs 40 us a call here)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    east, north = float(force_world[0]), float(force_world[1])
+    forward, left = c * east + s * north, -s * east + c * north
+    up = max(float(force_world[2]), 1e-6)
+    pitch = math.atan2(forward, up)
+    roll = math.atan2(-left, math.hypot(forward, up))
+    return quat_from_euler(min(max(roll, -roll_max), roll_max), min(max(pitch, -pitch_max), pitch_max), yaw)
 
 
 def euler_from_quat(q) -> np.ndarray:

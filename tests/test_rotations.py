@@ -93,3 +93,14 @@ def test_rk4_converges_at_fourth_order_on_a_harmonic_oscillator_and_works_on_cas
     assert 14.0 < errors[0] / errors[1] < 18.0  # halving h divides the error by about 2^4
     with pytest.raises(ValueError, match="steps"):
         rk4_states(rate, ca.DM([1.0, 0.0]), (2.0,), 0.1, 0)
+
+
+def test_balancing_attitude_of_one_force_is_the_array_forms_row():
+    """The scalar path (one force, one yaw: the locked controller every period) gives the array form's answer,
+    clipped and unclipped, down and sideways forces included."""
+    rng = np.random.default_rng(3)
+    forces = rng.normal(size=(300, 3)) * [4.0, 4.0, 8.0] + [0.0, 0.0, 3.0]
+    yaws = rng.uniform(-np.pi, np.pi, 300)
+    many = balancing_attitude(forces, yaws, 0.5, 0.6)
+    for force, yaw, expected in zip(forces, yaws, many):
+        np.testing.assert_allclose(balancing_attitude(force, float(yaw), 0.5, 0.6), expected, rtol=0, atol=1e-15)
