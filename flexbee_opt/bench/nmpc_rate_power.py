@@ -43,11 +43,11 @@ class RateFlight:
 
 def fly(scenario: str, conditions: str, seed: int, allocator: str, nmpc_options: dict | None) -> RateFlight:
     from ..dynamics import STATE
-    from ..metrics import body_rate_band_power, last_return_to_full_actuation
+    from ..metrics import body_rate_band_power, compute_metrics, last_return_to_full_actuation
 
     started = time.perf_counter()
     log, failed = fly_log(scenario, "nmpc", conditions, seed, None, allocator, nmpc_options)
-    error = log.position - log.position_ref
+    metrics = compute_metrics(log)
     try:
         after = last_return_to_full_actuation(log)
         power = body_rate_band_power(log, BAND_HZ, after)
@@ -56,8 +56,8 @@ def fly(scenario: str, conditions: str, seed: int, allocator: str, nmpc_options:
         if not failed:
             raise
         after, power, max_rate = float("nan"), float("nan"), float("nan")
-    return RateFlight(scenario, seed, power, after, max_rate, float(np.sqrt(np.mean(np.sum(error ** 2, axis=1)))),
-                      int(sum(status == "fallback" for status in log.status)), failed, time.perf_counter() - started)
+    return RateFlight(scenario, seed, power, after, max_rate, metrics.rmse_position_m, metrics.steps_fallback, failed,
+                      time.perf_counter() - started)
 
 
 def summarise(flights: list[RateFlight]) -> dict:

@@ -363,9 +363,10 @@ class NmpcController(Controller):
         self._actuator = (t, applied)
         return applied
 
-    def _predict(self, z: np.ndarray, t0: float, t1: float) -> np.ndarray:
-        """The OCP state (25) at ``t1`` from ``z`` at ``t0`` under the commands sent."""
-        p = self._prediction_parameters()
+    def _predict(self, z: np.ndarray, t0: float, t1: float, p: np.ndarray | None = None) -> np.ndarray:
+        """The OCP state (25) at ``t1`` from ``z`` at ``t0`` under the commands sent (``p``: the model parameters,
+        default :meth:`_prediction_parameters`)."""
+        p = self._prediction_parameters() if p is None else p
         for duration, command in self._segments(t0, t1):
             if duration > 1e-12:
                 z = (self._kernels.advance(z, command, p, duration) if self._kernels is not None
@@ -388,7 +389,8 @@ class NmpcController(Controller):
             # the nozzles were re-aimed fast: the servos' slew is beyond the lag model, the error is theirs
             self.disturbance_holds += 1
             return
-        predicted = self._predict(previous[1], previous[0], t)
+        parameters = self._prediction_parameters()  # the one-step prediction's, and the estimate's regressor's
+        predicted = self._predict(previous[1], previous[0], t, parameters)
         layout = self.ocp.model.parameters
         mass, inertia = self.model_parameters[layout.mass], self.model_parameters[layout.inertia]
         innovation = mass * (z[STATE.velocity] - predicted[STATE.velocity]) / self.dt
@@ -399,7 +401,6 @@ class NmpcController(Controller):
             # give back the mean part of its step (transfer), so that only the turning part of the prediction moves
             middle = 0.5 * (previous[1] + z)  # the period's mean state: one call (0.1-0.4 ms each, loaded)
             middle[STATE.quaternion] /= np.linalg.norm(middle[STATE.quaternion])
-            parameters = self._prediction_parameters()
             sensitivity = (self._kernels.sensitivity(middle, parameters) if self._kernels is not None
                            else np.asarray(self.ocp.adaptation_sensitivity(middle, parameters)))
             explained, transfer = self.adaptation.step(

@@ -49,6 +49,7 @@ and HPIPM's structure detection needs (SOLVER-NOTES.md).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -421,23 +422,22 @@ class NmpcOcp:
                     functions[name] = self._stage_qp_function(k, name)
         return list(functions.values())
 
+    @functools.cached_property
     def _full_dynamics(self) -> ca.Function:
         """(z, u, p_model) -> (RK4 step, its dense Jacobian [d/dz d/du]) of the 25-state: the one large QP data
         function (16 k instructions), which every kind of stage evaluates."""
-        if getattr(self, "_full_dynamics_function", None) is None:
-            z, u, p_model = ca.SX.sym("z", NX), ca.SX.sym("u", NU), ca.SX.sym("p_model", self.n_model_parameters)
-            z_next = self.step(z, u, p_model)
-            self._full_dynamics_function = ca.Function(
-                f"nmpc_qp_dynamics_{NX}_{NX}", [z, u, p_model],
-                [z_next, ca.densify(ca.jacobian(z_next, ca.vertcat(z, u)))], ["x", "u", "p_model"], ["x_next", "AB"])
-        return self._full_dynamics_function
+        z, u, p_model = ca.SX.sym("z", NX), ca.SX.sym("u", NU), ca.SX.sym("p_model", self.n_model_parameters)
+        z_next = self.step(z, u, p_model)
+        return ca.Function(
+            f"nmpc_qp_dynamics_{NX}_{NX}", [z, u, p_model],
+            [z_next, ca.densify(ca.jacobian(z_next, ca.vertcat(z, u)))], ["x", "u", "p_model"], ["x_next", "AB"])
 
     def _stage_dynamics(self, k: int, name: str) -> ca.Function:
         """Stage k's (F, [dF/dx dF/du]) from the 25-state's: a body-only stage k is the 25-state step from its
         applied forces equal to its command (their lag then keeps them there: the same F), so its Jacobian in
         the command is the sum of the columns of applied force and command (chain rule); a stage followed by a
         body-only one keeps the rigid-body rows. One compiled Jacobian serves every kind (an MX call of it)."""
-        full = self._full_dynamics()
+        full = self._full_dynamics
         nx, nx_next = self.nx_stage[k], self.nx_stage[k + 1]
         if (nx, nx_next) == (NX, NX):
             return full
