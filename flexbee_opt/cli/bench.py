@@ -66,6 +66,8 @@ SIMPLE_TARGETS = {
     "allocation": ("allocation", "allocators on seeded demand sets against the SOCP attainable set"),
     "controllers": ("controllers", "PID vs NMPC in closed loop on every scenario of problems/"),
     "codegen": ("codegen", "generated C allocator vs C pinv vs Python qp; Cortex-M4F size and stack"),
+    "codegen-instructions": ("codegen_instructions", "host instructions per generated-C allocator call by function "
+                             "(callgrind), float32 levels vs weighted double build"),
     "codegen-routes": ("codegen_routes", "the QP's C routes side by side: OSQP and CasADi qrqp codegen vs the DAQP project"),
     "allocation-timing": ("allocation_timing", "time per allocate() call of every allocator and QP back-end"),
     "polytope-cost": ("polytope_cost", "attainable box demands the QP's inner polytope misses, per facets / cap rings"),
