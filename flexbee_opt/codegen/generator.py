@@ -330,8 +330,32 @@ def data_source(tables: AllocatorTables) -> str:
         parts.append(c_array("fb_hard_upper", h.hard_upper, "c_float"))
         if generated_rows(tables):
             parts.append(c_array("fb_wrench_rows", tables.M[-6:], "c_float"))
+            parts.append(c_array("fb_wrench_gram", wrench_gram(tables), "c_float"))
     parts.append(rinv_function(tables.Rinv))
     return "\n".join(parts)
+
+
+def core_dot_row(a: np.ndarray, b: np.ndarray) -> np.generic:
+    """The vendored core's dot_row (factorization.c) in the arrays' precision and its order of sums:
+    four partial sums over the entries i = 0, 1, 2, 3 mod 4, then (s0 + s1) + (s2 + s3)."""
+    zero = a.dtype.type(0)
+    sums = [zero, zero, zero, zero]
+    full = len(a) - len(a) % 4
+    for i in range(0, full, 4):
+        for k in range(4):
+            sums[k] = sums[k] + a[i + k] * b[i + k]
+    for i in range(full, len(a)):
+        sums[0] = sums[0] + a[i] * b[i]
+    return (sums[0] + sums[1]) + (sums[2] + sums[3])
+
+
+def wrench_gram(tables: AllocatorTables) -> np.ndarray:
+    """fb_wrench_gram (generated_m.h, the generated rows' products): the 6 x 6 products of M's wrench rows as
+    the core would form them (its precision, dot_row's order), so that the factorisation's numbers are the
+    ones it formed from the rows before."""
+    dtype = np.float32 if tables.single_precision_core else np.float64
+    rows = np.asarray(tables.M[-6:], dtype=float).astype(dtype)
+    return np.array([[core_dot_row(rows[i], rows[k]) for k in range(6)] for i in range(6)], dtype=float)
 
 
 def rinv_function(rinv: np.ndarray) -> str:

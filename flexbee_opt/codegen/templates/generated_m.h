@@ -61,6 +61,70 @@ static inline void fb_generated_span(const int row, int *lo, int *hi) {
     }
 }
 #define DAQP_M_SPAN(work, id, lo, hi) fb_generated_span((id) - (work)->ms, &(lo), &(hi))
+
+/* The sixth patch (generated-products.patch): the core's products of two rows (the factorisation's
+ * M_i M_k') and u -= M_i' lambda_i straight from a row's nonzeros, without generating it into a
+ * buffer and reading it back (24 + 21 % of a median box call's host instructions went to those two
+ * with the buffers). The same products in the same order as dot_row over the rows' common span (a
+ * polytope or floor row's one to three entries; the wrench rows' Gram matrix fb_wrench_gram, formed
+ * when generating in the core's precision in dot_row's order), so the same numbers. */
+extern const c_float fb_wrench_gram[36]; /* flexbee_alloc_data.c */
+
+/* A hard row's nonzeros as M holds them: returns its first column, *count of them (3 for a polytope
+ * row, at its nozzle's forces; 1 for a thrust floor, at its f_z) */
+static inline int fb_hard_entries(const int row, c_float e[3], int *count) {
+    if (row < 4 * FB_ROWS_PER_NOZZLE) {
+        const int nozzle = row / FB_ROWS_PER_NOZZLE, within = row % FB_ROWS_PER_NOZZLE;
+        const int g = within / FB_FACETS, j = within % FB_FACETS;
+        const c_float radial = fb_scaling[row] * fb_group_radial[g];
+        e[0] = radial * fb_facet_directions[2 * j];
+        e[1] = radial * fb_facet_directions[2 * j + 1];
+        e[2] = fb_scaling[row] * fb_group_vertical[g];
+        *count = 3;
+        return 3 * nozzle;
+    }
+    e[2] = e[0] = -fb_scaling[row];
+    *count = 1;
+    return 3 * (row - 4 * FB_ROWS_PER_NOZZLE) + 2;
+}
+
+/* M_a M_b' of two rows (0-based general rows) */
+static inline c_float fb_generated_product(const int a, const int b) {
+    c_float ea[3], eb[3];
+    int na, nb, la, lb;
+    if (a >= FB_NC_HARD && b >= FB_NC_HARD) return fb_wrench_gram[6 * (a - FB_NC_HARD) + (b - FB_NC_HARD)];
+    if (a >= FB_NC_HARD || b >= FB_NC_HARD) { /* a wrench row and a hard row: over the hard row's span */
+        const c_float *w = fb_wrench_rows + ((a >= FB_NC_HARD ? a : b) - FB_NC_HARD) * FB_N;
+        la = fb_hard_entries(a >= FB_NC_HARD ? b : a, ea, &na);
+        return na == 3 ? w[la] * ea[0] + w[la + 1] * ea[1] + w[la + 2] * ea[2] : w[la] * ea[0];
+    }
+    la = fb_hard_entries(a, ea, &na);
+    lb = fb_hard_entries(b, eb, &nb);
+    if (la / 3 != lb / 3) return 0; /* two nozzles' rows are orthogonal */
+    if (na == 3 && nb == 3) return ea[0] * eb[0] + ea[1] * eb[1] + ea[2] * eb[2];
+    return ea[2] * eb[2]; /* a floor: the f_z entries */
+}
+#define DAQP_M_PRODUCT(work, a, b) fb_generated_product((a) - (work)->ms, (b) - (work)->ms)
+
+/* u -= M_row' li over the row's nonzeros */
+static inline void fb_generated_subtract(const int row, const c_float li, c_float *u) {
+    c_float e[3];
+    int count, lo, j;
+    if (row >= FB_NC_HARD) {
+        const c_float *w = fb_wrench_rows + (row - FB_NC_HARD) * FB_N;
+        for (j = 0; j < FB_N; j++) u[j] -= w[j] * li;
+        return;
+    }
+    lo = fb_hard_entries(row, e, &count);
+    if (count == 3) {
+        u[lo] -= e[0] * li;
+        u[lo + 1] -= e[1] * li;
+        u[lo + 2] -= e[2] * li;
+    } else {
+        u[lo] -= e[0] * li;
+    }
+}
+#define DAQP_M_SUBTRACT(work, id, li, u) fb_generated_subtract((id) - (work)->ms, (li), (u))
 #else
 #define DAQP_M_ROW(work, id, buf) ((work)->M + (work)->n * ((id) - (work)->ms))
 #define DAQP_M_SPAN(work, id, lo, hi) ((lo) = 0, (hi) = (work)->n)
