@@ -848,22 +848,39 @@ static void fb_mark_ws(const int *list, int count, int start, int end, int flags
     }
 }
 
-/* One LDP of a level on the rows up to fb_work.m, from the start fb_mark_ws marked. */
-static int fb_level_ldp(int *iterations) {
-    int exitflag;
+/* Whether fb_work's L and D are the factorisation of its working set (not after a soft answer's
+ * working set was put back without it, below) */
+static int fb_ws_factored = 0;
+
+/* One LDP of a level on the rows up to fb_work.m, from the start fb_mark_ws marked; the first `kept`
+ * rows of the start are the working set's first rows already, with their factorisation. */
+static int fb_level_ldp_from(int kept, int *iterations) {
+    int exitflag, i;
     fb_fresh_workspace();
-    daqp_activate_listed(&fb_work, fb_start_rows, fb_start_count);
+    for (i = 0; i < kept; i++) ws_lam[i] = ws_sense[ws_WS[i]] & DAQP_LOWER ? -1 : 1; /* as daqp_activate_listed */
+    fb_work.n_active = kept;
+    daqp_activate_listed(&fb_work, fb_start_rows + kept, fb_start_count - kept);
     exitflag = daqp_ldp(&fb_work);
+    fb_ws_factored = 1;
     *iterations += fb_work.iterations;
     return exitflag;
 }
 
-/* The same from the working set as it is: restarted from its list (the near-miss passes) */
+static int fb_level_ldp(int *iterations) { return fb_level_ldp_from(0, iterations); }
+
+/* The same from the working set as it is: restarted from its list (the near-miss passes). Only the
+ * soft rows' rho changed (flags DAQP_SOFT): the rows of L and D before the first soft row of the
+ * working set do not depend on it and are kept, the rest activated again in the same order, so the
+ * start's factorisation costs the rows from the first soft one (host box median 74 900 -> 69 200
+ * instructions; the same start, the same LDL' up to round-off of the kept rows' updates). */
 static int fb_level_ldp_again(int start, int end, int flags, int *iterations) {
-    int list[FB_WS_MAX];
+    int list[FB_WS_MAX], kept = 0;
     const int count = fb_save_ws(list);
+    const int factored = fb_ws_factored && flags == DAQP_SOFT && fb_work.sing_ind == DAQP_EMPTY_IND;
+    while (factored && kept < count && (list[kept] & 0xFFFF) < start) kept++; /* the level's rows: soft */
     fb_mark_ws(list, count, start, end, flags);
-    return fb_level_ldp(iterations);
+    if (fb_start_count != count) kept = 0; /* a row beyond end or the capacity: not the same order */
+    return fb_level_ldp_from(kept, iterations);
 }
 
 /* The same, continuing from the last level's factorisation: after a level met by hard rows only its
@@ -874,6 +891,7 @@ static int fb_level_continue(int *iterations) {
     fb_work.reuse_ind = 0; /* the cached forward substitution holds the old bounds */
     fb_flipped = 0;
     exitflag = daqp_ldp(&fb_work);
+    fb_ws_factored = 1;
     *iterations += fb_work.iterations;
     return exitflag;
 }
@@ -1021,6 +1039,7 @@ static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv
                         for (i = 0; i < FB_N; i++) ws_u[i] = soft_u[i];
                         for (i = 0; i < fb_start_count; i++) ws_WS[i] = fb_start_rows[i];
                         fb_work.n_active = fb_start_count;
+                        fb_ws_factored = 0;
                         exitflag = soft_exitflag;
                     }
                 }

@@ -83,28 +83,54 @@ static inline int fb_hard_entries(const int row, c_float e[3], int *count) {
         *count = 3;
         return 3 * nozzle;
     }
-    e[2] = e[0] = -fb_scaling[row];
+    e[2] = e[0] = -fb_scaling[row]; /* (e[2]: a floor's f_z entry either way) */
     *count = 1;
     return 3 * (row - 4 * FB_ROWS_PER_NOZZLE) + 2;
 }
 
-/* M_a M_b' of two rows (0-based general rows) */
-static inline c_float fb_generated_product(const int a, const int b) {
-    c_float ea[3], eb[3];
-    int na, nb, la, lb;
-    if (a >= FB_NC_HARD && b >= FB_NC_HARD) return fb_wrench_gram[6 * (a - FB_NC_HARD) + (b - FB_NC_HARD)];
-    if (a >= FB_NC_HARD || b >= FB_NC_HARD) { /* a wrench row and a hard row: over the hard row's span */
-        const c_float *w = fb_wrench_rows + ((a >= FB_NC_HARD ? a : b) - FB_NC_HARD) * FB_N;
-        la = fb_hard_entries(a >= FB_NC_HARD ? b : a, ea, &na);
-        return na == 3 ? w[la] * ea[0] + w[la + 1] * ea[1] + w[la + 2] * ea[2] : w[la] * ea[0];
+/* A row of M as the factorisation's products read it: the row added to the working set, whose
+ * nonzeros are formed once for its products with every row of the working set */
+typedef struct {
+    int row, lo, nozzle; /* lo: its first nonzero column; nozzle: -1 for a wrench row */
+    int count;           /* nonzeros from lo (3 polytope row, 1 floor, FB_N wrench row) */
+    c_float e[3];
+} fb_row_view;
+
+static inline void fb_view_row(const int row, fb_row_view *v) {
+    v->row = row;
+    if (row >= FB_NC_HARD) {
+        v->lo = 0;
+        v->nozzle = -1;
+        v->count = FB_N;
+        return;
     }
-    la = fb_hard_entries(a, ea, &na);
-    lb = fb_hard_entries(b, eb, &nb);
-    if (la / 3 != lb / 3) return 0; /* two nozzles' rows are orthogonal */
-    if (na == 3 && nb == 3) return ea[0] * eb[0] + ea[1] * eb[1] + ea[2] * eb[2];
-    return ea[2] * eb[2]; /* a floor: the f_z entries */
+    v->lo = fb_hard_entries(row, v->e, &v->count);
+    v->nozzle = v->lo / 3;
 }
-#define DAQP_M_PRODUCT(work, a, b) fb_generated_product((a) - (work)->ms, (b) - (work)->ms)
+
+/* M_v M_b' (b a 0-based general row), the sums in dot_row's order over the common span */
+static inline c_float fb_view_product(const fb_row_view *v, const int b) {
+    c_float eb[3];
+    int nb, lb;
+    if (b >= FB_NC_HARD) {
+        const c_float *w = fb_wrench_rows + (b - FB_NC_HARD) * FB_N;
+        if (v->nozzle < 0) return fb_wrench_gram[6 * (v->row - FB_NC_HARD) + (b - FB_NC_HARD)];
+        return v->count == 3 ? w[v->lo] * v->e[0] + w[v->lo + 1] * v->e[1] + w[v->lo + 2] * v->e[2]
+                             : w[v->lo] * v->e[0];
+    }
+    if (v->nozzle >= 0 && (b < 4 * FB_ROWS_PER_NOZZLE ? b / FB_ROWS_PER_NOZZLE : b - 4 * FB_ROWS_PER_NOZZLE) != v->nozzle)
+        return 0; /* two nozzles' rows are orthogonal */
+    lb = fb_hard_entries(b, eb, &nb);
+    if (v->nozzle < 0) { /* a wrench row and a hard row: over the hard row's span */
+        const c_float *w = fb_wrench_rows + (v->row - FB_NC_HARD) * FB_N;
+        return nb == 3 ? w[lb] * eb[0] + w[lb + 1] * eb[1] + w[lb + 2] * eb[2] : w[lb] * eb[0];
+    }
+    if (v->count == 3 && nb == 3) return v->e[0] * eb[0] + v->e[1] * eb[1] + v->e[2] * eb[2];
+    return v->e[2] * eb[2]; /* a floor: the f_z entries */
+}
+#define DAQP_M_VIEW fb_row_view
+#define DAQP_M_VIEW_OF(work, id, view) fb_view_row((id) - (work)->ms, &(view))
+#define DAQP_M_VIEW_PRODUCT(work, view, id) fb_view_product(&(view), (id) - (work)->ms)
 
 /* u -= M_row' li over the row's nonzeros */
 static inline void fb_generated_subtract(const int row, const c_float li, c_float *u) {
