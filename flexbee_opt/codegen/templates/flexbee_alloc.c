@@ -848,13 +848,15 @@ static void fb_mark_ws(const int *list, int count, int start, int end, int flags
     }
 }
 
-/* Whether fb_work's L and D are the factorisation of its working set (not after a soft answer's
- * working set was put back without it, below) */
-static int fb_ws_factored = 0;
+/* What fb_work's L and D factor: its working set's M M' plus rho on the diagonal of the rows from
+ * fb_factored_start (soft; rows below it hard), as the last LDP left them; fb_ws_factored = 0 after a
+ * soft answer's working set was put back without its factorisation (below). */
+static int fb_ws_factored = 0, fb_factored_start = 0;
+static c_float fb_factored_rho = 0;
 
 /* One LDP of a level on the rows up to fb_work.m, from the start fb_mark_ws marked; the first `kept`
  * rows of the start are the working set's first rows already, with their factorisation. */
-static int fb_level_ldp_from(int kept, int *iterations) {
+static int fb_level_ldp_from(int kept, int soft_start, int *iterations) {
     int exitflag, i;
     fb_fresh_workspace();
     for (i = 0; i < kept; i++) ws_lam[i] = ws_sense[ws_WS[i]] & DAQP_LOWER ? -1 : 1; /* as daqp_activate_listed */
@@ -862,25 +864,67 @@ static int fb_level_ldp_from(int kept, int *iterations) {
     daqp_activate_listed(&fb_work, fb_start_rows + kept, fb_start_count - kept);
     exitflag = daqp_ldp(&fb_work);
     fb_ws_factored = 1;
+    fb_factored_start = soft_start;
+    fb_factored_rho = fb_settings.rho_soft;
     *iterations += fb_work.iterations;
     return exitflag;
 }
 
-static int fb_level_ldp(int *iterations) { return fb_level_ldp_from(0, iterations); }
+/* (the level's rows from start soft when flags is DAQP_SOFT, else none) */
+static int fb_level_ldp_marked(int start, int flags, int *iterations) {
+    return fb_level_ldp_from(0, flags == DAQP_SOFT ? start : FB_NC, iterations);
+}
 
-/* The same from the working set as it is: restarted from its list (the near-miss passes). Only the
- * soft rows' rho changed (flags DAQP_SOFT): the rows of L and D before the first soft row of the
- * working set do not depend on it and are kept, the rest activated again in the same order, so the
- * start's factorisation costs the rows from the first soft one (host box median 74 900 -> 69 200
- * instructions; the same start, the same LDL' up to round-off of the kept rows' updates). */
+/* The working set's LDL' after the rows' rho changed: from old_rho on the rows from old_start (the
+ * factorisation's) to new_rho on the rows from new_start, one rank-one change delta e_s e_s' per row s
+ * whose rho changed (Gill et al.'s method C1, as daqp_update_LDL_remove), which changes the rows of L
+ * and D from s on only. Returns 0 if a pivot fell below DAQP's pivot tolerance (rows from the first
+ * changed one are then to be factored again, with DAQP's pivoting). */
+static int fb_rho_update(int old_start, c_float old_rho, int new_start, c_float new_rho) {
+    int s, j, r;
+    const int k = fb_work.n_active;
+    c_float w[FB_WS_MAX];
+    for (s = 0; s < k; s++) {
+        c_float alpha = (ws_WS[s] >= new_start ? new_rho : 0) - (ws_WS[s] >= old_start ? old_rho : 0);
+        if (alpha == 0) continue;
+        for (r = s + 1; r < k; r++) w[r] = 0;
+        w[s] = 1;
+        for (j = s; j < k; j++) {
+            const c_float p = w[j], dbar = ws_D[j] + alpha * p * p;
+            c_float beta;
+            if (dbar < FB_PIVOT_TOL) return 0;
+            beta = p * alpha / dbar;
+            alpha = ws_D[j] * alpha / dbar;
+            ws_D[j] = dbar;
+            for (r = j + 1; r < k; r++) {
+                c_float *l = ws_L + DAQP_ARSUM(r) + j;
+                w[r] -= p * *l;
+                *l += beta * w[r];
+            }
+        }
+    }
+    return 1;
+}
+
+/* The same from the working set as it is: restarted from its list, the level's rows (from start) soft
+ * at fb_settings.rho_soft (flags DAQP_SOFT: the near-miss passes) or hard (flags 0: the hard attempt
+ * after a soft LDP). The rows are the same and only their rho changed, so the factorisation is updated
+ * (fb_rho_update) instead of formed again row by row; if that fails, the rows before the first one
+ * whose rho changed are kept and the rest activated again in the same order. The same start and, up
+ * to round-off, the same LDL'. */
 static int fb_level_ldp_again(int start, int end, int flags, int *iterations) {
     int list[FB_WS_MAX], kept = 0;
-    const int count = fb_save_ws(list);
-    const int factored = fb_ws_factored && flags == DAQP_SOFT && fb_work.sing_ind == DAQP_EMPTY_IND;
-    while (factored && kept < count && (list[kept] & 0xFFFF) < start) kept++; /* the level's rows: soft */
+    const int count = fb_save_ws(list), soft_start = flags == DAQP_SOFT ? start : FB_NC;
+    const int first_changed = soft_start < fb_factored_start ? soft_start : fb_factored_start;
+    const int factored = fb_ws_factored && fb_work.sing_ind == DAQP_EMPTY_IND;
+    while (factored && kept < count && (list[kept] & 0xFFFF) < first_changed) kept++;
     fb_mark_ws(list, count, start, end, flags);
     if (fb_start_count != count) kept = 0; /* a row beyond end or the capacity: not the same order */
-    return fb_level_ldp_from(kept, iterations);
+    fb_work.n_active = count;
+    if (kept > 0 && (flags == DAQP_SOFT || count <= FB_N) /* (more hard rows than forces: singular) */
+        && fb_rho_update(fb_factored_start, fb_factored_rho, soft_start, fb_settings.rho_soft))
+        kept = count;
+    return fb_level_ldp_from(kept, soft_start, iterations);
 }
 
 /* The same, continuing from the last level's factorisation: after a level met by hard rows only its
@@ -892,6 +936,8 @@ static int fb_level_continue(int *iterations) {
     fb_flipped = 0;
     exitflag = daqp_ldp(&fb_work);
     fb_ws_factored = 1;
+    fb_factored_start = FB_NC; /* (a continued level is hard) */
+    fb_factored_rho = fb_settings.rho_soft;
     *iterations += fb_work.iterations;
     return exitflag;
 }
@@ -1009,11 +1055,11 @@ static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv
             if (level == known_unmet && (level == 0 || !soft_now[level - 1])) {
                 /* the shortcut's infeasible LDP (or the targets test) proved it, the levels above being met */
                 fb_mark_ws(level_start, level_start_count, start, end, DAQP_SOFT);
-                exitflag = fb_level_ldp(&iterations);
+                exitflag = fb_level_ldp_marked(start, DAQP_SOFT, &iterations);
                 soft = 1;
             } else if (soft_first) { /* an infeasible soft LDP means an infeasible hard one */
                 fb_mark_ws(level_start, level_start_count, start, end, DAQP_SOFT);
-                exitflag = fb_level_ldp(&iterations);
+                exitflag = fb_level_ldp_marked(start, DAQP_SOFT, &iterations);
                 soft = 1;
                 rho_last = first_rho;
                 if (FB_PASSES_FIRST && !fb_ws_full && (exitflag == DAQP_EXIT_OPTIMAL || exitflag == DAQP_EXIT_SOFT_OPTIMAL)
@@ -1030,8 +1076,7 @@ static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv
                     c_float soft_u[FB_N];
                     const int count = fb_save_ws(soft_rows), soft_exitflag = exitflag;
                     for (i = 0; i < FB_N; i++) soft_u[i] = ws_u[i];
-                    fb_mark_ws(soft_rows, count, start, end, 0);
-                    exitflag = fb_level_ldp(&iterations);
+                    exitflag = fb_level_ldp_again(start, end, 0, &iterations); /* from soft_rows */
                     soft = exitflag == DAQP_EXIT_INFEASIBLE && !fb_ws_full;
                     if (soft) { /* it cannot: the soft answer and its working set back (not refactored:
                                  * the next LDP of this call activates its start afresh) */
@@ -1048,12 +1093,12 @@ static int fb_solve_levels(const flexbee_real wrench[6], const flexbee_real pinv
                     exitflag = fb_level_continue(&iterations);
                 } else {
                     fb_mark_ws(level_start, level_start_count, start, end, 0);
-                    exitflag = fb_level_ldp(&iterations);
+                    exitflag = fb_level_ldp_marked(start, 0, &iterations);
                 }
                 soft = exitflag == DAQP_EXIT_INFEASIBLE && !fb_ws_full;
                 if (soft) {
                     fb_mark_ws(level_start, level_start_count, start, end, DAQP_SOFT);
-                    exitflag = fb_level_ldp(&iterations);
+                    exitflag = fb_level_ldp_marked(start, DAQP_SOFT, &iterations);
                 }
             }
             if (soft) /* missed by little: the near-miss passes */
