@@ -854,11 +854,38 @@ static void fb_mark_ws(const int *list, int count, int start, int end, int flags
 static int fb_ws_factored = 0, fb_factored_start = 0;
 static c_float fb_factored_rho = 0;
 
+static int fb_rho_update(int old_start, c_float old_rho, int new_start, c_float new_rho);
+
+#if FB_WRENCH_BLOCK_START
+/* A start that begins with wrench rows in their order (a far call's: FB_NC_HARD, FB_NC_HARD + 1, ..):
+ * their LDL' is a constant of the geometry, formed when generating as the core forms it row by row
+ * (fb_wrench_L, fb_wrench_D: the same numbers), then rho added on the soft ones (fb_rho_update).
+ * Returns how many rows of the start it factored (0: none, the core adds them). */
+static int fb_wrench_block_start(int soft_start) {
+    int count = 0, i;
+    while (count < fb_start_count && count < 6 && fb_start_rows[count] == FB_NC_HARD + count) count++;
+    if (count < 2) return 0;
+    for (i = 0; i < DAQP_ARSUM(count); i++) ws_L[i] = fb_wrench_L[i];
+    for (i = 0; i < count; i++) {
+        ws_D[i] = fb_wrench_D[i];
+        ws_WS[i] = FB_NC_HARD + i;
+    }
+    fb_work.n_active = count;
+    if (!fb_rho_update(FB_NC, 0, soft_start, fb_settings.rho_soft)) count = 0;
+    fb_work.n_active = 0;
+    return count;
+}
+#endif
+
 /* One LDP of a level on the rows up to fb_work.m, from the start fb_mark_ws marked; the first `kept`
- * rows of the start are the working set's first rows already, with their factorisation. */
+ * rows of the start are the working set's first rows already, with their factorisation (otherwise a
+ * start beginning with wrench rows copies their factorisation: fb_wrench_block_start). */
 static int fb_level_ldp_from(int kept, int soft_start, int *iterations) {
     int exitflag, i;
     fb_fresh_workspace();
+#if FB_WRENCH_BLOCK_START
+    if (kept == 0) kept = fb_wrench_block_start(soft_start);
+#endif
     for (i = 0; i < kept; i++) ws_lam[i] = ws_sense[ws_WS[i]] & DAQP_LOWER ? -1 : 1; /* as daqp_activate_listed */
     fb_work.n_active = kept;
     daqp_activate_listed(&fb_work, fb_start_rows + kept, fb_start_count - kept);
