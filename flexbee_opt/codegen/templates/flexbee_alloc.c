@@ -856,7 +856,14 @@ static c_float fb_factored_rho = 0;
 
 static int fb_rho_update(int old_start, c_float old_rho, int new_start, c_float new_rho);
 
-#if FB_WRENCH_BLOCK_START
+/* The start's factorisation by blocks (on unless built with -DFB_BLOCK_START=0: row by row, as the
+ * core adds rows; tests/test_codegen_levels.py compares the two): the wrench rows' LDL' copied
+ * (fb_wrench_block_start), a restart whose rows' rho changed updated (fb_level_ldp_again) */
+#ifndef FB_BLOCK_START
+#define FB_BLOCK_START 1
+#endif
+
+#if FB_WRENCH_BLOCK_START && FB_BLOCK_START
 /* A start that begins with wrench rows in their order (a far call's: FB_NC_HARD, FB_NC_HARD + 1, ..):
  * their LDL' is a constant of the geometry, formed when generating as the core forms it row by row
  * (fb_wrench_L, fb_wrench_D: the same numbers), then rho added on the soft ones (fb_rho_update).
@@ -883,7 +890,7 @@ static int fb_wrench_block_start(int soft_start) {
 static int fb_level_ldp_from(int kept, int soft_start, int *iterations) {
     int exitflag, i;
     fb_fresh_workspace();
-#if FB_WRENCH_BLOCK_START
+#if FB_WRENCH_BLOCK_START && FB_BLOCK_START
     if (kept == 0) kept = fb_wrench_block_start(soft_start);
 #endif
     for (i = 0; i < kept; i++) ws_lam[i] = ws_sense[ws_WS[i]] & DAQP_LOWER ? -1 : 1; /* as daqp_activate_listed */
@@ -943,14 +950,15 @@ static int fb_level_ldp_again(int start, int end, int flags, int *iterations) {
     int list[FB_WS_MAX], kept = 0;
     const int count = fb_save_ws(list), soft_start = flags == DAQP_SOFT ? start : FB_NC;
     const int first_changed = soft_start < fb_factored_start ? soft_start : fb_factored_start;
-    const int factored = fb_ws_factored && fb_work.sing_ind == DAQP_EMPTY_IND;
-    while (factored && kept < count && (list[kept] & 0xFFFF) < first_changed) kept++;
+    const int factored = FB_BLOCK_START && fb_ws_factored && fb_work.sing_ind == DAQP_EMPTY_IND;
     fb_mark_ws(list, count, start, end, flags);
-    if (fb_start_count != count) kept = 0; /* a row beyond end or the capacity: not the same order */
-    fb_work.n_active = count;
-    if (kept > 0 && (flags == DAQP_SOFT || count <= FB_N) /* (more hard rows than forces: singular) */
-        && fb_rho_update(fb_factored_start, fb_factored_rho, soft_start, fb_settings.rho_soft))
-        kept = count;
+    if (factored && fb_start_count == count) { /* (else a row beyond end or the capacity: another start) */
+        while (kept < count && (list[kept] & 0xFFFF) < first_changed) kept++;
+        fb_work.n_active = count;
+        if ((flags == DAQP_SOFT || count <= FB_N) /* (more hard rows than forces: singular) */
+            && fb_rho_update(fb_factored_start, fb_factored_rho, soft_start, fb_settings.rho_soft))
+            kept = count;
+    }
     return fb_level_ldp_from(kept, soft_start, iterations);
 }
 
