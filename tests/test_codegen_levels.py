@@ -182,6 +182,59 @@ def test_two_sided_rows_changing_side_give_the_same_optimum_in_fewer_iterations(
     assert runs[1].iterations.sum() < runs[0].iterations.sum()  # measured 8276 against 8842 on 300
 
 
+@needs_cc
+def test_start_factored_by_blocks_gives_the_row_by_row_answers(tmp_path, levels, seeded):
+    # The start's LDL' by blocks (FB_BLOCK_START, flexbee_alloc.c): a start that begins with the wrench
+    # rows copies their factorisation (formed when generating as the core forms it row by row), and a
+    # restart whose rows only changed rho (the near-miss passes, the hard attempt after a soft LDP) updates
+    # it by rank-one changes instead of adding its rows again. The same LDL' up to round-off, so the same
+    # answers; and the core's products straight from the generated rows' nonzeros (FB_ROW_PRODUCTS) are
+    # the same numbers as through the row buffers.
+    wrenches, results = seeded
+    box = wrenches[:N_BOX]
+    py_status = np.array([STATUS_CODE[r.status.value] for r in results[:N_BOX]])
+    single = "-I. -Idaqp -DDAQP_STRUCTURED_M -DDAQP_SINGLE_PRECISION"
+    runs = {}
+    for name, float32, flags in (("blocks", True, ""), ("rows", True, "-DFB_BLOCK_START=0"),
+                                 ("buffers", True, "-DFB_BLOCK_START=0 -DFB_ROW_PRODUCTS=0"),
+                                 ("double blocks", False, ""), ("double rows", False, "-DFB_BLOCK_START=0")):
+        project = generate_allocator(tmp_path / name.replace(" ", "_"), float32=float32, priorities="levels")
+        tc.make(project.path, f"CPPFLAGS_ALL={single if float32 else '-I. -Idaqp -DDAQP_STRUCTURED_M'} {flags}")
+        runs[name] = tc.run_harness(project.path, box)
+    np.testing.assert_array_equal(runs["rows"].forces, runs["buffers"].forces)
+    np.testing.assert_array_equal(runs["rows"].iterations, runs["buffers"].iterations)
+    for blocks, rows, tolerance in (("blocks", "rows", 2e-3), ("double blocks", "double rows", 1e-9)):
+        np.testing.assert_array_equal(runs[blocks].status, py_status)
+        np.testing.assert_array_equal(runs[blocks].status, runs[rows].status)
+        # measured on the counters' 300 box demands: float 4.7e-4 N (the float core's round-off through
+        # another path), double 4e-13 N
+        assert np.abs(runs[blocks].forces - runs[rows].forces).max() <= tolerance
+        assert abs(int(runs[blocks].iterations.sum()) - int(runs[rows].iterations.sum())) <= 0.02 * runs[rows].iterations.sum()
+
+
+def test_wrench_rows_factor_is_the_ldl_of_their_products(tmp_path):
+    # The numbers the block start copies (generator.wrench_factor): the LDL' of the wrench rows' M M' as the
+    # core forms it in its own precision. Cross-checks: the rows are unit rows (scaled M), so the products'
+    # diagonal is 1; L D L' gives back M M' in double to the core's precision; D is the Cholesky factor's
+    # squared diagonal; the double build's numbers are the exact LDL' to round-off.
+    from flexbee_opt.codegen.generator import wrench_factor, wrench_gram
+
+    for float32, tolerance in ((True, 2e-6), (False, 1e-13)):
+        tables = generate_allocator(tmp_path / f"factor_{float32}", float32=float32, priorities="levels").tables
+        rows = np.asarray(tables.M[-6:], dtype=float)
+        products = rows @ rows.T
+        np.testing.assert_allclose(np.diag(products), 1.0, atol=1e-12)
+        np.testing.assert_allclose(wrench_gram(tables).reshape(6, 6), products, atol=tolerance)
+        packed, pivots = wrench_factor(tables)
+        lower = np.zeros((6, 6))
+        for k in range(6):
+            lower[k, :k + 1] = packed[k * (k + 1) // 2:k * (k + 1) // 2 + k + 1]
+        np.testing.assert_array_equal(np.diag(lower), 1.0)
+        np.testing.assert_allclose(lower @ np.diag(pivots) @ lower.T, products, atol=5 * tolerance)
+        np.testing.assert_allclose(pivots, np.diag(np.linalg.cholesky(products)) ** 2, rtol=20 * tolerance)
+        assert pivots.min() >= tables.settings.pivot_tol  # else DAQP would reorder them: no block start
+
+
 @pytest.mark.skipif(not tc.have_m4_tools(), reason="needs arm-none-eabi-gcc and qemu-system-arm")
 def test_float32_levels_core_on_the_cortex_m4f_prints_the_host_statuses(tmp_path, levels):
     project = generate_allocator(tmp_path / "levels_m4", float32=True, priorities="levels")

@@ -1,6 +1,7 @@
 """Host instructions per ``flexbee_alloc`` call (valgrind callgrind), by function, at the median call.
 
-    flexbee bench codegen-instructions [--quick] [--out DIR]   (~1-2 min; python benchmarks/bench_codegen_instructions.py)
+    flexbee bench codegen-instructions [--out DIR] [--baseline CHECKOUT]   (~1 min, 2 with a baseline;
+                                                                            python benchmarks/bench_codegen_instructions.py)
 
 Wall-clock time on this shared machine varies by half from minute to minute; callgrind's instruction
 count (Ir) is load-independent and deterministic. Per build (default profile 16/5: the float32 levels
@@ -12,13 +13,19 @@ previous = NULL: the demands of ``make run-m4-count``). Collection is on only in
 profile is dumped after it, so every call has its own count and its own split by function (exclusive
 Ir). Reported per set: median / p99 / max / mean instructions a call (median = the 151st smallest, as
 count_m4.c), and the functions of the median call and of the whole set, largest first.
+``--baseline CHECKOUT``: the same builds also from another checkout's generator (its own process, its
+PYTHONPATH), profiled by this script: before / after side by side, e.g. against a worktree of main.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
+import os
 import re
 import shutil
 import subprocess
+import sys
 import tempfile
 from collections import Counter
 from pathlib import Path
@@ -26,14 +33,13 @@ from pathlib import Path
 import numpy as np
 
 from . import write_report
-from ..codegen import generate_allocator
 from ..codegen.generator import COUNT_CALLS
 from ..codegen import toolchain as tc
 
-#: The builds compared: name -> generate_allocator options (default profile 16/5).
+#: The builds compared: name -> the ``flexbee codegen allocator`` options (default profile 16/5).
 BUILDS = {
-    "levels float32": {"priorities": "levels", "float32": True},
-    "weighted double": {"priorities": "weighted", "float32": False},
+    "levels float32": ("--float32", "--priorities", "levels"),
+    "weighted double": ("--priorities", "weighted"),
 }
 SETS = ("box", "walk")
 TOP_FUNCTIONS = 12
@@ -125,6 +131,8 @@ def profile_calls(project: Path) -> list[Counter]:
 
 
 def summarise(calls: list[Counter]) -> dict:
+    if not calls:
+        raise ValueError("calls: no profiled call to summarise")
     totals = np.array([sum(c.values()) for c in calls])
     order = np.argsort(totals, kind="stable")
     median_call = int(order[len(totals) // 2])
@@ -136,12 +144,30 @@ def summarise(calls: list[Counter]) -> dict:
             "set_functions_per_call": {k: v / len(calls) for k, v in whole.most_common(TOP_FUNCTIONS)}}
 
 
-def measure_build(options: dict, workdir: Path) -> dict:
-    project = workdir / re.sub(r"\W+", "_", str(sorted(options.items())))
-    generate_allocator(project, **options)
+def measure_build(options: tuple, workdir: Path, checkout: Path | None = None) -> dict:
+    """Generate the build (with this tree's generator, or ``checkout``'s in a process of its own) and
+    profile it: per set the summary of :func:`summarise`."""
+    project = workdir / ("baseline" if checkout else "tree") / re.sub(r"\W+", "_", " ".join(options))
+    project.parent.mkdir(parents=True, exist_ok=True)
+    if checkout is None:
+        generate_codegen(options, project)
+    else:
+        subprocess.run([sys.executable, "-m", "flexbee_opt", "codegen", "allocator", *options, "--out", str(project)],
+                       env={**os.environ, "PYTHONPATH": str(checkout)}, cwd=checkout,  # (-m puts cwd first)
+                       check=True, capture_output=True)
     calls = profile_calls(project)
     n = len(calls) // len(SETS)
     return {name: summarise(calls[i * n:(i + 1) * n]) for i, name in enumerate(SETS)}
+
+
+def generate_codegen(options: tuple, project: Path) -> None:
+    """``flexbee codegen allocator OPTIONS --out project`` in this process (this tree's generator)."""
+    from ..cli import main as cli_main
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        status = cli_main(["codegen", "allocator", *options, "--out", str(project)])
+    if status:
+        raise RuntimeError(f"flexbee codegen allocator {' '.join(options)} exited with {status}")
 
 
 def markdown_table(report: dict) -> str:
@@ -161,13 +187,20 @@ def markdown_table(report: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(quick: bool = False, out=Path("benchmarks/results"), seed: int = 0) -> int:
+def main(quick: bool = False, out=Path("benchmarks/results"), seed: int = 0, baseline: Path | None = None) -> int:
     del quick, seed  # the counters' sets are fixed (count_seed 0); a run takes ~1-2 min either way
     if not have_callgrind():
         raise RuntimeError("valgrind (callgrind) and its header valgrind/callgrind.h are needed")
+    if baseline is not None and not (Path(baseline) / "flexbee_opt" / "codegen").is_dir():
+        raise ValueError(f"baseline: {baseline} is not a checkout of the package (no flexbee_opt/codegen)")
+    builds = {}
     with tempfile.TemporaryDirectory(prefix="flexbee_callgrind_") as tmp:
-        report = {"tool": "valgrind --tool=callgrind --dump-instr=no, Ir inside flexbee_alloc per call",
-                  "sets": "m4/count_sets.c (box, walk; 300 calls each; count_seed 0)",
-                  "builds": {name: measure_build(options, Path(tmp)) for name, options in BUILDS.items()}}
+        for name, options in BUILDS.items():
+            builds[name] = measure_build(options, Path(tmp))
+            if baseline is not None:
+                builds[f"{name} (baseline)"] = measure_build(options, Path(tmp), Path(baseline).resolve())
+    report = {"tool": "valgrind --tool=callgrind --dump-instr=no, Ir inside flexbee_alloc per call",
+              "sets": "m4/count_sets.c (box, walk; 300 calls each; count_seed 0)",
+              "baseline": None if baseline is None else str(baseline), "builds": builds}
     write_report(out, "codegen_instructions", report, markdown_table(report))
     return 0

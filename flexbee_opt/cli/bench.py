@@ -66,8 +66,6 @@ SIMPLE_TARGETS = {
     "allocation": ("allocation", "allocators on seeded demand sets against the SOCP attainable set"),
     "controllers": ("controllers", "PID vs NMPC in closed loop on every scenario of problems/"),
     "codegen": ("codegen", "generated C allocator vs C pinv vs Python qp; Cortex-M4F size and stack"),
-    "codegen-instructions": ("codegen_instructions", "host instructions per generated-C allocator call by function "
-                             "(callgrind), float32 levels vs weighted double build"),
     "codegen-routes": ("codegen_routes", "the QP's C routes side by side: OSQP and CasADi qrqp codegen vs the DAQP project"),
     "allocation-timing": ("allocation_timing", "time per allocate() call of every allocator and QP back-end"),
     "polytope-cost": ("polytope_cost", "attainable box demands the QP's inner polytope misses, per facets / cap rings"),
@@ -136,6 +134,21 @@ def _flight_cost(options: BenchOptions) -> int:
     from ..bench.flight_cost import main
 
     return _run_checked("flight-cost", main, quick=options.quick, out=options.out, seed=options.seed,
+                        baseline=options.target_args.baseline)
+
+
+def _codegen_instructions_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--baseline", type=Path, metavar="CHECKOUT",
+                        help="a checkout of the package (e.g. a worktree of main) whose generator writes the same "
+                             "builds, profiled beside this tree's")
+
+
+@bench_target("codegen-instructions", "host instructions per generated-C allocator call by function (callgrind): "
+              "float32 levels vs weighted double build", arguments=_codegen_instructions_arguments)
+def _codegen_instructions(options: BenchOptions) -> int:
+    from ..bench.codegen_instructions import main
+
+    return _run_checked("codegen-instructions", main, quick=options.quick, out=options.out, seed=options.seed,
                         baseline=options.target_args.baseline)
 
 

@@ -62,6 +62,12 @@ static inline void fb_generated_span(const int row, int *lo, int *hi) {
 }
 #define DAQP_M_SPAN(work, id, lo, hi) fb_generated_span((id) - (work)->ms, &(lo), &(hi))
 
+/* (FB_ROW_PRODUCTS 0: the products through the row buffers as before, for the test that both give the
+ * same numbers, tests/test_codegen_levels.py) */
+#ifndef FB_ROW_PRODUCTS
+#define FB_ROW_PRODUCTS 1
+#endif
+#if FB_ROW_PRODUCTS
 /* The sixth patch (generated-products.patch): the core's products of two rows (the factorisation's
  * M_i M_k') and u -= M_i' lambda_i straight from a row's nonzeros, without generating it into a
  * buffer and reading it back (24 + 21 % of a median box call's host instructions went to those two
@@ -151,6 +157,7 @@ static inline void fb_generated_subtract(const int row, const c_float li, c_floa
     }
 }
 #define DAQP_M_SUBTRACT(work, id, li, u) fb_generated_subtract((id) - (work)->ms, (li), (u))
+#endif /* FB_ROW_PRODUCTS */
 #else
 #define DAQP_M_ROW(work, id, buf) ((work)->M + (work)->n * ((id) - (work)->ms))
 #define DAQP_M_SPAN(work, id, lo, hi) ((lo) = 0, (hi) = (work)->n)
