@@ -137,6 +137,21 @@ def _flight_cost(options: BenchOptions) -> int:
                         baseline=options.target_args.baseline)
 
 
+def _codegen_instructions_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--baseline", type=Path, metavar="CHECKOUT",
+                        help="a checkout of the package (e.g. a worktree of main) whose generator writes the same "
+                             "builds, profiled beside this tree's")
+
+
+@bench_target("codegen-instructions", "host instructions per generated-C allocator call by function (callgrind): "
+              "float32 levels vs weighted double build", arguments=_codegen_instructions_arguments)
+def _codegen_instructions(options: BenchOptions) -> int:
+    from ..bench.codegen_instructions import main
+
+    return _run_checked("codegen-instructions", main, quick=options.quick, out=options.out, seed=options.seed,
+                        baseline=options.target_args.baseline)
+
+
 def _nmpc_robustness_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, help="seeds per scenario (default 20; --quick: 3 of 3 s)")
     parser.add_argument("--conditions", default="lab", help="conditions preset (default lab)")
