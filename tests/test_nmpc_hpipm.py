@@ -143,3 +143,20 @@ def test_bad_hpipm_options_are_named(params):
         make_solver("rti", controller.ocp, {"hpipm_fallback_mode": "fastest"}, compiled=True)
     with pytest.raises(ValueError, match="unknown HPIPM option 'mu_zero'"):  # named, not HPIPM's exit(1)
         make_solver("rti", controller.ocp, {"hpipm_arg": {"mu_zero": 1.0}}, compiled=True)
+
+
+def test_a_qp_both_modes_fail_is_solved_again_by_the_retry(params, direct):
+    """A main mode starved of iterations (1) with no fallback mode fails the QP; without retries the step is
+    reported failed, with one (plain balance, x0 kept in the QP) it is solved, to the step the full solver takes."""
+    controller, instance, guess = _problem(params, Reference(position=[0.3, 0.1, 0.9]))
+    starved = {**TIGHT, "hpipm_arg": {"iter_max": 1}, "hpipm_fallback_mode": None}
+    without = make_solver("rti", controller.ocp, {**starved, "hpipm_retry_mu0": ()}, compiled=True)
+    failed = without.solve(instance, guess)
+    assert not failed.success and failed.status == "QP: MAX_ITER"
+    retried = make_solver("rti", controller.ocp, {**starved, "hpipm_retry_mu0": (1e1,)}, compiled=True)
+    ours, full = retried.solve(instance, guess), direct.solve(instance, guess)
+    assert ours.success and retried.qp_retries == 1
+    force_scale = np.max(np.abs(full.w[controller.ocp.input_index(0)][0:N_FORCES]))
+    np.testing.assert_allclose(ours.w, full.w, atol=1e-5 * max(force_scale, 1.0))
+    with pytest.raises(ValueError, match="hpipm_retry_mu0"):
+        make_solver("rti", controller.ocp, {"hpipm_retry_mu0": (0.0,)}, compiled=True)

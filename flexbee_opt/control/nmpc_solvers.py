@@ -89,6 +89,11 @@ class GaussNewtonOptions:
     #: {"ric_alg": 0}, set on ``hpipm_mode`` only (the fallback mode keeps its defaults; an iter_max here is at most
     #: qp_max_iterations)
     hpipm_arg: dict | None = None
+    #: direct path: when both modes fail, the QP is solved again by plain balance with each of these mu0 in turn,
+    #: x0 kept in the QP (not reduce_eq_dof), before the step is reported failed; () none. A QP they solve is
+    #: the one the main mode would have answered (same QP, same tolerance): only the failed steps change
+    #: (docs/nmpc.md, "QP retries")
+    hpipm_retry_mu0: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -201,7 +206,15 @@ class GaussNewtonSqp(NmpcSolver):
             for name, value in (o.hpipm_arg or {}).items():  # qp_max_iterations bounds both modes
                 self._direct.set_option(name, min(value, o.qp_max_iterations) if name == "iter_max" else value,
                                         main_only=True)
+            retry = o.hpipm_retry_mu0
+            if not (isinstance(retry, (tuple, list)) and all(
+                    isinstance(mu0, (int, float)) and np.isfinite(mu0) and mu0 > 0 for mu0 in retry)):
+                raise ValueError(f"hpipm_retry_mu0 must be a tuple of positive numbers, got {retry!r}")
+            self._retry_mu0 = tuple(float(mu0) for mu0 in retry)
+            self._retry_solvers: list = []  # built on the first failed QP: (mu0, DirectHpipm)
+            self._retry_arguments = (library, ocp, lbx, ubx)
             self.qp_fallbacks = 0  #: QPs the fallback mode solved again
+            self.qp_retries = 0  #: QPs both modes failed and a retry (hpipm_retry_mu0) solved
             self.last_split: tuple[float, float] | None = None  #: the last QP's (data, HPIPM) seconds
             self.last_qp_iterations = 0
             return
@@ -272,6 +285,24 @@ class GaussNewtonSqp(NmpcSolver):
             tau *= 0.5
         return tau
 
+    def _retry(self, failed, w, instance, abs_lam):
+        """The QP both HPIPM modes failed, solved again by the retry solvers in turn; the first that solves it,
+        else ``failed`` (its status is what is reported)."""
+        if not self._retry_solvers:
+            library, ocp, lbx, ubx = self._retry_arguments
+            o = self.options
+            for mu0 in self._retry_mu0:
+                solver = hpipm_rti.DirectHpipm(library, ocp, lbx, ubx, mode="balance", iter_max=o.qp_max_iterations,
+                                               tolerance=o.hpipm_tolerance, warm_start=0, eliminate_x0=False)
+                solver.set_option("mu0", mu0)
+                self._retry_solvers.append(solver)
+        for solver in self._retry_solvers:
+            qp = solver.solve(w, instance.p, abs_lam, instance.lbx, instance.ubx, instance.lbg, instance.ubg)
+            if qp.status == 0 and np.all(np.isfinite(qp.step)):
+                self.qp_retries += 1
+                return qp
+        return failed
+
     def solve(self, instance, guess):
         started = time.perf_counter()
         o = self.options
@@ -283,6 +314,8 @@ class GaussNewtonSqp(NmpcSolver):
         for iterations in range(1, o.max_iterations + 1):
             if self._direct is not None:
                 qp = self._direct.solve(w, instance.p, abs_lam, instance.lbx, instance.ubx, instance.lbg, instance.ubg)
+                if qp.status != 0 and self._retry_mu0:
+                    qp = self._retry(qp, w, instance, abs_lam)
                 self.last_split, self.last_qp_iterations = (qp.data_seconds, qp.hpipm_seconds), qp.iterations
                 self.qp_fallbacks += qp.fallback
                 step, grad, con, f = qp.step, qp.grad, qp.con, qp.f
@@ -322,7 +355,8 @@ class RealTimeIteration(GaussNewtonSqp):
     #: same steps to the QP tolerance (docs/nmpc.md, "Per-stage QP data, ..., HPIPM's settings")
     default_options: ClassVar[dict] = {"max_iterations": 1, "line_search": False, "hpipm_tolerance": 1e-6,
                                        "hpipm_mu0": 1e2, "hpipm_eliminate_x0": True, "hpipm_fallback_mode": "balance",
-                                       "hpipm_arg": {"itref_corr_max": 0, "lq_fact": 0, "iter_max": 15}}
+                                       "hpipm_arg": {"itref_corr_max": 0, "lq_fact": 0, "iter_max": 15},
+                                       "hpipm_retry_mu0": (1e1, 1e0)}
 
 
 # --- interior point NLP solvers ------------------------------------------------------------------
