@@ -26,6 +26,7 @@ from . import native, plant_compiled
 from .dynamics import FlexbeeModel
 
 METHODS = ("cvodes", "rk4")
+_FLOAT = np.dtype(float)
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,7 @@ class Plant:
         elif self._compiled is None:
             self._integrator = self._rk4(int(rk4_steps))
         self._rk4_by_steps = {}
+        self._written = None  # (h, renormalisation flags) the compiled plant's buffers hold
         self.reset(model.hover_state())
 
     @property
@@ -102,10 +104,13 @@ class Plant:
 
     @staticmethod
     def _checked(name: str, value, size: int) -> np.ndarray:
-        array = np.asarray(value, dtype=float).reshape(-1)
-        if array.size != size:
-            raise ValueError(f"{name} must have {size} entries, got {array.size}")
-        if not np.isfinite(array).all():
+        if type(value) is np.ndarray and value.shape == (size,) and value.dtype is _FLOAT:
+            array = value  # already a float vector (every step's input): no conversion
+        else:
+            array = np.asarray(value, dtype=float).reshape(-1)
+            if array.size != size:
+                raise ValueError(f"{name} must have {size} entries, got {array.size}")
+        if not all(map(math.isfinite, array.tolist())):  # on Python floats: a tenth of np.isfinite(...).all()'s cost
             raise ValueError(f"{name} has non-finite entries at indices {np.flatnonzero(~np.isfinite(array)).tolist()}")
         return array
 
@@ -148,33 +153,38 @@ class Plant:
             raise ValueError("advance needs at least one (duration, input) piece")
         if self._compiled is None:
             for dt, u in checked:
-                x = self._integrate(u, dt)
-            return x
+                self._integrate(u, dt)
+            return self.x.copy()
         return self._integrate_compiled(checked)
 
     def _integrate_compiled(self, pieces) -> np.ndarray:
         c = self._compiled
         c.p[:] = self.p
         queue = [(dt, u, self._steps_for(dt)) for dt, u in pieces]
+        inputs = c.u.T  # (sub-step, nu) rows of the column-major input buffer: one assignment per piece
         while queue:
             c.x[:] = self.x
             column, ends = 0, []  # ends: (column of the piece's last sub-step, duration, input)
+            lengths, flags = [], []  # the sub-steps' h and renormalisation flags, written once below
             while queue and column + queue[0][2] <= plant_compiled.MAX_SUBSTEPS:
                 dt, u, steps = queue.pop(0)
-                c.u[:, column:column + steps] = u[:, None]
-                c.h[column:column + steps] = dt / steps
-                c.renormalise[column:column + steps - 1] = 0.0
-                c.renormalise[column + steps - 1] = 1.0
+                inputs[column:column + steps] = u
+                lengths += [dt / steps] * steps
+                flags += [0.0] * (steps - 1) + [1.0]
                 column += steps
                 ends.append((column - 1, dt, u))
             if not ends:  # a piece longer than one call: its own sub-steps, renormalised at its end only
-                x = self._integrate_long_piece(*queue.pop(0))
+                self._integrate_long_piece(*queue.pop(0))
+                self._written = None
                 continue
+            if (lengths, flags) != self._written:  # the buffers still hold them from the last call otherwise
+                c.h[:column], c.renormalise[:column] = lengths, flags
+                self._written = (lengths, flags)
             states = c.run(column)
             finite = bool(np.isfinite(states).all())  # else _accept refuses the first non-finite piece
             for j, dt, u in ends:
-                x = self._accept(states[:, j].copy(), u, dt, finite)
-        return x
+                self._accept(states[:, j].copy(), u, dt, finite)
+        return self.x.copy()
 
     def _integrate_long_piece(self, dt: float, u: np.ndarray, steps: int) -> np.ndarray:
         c, state = self._compiled, self.x
@@ -192,14 +202,14 @@ class Plant:
 
     def _accept(self, x_new: np.ndarray, u: np.ndarray, dt: float, finite: bool = False) -> np.ndarray:
         """Take a piece's end state (already renormalised) as the plant's, or refuse a non-finite one
-        (``finite``: already checked)."""
+        (``finite``: already checked); returns the new state (the plant's own array: callers copy it out)."""
         if not (finite or np.isfinite(x_new).all()):
             raise FloatingPointError(f"plant step from t={self.t:.4f} s gave a non-finite state; state kept")
         self.x, self.t = x_new, self.t + dt
         self._t.append(self.t)
         self._x.append(x_new.copy())
         self._u.append(u.copy())
-        return x_new.copy()
+        return x_new
 
     def _integrate(self, u: np.ndarray, dt: float) -> np.ndarray:
         result = self._integrator_for(dt)(x0=self.x, p=np.concatenate([u, self.p, [dt]]))

@@ -35,10 +35,17 @@ def quat_multiply_np(q, r) -> np.ndarray:
     Written out for speed (the estimator calls it several times per IMU sample; ``np.cross`` made it
     about 30 us a call, this is about 1 us); tested equal to the CasADi original (tests/test_rotations.py).
     """
-    qw, qx, qy, qz = np.asarray(q, dtype=float).reshape(4).tolist()
-    rw, rx, ry, rz = np.asarray(r, dtype=float).reshape(4).tolist()
-    return np.array([qw * rw - qx * rx - qy * ry - qz * rz, qw * rx + rw * qx + qy * rz - qz * ry,
-                     qw * ry + rw * qy + qz * rx - qx * rz, qw * rz + rw * qz + qx * ry - qy * rx])
+    return np.array(quat_multiply_floats(np.asarray(q, dtype=float).reshape(4).tolist(),
+                                         np.asarray(r, dtype=float).reshape(4).tolist()))
+
+
+def quat_multiply_floats(q, r) -> list:
+    """:func:`quat_multiply_np` of two sequences of 4 Python floats, as a list (for chains of rotations that stay on
+    floats: the estimator's and the PID's, each conversion to and from NumPy costing more than the product)."""
+    qw, qx, qy, qz = q
+    rw, rx, ry, rz = r
+    return [qw * rw - qx * rx - qy * ry - qz * rz, qw * rx + rw * qx + qy * rz - qz * ry,
+            qw * ry + rw * qy + qz * rx - qx * rz, qw * rz + rw * qz + qx * ry - qy * rx]
 
 
 def quat_conjugate_np(q) -> np.ndarray:
@@ -53,15 +60,22 @@ def rotation_from_quat_np(q) -> np.ndarray:
     """
     q = np.asarray(q, dtype=float)
     if q.shape == (4,):  # one quaternion on Python floats (the estimator's per-IMU-sample call): ~2 us
-        w, x, y, z = q.tolist()
-    else:
-        w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+        return np.array(rotation_rows_floats(q.tolist()))
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     matrix = np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
         [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
     ])
-    return matrix if matrix.ndim == 2 else np.moveaxis(matrix, (0, 1), (-2, -1))
+    return np.moveaxis(matrix, (0, 1), (-2, -1))
+
+
+def rotation_rows_floats(q) -> list:
+    """The rows of R(q) (:func:`rotation_from_quat_np`) of one quaternion given as 4 Python floats."""
+    w, x, y, z = q
+    return [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
 
 
 def quat_from_euler(roll, pitch, yaw) -> np.ndarray:

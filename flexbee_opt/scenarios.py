@@ -22,6 +22,7 @@ import numpy as np
 from .control.base import Mode, Reference
 from .control.modes import ModeRequest, ModeSchedule
 from .dynamics import FlexbeeModel
+from .fast_dataclass import fast_frozen_init
 from .params import FlexbeeParams
 from .problem_files import problems_dir
 from .rotations import quat_from_euler
@@ -72,6 +73,7 @@ def is_flight_scenario(path: Path) -> bool:
 
 
 # ---------------------------------------------------------------------------------------------------
+@fast_frozen_init  # built every control period (fast_dataclass.py)
 @dataclass(frozen=True)
 class PathPoint:
     position: np.ndarray
@@ -119,10 +121,15 @@ class CirclePath:
 
     def point(self, t: float) -> PathPoint:
         theta, rate, acc = self._angle(t)
-        radial = np.array([np.cos(theta), np.sin(theta), 0.0])
-        tangent = np.array([-np.sin(theta), np.cos(theta), 0.0])
+        # NumPy's cos and sin (each once), the vectors' element-wise arithmetic on Python floats in its order
+        cos, sin = float(np.cos(theta)), float(np.sin(theta))
+        radial, tangent = (cos, sin, 0.0), (-sin, cos, 0.0)
         r = self.radius
-        return PathPoint(self.centre + r * radial, r * rate * tangent, r * acc * tangent - r * rate ** 2 * radial)
+        centre = self.centre.tolist()
+        speed, along, inward = r * rate, r * acc, r * rate ** 2
+        return PathPoint(np.array([centre[k] + r * radial[k] for k in range(3)]),
+                         np.array([speed * tangent[k] for k in range(3)]),
+                         np.array([along * tangent[k] - inward * radial[k] for k in range(3)]))
 
     @property
     def start(self) -> np.ndarray:
@@ -179,9 +186,9 @@ class ScenarioTrajectory:
 
     def reference(self, t: float) -> Reference:
         point = self.path.point(t)
+        phase = self.schedule.phase_at(t)  # mode_at and shape_at, looked up once
         return Reference(position=point.position, velocity=point.velocity, acceleration=point.acceleration,
-                         attitude=self.attitude.copy(), mode=self.schedule.mode_at(t),
-                         nozzle_shape=self.schedule.shape_at(t))
+                         attitude=self.attitude.copy(), mode=phase.mode, nozzle_shape=phase.shape_at(t))
 
 
 #: A scenario file's plant integrator when it names none: fixed-step RK4 (4 steps a control period, CasADi

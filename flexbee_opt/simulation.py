@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import importlib
+import math
 import threading
 import time
 import weakref
@@ -217,10 +218,17 @@ class PlantFailure(RuntimeError):
 def saturate_commands(commands: np.ndarray, params: FlexbeeParams) -> tuple[np.ndarray, bool]:
     """The command the actuators can follow: tilt in [0, alpha_max], thrust in [T_min, T_max]."""
     u = np.array(commands, dtype=float)
-    # minimum(maximum()): np.clip's values (NaN included) without its wrapper's cost on the hot path
-    u[0:4] = np.minimum(np.maximum(u[0:4], 0.0), params.alpha_max)
-    u[8:12] = np.minimum(np.maximum(u[8:12], params.thrust_min), params.thrust_max)
-    return u, bool((np.abs(u - commands) > 1e-9).any())
+    values = u.tolist() if u.shape == (12,) else None
+    if values is None or not all(map(math.isfinite, values)):  # the array form (NaN, other shapes)
+        # minimum(maximum()): np.clip's values (NaN included) without its wrapper's cost on the hot path
+        u[0:4] = np.minimum(np.maximum(u[0:4], 0.0), params.alpha_max)
+        u[8:12] = np.minimum(np.maximum(u[8:12], params.thrust_min), params.thrust_max)
+        return u, bool((np.abs(u - commands) > 1e-9).any())
+    # finite: np.minimum(np.maximum()) on Python floats (max(a, b) keeps a unless b > a, as np.maximum does)
+    alpha_max, thrust_min, thrust_max = params.alpha_max, params.thrust_min, params.thrust_max
+    clipped = ([min(max(v, 0.0), alpha_max) for v in values[0:4]] + values[4:8]
+               + [min(max(v, thrust_min), thrust_max) for v in values[8:12]])
+    return np.array(clipped), any(abs(clipped[k] - values[k]) > 1e-9 for k in range(12))
 
 
 def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, allocator: str = DEFAULT_ALLOCATOR,
@@ -356,7 +364,9 @@ class _Rows:
                ("saturated", 1), ("solve_time", 1), ("wrench", 6))
 
     def __init__(self, n: int = 0, *, contact: bool = False):
-        self._data: list[np.ndarray] = []
+        self._data: list[np.ndarray] = []  # per row: state, position_ref, attitude_ref, commands, wrench
+        self._scalars: list[tuple[float, float, float]] = []  # per row: t, saturated, solve_time
+        self._mode_names: dict = {}  # output.mode -> its log string
         self._contact: list[float] | None = [] if contact else None
         self._table: np.ndarray | None = None
         self.mode: list[str] = []
@@ -365,9 +375,12 @@ class _Rows:
 
     def add(self, k, t, state, reference, output, u, saturated) -> None:
         self._table = None
-        self._data.append(np.concatenate([[t], state, reference.position, reference.attitude, u,
-                                          [float(saturated)], [output.solve_time], output.wrench]))
-        self.mode.append(str(Mode(output.mode)))
+        self._data.append(np.concatenate((state, reference.position, reference.attitude, u, output.wrench)))
+        self._scalars.append((t, float(saturated), output.solve_time))
+        name = self._mode_names.get(output.mode)
+        if name is None:
+            name = self._mode_names[output.mode] = str(Mode(output.mode))
+        self.mode.append(name)
         self.status.append(output.status)
 
     def add_contact(self, force: float) -> None:
@@ -381,6 +394,7 @@ class _Rows:
     def truncate(self, n: int) -> None:
         """Keep the first ``n`` rows (a run that ended early)."""
         self._data, self.mode, self.status, self._table = self._data[:n], self.mode[:n], self.status[:n], None
+        self._scalars = self._scalars[:n]
         if self._contact is not None:
             self._contact = self._contact[:n]
 
@@ -390,8 +404,12 @@ class _Rows:
             if field_name == name:
                 break
             start += width
-        if self._table is None:
-            self._table = np.array(self._data).reshape(len(self._data), -1)
+        if self._table is None:  # the columns in _WIDTHS' order: t, the arrays up to commands, the scalars, wrench
+            arrays = np.array(self._data).reshape(len(self._data), -1)
+            scalars = np.array(self._scalars, dtype=float).reshape(len(self._scalars), 3)
+            before_scalars = sum(width for name, width in self._WIDTHS[1:5])
+            self._table = np.hstack([scalars[:, 0:1], arrays[:, :before_scalars], scalars[:, 1:3],
+                                     arrays[:, before_scalars:]])
         block = self._table[:, start:start + width]
         return block[:, 0] if width == 1 else block
 

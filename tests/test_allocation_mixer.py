@@ -68,3 +68,29 @@ def test_pinv_matches_the_independent_vectors(vectors):
 def test_pinv_rejects_unknown_saturate(saturate):
     with pytest.raises(ValueError, match="saturate"):
         make_allocator("pinv", PARAMS, saturate=saturate)
+
+
+def _same_output(a, b) -> bool:
+    """Two MixerOutputs equal to the last bit (zeros' signs included)."""
+    arrays = ("alpha", "beta", "thrust", "omega", "ropes", "servo_angles", "forces")
+    return a.saturated == b.saturated and all(
+        np.asarray(getattr(a, n), dtype=float).tobytes() == np.asarray(getattr(b, n), dtype=float).tobytes()
+        for n in arrays)
+
+
+def test_the_mixers_float_path_is_its_array_path_bit_for_bit():
+    """mix() on Python floats (finite forces, default lengths) against the NumPy form: every output to the last bit,
+    over forces inside the limits, straight up and down, at zero, outside the cone, beyond the thrust band."""
+    mixer, rng = SoftMixer(PARAMS), np.random.default_rng(5)
+    cases = [rng.normal(0.0, 1.0, 12) + np.tile([0.0, 0.0, 3.0], 4) for _ in range(40)]
+    cases += [rng.normal(0.0, 6.0, 12) for _ in range(40)]  # downward, outside the cone, saturating
+    cases += [np.tile([0.0, 0.0, 3.0], 4), np.tile([0.0, 0.0, -3.0], 4), np.zeros(12), -np.zeros(12),
+              np.array([1e-12, 0.0, 3.0, 0.0, -0.0, 3.0, 5.0, 5.0, 0.1, 0.0, 0.0, 1e-12]),
+              np.tile([0.0, 0.0, 1e3], 4), np.tile([3.0, 0.0, 0.0], 4)]
+    for forces in cases:
+        for previous in (None, rng.uniform(-3, 3, 4), 0.4):
+            fast = mixer.mix(forces, previous_beta=previous)
+            general = mixer._mix_arrays(np.asarray(forces, dtype=float).reshape(4, 3), previous)
+            assert _same_output(fast, general), (forces, previous)
+    nan = mixer.mix(np.full(12, np.nan))  # not finite: the array form
+    assert np.isnan(nan.thrust).all()

@@ -159,3 +159,26 @@ def test_a_fan_fault_takes_effect_at_its_time_on_its_nozzle():
     pieces = pipe.segments(0.02, 0.02, _command(0.0, 0.0, 3.0))
     assert [d for d, _ in pieces] == pytest.approx([0.01, 0.01])
     assert pieces[1][1][8:12] == pytest.approx([3.0, 3.0 * 1.02 * 0.6, 3.0, 3.0])
+
+
+@pytest.mark.parametrize("settings", [LatencySettings(), LatencySettings(servo_resolution=math.radians(0.12)),
+                                      LatencySettings(servo_deadband=math.radians(0.5)),
+                                      LatencySettings(servo_resolution=math.radians(0.12),
+                                                      servo_deadband=math.radians(0.5))])
+def test_the_servo_banks_float_path_is_its_array_path_bit_for_bit(settings):
+    """apply() on Python floats (finite commands) against the NumPy form, held angles carried along: equal to the
+    last bit, zeros' signs included (tiny tilts round to -0.0 or 0.0, which decides atan2's branch)."""
+    rng = np.random.default_rng(11)
+    commands = [np.concatenate([rng.uniform(0, 0.6, 4), rng.uniform(-math.pi, math.pi, 4), rng.uniform(2, 4, 4)])
+                for _ in range(60)]
+    commands += [commands[-1] + np.concatenate([np.full(8, 1e-4), np.zeros(4)])]  # within the deadband
+    commands += [np.concatenate([np.full(4, 1e-9), [0.1, -3.0, 2.0, -0.5], np.full(4, 3.0)]),  # rounds to +-0
+                 np.concatenate([np.zeros(4), np.full(4, 0.3), np.full(4, 3.0)]),  # straight: beta kept
+                 np.concatenate([[0.2, 0.0, -0.0, 0.4], [-0.0, math.pi, -math.pi, 0.0], np.full(4, 3.0)])]
+    floats, arrays = ServoBank(settings, PARAMS), ServoBank(settings, PARAMS)
+    for command in commands:
+        fast, general = floats.apply(command), arrays._apply_arrays(np.array(command, dtype=float))
+        assert fast.tobytes() == general.tobytes()
+        assert np.array(floats._held).tobytes() == np.array(arrays._held).tobytes()
+    nan = ServoBank(settings, PARAMS).apply(np.full(12, np.nan))  # not finite: the array form, NaN out
+    assert np.isnan(nan[0:8]).all()

@@ -73,3 +73,34 @@ def test_pinv_overflow_is_never_ok_with_inf():
     assert overflow.status is Status.INVALID and "overflow" in overflow.message
     np.testing.assert_allclose(overflow.alpha, 0.0)  # the documented safe command: straight, Fz/4 clipped
     np.testing.assert_allclose(overflow.thrust, PARAMS.thrust_max)
+
+
+def _limit_violation_arrays(forces, limits):
+    """limit_violation as NumPy reductions (its earlier form): the reference for the Python-float one."""
+    import math
+
+    from flexbee_opt.allocation.limits import BREACH_OVERFLOW
+
+    f = np.asarray(forces, dtype=float).reshape(4, 3)
+    horizontal = np.hypot(f[:, 0], f[:, 1])
+    norm = np.hypot(horizontal, f[:, 2])
+    with np.errstate(over="ignore", invalid="ignore"):
+        cone = float((horizontal - limits.tan_alpha_max * f[:, 2]).max())
+    breach = max(0.0, cone, limits.thrust_min - float(norm.min()), float(norm.max()) - limits.thrust_max)
+    if not math.isfinite(breach) or not (math.isfinite(cone) and math.isfinite(float(norm.max()))):
+        return BREACH_OVERFLOW
+    return breach
+
+
+def test_limit_violation_equals_its_array_form_bit_for_bit():
+    """Inside and outside the limits, at the float range's edge, with inf and NaN entries: the same float."""
+    from flexbee_opt.allocation.limits import NozzleLimits, limit_violation
+
+    limits, rng = NozzleLimits.from_params(FlexbeeParams()), np.random.default_rng(2)
+    cases = [rng.normal(0.0, scale, 12) + np.tile([0.0, 0.0, 3.0], 4) for scale in (0.1, 1.0, 10.0) for _ in range(30)]
+    cases += [np.zeros(12), np.tile([0.0, 0.0, 1e308], 4), np.tile([1e308, 1e308, -1e308], 4),
+              np.array([1.0, 0.0, 3.0] * 3 + [np.inf, 0.0, 3.0]), np.array([1.0, 0.0, 3.0] * 3 + [0.0, 0.0, -np.inf]),
+              np.array([1.0, 0.0, 3.0] * 3 + [0.0, 0.0, np.nan]), np.array([0.2, 0.1, 3.0] * 3 + [0.0, 0.0, 1.8e308])]
+    for forces in cases:
+        assert np.float64(limit_violation(forces, limits)).tobytes() == \
+            np.float64(_limit_violation_arrays(forces, limits)).tobytes(), forces

@@ -23,6 +23,7 @@ do not pickle), which is what process-pool workers need. docs/reliability.md.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -32,6 +33,7 @@ from typing import ClassVar
 import numpy as np
 
 from ..effectiveness import Effectiveness
+from ..fast_dataclass import fast_frozen_init
 from ..params import FlexbeeParams
 from .limits import NozzleLimits, limit_violation
 from .mixer import SoftMixer
@@ -48,6 +50,7 @@ class AllocatorNotFound(ValueError):
     """An allocator name that is not registered; the message lists the available ones."""
 
 
+@fast_frozen_init  # built every control period (fast_dataclass.py)
 @dataclass(frozen=True)
 class Solution:
     """What :meth:`Allocator._solve` returns."""
@@ -61,6 +64,7 @@ class Solution:
     limit_violation: float | None = None  # of ``forces``, when the allocator computed it already
 
 
+@fast_frozen_init  # built every control period (fast_dataclass.py)
 @dataclass(frozen=True)
 class Previous:
     """The previous command an allocation may start from or be rate-limited against."""
@@ -87,9 +91,8 @@ def check_vector(name: str, value, size: int) -> np.ndarray:
     if array.shape not in ((size,), (size, 1), (1, size)):
         raise ValueError(f"{name} must have shape ({size},), got {array.shape}")
     array = array.reshape(size)
-    finite = np.isfinite(array)
-    if not finite.all():
-        raise ValueError(f"{name} has non-finite entries at indices {np.flatnonzero(~finite).tolist()}")
+    if not all(map(math.isfinite, array.tolist())):  # on Python floats: a tenth of np.isfinite(...).all()'s cost
+        raise ValueError(f"{name} has non-finite entries at indices {np.flatnonzero(~np.isfinite(array)).tolist()}")
     return array
 
 
@@ -134,7 +137,7 @@ class Allocator(ABC):
         demand = check_vector("wrench", wrench, 6)
         prev = Previous.coerce(previous)
         with self._lock:
-            if float(np.abs(demand).max()) < QUIET_BELOW:
+            if max(map(abs, demand.tolist())) < QUIET_BELOW:  # finite (checked): np.abs(demand).max()'s value
                 return self._allocate(demand, prev)
             # a huge demand may overflow: detected and reported (status invalid), not warned about
             with np.errstate(over="ignore", invalid="ignore"):
@@ -147,7 +150,7 @@ class Allocator(ABC):
         forces = np.asarray(solution.forces, dtype=float).reshape(12)
         status, message = None, solution.message
         violation = solution.limit_violation
-        if not solution.solved or not np.isfinite(forces).all():
+        if not solution.solved or not all(map(math.isfinite, forces.tolist())):
             # A solver that failed: fallback. A closed form that overflowed (pinv of a 1e308 demand): the
             # demand is unusable, invalid. Either way the documented safe command, never inf/NaN.
             overflow = solution.solved
@@ -162,7 +165,8 @@ class Allocator(ABC):
         if violation is None:  # computed once: the solver's own figure when it has one
             violation = limit_violation(forces, self.limits)
         mixed = self.mixer.mix(forces, previous_beta=None if prev is None else prev.beta)
-        if not (np.isfinite(mixed.forces).all() and np.isfinite(mixed.thrust).all()):
+        if not (all(map(math.isfinite, mixed.forces.reshape(-1).tolist()))
+                and all(map(math.isfinite, mixed.thrust.tolist()))):
             # forces so large their norm overflows (|f| > 1.8e308 N): unusable, the safe command
             forces = self.safe_forces(demand, prev)
             violation, status = limit_violation(forces, self.limits), Status.INVALID

@@ -64,13 +64,18 @@ def limit_violation(forces, limits: NozzleLimits) -> float:
 
     The cone breach is measured as |f_xy| - tan(alpha_max) f_z, i.e. in newtons of horizontal force.
     """
-    # On the hot path of every allocate(): few NumPy calls on the tiny arrays (each costs ~1 us).
-    # max(T_min - norm) = T_min - min(norm) exactly, as rounded subtraction is monotone.
+    # On the hot path of every allocate(): NumPy for the two hypots, the rest on Python floats (each NumPy call costs
+    # more than the arithmetic on these 4-element arrays). max(T_min - norm) = T_min - min(norm) exactly, as rounded
+    # subtraction is monotone.
     f = np.asarray(forces, dtype=float).reshape(4, 3)
     horizontal = np.hypot(f[:, 0], f[:, 1])  # hypot: the squares of 1e200 N do not overflow
-    norm = np.hypot(horizontal, f[:, 2])
-    cone = float((horizontal - limits.tan_alpha_max * f[:, 2]).max())
-    breach = max(0.0, cone, limits.thrust_min - float(norm.min()), float(norm.max()) - limits.thrust_max)
-    if not math.isfinite(breach) or not (math.isfinite(cone) and math.isfinite(float(norm.max()))):
+    norm = np.hypot(horizontal, f[:, 2]).tolist()
+    tan_alpha_max = limits.tan_alpha_max
+    cones = [h - tan_alpha_max * z for h, z in zip(horizontal.tolist(), f[:, 2].tolist())]
+    if any(map(math.isnan, cones)) or any(map(math.isnan, norm)):
+        return BREACH_OVERFLOW  # NaN forces: a NumPy max would be NaN, hence the overflow value below
+    cone, norm_max = max(cones), max(norm)
+    breach = max(0.0, cone, limits.thrust_min - min(norm), norm_max - limits.thrust_max)
+    if not math.isfinite(breach) or not (math.isfinite(cone) and math.isfinite(norm_max)):
         return BREACH_OVERFLOW  # forces near the float range (a 1e308 demand): a finite "beyond anything"
     return breach

@@ -31,6 +31,7 @@ import casadi as ca
 import numpy as np
 
 from .. import svpn
+from ..fast_dataclass import fast_frozen_init
 from ..params import FlexbeeParams
 
 #: A nozzle is straight for the mixer when |f_xy| <= STRAIGHT_TOLERANCE * |f|.
@@ -39,6 +40,7 @@ STRAIGHT_TOLERANCE = 1e-9
 NO_THRUST = 1e-9
 
 
+@fast_frozen_init  # built every control period (fast_dataclass.py)
 @dataclass(frozen=True)
 class MixerOutput:
     alpha: np.ndarray
@@ -68,9 +70,69 @@ class SoftMixer:
         self._no_thrust = NO_THRUST * params.thrust_max
 
     def mix(self, forces, previous_beta=None, lengths=None) -> MixerOutput:
-        # Called on every allocate(): the same arithmetic as written out in the module docstring, in
-        # as few NumPy calls as it takes (each costs about a microsecond on these 4-element arrays).
+        """The commands of ``forces`` (4 x 3 or 12) [N], holding ``previous_beta`` where a nozzle is straight.
+
+        Finite forces of the default lengths take :meth:`_mix_floats` (the same operations on Python floats,
+        NumPy only for the trigonometry and the rope map's product: bit-identical, tests/test_allocation_mixer.py);
+        anything else :meth:`_mix_arrays`."""
         f = np.asarray(forces, dtype=float).reshape(4, 3)
+        if lengths is None:
+            rows = f.tolist()
+            if all(map(math.isfinite, rows[0] + rows[1] + rows[2] + rows[3])):
+                held = None if previous_beta is None else np.asarray(previous_beta, dtype=float)
+                if held is None or held.shape in ((), (4,)):
+                    return self._mix_floats(f, rows, held)
+        return self._mix_arrays(f, previous_beta, lengths)
+
+    def _mix_floats(self, f: np.ndarray, rows: list, previous_beta: np.ndarray | None) -> MixerOutput:
+        prm, no_thrust = self.params, self._no_thrust
+        alpha_max, thrust_min, thrust_max = prm.alpha_max, prm.thrust_min, prm.thrust_max
+        fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
+        horizontal = np.hypot(fx, fy)
+        thrust = np.hypot(horizontal, fz)
+        alpha = np.arctan2(horizontal, fz)
+        beta = np.arctan2(fy, fx)
+        h, T, a = horizontal.tolist(), thrust.tolist(), alpha.tolist()
+        b = None  # beta as floats, once it changes
+        for i in range(4):  # straight: no horizontal part (alpha 0 upward, pi downward) or no thrust at all
+            if h[i] <= STRAIGHT_TOLERANCE * T[i] or T[i] <= no_thrust:
+                if b is None:
+                    b = beta.tolist()
+                    held = [0.0] * 4 if previous_beta is None else np.broadcast_to(previous_beta, (4,)).tolist()
+                b[i] = held[i]
+                a[i] = 0.0 if (rows[i][2] >= 0.0 or T[i] <= no_thrust) else math.pi
+        if b is not None:
+            beta = np.array(b)
+        saturated = False
+        over = [a_i > alpha_max for a_i in a]
+        if any(over):  # outside the cone: its closest point, |f| cos(alpha - alpha_max) on the edge
+            saturated = True
+            cosines = np.cos(np.array([a_i - alpha_max for a_i in a])).tolist()
+            T = [T[i] * max(cosines[i], 0.0) if over[i] else T[i] for i in range(4)]
+            # projected onto the apex (a downward force): no direction left, straight
+            a = [(0.0 if T[i] <= no_thrust else alpha_max) if over[i] else a[i] for i in range(4)]
+        if min(T) < thrust_min or max(T) > thrust_max:
+            saturated = True
+            T = [min(max(T_i, thrust_min), thrust_max) for T_i in T]
+        if saturated or b is not None:  # a changed (or is equal: a fresh array of the same values)
+            alpha = np.array(a)
+        if saturated:
+            thrust = np.array(T)
+        forces_out = forces_from_commands(alpha, beta, thrust) if saturated else f
+        omega = np.array([math.sqrt(T_i) / self._sqrt_ct for T_i in T])
+        # bend tilt vector: alpha (cos(beta + pi), sin(beta + pi)) = -alpha (cos beta, sin beta)
+        cosines, sines = np.cos(beta).tolist(), np.sin(beta).tolist()
+        tilt = np.array([v for i in range(4) for v in (-a[i] * cosines[i], -a[i] * sines[i])])
+        ropes = (self._default_ropes + self._rope_map @ tilt).reshape(4, 3)
+        servo = svpn.servo_angles_from_ropes(ropes, prm.nozzle_length, prm.reel_radius)
+        if max(map(abs, servo.reshape(12).tolist())) > prm.servo_travel:  # round-off only (module docstring)
+            servo = np.minimum(np.maximum(servo, -prm.servo_travel), prm.servo_travel)
+        return MixerOutput(alpha=alpha, beta=beta, thrust=thrust, omega=omega, ropes=ropes, servo_angles=servo,
+                           forces=forces_out, saturated=saturated)
+
+    def _mix_arrays(self, f: np.ndarray, previous_beta=None, lengths=None) -> MixerOutput:
+        """:meth:`mix` on arrays (the general form: other lengths, non-finite forces)."""
+        # the same arithmetic as written out in the module docstring, in as few NumPy calls as it takes
         base = self._default_ropes if lengths is None else np.repeat(np.asarray(lengths, dtype=float), 3)
         fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
         horizontal = np.hypot(fx, fy)  # hypot: the squares of 1e200 N do not overflow (base.py handles the rest)

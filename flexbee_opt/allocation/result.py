@@ -8,6 +8,8 @@ from enum import Enum
 
 import numpy as np
 
+from ..fast_dataclass import fast_frozen_init
+
 
 class Status(str, Enum):
     """How an allocation ended. ``str`` values are what CSV files and logs carry."""
@@ -21,6 +23,7 @@ class Status(str, Enum):
         return self.value
 
 
+@fast_frozen_init  # built every control period (fast_dataclass.py)
 @dataclass(frozen=True)
 class AllocationResult:
     """One allocation. Arrays are per nozzle (rows 0..3 are nozzles 1..4); SI units, radians.
@@ -73,7 +76,13 @@ class AllocationResult:
 def relative_error(demand: np.ndarray, achieved: np.ndarray) -> float:
     """|demand - achieved| / max(|demand|, 1), scaled first so that a 1e300 demand does not overflow."""
     # sqrt(x . x) is what np.linalg.norm computes for a vector, without its overhead (hot path).
-    scale = max(float(np.abs(demand).max()), 1.0)
-    error = (demand - achieved) / scale
-    scaled = demand / scale
+    values = np.asarray(demand, dtype=float).reshape(-1).tolist()
+    if any(map(math.isnan, values)):  # np.max propagates a NaN, Python's max need not
+        scale = max(float(np.abs(demand).max()), 1.0)
+    else:
+        scale = max(max(map(abs, values)), 1.0)  # np.abs(demand).max() on Python floats
+    error = demand - achieved
+    scaled = demand
+    if scale != 1.0:  # x / 1.0 is x: the division only where it changes something
+        error, scaled = error / scale, demand / scale
     return math.sqrt(float(error @ error)) / max(math.sqrt(float(scaled @ scaled)), 1.0 / scale)

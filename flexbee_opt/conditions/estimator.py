@@ -23,10 +23,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import native
-from ..rotations import quat_conjugate_np as quat_conjugate
 from ..rotations import quat_multiply_np as quat_multiply
-from ..rotations import rotation_from_quat_np
-from .sensors import Measurement, small_rotation
+from ..rotations import quat_multiply_floats, rotation_from_quat_np
+from .sensors import Measurement, _floats, small_rotation
 
 P, V, TH, BG, BA = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15))
 N_ERROR = 15
@@ -48,12 +47,23 @@ rotation = rotation_from_quat_np
 
 def rotation_log(q) -> np.ndarray:
     """The rotation vector of a unit quaternion (shortest way round)."""
-    w, x, y, z = np.asarray(q, dtype=float).tolist()
+    return np.array(rotation_log_floats(np.asarray(q, dtype=float).tolist()))
+
+
+def rotation_log_floats(q) -> list:
+    """:func:`rotation_log` of a quaternion given as 4 Python floats, as a list."""
+    w, x, y, z = q
     if w < 0:
         w, x, y, z = -w, -x, -y, -z
     s = math.sqrt(x * x + y * y + z * z)
     scale = 2.0 if s < 1e-12 else 2.0 * math.atan2(s, w) / s
-    return np.array([scale * x, scale * y, scale * z])
+    return [scale * x, scale * y, scale * z]
+
+
+def _relative_rotation(q, r) -> list:
+    """conj(q) (x) r of two quaternions given as 4 Python floats each."""
+    w, x, y, z = q
+    return quat_multiply_floats([w, -x, -y, -z], r)
 
 
 def yaw_of(q) -> float:
@@ -116,11 +126,19 @@ def _ekf_kernels():
 
 
 def _nominal_vector(s: NominalState) -> np.ndarray:
+    """The 16-vector of ``s``: the array a kernel filled, when ``s`` is still the five views of it that
+    :func:`_nominal_state` made (a field replaced since is another array, and the vector is built again)."""
+    v = s.__dict__.get("_vector")
+    if (v is not None and s.position.base is v and s.velocity.base is v and s.quaternion.base is v
+            and s.gyro_bias.base is v and s.accel_bias.base is v):
+        return v
     return np.concatenate([s.position, s.velocity, s.quaternion, s.gyro_bias, s.accel_bias])
 
 
 def _nominal_state(v: np.ndarray) -> NominalState:
-    return NominalState(v[0:3], v[3:6], v[6:10], v[10:13], v[13:16])
+    state = NominalState(v[0:3], v[3:6], v[6:10], v[10:13], v[13:16])
+    state.__dict__["_vector"] = v  # not a field: equality, repr and copy() ignore it
+    return state
 
 
 @dataclass
@@ -193,11 +211,12 @@ class ErrorStateEkf:
 
     def error(self, position, velocity, quaternion, gyro_bias, accel_bias) -> np.ndarray:
         """The 15-vector true minus estimate (the attitude as the local rotation vector)."""
-        s = self.state
-        q_err = quat_multiply(quat_conjugate(s.quaternion), np.asarray(quaternion, float))
-        return np.concatenate([np.asarray(position) - s.position, np.asarray(velocity) - s.velocity,
-                               rotation_log(q_err), np.asarray(gyro_bias) - s.gyro_bias,
-                               np.asarray(accel_bias) - s.accel_bias])
+        # on Python floats: the array form's differences and rotation, without a NumPy call each
+        e = _nominal_vector(self.state).tolist()
+        truth = [_floats(v) for v in (position, velocity, quaternion, gyro_bias, accel_bias)]
+        return np.array([truth[0][k] - e[k] for k in range(3)] + [truth[1][k] - e[3 + k] for k in range(3)]
+                        + rotation_log_floats(_relative_rotation(e[6:10], truth[2]))
+                        + [truth[3][k] - e[10 + k] for k in range(3)] + [truth[4][k] - e[13 + k] for k in range(3)])
 
     def nees(self, *truth) -> float:
         """Normalised estimation error squared of the true state ``truth`` (as :meth:`error` takes it)."""
@@ -224,7 +243,7 @@ class ErrorStateEkf:
     def _propagate(self, s: NominalState, Pk: np.ndarray, gyro, accel, dt: float):
         if self._kernels is not None:
             nominal, Pn = self._kernels.run_propagate(_nominal_vector(s), Pk, gyro, accel, dt, self.settings.gravity,
-                                                      self._constant_parts(dt)[1])
+                                                      self._constant_entry(dt)[1])
             return _nominal_state(nominal), Pn
         cfg = self.settings
         w = gyro - s.gyro_bias
@@ -245,6 +264,11 @@ class ErrorStateEkf:
 
     def _constant_parts(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """(a fresh F holding its state-independent blocks: I, dt I, -dt I; Q) for a period ``dt``."""
+        parts = self._constant_entry(dt)
+        return parts[0].copy(), parts[1]
+
+    def _constant_entry(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(F's constant blocks, Q) of a period ``dt``, cached (the kernels read Q only, never a copy of F)."""
         parts = self._constant.get(dt)
         if parts is None:
             F = np.eye(N_ERROR)
@@ -253,7 +277,7 @@ class ErrorStateEkf:
             parts = (F, self._noise(dt))
             if len(self._constant) < 64:  # periods are few (the control period, its pieces)
                 self._constant[dt] = parts
-        return parts[0].copy(), parts[1]
+        return parts
 
     def _noise(self, dt: float) -> np.ndarray:
         """Q = G diag(sample) G^T + bias walks over one period ``dt``.
@@ -334,10 +358,10 @@ class ErrorStateEkf:
 
     @staticmethod
     def _innovation(s: NominalState, m: Measurement) -> tuple[np.ndarray, np.ndarray]:
-        if m.kind == "pose":
-            H = _POSE_H
-            q_err = quat_multiply(quat_conjugate(s.quaternion), m.value[3:7])
-            return H, np.concatenate([m.value[0:3] - s.position, rotation_log(q_err)])
+        if m.kind == "pose":  # on Python floats: the array form's difference and rotation
+            value, e = m.value.tolist(), _nominal_vector(s).tolist()
+            return _POSE_H, np.array([value[k] - e[k] for k in range(3)]
+                                     + rotation_log_floats(_relative_rotation(e[6:10], value[3:7])))
         if m.kind == "position":
             return _POSITION_H, m.value - s.position
         if m.kind == "height":

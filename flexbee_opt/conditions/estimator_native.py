@@ -94,17 +94,31 @@ class EkfKernels:
         path, functions = native.library("v1", STEM, _build)
         self.propagate = native.NativeKernel(path, functions[0], STEM)
         self.updates = {m: native.NativeKernel(path, f, STEM) for m, f in zip(UPDATE_ROWS, functions[1:])}
+        # what each kernel's slowly changing inputs hold (dt, gravity, Q; H and sigma): rewritten only on a change
+        self._propagate_held: tuple | None = None
+        self._update_held: dict[int, tuple] = {}
 
     def run_propagate(self, s: np.ndarray, P: np.ndarray, gyro, accel, dt: float, gravity: float,
                       Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(s+, P+) of one IMU sample. ``Q`` is not copied again while it is the same (unchanged) array."""
         k = self.propagate
         k.inputs[0][:], k.inputs[1][:], k.inputs[2][:], k.inputs[3][:] = s, P, gyro, accel
-        k.inputs[4][...], k.inputs[5][...], k.inputs[6][:] = dt, gravity, Q
+        held = self._propagate_held
+        if held is None or held[0] != dt or held[1] != gravity or held[2] is not Q:
+            k.inputs[4][...], k.inputs[5][...], k.inputs[6][:] = dt, gravity, Q
+            self._propagate_held = (dt, gravity, Q)
         k()
         return k.outputs[0].copy(), k.outputs[1].copy()
 
     def run_update(self, s: np.ndarray, P: np.ndarray, H: np.ndarray, residual, sigma) -> tuple[np.ndarray, np.ndarray]:
+        """(s+, P+) of one measurement. ``H`` is not copied again while it is the same read-only array, nor ``sigma``
+        while its values are."""
         k = self.updates[H.shape[0]]
-        k.inputs[0][:], k.inputs[1][:], k.inputs[2][:], k.inputs[3][:], k.inputs[4][:] = s, P, H, residual, sigma
+        k.inputs[0][:], k.inputs[1][:], k.inputs[3][:] = s, P, residual
+        sigmas = np.asarray(sigma, dtype=float).tolist()
+        held = self._update_held.get(H.shape[0])
+        if held is None or held[0] is not H or H.flags.writeable or held[1] != sigmas:
+            k.inputs[2][:], k.inputs[4][:] = H, sigmas
+            self._update_held[H.shape[0]] = (H, sigmas)
         k()
         return k.outputs[0].copy(), k.outputs[1].copy()

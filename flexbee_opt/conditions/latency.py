@@ -78,13 +78,60 @@ class ServoBank:
                                      for g in params.mount_offsets])  # 4 x 3 x 2
         self._inverses = np.array([np.linalg.pinv(d) for d in self._directions])  # 4 x 2 x 3: least-squares tilt
         self._scale = params.rope_radius / params.reel_radius  # servo angle per unit tilt projection
-        self._held: np.ndarray | None = None  # 4 x 3
+        self._held: list[float] | None = None  # 12 held angles, nozzle-major
         # the two products above written out term by term (einsum's order, without its per-call cost)
         self._direction_columns = [self._directions[:, :, j].copy() for j in range(2)]  # 4 x 3 each
         self._inverse_columns = [self._inverses[:, :, k].copy() for k in range(3)]  # 4 x 2 each
+        # the same as Python floats per nozzle: (d_x (3), d_y (3)) and the inverse's two rows (3 each)
+        self._direction_rows = [(self._directions[i, :, 0].tolist(), self._directions[i, :, 1].tolist())
+                                for i in range(4)]
+        self._inverse_rows = [(self._inverses[i, 0].tolist(), self._inverses[i, 1].tolist()) for i in range(4)]
 
     def apply(self, command: np.ndarray) -> np.ndarray:
-        s, u = self.settings, np.array(command, dtype=float)
+        """The plant input whose alpha/beta are what the servos hold for ``command`` (its thrusts unchanged).
+
+        A finite 12-command takes :meth:`_apply_floats` (the same operations on Python floats, NumPy only for the
+        trigonometry: bit-identical, tests/test_conditions_actuation.py); anything else the array form."""
+        u = np.array(command, dtype=float)
+        values = u.tolist() if u.shape == (12,) else None
+        if values is not None and all(map(math.isfinite, values)):
+            return self._apply_floats(u, values)
+        return self._apply_arrays(u)
+
+    def _apply_floats(self, u: np.ndarray, values: list) -> np.ndarray:
+        s, scale = self.settings, self._scale
+        resolution, deadband = s.servo_resolution, s.servo_deadband
+        held = self._held if deadband > 0 else None
+        bend = u[4:8] + math.pi
+        cosines, sines = np.cos(bend).tolist(), np.sin(bend).tolist()
+        angles, tilts_x, tilts_y = [], [], []
+        for i in range(4):
+            tilt_x, tilt_y = values[i] * cosines[i], values[i] * sines[i]
+            d_x, d_y = self._direction_rows[i]
+            projected = []
+            for k in range(3):
+                angle = scale * (d_x[k] * tilt_x + d_y[k] * tilt_y)
+                if resolution > 0:  # np.round: half to even, the sign of a zero kept
+                    steps = angle / resolution
+                    whole = float(round(steps))
+                    angle = (whole if whole != 0.0 else math.copysign(0.0, steps)) * resolution
+                if held is not None and abs(angle - held[3 * i + k]) <= deadband:
+                    angle = held[3 * i + k]
+                angles.append(angle)
+                projected.append(angle / scale)
+            (a_0, a_1, a_2), (b_0, b_1, b_2) = self._inverse_rows[i]
+            tilts_x.append((a_0 * projected[0] + a_2 * projected[2]) + a_1 * projected[1])
+            tilts_y.append((b_0 * projected[0] + b_2 * projected[2]) + b_1 * projected[1])
+        self._held = angles
+        tilt_x, tilt_y = np.array(tilts_x), np.array(tilts_y)
+        alpha_held = np.hypot(tilt_x, tilt_y).tolist()
+        azimuth = np.arctan2(tilt_y, tilt_x).tolist()
+        beta = [azimuth[i] - math.pi if alpha_held[i] > 1e-12 else values[4 + i] for i in range(4)]
+        return np.array(alpha_held + beta + values[8:12])
+
+    def _apply_arrays(self, u: np.ndarray) -> np.ndarray:
+        """:meth:`apply` on arrays (the general form, e.g. for a NaN command)."""
+        s = self.settings
         alpha, beta = u[0:4], u[4:8]
         bend = beta + math.pi
         tilt_x, tilt_y = (alpha * np.cos(bend))[:, None], (alpha * np.sin(bend))[:, None]
@@ -93,8 +140,9 @@ class ServoBank:
         if s.servo_resolution > 0:
             angles = np.round(angles / s.servo_resolution) * s.servo_resolution
         if self._held is not None and s.servo_deadband > 0:
-            angles = np.where(np.abs(angles - self._held) <= s.servo_deadband, self._held, angles)
-        self._held = angles
+            held = np.reshape(self._held, (4, 3))
+            angles = np.where(np.abs(angles - held) <= s.servo_deadband, held, angles)
+        self._held = angles.reshape(12).tolist()
         projections = angles / self._scale
         i_0, i_1, i_2 = self._inverse_columns
         # (0 + 2) + 1: the order einsum sums three terms in here (bit-identical; tests/test_conditions_actuation.py)
@@ -125,6 +173,7 @@ class ActuatorPipeline:
         initial = np.asarray(initial_command, dtype=float)
         self._queue: deque[tuple[float, np.ndarray]] = deque([(-math.inf, initial)])
         self._latched_command = None
+        self._thrust_cache = None  # (acting command, gains, their thrusts): see _thrusts
         self._shape = self._servo_shape(initial)
         self._next_frame = 0.0
 
@@ -133,6 +182,14 @@ class ActuatorPipeline:
             return self._shape
         self._latched_command = command
         return (self._servos.apply(command) if self._quantised else command.copy())[0:8]
+
+    def _thrusts(self, acting: np.ndarray, gains: np.ndarray) -> np.ndarray:
+        """gains * acting[8:12], kept while the acting command and the gains are the same objects (a command acts
+        over several pieces: the delay's and the servo frames')."""
+        cached = self._thrust_cache
+        if cached is None or cached[0] is not acting or cached[1] is not gains:
+            cached = self._thrust_cache = (acting, gains, gains * acting[8:12])
+        return cached[2]
 
     def _gains_at(self, t: float) -> np.ndarray:
         gains = self.thrust_gains.copy()
@@ -158,7 +215,7 @@ class ActuatorPipeline:
             points |= {f for f in frames if f > t + eps}
         pieces: list[tuple[float, np.ndarray]] = []
         starts = sorted(points)
-        last_shape = last_acting = last_gains = None  # the objects the last piece was built from
+        last_shape = last_acting = last_gains = last_values = None  # the objects the last piece was built from
         frame, n_frames = 0, len(frames)  # frames and starts both ascend: one pass finds the starts on a frame
         for j, start in enumerate(starts):
             stop = starts[j + 1] if j + 1 < len(starts) else end
@@ -174,10 +231,11 @@ class ActuatorPipeline:
                 # the same objects give the same input: extend the last piece without building it again
                 pieces[-1] = (pieces[-1][0] + stop - start, pieces[-1][1])
                 continue
-            u = np.concatenate([self._shape, gains * acting[8:12]])
-            if pieces and (pieces[-1][1] == u).all():  # np.array_equal (same shapes), without its overhead
+            u = np.concatenate([self._shape, self._thrusts(acting, gains)])
+            values = u.tolist()
+            if pieces and values == last_values:  # np.array_equal (NaN unequal, -0.0 == 0.0), without its overhead
                 pieces[-1] = (pieces[-1][0] + stop - start, u)
             else:
                 pieces.append((stop - start, u))
-            last_shape, last_acting, last_gains = self._shape, acting, gains
+            last_shape, last_acting, last_gains, last_values = self._shape, acting, gains, values
         return pieces

@@ -16,12 +16,12 @@ import numpy as np
 
 from ..dynamics import STATE, FlexbeeModel
 from ..params import FlexbeeParams
-from ..rotations import quat_conjugate_np as quat_conjugate
+from ..rotations import quat_multiply_floats, rotation_rows_floats
 from ..rotations import quat_multiply_np as quat_multiply
-from .estimator import ErrorStateEkf, rotation, rotation_log
+from .estimator import ErrorStateEkf, rotation_log_floats
 from .latency import ActuatorPipeline
 from .presets import DEFAULT_CONDITIONS, load_conditions
-from .sensors import AidingSensor, Imu, Measurement, small_rotation
+from .sensors import AidingSensor, Imu, Measurement, small_rotation, small_rotation_floats
 from .settings import ConditionsSettings
 from .streams import check_seed, stream
 from .uncertainty import draw_vehicle
@@ -69,6 +69,7 @@ class FlightConditions:
                      if settings.estimated else None)
         self._pipeline = None
         self._base_parameters: np.ndarray | None = None  # set by plant_parameters
+        self._wind_set = self._parameters_set = None  # the wind (bytes) and p last handed to the plant (advance)
         self._rows: list[tuple] = []
 
     @classmethod
@@ -155,19 +156,20 @@ class FlightConditions:
             self._rows.append((seen, wind, None, None))
             return x.copy()
         ekf, imu = self._ekf, self._imu
+        state = x[STATE.rigid_body].tolist()  # the true state as Python floats, read below without NumPy calls
         if self._previous is not None:
-            gyro, accel = imu.measure(*self._imu_truth(self._previous, x, self.dt), self.dt)
+            gyro, accel = imu.measure(*self._imu_truth(self._previous, state, self.dt), self.dt)
             ekf.predict(gyro, accel, self.dt)
-        self._previous = x[STATE.rigid_body].copy()
-        yaw = math.atan2(2 * (x[6] * x[9] + x[7] * x[8]), 1 - 2 * (x[8] ** 2 + x[9] ** 2))
+        self._previous = state
+        yaw = math.atan2(2 * (state[6] * state[9] + state[7] * state[8]), 1 - 2 * (state[8] ** 2 + state[9] ** 2))
         for sensor in self._aiding:
-            measurement = sensor.sample(t, x[STATE.position], x[STATE.quaternion], yaw)
+            measurement = sensor.sample(t, state[0:3], state[6:10], yaw)
             if measurement is not None:
                 self._pending.append(measurement)
         arrived = [m for m in self._pending if m.arrival <= t + 1e-9]
         self._pending = [m for m in self._pending if m.arrival > t + 1e-9]
         ekf.fuse(arrived)
-        truth = (x[STATE.position], x[STATE.velocity], x[STATE.quaternion], imu.gyro_bias, imu.accel_bias)
+        truth = (state[0:3], state[3:6], state[6:10], imu.gyro_bias, imu.accel_bias)
         seen = ekf.estimate_vector()
         error = ekf.error(*truth)
         # the NEES is only logged: computed in batches (one LAPACK call for many steps, the same numbers)
@@ -179,14 +181,17 @@ class FlightConditions:
         out[0:13] = seen  # actuator states, if any, stay true: the controller's model does not read them
         return out
 
-    def _imu_truth(self, previous: np.ndarray, x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    def _imu_truth(self, previous, x, dt: float) -> tuple[list, np.ndarray]:
         """The mean body rate and specific force over the last period: the exact rotation increment over dt,
         and the velocity increment seen through the mid-period attitude (what a delta-angle / delta-velocity
-        IMU integrates, in the form the EKF's prediction uses)."""
+        IMU integrates, in the form the EKF's prediction uses). ``previous`` and ``x``: the rigid-body states
+        (13) as lists of Python floats; the array form's operations, NumPy only for the BLAS product."""
         q0 = previous[6:10]
-        rate = rotation_log(quat_multiply(quat_conjugate(q0), x[STATE.quaternion])) / dt
-        R_mid = rotation(quat_multiply(q0, small_rotation(0.5 * rate * dt)))
-        acceleration = (x[STATE.velocity] - previous[STATE.velocity]) / dt + np.array([0.0, 0.0, self.params.gravity])
+        rate = [r / dt for r in rotation_log_floats(quat_multiply_floats([q0[0], -q0[1], -q0[2], -q0[3]], x[6:10]))]
+        half = small_rotation_floats(0.5 * rate[0] * dt, 0.5 * rate[1] * dt, 0.5 * rate[2] * dt)
+        R_mid = np.array(rotation_rows_floats(quat_multiply_floats(q0, half)))
+        acceleration = np.array([(x[3] - previous[3]) / dt + 0.0, (x[4] - previous[4]) / dt + 0.0,
+                                 (x[5] - previous[5]) / dt + self.params.gravity])
         return rate, R_mid.T @ acceleration
 
     def _wind_at(self, t: float) -> np.ndarray:
@@ -199,9 +204,12 @@ class FlightConditions:
             if self.settings.ideal:
                 return plant.step(command, dt)
             raise RuntimeError("FlightConditions.advance before plant_parameters: build the plant from this object")
-        p = self._base_parameters.copy()
-        p[plant.model.conditions.wind_velocity] = self._wind_now
-        plant.set_parameters(p)
+        wind = self._wind_now.tobytes()
+        if wind != self._wind_set or plant.p is not self._parameters_set:  # else the plant holds these already
+            p = self._base_parameters.copy()
+            p[plant.model.conditions.wind_velocity] = self._wind_now
+            plant.set_parameters(p)
+            self._wind_set, self._parameters_set = wind, plant.p
         pieces = (self._pipeline.segments(t, dt, command, solve_time) if self._pipeline is not None
                   else [(dt, np.asarray(command, float))])
         return plant.advance(pieces)

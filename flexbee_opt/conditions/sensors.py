@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..rotations import quat_multiply_np as quat_multiply
+from ..fast_dataclass import fast_frozen_init
+from ..rotations import quat_multiply_floats
 
 MEASUREMENT_KINDS = ("pose", "position", "height", "yaw")
 
@@ -71,12 +72,17 @@ class Imu:
         s, rng = self.spec, self._rng
         root = math.sqrt(period)
         # one draw of 12: the same numbers as four draws of 3 in this order (a Generator fills sequentially)
-        n = rng.standard_normal(12)
-        gyro = np.asarray(angular_rate, float) + self.gyro_bias + s.gyro_noise_density / root * n[0:3]
-        accel = np.asarray(specific_force, float) + self.accel_bias + s.accel_noise_density / root * n[3:6]
-        self.gyro_bias = self.gyro_bias + s.gyro_bias_random_walk * root * n[6:9]
-        self.accel_bias = self.accel_bias + s.accel_bias_random_walk * root * n[9:12]
-        return gyro, accel
+        n = rng.standard_normal(12).tolist()
+        # on Python floats: the array form's element-wise operations, in its order, without a NumPy call each
+        rate, force = _floats(angular_rate), _floats(specific_force)
+        gyro_bias, accel_bias = self.gyro_bias.tolist(), self.accel_bias.tolist()
+        gyro_noise, accel_noise = s.gyro_noise_density / root, s.accel_noise_density / root
+        gyro = [(rate[k] + gyro_bias[k]) + gyro_noise * n[k] for k in range(3)]
+        accel = [(force[k] + accel_bias[k]) + accel_noise * n[3 + k] for k in range(3)]
+        gyro_walk, accel_walk = s.gyro_bias_random_walk * root, s.accel_bias_random_walk * root
+        self.gyro_bias = np.array([gyro_bias[k] + gyro_walk * n[6 + k] for k in range(3)])
+        self.accel_bias = np.array([accel_bias[k] + accel_walk * n[9 + k] for k in range(3)])
+        return np.array(gyro), np.array(accel)
 
     def raw(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """(n, 3) gyro and accel samples of a still IMU (zero rate and specific force) at its raw rate: the model
@@ -142,6 +148,7 @@ class AidingSpec:
             raise ValueError(f"[sensors] {self.kind}: the sigmas it measures must be > 0 (the estimator divides by them)")
 
 
+@fast_frozen_init  # built every control period (fast_dataclass.py)
 @dataclass(frozen=True)
 class Measurement:
     """One aiding sample: valid at ``t``, usable from ``arrival`` on; ``value`` and its 1-sigma ``sigma``.
@@ -160,10 +167,19 @@ class Measurement:
 
 def small_rotation(angles) -> np.ndarray:
     """The unit quaternion of the rotation vector ``angles`` [rad]."""
-    x, y, z = np.asarray(angles, dtype=float).reshape(3).tolist()  # Python floats: called per IMU sample
+    return np.array(small_rotation_floats(*np.asarray(angles, dtype=float).reshape(3).tolist()))
+
+
+def small_rotation_floats(x: float, y: float, z: float) -> list:
+    """:func:`small_rotation` of a rotation vector given as 3 Python floats, as a list (called per IMU sample)."""
     angle = math.sqrt(x * x + y * y + z * z)
     scale = 0.5 if angle < 1e-12 else math.sin(angle / 2) / angle
-    return np.array([1.0 if angle < 1e-12 else math.cos(angle / 2), scale * x, scale * y, scale * z])
+    return [1.0 if angle < 1e-12 else math.cos(angle / 2), scale * x, scale * y, scale * z]
+
+
+def _floats(values) -> list:
+    """A vector as a list of Python floats (a list is taken as it is)."""
+    return values if type(values) is list else np.asarray(values, dtype=float).reshape(-1).tolist()
 
 
 class AidingSensor:
@@ -173,6 +189,10 @@ class AidingSensor:
         self.name, self.spec, self._rng = name, spec, rng
         self._next_sample = 0.0
         self._position_sigma, self._angle_sigma = np.asarray(spec.position_sigma), np.asarray(spec.angle_sigma)
+        # each kind's sigma array as sample() hands it out (a copy per measurement), built once
+        self._sigma = {"pose": np.concatenate([spec.position_sigma, spec.angle_sigma]),
+                       "position": np.asarray(spec.position_sigma, float), "height": np.array([spec.position_sigma[2]]),
+                       "yaw": np.array([spec.angle_sigma[2]])}[spec.kind]
 
     def sample(self, t: float, position, quaternion, yaw: float) -> Measurement | None:
         """A measurement of the true state at ``t`` when one falls due and no dropout covers ``t``, else None.
@@ -185,19 +205,23 @@ class AidingSensor:
         while self._next_sample <= t + 1e-9:
             self._next_sample += period
         s, rng = self.spec, self._rng
-        n = rng.standard_normal(6)  # the same numbers as two draws of 3
-        noise_p, noise_a = self._position_sigma * n[0:3], self._angle_sigma * n[3:6]
+        n = rng.standard_normal(6).tolist()  # the same numbers as two draws of 3
         if any(d.covers(t) for d in s.dropouts):
             return None
+        # on Python floats: the array form's element-wise operations, in its order (sigma times noise, then sums)
+        sigma_p, sigma_a = self._position_sigma.tolist(), self._angle_sigma.tolist()
+        noise_p = [sigma_p[k] * n[k] for k in range(3)]
+        noise_a = [sigma_a[k] * n[3 + k] for k in range(3)]
         if s.kind == "pose":
-            q = quat_multiply(np.asarray(quaternion, float), small_rotation(noise_a))
-            value = np.concatenate([np.asarray(position, float) + noise_p, q / np.linalg.norm(q)])
-            sigma = np.concatenate([s.position_sigma, s.angle_sigma])
+            q = np.array(quat_multiply_floats(_floats(quaternion), small_rotation_floats(*noise_a)))
+            norm = math.sqrt(q.dot(q))  # np.linalg.norm: sqrt of BLAS's dot
+            p = _floats(position)
+            value = np.array([p[k] + noise_p[k] for k in range(3)] + [v / norm for v in q.tolist()])
         elif s.kind == "position":
-            value, sigma = np.asarray(position, float) + noise_p, np.asarray(s.position_sigma, float)
+            p = _floats(position)
+            value = np.array([p[k] + noise_p[k] for k in range(3)])
         elif s.kind == "height":
-            value, sigma = np.array([position[2] + noise_p[2]]), np.array([s.position_sigma[2]])
+            value = np.array([position[2] + noise_p[2]])
         else:
             value = np.array([math.remainder(yaw + noise_a[2], 2 * math.pi)])
-            sigma = np.array([s.angle_sigma[2]])
-        return Measurement(self.name, s.kind, t, t + s.latency, value, sigma)
+        return Measurement(self.name, s.kind, t, t + s.latency, value, self._sigma.copy())

@@ -22,6 +22,7 @@ from typing import Protocol
 import numpy as np
 
 from ..allocation.result import AllocationResult
+from ..fast_dataclass import fast_frozen_init
 from ..concurrency import ConcurrentUseError, exclusive, init_guard  # noqa: F401  (ConcurrentUseError: re-exported)
 from ..shapes import NozzleShape  # also imported from here by control.modes and perching.flight
 
@@ -38,6 +39,7 @@ class Mode(str, Enum):
         return self.value
 
 
+@fast_frozen_init  # built every control period (fast_dataclass.py)
 @dataclass(frozen=True)
 class Reference:
     """Desired state at one time: world ENU position/velocity/acceleration, body-to-world attitude."""
@@ -60,6 +62,7 @@ class Trajectory(Protocol):
         ...
 
 
+@fast_frozen_init  # built every control period (fast_dataclass.py)
 @dataclass(frozen=True)
 class ControlOutput:
     """One control step's result.

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,7 +34,7 @@ import numpy as np
 from ..allocation import Allocator, AllocationResult, make_allocator
 from ..dynamics import STATE
 from ..params import FlexbeeParams
-from ..rotations import euler_from_quat, quat_conjugate_np, quat_from_euler, quat_multiply_np, rotation_from_quat_np
+from ..rotations import euler_from_quat, quat_from_euler, quat_multiply_floats, rotation_rows_floats
 from .base import ControlOutput, Controller, Mode, Reference
 
 #: An axis counts as saturated when more than this much of its demand was not delivered [N, N m].
@@ -104,14 +105,24 @@ def cross3(a, b) -> np.ndarray:
 
 def attitude_error(q, q_ref) -> np.ndarray:
     """Rotation vector [rad] (body axes) that turns attitude ``q`` into ``q_ref``, shortest way."""
-    error = quat_multiply_np(quat_conjugate_np(q), q_ref)
+    return np.array(attitude_error_floats(np.asarray(q, dtype=float).reshape(4).tolist(),
+                                          np.asarray(q_ref, dtype=float).reshape(4).tolist()))
+
+
+def attitude_error_floats(q, q_ref) -> list:
+    """:func:`attitude_error` of two quaternions given as 4 Python floats each, as a list. The norm is NumPy's
+    (``np.linalg.norm`` is sqrt of BLAS's dot, whose summation order a Python sum need not share)."""
+    w, x, y, z = q
+    error = quat_multiply_floats([w, -x, -y, -z], q_ref)
     if error[0] < 0:  # q and -q are the same attitude: take the short way round
-        error = -error
+        error = [-e for e in error]
     vector = error[1:4]
-    sin_half = np.linalg.norm(vector)
+    array = np.array(vector)
+    sin_half = math.sqrt(array.dot(array))
     if sin_half < 1e-12:
-        return 2.0 * vector
-    return 2.0 * np.arctan2(sin_half, error[0]) * vector / sin_half
+        return [2.0 * v for v in vector]
+    turn = 2.0 * float(np.arctan2(sin_half, error[0]))
+    return [turn * v / sin_half for v in vector]
 
 
 def limit_tilt(q_ref, params: FlexbeeParams) -> np.ndarray:
@@ -127,15 +138,20 @@ def integrate_with_anti_windup(integral, error, gain, dt, unallocated, limit, en
 
     Per axis on Python floats (the NumPy form's ten calls on 3-vectors cost more than the arithmetic): the same
     products, comparisons and clipping, NaN included (a NaN never freezes an axis and stays NaN)."""
+    return np.array(_integrate_floats(np.asarray(integral, float).tolist(), np.asarray(error, float).tolist(),
+                                      np.asarray(gain, float).tolist(), dt, np.asarray(unallocated, float).tolist(),
+                                      np.asarray(limit, float).tolist(), enabled))
+
+
+def _integrate_floats(integral, error, gain, dt, unallocated, limit, enabled: bool) -> list:
+    """:func:`integrate_with_anti_windup` on sequences of Python floats, as a list."""
     out = []
-    for i_k, e_k, k_k, u_k, l_k in zip(np.asarray(integral, float).tolist(), np.asarray(error, float).tolist(),
-                                       np.asarray(gain, float).tolist(), np.asarray(unallocated, float).tolist(),
-                                       np.asarray(limit, float).tolist()):
+    for i_k, e_k, k_k, u_k, l_k in zip(integral, error, gain, unallocated, limit):
         increment = k_k * e_k * dt
         if enabled and abs(u_k) > SATURATION_TOLERANCE and _sign(u_k) == _sign(increment):
             increment = 0.0
         out.append(min(max(i_k + increment, -l_k), l_k))  # np.clip's value
-    return np.array(out)
+    return out
 
 
 def _sign(value: float) -> float:
@@ -154,14 +170,23 @@ def gain_arrays(gains) -> dict[str, np.ndarray]:
 
 
 class _GainArrays:
-    """``self._g``: the loop's gains as arrays, rebuilt only when ``self.gains`` is another object."""
+    """``self._g``: the loop's gains as arrays (``self._gf``: as lists of floats), rebuilt only when ``self.gains`` is
+    another object."""
 
     @property
     def _g(self) -> dict[str, np.ndarray]:
+        return self._gain_entry()[1]
+
+    @property
+    def _gf(self) -> dict[str, list]:
+        return self._gain_entry()[2]
+
+    def _gain_entry(self):
         cached = getattr(self, "_gain_cache", None)
         if cached is None or cached[0] is not self.gains:
-            cached = self._gain_cache = (self.gains, gain_arrays(self.gains))
-        return cached[1]
+            arrays = gain_arrays(self.gains)
+            cached = self._gain_cache = (self.gains, arrays, {k: v.tolist() for k, v in arrays.items()})
+        return cached
 
 
 class TranslationLoop(_GainArrays):
@@ -171,11 +196,16 @@ class TranslationLoop(_GainArrays):
         self.gains, self.dt = gains, dt
         self.acceleration_feedforward = acceleration_feedforward
         self.integral = np.zeros(3)
-        self.velocity_error = np.zeros(3)
+        self._velocity_error = [0.0, 0.0, 0.0]
+
+    @property
+    def velocity_error(self) -> np.ndarray:
+        """The last velocity error [m/s, world] (the integrator's input)."""
+        return np.array(self._velocity_error)
 
     def reset(self) -> None:
         self.integral = np.zeros(3)
-        self.velocity_error = np.zeros(3)
+        self._velocity_error = [0.0, 0.0, 0.0]
 
     def set_integral(self, value) -> None:
         """Load an integrator state (a handover), clamped to ``integral_limit``."""
@@ -183,19 +213,31 @@ class TranslationLoop(_GainArrays):
         self.integral = np.clip(np.asarray(value, dtype=float), -limit, limit)
 
     def acceleration(self, position, velocity, reference: Reference) -> np.ndarray:
-        g = self._g
-        velocity_command = reference.velocity + g["position_p"] * (reference.position - position)
-        self.velocity_error = velocity_command - velocity
-        command = g["velocity_p"] * self.velocity_error + self.integral
+        return np.array(self.acceleration_floats(np.asarray(position, float).tolist(),
+                                                 np.asarray(velocity, float).tolist(), reference))
+
+    def acceleration_floats(self, position, velocity, reference: Reference) -> list:
+        """:meth:`acceleration` of position and velocity given as Python floats, as a list (the same operations)."""
+        g = self._gf
+        p_gain, v_gain = g["position_p"], g["velocity_p"]
+        integral = np.asarray(self.integral, float).tolist()
+        r_p, r_v = reference.position.tolist(), reference.velocity.tolist()
+        error = [(r_v[k] + p_gain[k] * (r_p[k] - position[k])) - velocity[k] for k in range(3)]
+        self._velocity_error = error
+        command = [v_gain[k] * error[k] + integral[k] for k in range(3)]
         if self.acceleration_feedforward:
-            command = command + reference.acceleration
+            r_a = reference.acceleration.tolist()
+            command = [command[k] + r_a[k] for k in range(3)]
         return command
 
     def integrate(self, unallocated_acceleration, anti_windup: bool = True) -> None:
-        g = self._g
-        self.integral = integrate_with_anti_windup(self.integral, self.velocity_error, g["velocity_i"],
-                                                   self.dt, unallocated_acceleration, g["integral_limit"],
-                                                   anti_windup)
+        """Advance the integrator on the unallocated acceleration (3, an array or a list of floats)."""
+        if type(unallocated_acceleration) is not list:
+            unallocated_acceleration = np.asarray(unallocated_acceleration, float).tolist()
+        g = self._gf
+        self.integral = np.array(_integrate_floats(np.asarray(self.integral, float).tolist(), self._velocity_error,
+                                                   g["velocity_i"], self.dt, unallocated_acceleration,
+                                                   g["integral_limit"], anti_windup))
 
 
 class RotationLoop(_GainArrays):
@@ -205,11 +247,16 @@ class RotationLoop(_GainArrays):
         self.gains, self.dt = gains, dt
         self.inertia = np.asarray(inertia, dtype=float)
         self.integral = np.zeros(3)
-        self.rate_error = np.zeros(3)
+        self._rate_error = [0.0, 0.0, 0.0]
+
+    @property
+    def rate_error(self) -> np.ndarray:
+        """The last body-rate error [rad/s] (the integrator's input)."""
+        return np.array(self._rate_error)
 
     def reset(self) -> None:
         self.integral = np.zeros(3)
-        self.rate_error = np.zeros(3)
+        self._rate_error = [0.0, 0.0, 0.0]
 
     def set_integral(self, value) -> None:
         """Load an integrator state (a handover), clamped to ``integral_limit``."""
@@ -217,17 +264,32 @@ class RotationLoop(_GainArrays):
         self.integral = np.clip(np.asarray(value, dtype=float), -limit, limit)
 
     def moment(self, q, omega, q_ref, omega_ref) -> np.ndarray:
-        g = self._g
-        rate_command = g["attitude_p"] * attitude_error(q, q_ref) + omega_ref
-        self.rate_error = rate_command - omega
-        angular_acceleration = g["rate_p"] * self.rate_error + self.integral
-        return self.inertia * angular_acceleration + cross3(omega, self.inertia * omega)
+        as_floats = lambda v, n: np.asarray(v, dtype=float).reshape(n).tolist()
+        return np.array(self.moment_floats(as_floats(q, 4), as_floats(omega, 3), as_floats(q_ref, 4),
+                                           as_floats(omega_ref, 3)))
+
+    def moment_floats(self, q, omega, q_ref, omega_ref) -> list:
+        """:meth:`moment` of sequences of Python floats, as a list (the same operations, the gyroscopic term
+        w x (J w) included)."""
+        g = self._gf
+        a_gain, r_gain = g["attitude_p"], g["rate_p"]
+        J, integral = self.inertia.tolist(), np.asarray(self.integral, float).tolist()
+        error = attitude_error_floats(q, q_ref)
+        rate_error = [(a_gain[k] * error[k] + omega_ref[k]) - omega[k] for k in range(3)]
+        self._rate_error = rate_error
+        ax, ay, az = omega
+        bx, by, bz = J[0] * ax, J[1] * ay, J[2] * az
+        gyroscopic = (ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx)
+        return [J[k] * (r_gain[k] * rate_error[k] + integral[k]) + gyroscopic[k] for k in range(3)]
 
     def integrate(self, unallocated_moment, anti_windup: bool = True) -> None:
-        g = self._g
-        self.integral = integrate_with_anti_windup(self.integral, self.rate_error, g["rate_i"], self.dt,
-                                                   unallocated_moment / self.inertia, g["integral_limit"],
-                                                   anti_windup)
+        """Advance the integrator on the unallocated moment (3, an array or a list of floats)."""
+        if type(unallocated_moment) is not list:
+            unallocated_moment = np.asarray(unallocated_moment, float).tolist()
+        g, J = self._gf, self.inertia.tolist()
+        self.integral = np.array(_integrate_floats(np.asarray(self.integral, float).tolist(), self._rate_error,
+                                                   g["rate_i"], self.dt, [unallocated_moment[k] / J[k] for k in range(3)],
+                                                   g["integral_limit"], anti_windup))
 
 
 def feasible_horizontal_ratio(allocator: Allocator, params: FlexbeeParams, directions: int = 8,
@@ -341,11 +403,16 @@ class CascadedPid(Controller):
     def _limited_attitude(self, attitude) -> np.ndarray:
         """:func:`limit_tilt` of the reference attitude, kept while the attitude is the same (it usually is: a
         scenario holds one), as its Euler round trip cost more than the rest of the attitude loop."""
+        return self._limited_attitude_entry(attitude)[1].copy()
+
+    def _limited_attitude_entry(self, attitude) -> tuple:
+        """(key, limited attitude, its floats) of :meth:`_limited_attitude`."""
         key = tuple(np.asarray(attitude, dtype=float).tolist())
         cached = getattr(self, "_limited", None)
         if cached is None or cached[0] != key:
-            cached = self._limited = (key, limit_tilt(attitude, self.params))
-        return cached[1].copy()
+            limited = limit_tilt(attitude, self.params)
+            cached = self._limited = (key, limited, limited.tolist())
+        return cached
 
     def integrators(self) -> IntegratorState:
         return IntegratorState(self.translation.integral.copy(), self.rotation.integral.copy())
@@ -356,30 +423,41 @@ class CascadedPid(Controller):
 
     def body_wrench(self, x: np.ndarray, reference: Reference) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(wrench sent to the allocator, the part the controller's own limits cut off, R)."""
+        wrench, cut, R = self._body_wrench_floats(np.asarray(x, dtype=float), reference)
+        return np.array(wrench), np.array(cut), R
+
+    def _body_wrench_floats(self, x: np.ndarray, reference: Reference) -> tuple[list, list, np.ndarray]:
+        """:meth:`body_wrench` on Python floats (wrench and cut as lists): the same operations, NumPy only where it
+        computes differently from Python (BLAS's products, hypot, arctan2)."""
         prm = self.params
-        position, velocity = x[STATE.position], x[STATE.velocity]
-        q, omega = x[STATE.quaternion], x[STATE.angular_velocity]
-        R = rotation_from_quat_np(q)
-        acceleration = self.translation.acceleration(position, velocity, reference)
-        force_world = prm.mass * (acceleration + np.array([0.0, 0.0, prm.gravity]))
-        wanted = R.T @ force_world
-        limited = wanted.copy()
-        limited[2] = min(max(limited[2], self.vertical_floor), 4 * prm.thrust_max)
-        horizontal = np.hypot(limited[0], limited[1])
-        horizontal_max = self.horizontal_ratio * limited[2]
+        state = x[0:13].tolist()
+        R = np.array(rotation_rows_floats(state[6:10]))
+        acceleration = self.translation.acceleration_floats(state[0:3], state[3:6], reference)
+        force_world = np.array([prm.mass * (acceleration[0] + 0.0), prm.mass * (acceleration[1] + 0.0),
+                                prm.mass * (acceleration[2] + prm.gravity)])
+        wanted = (R.T @ force_world).tolist()
+        f_x, f_y, f_z = wanted
+        f_z = min(max(f_z, self.vertical_floor), 4 * prm.thrust_max)
+        horizontal = float(np.hypot(f_x, f_y))
+        horizontal_max = self.horizontal_ratio * f_z
         if horizontal > horizontal_max:  # keep the demand inside the nozzles' tilt cone
-            limited[0:2] *= horizontal_max / horizontal
-        q_ref = self._limited_attitude(reference.attitude)
-        moment = self.rotation.moment(q, omega, q_ref, reference.angular_velocity)
-        wrench = np.concatenate([limited, moment])
-        cut = np.concatenate([wanted - limited, np.zeros(3)])
+            scale = horizontal_max / horizontal
+            f_x, f_y = f_x * scale, f_y * scale
+        q_ref = self._limited_attitude_entry(reference.attitude)[2]
+        moment = self.rotation.moment_floats(state[6:10], state[10:13], q_ref,
+                                             reference.angular_velocity.tolist())
+        wrench = [f_x, f_y, f_z, *moment]
+        cut = [wanted[0] - f_x, wanted[1] - f_y, wanted[2] - f_z, 0.0, 0.0, 0.0]
         return wrench, cut, R
 
     def compute(self, t: float, x: np.ndarray, reference: Reference) -> ControlOutput:
-        wrench, cut, R = self.body_wrench(np.asarray(x, dtype=float), reference)
+        wrench_floats, cut, R = self._body_wrench_floats(np.asarray(x, dtype=float), reference)
+        wrench = np.array(wrench_floats)
         result = self.allocator.allocate(wrench, previous=self._previous)
-        unallocated = result.wrench_unallocated + cut
-        self.translation.integrate(R @ unallocated[0:3] / self.params.mass, self.anti_windup)
+        demand, achieved = result.wrench_demand.tolist(), result.wrench_achieved.tolist()
+        unallocated = [(demand[k] - achieved[k]) + cut[k] for k in range(6)]  # wrench_unallocated + cut
+        force = (R @ np.array(unallocated[0:3])).tolist()
+        self.translation.integrate([f / self.params.mass for f in force], self.anti_windup)
         self.rotation.integrate(unallocated[3:6], self.anti_windup)
         self._previous = result
         commands = np.concatenate([result.alpha, result.beta, result.thrust])
