@@ -19,29 +19,27 @@ class ConcurrentUseError(RuntimeError):
 
 def init_guard(obj, kind: str) -> None:
     """Give ``obj`` the lock :func:`exclusive` needs; ``kind`` names it in the error ("controller", "plant")."""
-    obj._guard = threading.Lock()
-    obj._inside = None  # (thread id, depth) of the thread inside, or None
+    obj._guard = threading.RLock()  # held by the thread inside (re-entrant: it may call its own methods)
     obj._guard_kind = kind
 
 
 def exclusive(method):
-    """Wrap a method so that a second thread entering while another is inside raises ConcurrentUseError."""
+    """Wrap a method so that a second thread entering while another is inside raises ConcurrentUseError.
+
+    The guard is a re-entrant lock taken without waiting: the thread inside holds it (as often as it re-entered), so
+    a second thread's attempt fails at once; one non-blocking acquire and a release per call (it runs every control
+    period on the controller and the plant)."""
     @functools.wraps(method)
     def guarded(self, *args, **kwargs):
-        me = threading.get_ident()
-        with self._guard:
-            owner = self._inside
-            if owner is not None and owner[0] != me:
-                kind = self._guard_kind
-                raise ConcurrentUseError(
-                    f"{type(self).__name__}.{method.__name__} entered by a second thread while another is inside: "
-                    f"a {kind} carries state from step to step; use one {kind} per thread")
-            self._inside = (me, 1 if owner is None else owner[1] + 1)
+        guard = self._guard
+        if not guard.acquire(False):
+            kind = self._guard_kind
+            raise ConcurrentUseError(
+                f"{type(self).__name__}.{method.__name__} entered by a second thread while another is inside: "
+                f"a {kind} carries state from step to step; use one {kind} per thread")
         try:
             return method(self, *args, **kwargs)
         finally:
-            with self._guard:
-                depth = self._inside[1] - 1
-                self._inside = None if depth == 0 else (me, depth)
+            guard.release()
     guarded._exclusive = True
     return guarded

@@ -78,6 +78,7 @@ class Plant:
             self._integrator = self._rk4(int(rk4_steps))
         self._rk4_by_steps = {}
         self._written = None  # (h, renormalisation flags) the compiled plant's buffers hold
+        self._p_loaded = None  # the bytes of the p they hold
         self.reset(model.hover_state())
 
     @property
@@ -159,7 +160,10 @@ class Plant:
 
     def _integrate_compiled(self, pieces) -> np.ndarray:
         c = self._compiled
-        c.p[:] = self.p
+        loaded = self.p.tobytes()
+        if loaded != self._p_loaded:  # the buffer holds p already otherwise (the same bytes)
+            c.p[:] = self.p
+            self._p_loaded = loaded
         queue = [(dt, u, self._steps_for(dt)) for dt, u in pieces]
         inputs = c.u.T  # (sub-step, nu) rows of the column-major input buffer: one assignment per piece
         while queue:

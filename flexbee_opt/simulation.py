@@ -224,11 +224,18 @@ def saturate_commands(commands: np.ndarray, params: FlexbeeParams) -> tuple[np.n
         u[0:4] = np.minimum(np.maximum(u[0:4], 0.0), params.alpha_max)
         u[8:12] = np.minimum(np.maximum(u[8:12], params.thrust_min), params.thrust_max)
         return u, bool((np.abs(u - commands) > 1e-9).any())
-    # finite: np.minimum(np.maximum()) on Python floats (max(a, b) keeps a unless b > a, as np.maximum does)
-    alpha_max, thrust_min, thrust_max = params.alpha_max, params.thrust_min, params.thrust_max
-    clipped = ([min(max(v, 0.0), alpha_max) for v in values[0:4]] + values[4:8]
-               + [min(max(v, thrust_min), thrust_max) for v in values[8:12]])
-    return np.array(clipped), any(abs(clipped[k] - values[k]) > 1e-9 for k in range(12))
+    # finite: np.minimum(np.maximum()) on Python floats (np.maximum(a, b) is a unless b > a; written as conditionals,
+    # as the min and max builtins cost more than the comparisons)
+    clipped, changed, saturated = values.copy(), False, False
+    for first, low, high in ((0, 0.0, params.alpha_max), (8, params.thrust_min, params.thrust_max)):
+        for k in range(first, first + 4):
+            v = values[k]
+            c = low if low > v else v
+            c = high if high < c else c
+            if c != v:
+                clipped[k], changed = c, True
+                saturated = saturated or abs(c - v) > 1e-9
+    return (np.array(clipped) if changed else u), saturated
 
 
 def simulate(scenario: Scenario | str, controller: str | Controller = "pid", *, allocator: str = DEFAULT_ALLOCATOR,

@@ -182,3 +182,15 @@ def test_the_servo_banks_float_path_is_its_array_path_bit_for_bit(settings):
         assert np.array(floats._held).tobytes() == np.array(arrays._held).tobytes()
     nan = ServoBank(settings, PARAMS).apply(np.full(12, np.nan))  # not finite: the array form, NaN out
     assert np.isnan(nan[0:8]).all()
+
+
+def test_the_servo_rounding_is_numpys_rint_bit_for_bit():
+    """Half to even, zeros' signs, the magic-number form's edge at 2^51 and beyond."""
+    from flexbee_opt.conditions.latency import _rint
+
+    rng = np.random.default_rng(4)
+    edge = 2.0 ** 51
+    values = np.concatenate([rng.uniform(-1e4, 1e4, 20000), np.arange(-200, 200) * 0.5, rng.uniform(-3, 3, 5000),
+                             [0.0, -0.0, edge - 0.5, edge + 0.5, -edge + 0.5, -edge - 0.5, 2.0 ** 52 - 0.5, 1e300]])
+    for x in values.tolist():
+        assert np.float64(_rint(x)).tobytes() == np.rint(np.float64(x)).tobytes(), x

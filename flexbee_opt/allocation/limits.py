@@ -74,8 +74,18 @@ def limit_violation(forces, limits: NozzleLimits) -> float:
     cones = [h - tan_alpha_max * z for h, z in zip(horizontal.tolist(), f[:, 2].tolist())]
     if any(map(math.isnan, cones)) or any(map(math.isnan, norm)):
         return BREACH_OVERFLOW  # NaN forces: a NumPy max would be NaN, hence the overflow value below
-    cone, norm_max = max(cones), max(norm)
-    breach = max(0.0, cone, limits.thrust_min - min(norm), norm_max - limits.thrust_max)
+    cone, norm_min, norm_max = cones[0], norm[0], norm[0]  # max() and min() written out: the builtins cost more
+    for k in (1, 2, 3):
+        if cones[k] > cone:
+            cone = cones[k]
+        if norm[k] < norm_min:
+            norm_min = norm[k]
+        if norm[k] > norm_max:
+            norm_max = norm[k]
+    breach = 0.0
+    for candidate in (cone, limits.thrust_min - norm_min, norm_max - limits.thrust_max):
+        if candidate > breach:
+            breach = candidate
     if not math.isfinite(breach) or not (math.isfinite(cone) and math.isfinite(norm_max)):
         return BREACH_OVERFLOW  # forces near the float range (a 1e308 demand): a finite "beyond anything"
     return breach

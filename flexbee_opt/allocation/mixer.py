@@ -111,9 +111,11 @@ class SoftMixer:
             T = [T[i] * max(cosines[i], 0.0) if over[i] else T[i] for i in range(4)]
             # projected onto the apex (a downward force): no direction left, straight
             a = [(0.0 if T[i] <= no_thrust else alpha_max) if over[i] else a[i] for i in range(4)]
-        if min(T) < thrust_min or max(T) > thrust_max:
+        if any(T_i < thrust_min or T_i > thrust_max for T_i in T):  # thrust.min() < T_min or thrust.max() > T_max
             saturated = True
-            T = [min(max(T_i, thrust_min), thrust_max) for T_i in T]
+            for i in range(4):  # np.minimum(np.maximum(thrust, T_min), T_max), element by element
+                low = thrust_min if thrust_min > T[i] else T[i]
+                T[i] = thrust_max if thrust_max < low else low
         if saturated or b is not None:  # a changed (or is equal: a fresh array of the same values)
             alpha = np.array(a)
         if saturated:

@@ -219,6 +219,11 @@ def markdown(result: dict, seed: int, quick: bool, load: tuple[float, float]) ->
         b = before["components"][component]
         lines.append(f"| {component} | {v['profiled_s']:.3f} | {v['share'] * 100:.0f} % | {b['profiled_s']:.3f} | "
                      f"{b['share'] * 100:.0f} % |")
+    if "instructions" in result:
+        from .flight_instructions import markdown as instruction_table
+
+        lines += ["", "Instructions per simulated second (callgrind; the load does not move them):", "",
+                  instruction_table(result["instructions"]).rstrip()]
     lines += ["", f"Goal (issue 14): pid under lab <= {GOAL_PID_LAB} s/s."]
     if quick:
         lines += ["", "(--quick: 3 s flights, one repeat.)"]
@@ -226,11 +231,13 @@ def markdown(result: dict, seed: int, quick: bool, load: tuple[float, float]) ->
 
 
 def main(quick: bool = False, out: Path = Path("benchmarks/results"), seed: int = 0,
-         baseline: Path | None = None) -> int:
+         baseline: Path | None = None, instructions: bool = False) -> int:
     """Run, print the JSON and the table, write ``flight_cost.json`` and ``flight_cost.md`` into ``out``.
 
     ``baseline``: a checkout of the package (e.g. ``git worktree add /tmp/base main``) whose PID flights are flown
-    in processes of their own, interleaved with this tree's, and tabled beside them."""
+    in processes of their own, interleaved with this tree's, and tabled beside them. ``instructions``: also the
+    instructions per simulated second of a PID ``lab`` flight, this tree's and the baseline's, counted by callgrind
+    (:mod:`flexbee_opt.bench.flight_instructions`; skipped with the reason when valgrind is missing)."""
     out = Path(out)
     if baseline is not None and not (Path(baseline) / "flexbee_opt" / "__init__.py").is_file():
         raise ValueError(f"--baseline {baseline}: no flexbee_opt package there")
@@ -238,6 +245,11 @@ def main(quick: bool = False, out: Path = Path("benchmarks/results"), seed: int 
     logging.getLogger("flexbee_opt.control.nmpc").setLevel(logging.ERROR)
     started, load_before = time.perf_counter(), os.getloadavg()[0]
     result = run_benchmark(seed, quick=quick, baseline=None if baseline is None else Path(baseline).resolve())
+    if instructions:
+        from .flight_instructions import compare
+
+        result["instructions"] = compare(Path(__file__).resolve().parents[2],
+                                         None if baseline is None else Path(baseline).resolve(), seed=seed)
     load = (load_before, os.getloadavg()[0])
     report = {"benchmark": "flight_cost", "quick": quick, "seed": seed, "scenario": SCENARIO,
               "unit": "wall seconds per simulated second", "nmpc_options": NMPC_OPTIONS,

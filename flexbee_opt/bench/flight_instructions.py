@@ -90,7 +90,8 @@ def count_tree(tree: Path, *, controller: str = "pid", conditions: str = "lab", 
         scratch = Path(scratch)
         helper = _helper(scratch)
         out = scratch / "callgrind.out"
-        env = {**os.environ, "PYTHONPATH": str(tree), "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+        env = {**os.environ, "PYTHONPATH": str(tree), "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+               "PYTHONHASHSEED": "0"}  # the same string hashes in every run: counts repeat to ~0.1 %
         command = ["valgrind", "--tool=callgrind", "--instr-atstart=no", f"--callgrind-out-file={out}.%p",
                    sys.executable, "-c", _FLIGHTS, str(helper), controller, conditions, str(seed),
                    *map(str, durations)]

@@ -117,6 +117,9 @@ def _flight_cost_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--baseline", type=Path, metavar="CHECKOUT",
                         help="a checkout of the package (e.g. a worktree of main) whose PID flights are flown "
                              "interleaved with this tree's, in processes of their own, and tabled beside them")
+    parser.add_argument("--instructions", action="store_true",
+                        help="also count the instructions per simulated second of a PID lab flight under callgrind "
+                             "(valgrind), this tree's and the --baseline's: a figure the machine's load does not move")
 
 
 def _run_checked(target: str, main, **options) -> int:
@@ -134,7 +137,7 @@ def _flight_cost(options: BenchOptions) -> int:
     from ..bench.flight_cost import main
 
     return _run_checked("flight-cost", main, quick=options.quick, out=options.out, seed=options.seed,
-                        baseline=options.target_args.baseline)
+                        baseline=options.target_args.baseline, instructions=options.target_args.instructions)
 
 
 def _nmpc_robustness_arguments(parser: argparse.ArgumentParser) -> None:

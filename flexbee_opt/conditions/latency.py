@@ -65,6 +65,19 @@ class LatencySettings:
                 and self.servo_resolution == 0 and self.servo_deadband == 0)
 
 
+_ROUNDING = 6755399441055744.0  # 1.5 * 2^52: x + it - it rounds x to an integer, half to even, for |x| < 2^51
+
+
+def _rint(x: float) -> float:
+    """np.rint of a finite float: half to even, the sign of a zero kept (the magic-number form, cheaper than
+    round(); beyond 2^51, where it would not hold, round())."""
+    if x > 0.0:
+        return (x + _ROUNDING) - _ROUNDING if x < 2251799813685248.0 else float(round(x))
+    if x < 0.0:
+        return -((_ROUNDING - x) - _ROUNDING) if x > -2251799813685248.0 else float(round(x))
+    return x  # +-0.0 as it is
+
+
 class ServoBank:
     """The twelve rope servos' held angles [rad]; :meth:`apply` turns alpha/beta commands into what they hold.
 
@@ -107,21 +120,21 @@ class ServoBank:
         angles, tilts_x, tilts_y = [], [], []
         for i in range(4):
             tilt_x, tilt_y = values[i] * cosines[i], values[i] * sines[i]
-            d_x, d_y = self._direction_rows[i]
-            projected = []
-            for k in range(3):
-                angle = scale * (d_x[k] * tilt_x + d_y[k] * tilt_y)
-                if resolution > 0:  # np.round: half to even, the sign of a zero kept
-                    steps = angle / resolution
-                    whole = float(round(steps))
-                    angle = (whole if whole != 0.0 else math.copysign(0.0, steps)) * resolution
-                if held is not None and abs(angle - held[3 * i + k]) <= deadband:
-                    angle = held[3 * i + k]
-                angles.append(angle)
-                projected.append(angle / scale)
+            (x_0, x_1, x_2), (y_0, y_1, y_2) = self._direction_rows[i]
+            servo = [scale * (x_0 * tilt_x + y_0 * tilt_y), scale * (x_1 * tilt_x + y_1 * tilt_y),
+                     scale * (x_2 * tilt_x + y_2 * tilt_y)]
+            if resolution > 0:
+                servo = [_rint(angle / resolution) * resolution for angle in servo]
+            if held is not None:
+                for k in range(3):
+                    kept = held[3 * i + k]
+                    if -deadband <= servo[k] - kept <= deadband:  # abs(angle - held) <= deadband
+                        servo[k] = kept
+            angles += servo
+            p_0, p_1, p_2 = servo[0] / scale, servo[1] / scale, servo[2] / scale
             (a_0, a_1, a_2), (b_0, b_1, b_2) = self._inverse_rows[i]
-            tilts_x.append((a_0 * projected[0] + a_2 * projected[2]) + a_1 * projected[1])
-            tilts_y.append((b_0 * projected[0] + b_2 * projected[2]) + b_1 * projected[1])
+            tilts_x.append((a_0 * p_0 + a_2 * p_2) + a_1 * p_1)
+            tilts_y.append((b_0 * p_0 + b_2 * p_2) + b_1 * p_1)
         self._held = angles
         tilt_x, tilt_y = np.array(tilts_x), np.array(tilts_y)
         alpha_held = np.hypot(tilt_x, tilt_y).tolist()
@@ -217,25 +230,27 @@ class ActuatorPipeline:
         starts = sorted(points)
         last_shape = last_acting = last_gains = last_values = None  # the objects the last piece was built from
         frame, n_frames = 0, len(frames)  # frames and starts both ascend: one pass finds the starts on a frame
+        queue, continuous, faults, shape = self._queue, s.servo_pwm_rate == 0, self.fan_faults, self._shape
+        n_starts = len(starts)
         for j, start in enumerate(starts):
-            stop = starts[j + 1] if j + 1 < len(starts) else end
-            while len(self._queue) > 1 and self._queue[1][0] <= start + eps:
-                self._queue.popleft()
-            acting = self._queue[0][1]
+            stop = starts[j + 1] if j + 1 < n_starts else end
+            while len(queue) > 1 and queue[1][0] <= start + eps:
+                queue.popleft()
+            acting = queue[0][1]
             while frame < n_frames and frames[frame] < start - eps:
                 frame += 1
-            if s.servo_pwm_rate == 0 or (frame < n_frames and frames[frame] <= start + eps):
-                self._shape = self._servo_shape(acting)
-            gains = self._gains_at(start + eps) if self.fan_faults else self.thrust_gains
-            if self._shape is last_shape and acting is last_acting and gains is last_gains:
+            if continuous or (frame < n_frames and frames[frame] <= start + eps):
+                shape = self._shape = self._servo_shape(acting)
+            gains = self._gains_at(start + eps) if faults else self.thrust_gains
+            if shape is last_shape and acting is last_acting and gains is last_gains:
                 # the same objects give the same input: extend the last piece without building it again
                 pieces[-1] = (pieces[-1][0] + stop - start, pieces[-1][1])
                 continue
-            u = np.concatenate([self._shape, self._thrusts(acting, gains)])
+            u = np.concatenate([shape, self._thrusts(acting, gains)])
             values = u.tolist()
             if pieces and values == last_values:  # np.array_equal (NaN unequal, -0.0 == 0.0), without its overhead
                 pieces[-1] = (pieces[-1][0] + stop - start, u)
             else:
                 pieces.append((stop - start, u))
-            last_shape, last_acting, last_gains, last_values = self._shape, acting, gains, values
+            last_shape, last_acting, last_gains, last_values = shape, acting, gains, values
         return pieces

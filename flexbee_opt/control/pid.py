@@ -150,7 +150,9 @@ def _integrate_floats(integral, error, gain, dt, unallocated, limit, enabled: bo
         increment = k_k * e_k * dt
         if enabled and abs(u_k) > SATURATION_TOLERANCE and _sign(u_k) == _sign(increment):
             increment = 0.0
-        out.append(min(max(i_k + increment, -l_k), l_k))  # np.clip's value
+        value = i_k + increment
+        value = -l_k if -l_k > value else value  # min(max(value, -l), l): np.clip's value, without the builtins' cost
+        out.append(l_k if l_k < value else value)
     return out
 
 
@@ -437,7 +439,9 @@ class CascadedPid(Controller):
                                 prm.mass * (acceleration[2] + prm.gravity)])
         wanted = (R.T @ force_world).tolist()
         f_x, f_y, f_z = wanted
-        f_z = min(max(f_z, self.vertical_floor), 4 * prm.thrust_max)
+        floor, ceiling = self.vertical_floor, 4 * prm.thrust_max
+        f_z = floor if floor > f_z else f_z  # min(max(f_z, floor), ceiling), without the builtins' cost
+        f_z = ceiling if ceiling < f_z else f_z
         horizontal = float(np.hypot(f_x, f_y))
         horizontal_max = self.horizontal_ratio * f_z
         if horizontal > horizontal_max:  # keep the demand inside the nozzles' tilt cone
