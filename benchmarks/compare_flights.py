@@ -22,10 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-#: (scenario, controller, conditions, seed, duration or None for the scenario's own)
-FLIGHTS = (("circle", "pid", "lab", 3, None), ("circle", "pid", "ideal", 3, None),
-           ("gust_locked", "pid", "outdoor", 3, None), ("fan_degraded", "pid", "lab", 3, None),
-           ("transition", "nmpc", "lab", 1, 4.0))
+#: (scenario, controller, conditions, seed, duration or None for the scenario's own, allocator); saturation_steps
+#: drives the mixer's saturation branches, qp is the campaigns' allocator
+FLIGHTS = (("circle", "pid", "lab", 3, None, "pinv"), ("circle", "pid", "ideal", 3, None, "pinv"),
+           ("gust_locked", "pid", "outdoor", 3, None, "pinv"), ("fan_degraded", "pid", "lab", 3, None, "pinv"),
+           ("saturation_steps", "pid", "lab", 3, None, "qp"), ("transition", "nmpc", "lab", 1, 4.0, "pinv"))
 #: metrics that are wall-clock measurements, not answers
 TIMING_METRICS = ("wall_time_s", "wall_time_per_simulated_s", "solve_time_ms")
 
@@ -35,8 +36,8 @@ import json, sys
 import numpy as np
 from flexbee_opt.metrics import compute_metrics
 from flexbee_opt.simulation import simulate
-scenario, controller, conditions, seed, duration, out = sys.argv[1:7]
-log = simulate(scenario, controller, conditions=conditions, seed=int(seed),
+scenario, controller, conditions, seed, duration, allocator, out = sys.argv[1:8]
+log = simulate(scenario, controller, conditions=conditions, seed=int(seed), allocator=allocator,
                duration=None if duration == "None" else float(duration))
 c = log.conditions_log
 arrays = {"t": log.t, "state": log.state, "position_ref": log.position_ref, "attitude_ref": log.attitude_ref,

@@ -53,7 +53,7 @@ COMPONENTS = {
     "estimator logging (error, NEES)": [("estimator.py", "error"), ("estimator.py", "nees_of_error")],
     "sensors (IMU, pose)": [("sensors.py", "measure"), ("sensors.py", "sample"), ("runtime.py", "_imu_truth")],
     "actuator pipeline (delay, servos)": [("latency.py", "segments")],
-    "controller (PID loops)": [("pid.py", "body_wrench")],
+    "controller (PID loops)": [("pid.py", "body_wrench"), ("pid.py", "_body_wrench_floats")],
     "allocator (pinv + mixer)": [("base.py", "allocate")],
     "reference": [("scenarios.py", "reference")],
     "log rows": [("simulation.py", "add")],
