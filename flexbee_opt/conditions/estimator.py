@@ -213,10 +213,10 @@ class ErrorStateEkf:
         """The 15-vector true minus estimate (the attitude as the local rotation vector)."""
         # on Python floats: the array form's differences and rotation, without a NumPy call each
         e = _nominal_vector(self.state).tolist()
-        truth = [_floats(v) for v in (position, velocity, quaternion, gyro_bias, accel_bias)]
-        return np.array([truth[0][k] - e[k] for k in range(3)] + [truth[1][k] - e[3 + k] for k in range(3)]
-                        + rotation_log_floats(_relative_rotation(e[6:10], truth[2]))
-                        + [truth[3][k] - e[10 + k] for k in range(3)] + [truth[4][k] - e[13 + k] for k in range(3)])
+        p, v, g, a = _floats(position), _floats(velocity), _floats(gyro_bias), _floats(accel_bias)
+        return np.array([p[0] - e[0], p[1] - e[1], p[2] - e[2], v[0] - e[3], v[1] - e[4], v[2] - e[5],
+                         *rotation_log_floats(_relative_rotation(e[6:10], _floats(quaternion))),
+                         g[0] - e[10], g[1] - e[11], g[2] - e[12], a[0] - e[13], a[1] - e[14], a[2] - e[15]])
 
     def nees(self, *truth) -> float:
         """Normalised estimation error squared of the true state ``truth`` (as :meth:`error` takes it)."""

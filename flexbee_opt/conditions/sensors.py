@@ -77,12 +77,13 @@ class Imu:
         rate, force = _floats(angular_rate), _floats(specific_force)
         gyro_bias, accel_bias = self.gyro_bias.tolist(), self.accel_bias.tolist()
         gyro_noise, accel_noise = s.gyro_noise_density / root, s.accel_noise_density / root
-        gyro = [(rate[k] + gyro_bias[k]) + gyro_noise * n[k] for k in range(3)]
-        accel = [(force[k] + accel_bias[k]) + accel_noise * n[3 + k] for k in range(3)]
         gyro_walk, accel_walk = s.gyro_bias_random_walk * root, s.accel_bias_random_walk * root
-        self.gyro_bias = np.array([gyro_bias[k] + gyro_walk * n[6 + k] for k in range(3)])
-        self.accel_bias = np.array([accel_bias[k] + accel_walk * n[9 + k] for k in range(3)])
-        return np.array(gyro), np.array(accel)
+        out = np.array([(rate[k] + gyro_bias[k]) + gyro_noise * n[k] for k in range(3)]
+                       + [(force[k] + accel_bias[k]) + accel_noise * n[3 + k] for k in range(3)]
+                       + [gyro_bias[k] + gyro_walk * n[6 + k] for k in range(3)]
+                       + [accel_bias[k] + accel_walk * n[9 + k] for k in range(3)])  # one array, four views of it
+        self.gyro_bias, self.accel_bias = out[6:9], out[9:12]
+        return out[0:3], out[3:6]
 
     def raw(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """(n, 3) gyro and accel samples of a still IMU (zero rate and specific force) at its raw rate: the model
@@ -189,6 +190,7 @@ class AidingSensor:
         self.name, self.spec, self._rng = name, spec, rng
         self._next_sample = 0.0
         self._position_sigma, self._angle_sigma = np.asarray(spec.position_sigma), np.asarray(spec.angle_sigma)
+        self._sigma_lists = (self._position_sigma.tolist(), self._angle_sigma.tolist())
         # each kind's sigma array as sample() hands it out (a copy per measurement), built once
         self._sigma = {"pose": np.concatenate([spec.position_sigma, spec.angle_sigma]),
                        "position": np.asarray(spec.position_sigma, float), "height": np.array([spec.position_sigma[2]]),
@@ -206,10 +208,10 @@ class AidingSensor:
             self._next_sample += period
         s, rng = self.spec, self._rng
         n = rng.standard_normal(6).tolist()  # the same numbers as two draws of 3
-        if any(d.covers(t) for d in s.dropouts):
+        if s.dropouts and any(d.covers(t) for d in s.dropouts):
             return None
         # on Python floats: the array form's element-wise operations, in its order (sigma times noise, then sums)
-        sigma_p, sigma_a = self._position_sigma.tolist(), self._angle_sigma.tolist()
+        sigma_p, sigma_a = self._sigma_lists
         noise_p = [sigma_p[k] * n[k] for k in range(3)]
         noise_a = [sigma_a[k] * n[3 + k] for k in range(3)]
         if s.kind == "pose":
