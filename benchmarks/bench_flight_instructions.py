@@ -1,16 +1,16 @@
-"""Instructions per simulated second of a PID lab flight, this tree against a baseline checkout (callgrind).
+"""Instructions per simulated second of a PID lab flight under callgrind (flexbee_opt.bench.flight_instructions).
 
-    python benchmarks/bench_flight_instructions.py [--baseline CHECKOUT] [--seed 0] [--conditions lab]
+    python benchmarks/bench_flight_instructions.py [--baseline CHECKOUT] [--conditions lab] [--seed 0] [--out benchmarks/results]
 
-The count alone (about a minute a tree); ``flexbee bench flight-cost --instructions`` adds it to the flight-cost
-report. docs/flight-cost.md says what it measures.
+Same as ``flexbee bench flight-instructions``; writes flight_instructions.json and .md (docs/flight-cost.md
+says what it counts).
 """
 
 from __future__ import annotations
 
 import sys
 
-from flexbee_opt.bench.flight_instructions import main
+from flexbee_opt.cli import main
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(["bench", "flight-instructions", *sys.argv[1:]]))

@@ -1,6 +1,7 @@
 """Instructions per simulated second of one PID flight, counted by callgrind: a load-independent flight cost.
 
-    flexbee bench flight-cost --instructions [--baseline CHECKOUT] [--seed 0]
+    flexbee bench flight-instructions [--baseline CHECKOUT] [--seed 0] [--conditions lab]
+    flexbee bench flight-cost --instructions [--baseline CHECKOUT]   # the same count inside the flight-cost report
 
 Wall time on a shared machine moves by +-30 % from minute to minute (docs/flight-cost.md); the number of
 instructions a flight executes does not. Each tree's flight runs under ``valgrind --tool=callgrind
@@ -14,7 +15,6 @@ NumPy takes its AVX2 loops): compare trees with each other in one run, not with 
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import shutil
@@ -135,23 +135,19 @@ def markdown(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv=None) -> int:
-    import argparse
+def main(quick: bool = False, out: Path = Path("benchmarks/results"), seed: int = 0, baseline: Path | None = None,
+         conditions: str = "lab") -> int:
+    """``flexbee bench flight-instructions``: the count of this tree and (optionally) ``baseline``; writes
+    ``flight_instructions.json`` and ``.md``. ``quick`` counts a 1 s minus a 0.5 s flight."""
+    from ..io_safety import prepare_output_dir
+    from . import write_report
 
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--baseline", type=Path, help="a checkout of the package to count beside this tree")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--conditions", default="lab")
-    args = parser.parse_args(argv)
-    if args.baseline is not None and not (args.baseline / "flexbee_opt" / "__init__.py").is_file():
-        parser.error(f"--baseline {args.baseline}: no flexbee_opt package there")
+    if baseline is not None and not (Path(baseline) / "flexbee_opt" / "__init__.py").is_file():
+        raise ValueError(f"--baseline {baseline}: no flexbee_opt package there")
+    prepare_output_dir(Path(out))
     this = Path(__file__).resolve().parents[2]
-    result = compare(this, None if args.baseline is None else args.baseline.resolve(), seed=args.seed,
-                     conditions=args.conditions)
-    print(json.dumps(result, indent=1))
-    print(markdown(result))
+    durations = (0.5, 1.0) if quick else (SHORT_S, LONG_S)
+    result = compare(this, None if baseline is None else Path(baseline).resolve(), seed=seed, conditions=conditions,
+                     durations=durations)
+    write_report(out, "flight_instructions", {"benchmark": "flight_instructions", **result}, markdown(result))
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -140,6 +140,37 @@ def _flight_cost(options: BenchOptions) -> int:
                         baseline=options.target_args.baseline, instructions=options.target_args.instructions)
 
 
+def _flight_instructions_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--baseline", type=Path, metavar="CHECKOUT", help="a checkout of the package counted beside this tree")
+    parser.add_argument("--conditions", default="lab", help="conditions preset of the counted PID flight (default lab)")
+
+
+@bench_target("flight-instructions", "instructions per simulated s of a PID circle flight under callgrind, this tree "
+              "and a --baseline checkout (load-independent)", arguments=_flight_instructions_arguments)
+def _flight_instructions(options: BenchOptions) -> int:
+    from ..bench.flight_instructions import main
+
+    extra = options.target_args
+    return _run_checked("flight-instructions", main, quick=options.quick, out=options.out, seed=options.seed,
+                        baseline=extra.baseline, conditions=extra.conditions)
+
+
+def _compare_flights_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--baseline", type=Path, metavar="CHECKOUT", required=True,
+                        help="a checkout of the package whose flights this tree's must equal to the last bit")
+    parser.add_argument("--save-dir", type=Path, metavar="DIR", help="keep the flights' .npz files here")
+
+
+@bench_target("compare-flights", "are this tree's PID/NMPC flights bit-identical to a --baseline checkout's "
+              "(every logged array, np.array_equal)", arguments=_compare_flights_arguments)
+def _compare_flights(options: BenchOptions) -> int:
+    from ..bench.compare_flights import main
+
+    extra = options.target_args
+    return _run_checked("compare-flights", main, quick=options.quick, out=options.out, seed=options.seed,
+                        baseline=extra.baseline, save_dir=extra.save_dir)
+
+
 def _nmpc_robustness_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, help="seeds per scenario (default 20; --quick: 3 of 3 s)")
     parser.add_argument("--conditions", default="lab", help="conditions preset (default lab)")

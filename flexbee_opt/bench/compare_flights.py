@@ -1,6 +1,7 @@
 """Are this tree's flights bit-identical to a baseline checkout's? (docs/flight-cost.md: overhead removed, no answer moved)
 
-    python benchmarks/compare_flights.py --baseline CHECKOUT [--save-dir DIR]
+    flexbee bench compare-flights --baseline CHECKOUT [--save-dir DIR] [--out benchmarks/results]
+    python benchmarks/bench_compare_flights.py --baseline CHECKOUT
 
 Flies the same flights with this tree's package and, in a process of its own (its package on PYTHONPATH), with the
 baseline's (e.g. ``git archive main | tar -x -C /tmp/base``), and compares every logged array with
@@ -12,7 +13,6 @@ has is used, so any checkout serves as the baseline.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
@@ -69,28 +69,40 @@ def compare(a: Path, b: Path) -> list[str]:
                 or not np.array_equal(left[n], right[n], equal_nan=left[n].dtype.kind == "f")]
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--baseline", type=Path, required=True, help="a checkout of the package to compare with")
-    parser.add_argument("--save-dir", type=Path, help="keep the flights' .npz files here (default: a temporary dir)")
-    args = parser.parse_args(argv)
-    if not (args.baseline / "flexbee_opt" / "__init__.py").is_file():
-        parser.error(f"--baseline {args.baseline}: no flexbee_opt package there")
-    this = Path(__file__).resolve().parents[1]
+def run(baseline: Path, save_dir: Path | None = None) -> list[dict]:
+    """Fly :data:`FLIGHTS` with this tree's package and ``baseline``'s; one dict per flight (label, identical, the
+    arrays that differ)."""
+    if not (Path(baseline) / "flexbee_opt" / "__init__.py").is_file():
+        raise ValueError(f"--baseline {baseline}: no flexbee_opt package there")
+    this = Path(__file__).resolve().parents[2]
+    rows = []
     with tempfile.TemporaryDirectory() as scratch:
-        where = args.save_dir or Path(scratch)
+        where = Path(save_dir) if save_dir is not None else Path(scratch)
         where.mkdir(parents=True, exist_ok=True)
-        failed = False
         for flight in FLIGHTS:
             label = "_".join(map(str, flight))
             base, mine = where / f"{label}.baseline.npz", where / f"{label}.this.npz"
-            fly(args.baseline.resolve(), flight, base)
+            fly(Path(baseline).resolve(), flight, base)
             fly(this, flight, mine)
             differ = compare(base, mine)
-            failed |= bool(differ)
-            print(json.dumps({"flight": label, "identical": not differ, "differ": differ}), flush=True)
-    return 1 if failed else 0
+            rows.append({"flight": label, "identical": not differ, "differ": differ})
+            print(json.dumps(rows[-1]), flush=True)
+    return rows
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def main(quick: bool = False, out: Path = Path("benchmarks/results"), seed: int = 0, baseline: Path | None = None,
+         save_dir: Path | None = None) -> int:
+    """``flexbee bench compare-flights``: the flights are fixed (``quick`` and ``seed`` do not change them)."""
+    from ..io_safety import prepare_output_dir
+    from . import write_report
+
+    if baseline is None:
+        raise ValueError("--baseline CHECKOUT is required (the tree to compare with)")
+    prepare_output_dir(Path(out))
+    rows = run(Path(baseline), save_dir)
+    lines = ["| flight (scenario, controller, conditions, seed, duration, allocator) | bit-identical | differs in |",
+             "|---|---|---|"] + [f"| {r['flight']} | {'yes' if r['identical'] else 'NO'} | {', '.join(r['differ'])} |"
+                                 for r in rows]
+    write_report(out, "compare_flights", {"benchmark": "compare_flights", "baseline": str(baseline), "rows": rows},
+                 "\n".join(lines) + "\n")
+    return 0 if all(r["identical"] for r in rows) else 1
