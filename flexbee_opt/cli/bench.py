@@ -145,14 +145,18 @@ def _flight_instructions_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--conditions", default="lab", help="conditions preset of the counted PID flight (default lab)")
 
 
+def _run_bench_module(target: str, module: str, options: BenchOptions, **extra) -> int:
+    """``flexbee_opt.bench.<module>.main`` (imported now) with the common options and ``extra``, as _run_checked."""
+    main = importlib.import_module(f"..bench.{module}", __package__).main
+    return _run_checked(target, main, quick=options.quick, out=options.out, seed=options.seed, **extra)
+
+
 @bench_target("flight-instructions", "instructions per simulated s of a PID circle flight under callgrind, this tree "
               "and a --baseline checkout (load-independent)", arguments=_flight_instructions_arguments)
 def _flight_instructions(options: BenchOptions) -> int:
-    from ..bench.flight_instructions import main
-
     extra = options.target_args
-    return _run_checked("flight-instructions", main, quick=options.quick, out=options.out, seed=options.seed,
-                        baseline=extra.baseline, conditions=extra.conditions)
+    return _run_bench_module("flight-instructions", "flight_instructions", options, baseline=extra.baseline,
+                             conditions=extra.conditions)
 
 
 def _compare_flights_arguments(parser: argparse.ArgumentParser) -> None:
@@ -164,11 +168,8 @@ def _compare_flights_arguments(parser: argparse.ArgumentParser) -> None:
 @bench_target("compare-flights", "are this tree's PID/NMPC flights bit-identical to a --baseline checkout's "
               "(every logged array, np.array_equal)", arguments=_compare_flights_arguments)
 def _compare_flights(options: BenchOptions) -> int:
-    from ..bench.compare_flights import main
-
-    extra = options.target_args
-    return _run_checked("compare-flights", main, quick=options.quick, out=options.out, seed=options.seed,
-                        baseline=extra.baseline, save_dir=extra.save_dir)
+    return _run_bench_module("compare-flights", "compare_flights", options, baseline=options.target_args.baseline,
+                             save_dir=options.target_args.save_dir)
 
 
 def _nmpc_robustness_arguments(parser: argparse.ArgumentParser) -> None:
