@@ -125,7 +125,7 @@ class CirclePath:
         cos, sin = float(np.cos(theta)), float(np.sin(theta))
         radial, tangent = (cos, sin, 0.0), (-sin, cos, 0.0)
         r = self.radius
-        centre = self.centre.tolist()
+        centre = np.asarray(self.centre, dtype=float).tolist()
         speed, along, inward = r * rate, r * acc, r * rate ** 2
         return PathPoint(np.array([centre[k] + r * radial[k] for k in range(3)]),
                          np.array([speed * tangent[k] for k in range(3)]),

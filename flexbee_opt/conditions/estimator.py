@@ -359,7 +359,7 @@ class ErrorStateEkf:
     @staticmethod
     def _innovation(s: NominalState, m: Measurement) -> tuple[np.ndarray, np.ndarray]:
         if m.kind == "pose":  # on Python floats: the array form's difference and rotation
-            value, e = m.value.tolist(), _nominal_vector(s).tolist()
+            value, e = _floats(m.value), _nominal_vector(s).tolist()
             return _POSE_H, np.array([value[k] - e[k] for k in range(3)]
                                      + rotation_log_floats(_relative_rotation(e[6:10], value[3:7])))
         if m.kind == "position":

@@ -75,7 +75,7 @@ class Imu:
         n = rng.standard_normal(12).tolist()
         # on Python floats: the array form's element-wise operations, in its order, without a NumPy call each
         rate, force = _floats(angular_rate), _floats(specific_force)
-        gyro_bias, accel_bias = self.gyro_bias.tolist(), self.accel_bias.tolist()
+        gyro_bias, accel_bias = _floats(self.gyro_bias), _floats(self.accel_bias)
         gyro_noise, accel_noise = s.gyro_noise_density / root, s.accel_noise_density / root
         gyro_walk, accel_walk = s.gyro_bias_random_walk * root, s.accel_bias_random_walk * root
         out = np.array([(rate[k] + gyro_bias[k]) + gyro_noise * n[k] for k in range(3)]

@@ -156,6 +156,12 @@ def _integrate_floats(integral, error, gain, dt, unallocated, limit, enabled: bo
     return out
 
 
+def _floats(vector) -> list:
+    """A 3-vector (an array, a list, a tuple: whatever a Reference carries) as a list of Python floats."""
+    return vector.tolist() if type(vector) is np.ndarray and vector.dtype == np.float64 else \
+        np.asarray(vector, dtype=float).reshape(-1).tolist()
+
+
 def _sign(value: float) -> float:
     """np.sign of a float (NaN for NaN, so it equals nothing)."""
     return value if value != value else float((value > 0) - (value < 0))
@@ -223,12 +229,12 @@ class TranslationLoop(_GainArrays):
         g = self._gf
         p_gain, v_gain = g["position_p"], g["velocity_p"]
         integral = np.asarray(self.integral, float).tolist()
-        r_p, r_v = reference.position.tolist(), reference.velocity.tolist()
+        r_p, r_v = _floats(reference.position), _floats(reference.velocity)
         error = [(r_v[k] + p_gain[k] * (r_p[k] - position[k])) - velocity[k] for k in range(3)]
         self._velocity_error = error
         command = [v_gain[k] * error[k] + integral[k] for k in range(3)]
         if self.acceleration_feedforward:
-            r_a = reference.acceleration.tolist()
+            r_a = _floats(reference.acceleration)
             command = [command[k] + r_a[k] for k in range(3)]
         return command
 
@@ -275,7 +281,7 @@ class RotationLoop(_GainArrays):
         w x (J w) included)."""
         g = self._gf
         a_gain, r_gain = g["attitude_p"], g["rate_p"]
-        J, integral = self.inertia.tolist(), np.asarray(self.integral, float).tolist()
+        J, integral = _floats(self.inertia), np.asarray(self.integral, float).tolist()
         error = attitude_error_floats(q, q_ref)
         rate_error = [(a_gain[k] * error[k] + omega_ref[k]) - omega[k] for k in range(3)]
         self._rate_error = rate_error
@@ -288,7 +294,7 @@ class RotationLoop(_GainArrays):
         """Advance the integrator on the unallocated moment (3, an array or a list of floats)."""
         if type(unallocated_moment) is not list:
             unallocated_moment = np.asarray(unallocated_moment, float).tolist()
-        g, J = self._gf, self.inertia.tolist()
+        g, J = self._gf, _floats(self.inertia)
         self.integral = np.array(_integrate_floats(np.asarray(self.integral, float).tolist(), self._rate_error,
                                                    g["rate_i"], self.dt, [unallocated_moment[k] / J[k] for k in range(3)],
                                                    g["integral_limit"], anti_windup))
@@ -448,8 +454,7 @@ class CascadedPid(Controller):
             scale = horizontal_max / horizontal
             f_x, f_y = f_x * scale, f_y * scale
         q_ref = self._limited_attitude_entry(reference.attitude)[2]
-        moment = self.rotation.moment_floats(state[6:10], state[10:13], q_ref,
-                                             reference.angular_velocity.tolist())
+        moment = self.rotation.moment_floats(state[6:10], state[10:13], q_ref, _floats(reference.angular_velocity))
         wrench = [f_x, f_y, f_z, *moment]
         cut = [wanted[0] - f_x, wanted[1] - f_y, wanted[2] - f_z, 0.0, 0.0, 0.0]
         return wrench, cut, R
