@@ -180,7 +180,14 @@ def small_rotation_floats(x: float, y: float, z: float) -> list:
 
 def _floats(values) -> list:
     """A vector as a list of Python floats (a list is taken as it is)."""
-    return values if type(values) is list else np.asarray(values, dtype=float).reshape(-1).tolist()
+    if type(values) is list:
+        return values
+    if type(values) is np.ndarray and values.dtype is _FLOAT and values.ndim == 1:
+        return values.tolist()
+    return np.asarray(values, dtype=float).reshape(-1).tolist()
+
+
+_FLOAT = np.dtype(float)
 
 
 class AidingSensor:

@@ -37,6 +37,7 @@ from ..params import FlexbeeParams
 from ..rotations import euler_from_quat, quat_from_euler, quat_multiply_floats, rotation_rows_floats
 from .base import ControlOutput, Controller, Mode, Reference
 
+_FLOAT = np.dtype(float)
 #: An axis counts as saturated when more than this much of its demand was not delivered [N, N m].
 SATURATION_TOLERANCE = 1e-6
 #: Roll/pitch moment [N m] the vertical floor leaves to thrust differences (``CascadedPid(moment_reserve=...)``):
@@ -158,8 +159,9 @@ def _integrate_floats(integral, error, gain, dt, unallocated, limit, enabled: bo
 
 def _floats(vector) -> list:
     """A 3-vector (an array, a list, a tuple: whatever a Reference carries) as a list of Python floats."""
-    return vector.tolist() if type(vector) is np.ndarray and vector.dtype == np.float64 else \
-        np.asarray(vector, dtype=float).reshape(-1).tolist()
+    if type(vector) is np.ndarray and vector.dtype is _FLOAT and vector.ndim == 1:
+        return vector.tolist()
+    return np.asarray(vector, dtype=float).reshape(-1).tolist()
 
 
 def _sign(value: float) -> float:
