@@ -117,6 +117,9 @@ def _flight_cost_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--baseline", type=Path, metavar="CHECKOUT",
                         help="a checkout of the package (e.g. a worktree of main) whose PID flights are flown "
                              "interleaved with this tree's, in processes of their own, and tabled beside them")
+    parser.add_argument("--instructions", action="store_true",
+                        help="also count the instructions per simulated second of a PID lab flight under callgrind "
+                             "(valgrind), this tree's and the --baseline's: a figure the machine's load does not move")
 
 
 def _run_checked(target: str, main, **options) -> int:
@@ -134,7 +137,39 @@ def _flight_cost(options: BenchOptions) -> int:
     from ..bench.flight_cost import main
 
     return _run_checked("flight-cost", main, quick=options.quick, out=options.out, seed=options.seed,
-                        baseline=options.target_args.baseline)
+                        baseline=options.target_args.baseline, instructions=options.target_args.instructions)
+
+
+def _flight_instructions_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--baseline", type=Path, metavar="CHECKOUT", help="a checkout of the package counted beside this tree")
+    parser.add_argument("--conditions", default="lab", help="conditions preset of the counted PID flight (default lab)")
+
+
+def _run_bench_module(target: str, module: str, options: BenchOptions, **extra) -> int:
+    """``flexbee_opt.bench.<module>.main`` (imported now) with the common options and ``extra``, as _run_checked."""
+    main = importlib.import_module(f"..bench.{module}", __package__).main
+    return _run_checked(target, main, quick=options.quick, out=options.out, seed=options.seed, **extra)
+
+
+@bench_target("flight-instructions", "instructions per simulated s of a PID circle flight under callgrind, this tree "
+              "and a --baseline checkout (load-independent)", arguments=_flight_instructions_arguments)
+def _flight_instructions(options: BenchOptions) -> int:
+    extra = options.target_args
+    return _run_bench_module("flight-instructions", "flight_instructions", options, baseline=extra.baseline,
+                             conditions=extra.conditions)
+
+
+def _compare_flights_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--baseline", type=Path, metavar="CHECKOUT", required=True,
+                        help="a checkout of the package whose flights this tree's must equal to the last bit")
+    parser.add_argument("--save-dir", type=Path, metavar="DIR", help="keep the flights' .npz files here")
+
+
+@bench_target("compare-flights", "are this tree's PID/NMPC flights bit-identical to a --baseline checkout's "
+              "(every logged array, np.array_equal)", arguments=_compare_flights_arguments)
+def _compare_flights(options: BenchOptions) -> int:
+    return _run_bench_module("compare-flights", "compare_flights", options, baseline=options.target_args.baseline,
+                             save_dir=options.target_args.save_dir)
 
 
 def _codegen_instructions_arguments(parser: argparse.ArgumentParser) -> None:
