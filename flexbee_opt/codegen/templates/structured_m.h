@@ -42,7 +42,11 @@ extern unsigned long fb_flipped; /* flexbee_alloc.c */
 
 static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const c_float ep, const c_float noise,
                                                 c_float *min_val, int *isupper) {
+#if FB_HIERARCHY
+    const c_float *f = work->u; /* the levels' LDPs: Rinv = I and v = 0 (flexbee_alloc.c), so f is u */
+#else
     c_float f[FB_N];
+#endif
     int i, j, g, add_ind = DAQP_EMPTY_IND;
     c_float best = -*min_val; /* largest scaled violation so far (DAQP passes min_val = 0) */
     /* DAQP's test slack < bound, bound = min(ep * scaling, noise), as a test on the raw violation:
@@ -52,8 +56,10 @@ static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const
         fb_ws_full = 1;
         return DAQP_EMPTY_IND;
     }
+#if !FB_HIERARCHY
     fb_rinv_times(work->u, f);
     for (i = 0; i < FB_N; i++) f[i] -= fb_scan_y[i];
+#endif
     for (i = 0; i < 4; i++) {
         const c_float fx = f[3 * i], fy = f[3 * i + 1], fz = f[3 * i + 2];
         const int first = (FB_FACETS / 4) * (fy >= 0 ? (fx > 0 ? 0 : 1) : (fx <= 0 ? 2 : 3));
