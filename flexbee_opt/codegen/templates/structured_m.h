@@ -64,7 +64,24 @@ static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const
         const c_float fx = f[3 * i], fy = f[3 * i + 1], fz = f[3 * i + 2];
         const int first = (FB_FACETS / 4) * (fy >= 0 ? (fx > 0 ? 0 : 1) : (fx <= 0 ? 2 : 3));
         int facet = first;
-        c_float projection = fb_facet_directions[2 * first] * fx + fb_facet_directions[2 * first + 1] * fy;
+        c_float projection;
+#if FB_FACETS == 16
+        /* four facets a quadrant, their projections unimodal (cosines of the angle to f_xy): the
+         * first largest from three of them, as the scan below picks it */
+        const c_float *d = fb_facet_directions + 2 * first;
+        const c_float p1 = d[2] * fx + d[3] * fy, p2 = d[4] * fx + d[5] * fy;
+        (void)j;
+        if (p2 > p1) {
+            const c_float p3 = d[6] * fx + d[7] * fy;
+            facet = p3 > p2 ? first + 3 : first + 2;
+            projection = p3 > p2 ? p3 : p2;
+        } else {
+            const c_float p0 = d[0] * fx + d[1] * fy;
+            facet = p1 > p0 ? first + 1 : first;
+            projection = p1 > p0 ? p1 : p0;
+        }
+#else
+        projection = fb_facet_directions[2 * first] * fx + fb_facet_directions[2 * first + 1] * fy;
         for (j = first + 1; j < first + FB_FACETS / 4; j++) {
             const c_float p = fb_facet_directions[2 * j] * fx + fb_facet_directions[2 * j + 1] * fy;
             if (p > projection) {
@@ -72,6 +89,7 @@ static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const
                 facet = j;
             }
         }
+#endif
         for (g = 0; g <= FB_ROW_GROUPS; g++) { /* row (g, facet) of each group, then the thrust floor */
             const c_float raw = g < FB_ROW_GROUPS
                                     ? fb_group_radial[g] * projection + fb_group_vertical[g] * fz - fb_group_rhs[g]
