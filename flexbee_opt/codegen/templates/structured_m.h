@@ -40,6 +40,40 @@ extern int fb_ws_full; /* set when a row would be added to a full working set (f
 #endif
 extern unsigned long fb_flipped; /* flexbee_alloc.c */
 
+/* The cap bands' rows (groups 1.. : radial_g p + vertical_g f_z <= rhs_g, rhs_g > 0) hold for every
+ * (p, f_z) with p^2 + f_z^2 below min_g rhs_g^2 / |(radial_g, vertical_g)|^2 (Cauchy-Schwarz), here with
+ * a margin of 1e-4 that also covers the rounding of their raw violations: such a nozzle's cap candidates
+ * are not violated and are not formed (the same candidates, fewer products). 0 when a band's rhs is not
+ * positive (then every candidate is formed). Once a run, from the tables. */
+static inline c_float fb_cap_inside_sq(void) {
+    static c_float inside_sq = -1;
+    if (inside_sq < 0) {
+        int g;
+        c_float least = FB_ROW_GROUPS > 1 ? -1 : 0;
+        for (g = 1; g < FB_ROW_GROUPS; g++) {
+            const c_float normal_sq = fb_group_radial[g] * fb_group_radial[g] + fb_group_vertical[g] * fb_group_vertical[g];
+            const c_float bound = fb_group_rhs[g] > 0 ? fb_group_rhs[g] * fb_group_rhs[g] / normal_sq : 0;
+            if (least < 0 || bound < least) least = bound;
+        }
+        inside_sq = (c_float)(1 - 1e-4) * least;
+    }
+    return inside_sq;
+}
+
+/* A candidate row with raw violation raw: DAQP's choice, the largest scaled violation beyond tolerance */
+static inline void fb_consider(const DAQPWorkspace *work, const c_float raw, const int row, const c_float tolerance,
+                               const c_float noise, c_float *best, int *add_ind) {
+    c_float scaled;
+    if (raw <= tolerance) return;
+    if (work->sense[row] & (DAQP_ACTIVE + DAQP_IMMUTABLE)) return;
+    scaled = work->scaling[row] * raw;
+    if (noise < 0 && -scaled >= noise) return;
+    if (scaled > *best) {
+        *best = scaled;
+        *add_ind = row;
+    }
+}
+
 static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const c_float ep, const c_float noise,
                                                 c_float *min_val, int *isupper) {
 #if FB_HIERARCHY
@@ -90,22 +124,16 @@ static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const
             }
         }
 #endif
-        for (g = 0; g <= FB_ROW_GROUPS; g++) { /* row (g, facet) of each group, then the thrust floor */
-            const c_float raw = g < FB_ROW_GROUPS
-                                    ? fb_group_radial[g] * projection + fb_group_vertical[g] * fz - fb_group_rhs[g]
-                                    : -fz - FB_FLOOR_RHS; /* -f_z <= -T_min */
-            const int row = work->ms + (g < FB_ROW_GROUPS ? i * FB_ROWS_PER_NOZZLE + g * FB_FACETS + facet
-                                                          : 4 * FB_ROWS_PER_NOZZLE + i);
-            c_float scaled;
-            if (raw <= tolerance) continue;
-            if (work->sense[row] & (DAQP_ACTIVE + DAQP_IMMUTABLE)) continue;
-            scaled = work->scaling[row] * raw;
-            if (noise < 0 && -scaled >= noise) continue;
-            if (scaled > best) {
-                best = scaled;
-                add_ind = row;
-            }
-        }
+        /* row (g, facet) of each group (the cone, then the cap bands unless they hold), then the floor */
+        fb_consider(work, fb_group_radial[0] * projection + fb_group_vertical[0] * fz - fb_group_rhs[0],
+                    work->ms + i * FB_ROWS_PER_NOZZLE + facet, tolerance, noise, &best, &add_ind);
+        if (projection * projection + fz * fz >= fb_cap_inside_sq())
+            for (g = 1; g < FB_ROW_GROUPS; g++)
+                fb_consider(work, fb_group_radial[g] * projection + fb_group_vertical[g] * fz - fb_group_rhs[g],
+                            work->ms + i * FB_ROWS_PER_NOZZLE + g * FB_FACETS + facet, tolerance, noise, &best,
+                            &add_ind);
+        fb_consider(work, -fz - FB_FLOOR_RHS, work->ms + 4 * FB_ROWS_PER_NOZZLE + i, tolerance, noise, &best,
+                    &add_ind); /* -f_z <= -T_min */
     }
     *isupper = 1;
     /* rows after the polytope and the floors (the hierarchy's wrench rows of the levels so far,
