@@ -79,9 +79,9 @@ extern const c_float fb_wrench_gram[36]; /* flexbee_alloc_data.c */
 /* A hard row's nonzeros as M holds them: returns its first column, *count of them (3 for a polytope
  * row, at its nozzle's forces; 1 for a thrust floor, at its f_z) */
 static inline int fb_hard_entries(const int row, c_float e[3], int *count) {
-    if (row < 4 * FB_ROWS_PER_NOZZLE) {
-        const int nozzle = row / FB_ROWS_PER_NOZZLE, within = row % FB_ROWS_PER_NOZZLE;
-        const int g = within / FB_FACETS, j = within % FB_FACETS;
+    if (row < 4 * FB_ROWS_PER_NOZZLE) { /* (unsigned: a division by a constant without the sign fix-up) */
+        const unsigned nozzle = (unsigned)row / FB_ROWS_PER_NOZZLE, within = (unsigned)row % FB_ROWS_PER_NOZZLE;
+        const unsigned g = within / FB_FACETS, j = within % FB_FACETS;
         const c_float radial = fb_scaling[row] * fb_group_radial[g];
         e[0] = radial * fb_facet_directions[2 * j];
         e[1] = radial * fb_facet_directions[2 * j + 1];
@@ -124,7 +124,7 @@ static inline c_float fb_view_product(const fb_row_view *v, const int b) {
         return v->count == 3 ? w[v->lo] * v->e[0] + w[v->lo + 1] * v->e[1] + w[v->lo + 2] * v->e[2]
                              : w[v->lo] * v->e[0];
     }
-    if (v->nozzle >= 0 && (b < 4 * FB_ROWS_PER_NOZZLE ? b / FB_ROWS_PER_NOZZLE : b - 4 * FB_ROWS_PER_NOZZLE) != v->nozzle)
+    if (v->nozzle >= 0 && (b < 4 * FB_ROWS_PER_NOZZLE ? (int)((unsigned)b / FB_ROWS_PER_NOZZLE) : b - 4 * FB_ROWS_PER_NOZZLE) != v->nozzle)
         return 0; /* two nozzles' rows are orthogonal */
     lb = fb_hard_entries(b, eb, &nb);
     if (v->nozzle < 0) { /* a wrench row and a hard row: over the hard row's span */
