@@ -212,6 +212,56 @@ def test_start_factored_by_blocks_gives_the_row_by_row_answers(tmp_path, levels,
         assert abs(int(runs[blocks].iterations.sum()) - int(runs[rows].iterations.sum())) <= 0.02 * runs[rows].iterations.sum()
 
 
+@needs_cc
+def test_host_loops_and_scan_shortcuts_give_the_same_numbers(tmp_path, levels, seeded):
+    # The second host round (docs/codegen.md) changes how the numbers are computed, not the numbers: the
+    # backward substitution vectorised on an x86-64 host (DAQP_HOST_VECTORIZE, each entry's operations as
+    # the scalar loop) and the structured search's shortcuts (FB_SCAN_SHORTCUTS: a quadrant's facet from
+    # three projections, the cap candidates skipped inside the sphere their rows hold). Built without
+    # them, the float levels build gives the same statuses, forces and iterations on the seeded demands and
+    # the edge demands, and both are the twin's statuses.
+    wrenches, results = seeded
+    demands = np.vstack([wrenches, EDGE_DEMANDS])
+    py_status = np.array([STATUS_CODE[r.status.value] for r in results])
+    single = "-I. -Idaqp -DDAQP_STRUCTURED_M -DDAQP_SINGLE_PRECISION"
+    runs = {}
+    for name, flags in (("shortcuts", ""), ("plain", "-DFB_SCAN_SHORTCUTS=0 -DDAQP_HOST_VECTORIZE=")):
+        project = generate_allocator(tmp_path / name, float32=True, priorities="levels")
+        tc.make(project.path, f"CPPFLAGS_ALL={single} {flags}")
+        runs[name] = tc.run_harness(project.path, demands)
+    np.testing.assert_array_equal(runs["shortcuts"].status, runs["plain"].status)
+    np.testing.assert_array_equal(runs["shortcuts"].forces, runs["plain"].forces)
+    np.testing.assert_array_equal(runs["shortcuts"].iterations, runs["plain"].iterations)
+    assert (runs["shortcuts"].iterations[:len(wrenches)] > 0).sum() > len(wrenches) // 2  # mostly QP calls
+    np.testing.assert_array_equal(runs["shortcuts"].status[:len(wrenches)], py_status)
+
+
+@pytest.mark.parametrize("facets, cap_rings", [(8, 1), (12, 3), (16, 5)])
+def test_cap_sphere_of_the_search_lies_inside_every_cap_row(facets, cap_rings):
+    # structured_m.h skips a nozzle's cap candidates when its (projection, f_z) lies inside the sphere of
+    # radius^2 = min_g rhs_g^2 / (radial_g^2 + vertical_g^2) over the cap groups: by Cauchy-Schwarz no cap
+    # row is violated there. Checked against all the polytope's cap rows: forces anywhere on that sphere
+    # (with the projection p <= |f_xy|) break none, and the sphere is the largest such: just outside it,
+    # along the binding row's normal, that row is broken.
+    from flexbee_opt.codegen import AllocatorTables
+
+    tables = AllocatorTables.from_params(facets=facets, cap_rings=cap_rings)
+    sector, rows, rhs = tables.sector, tables.nozzle_rows, tables.nozzle_rhs
+    caps = slice(facets, None)  # the groups after the cone
+    bounds = sector.rhs[1:] ** 2 / (sector.radial[1:] ** 2 + sector.vertical[1:] ** 2)
+    radius = np.sqrt(bounds.min())
+    assert np.all(sector.rhs[1:] > 0) and 0.5 * tables.thrust_max < radius <= tables.thrust_max
+    rng = np.random.default_rng(5)
+    directions = rng.normal(size=(4000, 3))
+    on_sphere = radius * directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    assert (on_sphere @ rows[caps].T - rhs[caps]).max() <= 1e-12
+    g = 1 + int(np.argmin(bounds))
+    normal = np.array([sector.radial[g] * sector.directions[0, 0], sector.radial[g] * sector.directions[0, 1],
+                       sector.vertical[g]])
+    outside = 1.001 * radius * normal / np.linalg.norm(normal)
+    assert rows[g * facets] @ outside - rhs[g * facets] > 0
+
+
 def test_wrench_rows_factor_is_the_ldl_of_their_products(tmp_path):
     # The numbers the block start copies (generator.wrench_factor): the LDL' of the wrench rows' M M' as the
     # core forms it in its own precision. Cross-checks: the rows are unit rows (scaled M), so the products'

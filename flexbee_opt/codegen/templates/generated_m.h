@@ -114,8 +114,14 @@ static inline void fb_view_row(const int row, fb_row_view *v) {
     v->nozzle = v->lo / 3;
 }
 
-/* M_v M_b' (b a 0-based general row), the sums in dot_row's order over the common span */
-static inline c_float fb_view_product(const fb_row_view *v, const int b) {
+/* M_v M_b' (b a 0-based general row), the sums in dot_row's order over the common span (always inlined:
+ * GCC split it and called its larger part, ~1 % of a median box call's host instructions) */
+#ifdef __GNUC__
+#define FB_ALWAYS_INLINE __attribute__((always_inline))
+#else
+#define FB_ALWAYS_INLINE
+#endif
+static inline FB_ALWAYS_INLINE c_float fb_view_product(const fb_row_view *v, const int b) {
     c_float eb[3];
     int nb, lb;
     if (b >= FB_NC_HARD) {

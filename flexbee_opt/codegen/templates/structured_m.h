@@ -40,6 +40,11 @@ extern int fb_ws_full; /* set when a row would be added to a full working set (f
 #endif
 extern unsigned long fb_flipped; /* flexbee_alloc.c */
 
+/* (FB_SCAN_SHORTCUTS 0: the four projections a quadrant and every cap candidate formed, as before; the
+ * same candidates, tests/test_codegen_levels.py compares the two) */
+#ifndef FB_SCAN_SHORTCUTS
+#define FB_SCAN_SHORTCUTS 1
+#endif
 /* The cap bands' rows (groups 1.. : radial_g p + vertical_g f_z <= rhs_g, rhs_g > 0) hold for every
  * (p, f_z) with p^2 + f_z^2 below min_g rhs_g^2 / |(radial_g, vertical_g)|^2 (Cauchy-Schwarz), here with
  * a margin of 1e-4 that also covers the rounding of their raw violations: such a nozzle's cap candidates
@@ -99,7 +104,7 @@ static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const
         const int first = (FB_FACETS / 4) * (fy >= 0 ? (fx > 0 ? 0 : 1) : (fx <= 0 ? 2 : 3));
         int facet = first;
         c_float projection;
-#if FB_FACETS == 16
+#if FB_FACETS == 16 && FB_SCAN_SHORTCUTS
         /* four facets a quadrant, their projections unimodal (cosines of the angle to f_xy): the
          * first largest from three of them, as the scan below picks it */
         const c_float *d = fb_facet_directions + 2 * first;
@@ -127,7 +132,7 @@ static inline int daqp_structured_most_violated(const DAQPWorkspace *work, const
         /* row (g, facet) of each group (the cone, then the cap bands unless they hold), then the floor */
         fb_consider(work, fb_group_radial[0] * projection + fb_group_vertical[0] * fz - fb_group_rhs[0],
                     work->ms + i * FB_ROWS_PER_NOZZLE + facet, tolerance, noise, &best, &add_ind);
-        if (projection * projection + fz * fz >= fb_cap_inside_sq())
+        if (!FB_SCAN_SHORTCUTS || projection * projection + fz * fz >= fb_cap_inside_sq())
             for (g = 1; g < FB_ROW_GROUPS; g++)
                 fb_consider(work, fb_group_radial[g] * projection + fb_group_vertical[g] * fz - fb_group_rhs[g],
                             work->ms + i * FB_ROWS_PER_NOZZLE + g * FB_FACETS + facet, tolerance, noise, &best,
