@@ -740,6 +740,18 @@ static c_float fb_nozzle_support(const c_float c[3]) {
     return edge > 0 ? (c_float)FB_THRUST_MAX * edge : 0;
 }
 
+/* fb_nozzle_support of -c (*minus) and of c (*plus), their norms formed once */
+static void fb_nozzle_support_pair(const c_float c[3], c_float *minus, c_float *plus) {
+    const c_float horizontal = FB_C_SQRT(c[0] * c[0] + c[1] * c[1]);
+    const c_float norm = FB_C_SQRT(horizontal * horizontal + c[2] * c[2]);
+    const c_float edge_minus = -c[2] * (c_float)FB_COS_ALPHA_MAX + horizontal * (c_float)FB_SIN_ALPHA_MAX;
+    const c_float edge_plus = c[2] * (c_float)FB_COS_ALPHA_MAX + horizontal * (c_float)FB_SIN_ALPHA_MAX;
+    *minus = -c[2] >= norm * (c_float)FB_COS_ALPHA_MAX ? (c_float)FB_THRUST_MAX * norm
+                                                       : (edge_minus > 0 ? (c_float)FB_THRUST_MAX * edge_minus : 0);
+    *plus = c[2] >= norm * (c_float)FB_COS_ALPHA_MAX ? (c_float)FB_THRUST_MAX * norm
+                                                     : (edge_plus > 0 ? (c_float)FB_THRUST_MAX * edge_plus : 0);
+}
+
 /* After the soft LDP of a level: 1 when a Farkas certificate from its multipliers proves that no force
  * meets the level with the levels above held in their slabs. For any multipliers y of the wrench rows
  * and c = sum_r y_r a_r, a force that met them would have c . f <= sum over the level's rows of y_r t_r
@@ -748,23 +760,29 @@ static c_float fb_nozzle_support(const c_float c[3]) {
  * does. Tried with y = +-lambda of the soft LDP (any y is a valid test). */
 static int fb_farkas_cannot_be_met(int start, int end) {
     int sign, i, k;
+    /* c of y = -lambda; that of y = +lambda is exactly its negative (a sign flip rounds alike), and the
+     * supports of -c and c share their norms: both tests from one c and one pair of square roots a
+     * nozzle (the same numbers as forming each) */
+    c_float c[FB_N], support_minus[4], support_plus[4];
+    for (k = 0; k < FB_N; k++) c[k] = 0;
+    for (i = 0; i < fb_work.n_active; i++) {
+        const int row = ws_WS[i];
+        const c_float y = -ws_lam_star[i];
+        if (row < FB_NC_HARD || row >= end) continue;
+        for (k = 0; k < FB_N; k++) c[k] += y * fb_wrench_rows[FB_N * (row - FB_NC_HARD) + k];
+    }
+    for (i = 0; i < 4; i++) fb_nozzle_support_pair(c + 3 * i, &support_minus[i], &support_plus[i]);
     for (sign = -1; sign <= 1; sign += 2) {
-        c_float c[FB_N], bound = 0, least = 0, size = 0;
-        for (k = 0; k < FB_N; k++) c[k] = 0;
+        c_float bound = 0, least = 0, size = 0;
         for (i = 0; i < fb_work.n_active; i++) {
             const int row = ws_WS[i];
             c_float y;
             if (row < FB_NC_HARD || row >= end) continue;
             y = sign * ws_lam_star[i];
-            for (k = 0; k < FB_N; k++) c[k] += y * fb_wrench_rows[FB_N * (row - FB_NC_HARD) + k];
             bound += row >= start ? y * ws_dupper[row] : (y > 0 ? y * ws_dupper[row] : y * ws_dlower[row]);
             size += (y > 0 ? y : -y) * ((c_float)(4 * FB_THRUST_MAX) + (ws_dupper[row] > 0 ? ws_dupper[row] : -ws_dupper[row]));
         }
-        for (i = 0; i < 4; i++) {
-            c_float minus[3];
-            for (k = 0; k < 3; k++) minus[k] = -c[3 * i + k];
-            least -= fb_nozzle_support(minus);
-        }
+        for (i = 0; i < 4; i++) least -= sign < 0 ? support_minus[i] : support_plus[i];
         if (size > 0 && least > bound + (c_float)1e-4 * size) return 1;
     }
     return 0;
