@@ -24,9 +24,9 @@ import numpy as np
 from .concurrency import exclusive, init_guard
 from . import native, plant_compiled
 from .dynamics import FlexbeeModel
+from .floats import FLOAT
 
 METHODS = ("cvodes", "rk4")
-_FLOAT = np.dtype(float)
 
 
 @dataclass(frozen=True)
@@ -105,7 +105,7 @@ class Plant:
 
     @staticmethod
     def _checked(name: str, value, size: int) -> np.ndarray:
-        if type(value) is np.ndarray and value.shape == (size,) and value.dtype is _FLOAT:
+        if type(value) is np.ndarray and value.shape == (size,) and value.dtype is FLOAT:
             array = value  # already a float vector (every step's input): no conversion
         else:
             array = np.asarray(value, dtype=float).reshape(-1)

@@ -48,6 +48,12 @@ def quat_multiply_floats(q, r) -> list:
             qw * ry + rw * qy + qz * rx - qx * rz, qw * rz + rw * qz + qx * ry - qy * rx]
 
 
+def quat_relative_floats(q, r) -> list:
+    """conj(q) (x) r (the rotation from q to r, in q's frame) of two quaternions given as 4 Python floats each."""
+    w, x, y, z = q
+    return quat_multiply_floats([w, -x, -y, -z], r)
+
+
 def quat_conjugate_np(q) -> np.ndarray:
     return np.array([q[0], -q[1], -q[2], -q[3]])
 

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from . import write_report
+from .callgrind import valgrind_available
 from ..codegen.generator import COUNT_CALLS
 from ..codegen import toolchain as tc
 
@@ -66,10 +67,6 @@ int main(void) {
     return 0;
 }
 """
-
-
-def have_callgrind() -> bool:
-    return shutil.which("valgrind") is not None and Path("/usr/include/valgrind/callgrind.h").exists()
 
 
 def exclusive_by_function(dump_text: str) -> Counter:
@@ -189,8 +186,9 @@ def markdown_table(report: dict) -> str:
 
 def main(quick: bool = False, out=Path("benchmarks/results"), seed: int = 0, baseline: Path | None = None) -> int:
     del quick, seed  # the counters' sets are fixed (count_seed 0); a run takes ~1-2 min either way
-    if not have_callgrind():
-        raise RuntimeError("valgrind (callgrind) and its header valgrind/callgrind.h are needed")
+    why = valgrind_available()
+    if why:
+        raise RuntimeError(f"callgrind is needed: {why}")
     if baseline is not None and not (Path(baseline) / "flexbee_opt" / "codegen").is_dir():
         raise ValueError(f"baseline: {baseline} is not a checkout of the package (no flexbee_opt/codegen)")
     builds = {}

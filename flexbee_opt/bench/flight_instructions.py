@@ -17,11 +17,12 @@ from __future__ import annotations
 
 import os
 import re
-import shutil
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+from .callgrind import valgrind_available
 
 SCENARIO = "circle"
 #: the two flights whose difference is counted [s of simulated time]
@@ -53,17 +54,6 @@ for duration, built in zip(durations, ready):
     count.flexbee_count_dump(f"flight {duration}".encode())
 count.flexbee_count_stop()
 """
-
-
-def valgrind_available() -> str:
-    """'' when callgrind and its client-request header are usable here, else why not."""
-    if shutil.which("valgrind") is None:
-        return "valgrind is not on PATH"
-    if shutil.which("gcc") is None:
-        return "gcc is not on PATH (the client-request helper is compiled)"
-    if not Path("/usr/include/valgrind/callgrind.h").is_file():
-        return "valgrind/callgrind.h is missing (the valgrind development headers)"
-    return ""
 
 
 def _helper(directory: Path) -> Path:

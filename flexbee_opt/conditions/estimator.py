@@ -23,9 +23,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import native
+from ..floats import float_list
 from ..rotations import quat_multiply_np as quat_multiply
-from ..rotations import quat_multiply_floats, rotation_from_quat_np
-from .sensors import Measurement, _floats, small_rotation
+from ..rotations import quat_relative_floats, rotation_from_quat_np
+from .sensors import Measurement, small_rotation
 
 P, V, TH, BG, BA = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15))
 N_ERROR = 15
@@ -58,12 +59,6 @@ def rotation_log_floats(q) -> list:
     s = math.sqrt(x * x + y * y + z * z)
     scale = 2.0 if s < 1e-12 else 2.0 * math.atan2(s, w) / s
     return [scale * x, scale * y, scale * z]
-
-
-def _relative_rotation(q, r) -> list:
-    """conj(q) (x) r of two quaternions given as 4 Python floats each."""
-    w, x, y, z = q
-    return quat_multiply_floats([w, -x, -y, -z], r)
 
 
 def yaw_of(q) -> float:
@@ -213,9 +208,9 @@ class ErrorStateEkf:
         """The 15-vector true minus estimate (the attitude as the local rotation vector)."""
         # on Python floats: the array form's differences and rotation, without a NumPy call each
         e = _nominal_vector(self.state).tolist()
-        p, v, g, a = _floats(position), _floats(velocity), _floats(gyro_bias), _floats(accel_bias)
+        p, v, g, a = float_list(position), float_list(velocity), float_list(gyro_bias), float_list(accel_bias)
         return np.array([p[0] - e[0], p[1] - e[1], p[2] - e[2], v[0] - e[3], v[1] - e[4], v[2] - e[5],
-                         *rotation_log_floats(_relative_rotation(e[6:10], _floats(quaternion))),
+                         *rotation_log_floats(quat_relative_floats(e[6:10], float_list(quaternion))),
                          g[0] - e[10], g[1] - e[11], g[2] - e[12], a[0] - e[13], a[1] - e[14], a[2] - e[15]])
 
     def nees(self, *truth) -> float:
@@ -359,9 +354,9 @@ class ErrorStateEkf:
     @staticmethod
     def _innovation(s: NominalState, m: Measurement) -> tuple[np.ndarray, np.ndarray]:
         if m.kind == "pose":  # on Python floats: the array form's difference and rotation
-            value, e = _floats(m.value), _nominal_vector(s).tolist()
+            value, e = float_list(m.value), _nominal_vector(s).tolist()
             return _POSE_H, np.array([value[k] - e[k] for k in range(3)]
-                                     + rotation_log_floats(_relative_rotation(e[6:10], value[3:7])))
+                                     + rotation_log_floats(quat_relative_floats(e[6:10], value[3:7])))
         if m.kind == "position":
             return _POSITION_H, m.value - s.position
         if m.kind == "height":

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..dynamics import STATE, FlexbeeModel
 from ..params import FlexbeeParams
-from ..rotations import quat_multiply_floats, rotation_rows_floats
+from ..rotations import quat_multiply_floats, quat_relative_floats, rotation_rows_floats
 from ..rotations import quat_multiply_np as quat_multiply
 from .estimator import ErrorStateEkf, rotation_log_floats
 from .latency import ActuatorPipeline
@@ -187,7 +187,7 @@ class FlightConditions:
         IMU integrates, in the form the EKF's prediction uses). ``previous`` and ``x``: the rigid-body states
         (13) as lists of Python floats; the array form's operations, NumPy only for the BLAS product."""
         q0 = previous[6:10]
-        rate = [r / dt for r in rotation_log_floats(quat_multiply_floats([q0[0], -q0[1], -q0[2], -q0[3]], x[6:10]))]
+        rate = [r / dt for r in rotation_log_floats(quat_relative_floats(q0, x[6:10]))]
         half = small_rotation_floats(0.5 * rate[0] * dt, 0.5 * rate[1] * dt, 0.5 * rate[2] * dt)
         R_mid = np.array(rotation_rows_floats(quat_multiply_floats(q0, half)))
         acceleration = np.array([(x[3] - previous[3]) / dt + 0.0, (x[4] - previous[4]) / dt + 0.0,

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..fast_dataclass import fast_frozen_init
+from ..floats import float_list
 from ..rotations import quat_multiply_floats
 
 MEASUREMENT_KINDS = ("pose", "position", "height", "yaw")
@@ -74,8 +75,8 @@ class Imu:
         # one draw of 12: the same numbers as four draws of 3 in this order (a Generator fills sequentially)
         n = rng.standard_normal(12).tolist()
         # on Python floats: the array form's element-wise operations, in its order, without a NumPy call each
-        rate, force = _floats(angular_rate), _floats(specific_force)
-        gyro_bias, accel_bias = _floats(self.gyro_bias), _floats(self.accel_bias)
+        rate, force = float_list(angular_rate), float_list(specific_force)
+        gyro_bias, accel_bias = float_list(self.gyro_bias), float_list(self.accel_bias)
         gyro_noise, accel_noise = s.gyro_noise_density / root, s.accel_noise_density / root
         gyro_walk, accel_walk = s.gyro_bias_random_walk * root, s.accel_bias_random_walk * root
         out = np.array([(rate[k] + gyro_bias[k]) + gyro_noise * n[k] for k in range(3)]
@@ -178,26 +179,13 @@ def small_rotation_floats(x: float, y: float, z: float) -> list:
     return [1.0 if angle < 1e-12 else math.cos(angle / 2), scale * x, scale * y, scale * z]
 
 
-def _floats(values) -> list:
-    """A vector as a list of Python floats (a list is taken as it is)."""
-    if type(values) is list:
-        return values
-    if type(values) is np.ndarray and values.dtype is _FLOAT and values.ndim == 1:
-        return values.tolist()
-    return np.asarray(values, dtype=float).reshape(-1).tolist()
-
-
-_FLOAT = np.dtype(float)
-
-
 class AidingSensor:
     """Samples one :class:`AidingSpec` on the control grid; ``rng``: this sensor's own stream."""
 
     def __init__(self, name: str, spec: AidingSpec, rng: np.random.Generator):
         self.name, self.spec, self._rng = name, spec, rng
         self._next_sample = 0.0
-        self._position_sigma, self._angle_sigma = np.asarray(spec.position_sigma), np.asarray(spec.angle_sigma)
-        self._sigma_lists = (self._position_sigma.tolist(), self._angle_sigma.tolist())
+        self._sigma_lists = (np.asarray(spec.position_sigma).tolist(), np.asarray(spec.angle_sigma).tolist())
         # each kind's sigma array as sample() hands it out (a copy per measurement), built once
         self._sigma = {"pose": np.concatenate([spec.position_sigma, spec.angle_sigma]),
                        "position": np.asarray(spec.position_sigma, float), "height": np.array([spec.position_sigma[2]]),
@@ -222,12 +210,12 @@ class AidingSensor:
         noise_p = [sigma_p[k] * n[k] for k in range(3)]
         noise_a = [sigma_a[k] * n[3 + k] for k in range(3)]
         if s.kind == "pose":
-            q = np.array(quat_multiply_floats(_floats(quaternion), small_rotation_floats(*noise_a)))
+            q = np.array(quat_multiply_floats(float_list(quaternion), small_rotation_floats(*noise_a)))
             norm = math.sqrt(q.dot(q))  # np.linalg.norm: sqrt of BLAS's dot
-            p = _floats(position)
+            p = float_list(position)
             value = np.array([p[k] + noise_p[k] for k in range(3)] + [v / norm for v in q.tolist()])
         elif s.kind == "position":
-            p = _floats(position)
+            p = float_list(position)
             value = np.array([p[k] + noise_p[k] for k in range(3)])
         elif s.kind == "height":
             value = np.array([position[2] + noise_p[2]])

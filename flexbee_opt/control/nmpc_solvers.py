@@ -211,8 +211,8 @@ class GaussNewtonSqp(NmpcSolver):
                     isinstance(mu0, (int, float)) and np.isfinite(mu0) and mu0 > 0 for mu0 in retry)):
                 raise ValueError(f"hpipm_retry_mu0 must be a tuple of positive numbers, got {retry!r}")
             self._retry_mu0 = tuple(float(mu0) for mu0 in retry)
-            self._retry_solvers: list = []  # built on the first failed QP: (mu0, DirectHpipm)
-            self._retry_arguments = (library, ocp, lbx, ubx)
+            self._retry_solvers: list[hpipm_rti.DirectHpipm] = []  # one per mu0, built on the first failed QP
+            self._library = library
             self.qp_fallbacks = 0  #: QPs the fallback mode solved again
             self.qp_retries = 0  #: QPs both modes failed and a retry (hpipm_retry_mu0) solved
             self.last_split: tuple[float, float] | None = None  #: the last QP's (data, HPIPM) seconds
@@ -289,11 +289,12 @@ class GaussNewtonSqp(NmpcSolver):
         """The QP both HPIPM modes failed, solved again by the retry solvers in turn; the first that solves it,
         else ``failed`` (its status is what is reported)."""
         if not self._retry_solvers:
-            library, ocp, lbx, ubx = self._retry_arguments
             o = self.options
+            lbx, ubx = self.ocp.variable_bounds(np.zeros(self.ocp.nx_stage[0]))  # the main solver's box pattern
             for mu0 in self._retry_mu0:
-                solver = hpipm_rti.DirectHpipm(library, ocp, lbx, ubx, mode="balance", iter_max=o.qp_max_iterations,
-                                               tolerance=o.hpipm_tolerance, warm_start=0, eliminate_x0=False)
+                solver = hpipm_rti.DirectHpipm(self._library, self.ocp, lbx, ubx, mode="balance",
+                                               iter_max=o.qp_max_iterations, tolerance=o.hpipm_tolerance,
+                                               warm_start=0, eliminate_x0=False)
                 solver.set_option("mu0", mu0)
                 self._retry_solvers.append(solver)
         for solver in self._retry_solvers:

@@ -457,13 +457,13 @@ class NmpcOcp:
             jac = ca.jacobian(residual, x)
             return ca.Function(name, [x, ref], [ca.densify(ca.mtimes(jac.T, jac)), ca.densify(ca.mtimes(jac.T, residual)),
                                                 0.5 * ca.sumsqr(residual)], ["x", "ref"], ["Q", "grad", "f"])
+        dynamics, cost, _ = self.stage_qp_names(k)
+        if name == dynamics:  # from the one compiled 25-state Jacobian, without this stage's own graph
+            return self._stage_dynamics(k, name)
         u, p_model = ca.SX.sym("u", NU), ca.SX.sym("p_model", self.n_model_parameters)
         u_prev, abs_lam = ca.SX.sym("u_prev", N_FORCES), ca.SX.sym("abs_lam", self.ng_stage[k])
         residual, x_next, path, curvature = self.stage_terms(k, x, u, p_model, ref, u_prev, abs_lam)
         v = ca.vertcat(x, u)
-        dynamics, cost, _ = self.stage_qp_names(k)
-        if name == dynamics:
-            return self._stage_dynamics(k, name)
         if name == cost:
             jac = ca.jacobian(residual, v)
             hessian = ca.mtimes(jac.T, jac) + ca.hessian(curvature, v)[0]

@@ -32,12 +32,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..allocation import Allocator, AllocationResult, make_allocator
-from ..dynamics import STATE
 from ..params import FlexbeeParams
-from ..rotations import euler_from_quat, quat_from_euler, quat_multiply_floats, rotation_rows_floats
+from ..floats import float_list
+from ..rotations import euler_from_quat, quat_from_euler, quat_relative_floats, rotation_rows_floats
 from .base import ControlOutput, Controller, Mode, Reference
 
-_FLOAT = np.dtype(float)
 #: An axis counts as saturated when more than this much of its demand was not delivered [N, N m].
 SATURATION_TOLERANCE = 1e-6
 #: Roll/pitch moment [N m] the vertical floor leaves to thrust differences (``CascadedPid(moment_reserve=...)``):
@@ -113,8 +112,7 @@ def attitude_error(q, q_ref) -> np.ndarray:
 def attitude_error_floats(q, q_ref) -> list:
     """:func:`attitude_error` of two quaternions given as 4 Python floats each, as a list. The norm is NumPy's
     (``np.linalg.norm`` is sqrt of BLAS's dot, whose summation order a Python sum need not share)."""
-    w, x, y, z = q
-    error = quat_multiply_floats([w, -x, -y, -z], q_ref)
+    error = quat_relative_floats(q, q_ref)
     if error[0] < 0:  # q and -q are the same attitude: take the short way round
         error = [-e for e in error]
     vector = error[1:4]
@@ -155,13 +153,6 @@ def _integrate_floats(integral, error, gain, dt, unallocated, limit, enabled: bo
         value = -l_k if -l_k > value else value  # min(max(value, -l), l): np.clip's value, without the builtins' cost
         out.append(l_k if l_k < value else value)
     return out
-
-
-def _floats(vector) -> list:
-    """A 3-vector (an array, a list, a tuple: whatever a Reference carries) as a list of Python floats."""
-    if type(vector) is np.ndarray and vector.dtype is _FLOAT and vector.ndim == 1:
-        return vector.tolist()
-    return np.asarray(vector, dtype=float).reshape(-1).tolist()
 
 
 def _sign(value: float) -> float:
@@ -231,12 +222,12 @@ class TranslationLoop(_GainArrays):
         g = self._gf
         p_gain, v_gain = g["position_p"], g["velocity_p"]
         integral = np.asarray(self.integral, float).tolist()
-        r_p, r_v = _floats(reference.position), _floats(reference.velocity)
+        r_p, r_v = float_list(reference.position), float_list(reference.velocity)
         error = [(r_v[k] + p_gain[k] * (r_p[k] - position[k])) - velocity[k] for k in range(3)]
         self._velocity_error = error
         command = [v_gain[k] * error[k] + integral[k] for k in range(3)]
         if self.acceleration_feedforward:
-            r_a = _floats(reference.acceleration)
+            r_a = float_list(reference.acceleration)
             command = [command[k] + r_a[k] for k in range(3)]
         return command
 
@@ -283,7 +274,7 @@ class RotationLoop(_GainArrays):
         w x (J w) included)."""
         g = self._gf
         a_gain, r_gain = g["attitude_p"], g["rate_p"]
-        J, integral = _floats(self.inertia), np.asarray(self.integral, float).tolist()
+        J, integral = float_list(self.inertia), np.asarray(self.integral, float).tolist()
         error = attitude_error_floats(q, q_ref)
         rate_error = [(a_gain[k] * error[k] + omega_ref[k]) - omega[k] for k in range(3)]
         self._rate_error = rate_error
@@ -296,7 +287,7 @@ class RotationLoop(_GainArrays):
         """Advance the integrator on the unallocated moment (3, an array or a list of floats)."""
         if type(unallocated_moment) is not list:
             unallocated_moment = np.asarray(unallocated_moment, float).tolist()
-        g, J = self._gf, _floats(self.inertia)
+        g, J = self._gf, float_list(self.inertia)
         self.integral = np.array(_integrate_floats(np.asarray(self.integral, float).tolist(), self._rate_error,
                                                    g["rate_i"], self.dt, [unallocated_moment[k] / J[k] for k in range(3)],
                                                    g["integral_limit"], anti_windup))
@@ -456,7 +447,7 @@ class CascadedPid(Controller):
             scale = horizontal_max / horizontal
             f_x, f_y = f_x * scale, f_y * scale
         q_ref = self._limited_attitude_entry(reference.attitude)[2]
-        moment = self.rotation.moment_floats(state[6:10], state[10:13], q_ref, _floats(reference.angular_velocity))
+        moment = self.rotation.moment_floats(state[6:10], state[10:13], q_ref, float_list(reference.angular_velocity))
         wrench = [f_x, f_y, f_z, *moment]
         cut = [wanted[0] - f_x, wanted[1] - f_y, wanted[2] - f_z, 0.0, 0.0, 0.0]
         return wrench, cut, R
